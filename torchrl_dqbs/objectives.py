@@ -1,0 +1,452 @@
+"""SARSA loss for the backward steps of DQBS, shaped like TorchRL's ``DQNLoss``."""
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase, TensorDictParams
+from tensordict.nn import dispatch, TensorDictModule
+from tensordict.utils import NestedKey
+from torch import nn
+
+from torchrl.data.tensor_specs import TensorSpec
+from torchrl.data.utils import _find_action_space
+from torchrl.envs.utils import step_mdp
+from torchrl.modules.tensordict_module.actors import QValueActor
+from torchrl.modules.tensordict_module.common import ensure_tensordict_compatible
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import (
+    _GAMMA_LMBDA_DEPREC_ERROR,
+    dispatch_value_estimator,
+    distance_loss,
+    ValueEstimators,
+)
+from torchrl.objectives.value import ValueEstimatorBase
+
+__all__ = ["SARSALoss"]
+
+_LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+_REDUCTIONS = ("none", "mean", "sum")
+# Canonical names, as returned by torchrl's _find_action_space.
+_ACTION_SPACES = ("one_hot", "categorical")
+
+
+def _key_str(key: NestedKey) -> str:
+    return repr(key if isinstance(key, str) else tuple(key))
+
+
+class SARSALoss(LossModule):
+    r"""The SARSA loss used by the backward steps of DQBS.
+
+    Like :class:`~torchrl.objectives.DQNLoss`, but the target bootstraps on
+    the action that was actually taken next instead of the greedy one:
+
+    .. math::
+
+        y = r + \gamma (1 - \text{terminated}) Q(s', a'), \qquad
+        \mathcal{L} = \ell(Q(s, a), y),
+
+    where :math:`a'` is read from ``("next", "action")`` (the
+    :class:`~torchrl_dqbs.BackwardSampler` and
+    :class:`~torchrl_dqbs.PrioritizedBackwardSampler` write it) and
+    :math:`\ell` is ``loss_function``. Only ``terminated`` stops
+    bootstrapping: a truncated step still bootstraps on :math:`Q(s', a')`.
+    The target carries no gradient. :math:`\gamma` is set with
+    :meth:`make_value_estimator` (``loss.make_value_estimator(gamma=0.9)``);
+    the default is a :class:`~torchrl.objectives.value.TD0Estimator`.
+
+    Args:
+        value_network (QValueActor or nn.Module): a Q value operator.
+
+    Keyword Args:
+        loss_function (str, optional): loss function for the value discrepancy.
+            One of ``"l2"``, ``"l1"`` or ``"smooth_l1"``. Defaults to ``"l2"``.
+        delay_value (bool, optional): whether :math:`Q(s', a')` comes from a
+            copy of the parameters (a target network, kept up to date with
+            :class:`~torchrl.objectives.HardUpdate` or
+            :class:`~torchrl.objectives.SoftUpdate`). Defaults to ``False``:
+            as in the paper, the online parameters, detached, evaluate the
+            target.
+        action_space (str or TensorSpec, optional): ``"one-hot"`` or
+            ``"categorical"``, or an instance of :class:`~torchrl.data.OneHot`
+            or :class:`~torchrl.data.Categorical`. If not provided, it is
+            retrieved from the value network. ``"action"`` and
+            ``("next", "action")`` must both use this space.
+        reduction (str, optional): ``"none"`` | ``"mean"`` | ``"sum"``.
+            Defaults to ``"mean"``.
+        use_prioritized_weights (str or bool, optional): whether to weight the
+            per-sample losses by the importance weights found at
+            ``"priority_weight"``. ``"auto"`` (default) and ``True`` use them
+            when present, ``False`` ignores them. As in TorchRL, the weighted
+            ``"mean"`` is :math:`\sum_i w_i \ell_i / \sum_i w_i` and the
+            weighted ``"sum"`` is :math:`\sum_i w_i \ell_i`.
+
+    Priorities:
+        The loss writes the **squared** TD error :math:`\delta^2 = (Q(s, a) - y)^2`,
+        detached and of shape ``[*batch, 1]``, to ``"td_error"`` (the
+        ``priority`` key) in the input tensordict, exactly as
+        :class:`~torchrl.objectives.DQNLoss` does.
+        :class:`~torchrl_dqbs.PrioritizedBackwardSampler` (with its default
+        ``squared_td_error=True``) takes the square root itself, so its
+        priorities are :math:`|\delta|`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import OneHot
+        >>> from torchrl.modules import MLP, QValueActor
+        >>> from torchrl_dqbs.objectives import SARSALoss
+        >>> _ = torch.manual_seed(0)
+        >>> n_obs, n_act = 4, 3
+        >>> value_net = MLP(in_features=n_obs, out_features=n_act, num_cells=[32])
+        >>> spec = OneHot(n_act)
+        >>> actor = QValueActor(value_net, in_keys=["observation"], spec=spec)
+        >>> loss = SARSALoss(actor, action_space=spec)
+        >>> loss.make_value_estimator(gamma=0.9)
+        >>> batch = [10]
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(*batch, n_obs),
+        ...     "action": spec.rand(batch),
+        ...     ("next", "observation"): torch.randn(*batch, n_obs),
+        ...     ("next", "action"): spec.rand(batch),
+        ...     ("next", "done"): torch.zeros(*batch, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(*batch, 1, dtype=torch.bool),
+        ...     ("next", "reward"): torch.randn(*batch, 1),
+        ... }, batch)
+        >>> loss(data)
+        TensorDict(
+            fields={
+                loss: Tensor(shape=torch.Size([]), device=cpu, dtype=torch.float32, is_shared=False)},
+            batch_size=torch.Size([]),
+            device=None,
+            is_shared=False)
+        >>> data["td_error"].shape  # squared TD error, for the sampler
+        torch.Size([10, 1])
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """Maintains default values for all configurable tensordict keys.
+
+        This class defines which tensordict keys can be set using
+        ``.set_keys(key_name=key_value)`` and their default values.
+
+        Attributes:
+            advantage (NestedKey): The input tensordict key where the advantage is expected.
+                Will be used for the underlying value estimator. Defaults to ``"advantage"``.
+            value_target (NestedKey): The input tensordict key where the target state value is expected.
+                Will be used for the underlying value estimator. Defaults to ``"value_target"``.
+            value (NestedKey): The input tensordict key where the chosen action value is expected.
+                Will be used for the underlying value estimator. Defaults to ``"chosen_action_value"``.
+            action_value (NestedKey): The input tensordict key where the action value is expected.
+                Defaults to ``"action_value"``.
+            action (NestedKey): The input tensordict key where the action is expected;
+                the next action is read at ``("next", action)``. Defaults to ``"action"``.
+            priority (NestedKey): The input tensordict key where the target priority
+                (the squared TD error) is written to. Defaults to ``"td_error"``.
+            reward (NestedKey): The input tensordict key where the reward is expected.
+                Will be used for the underlying value estimator. Defaults to ``"reward"``.
+            done (NestedKey): The key in the input TensorDict that indicates
+                whether a trajectory is done. Will be used for the underlying value estimator.
+                Defaults to ``"done"``.
+            terminated (NestedKey): The key in the input TensorDict that indicates
+                whether a trajectory is terminated. Will be used for the underlying value estimator.
+                Defaults to ``"terminated"``.
+            priority_weight (NestedKey): The input tensordict key where the importance
+                weights of a prioritized sampler are expected. Defaults to ``"priority_weight"``.
+        """
+
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        value: NestedKey = "chosen_action_value"
+        action_value: NestedKey = "action_value"
+        action: NestedKey = "action"
+        priority: NestedKey = "td_error"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        priority_weight: NestedKey = "priority_weight"
+
+    tensor_keys: _AcceptedKeys
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    out_keys = ["loss"]
+    # A multi-step estimator would treat the batch as a trajectory; SARSA
+    # batches are not one.
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        value_network: QValueActor | nn.Module,
+        *,
+        loss_function: str = "l2",
+        delay_value: bool = False,
+        gamma: float | None = None,
+        action_space: str | TensorSpec | None = None,
+        reduction: str | None = None,
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        if gamma is not None:
+            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
+        if reduction is None:
+            reduction = "mean"
+        if loss_function not in _LOSS_FUNCTIONS:
+            raise ValueError(
+                f"SARSALoss: unknown loss_function={loss_function!r}; "
+                f"allowed values are {', '.join(map(repr, _LOSS_FUNCTIONS))}."
+            )
+        if reduction not in _REDUCTIONS:
+            raise ValueError(
+                f"SARSALoss: unknown reduction={reduction!r}; "
+                f"allowed values are {', '.join(map(repr, _REDUCTIONS))}."
+            )
+        if use_prioritized_weights not in (True, False, "auto"):
+            raise ValueError(
+                "SARSALoss: use_prioritized_weights must be True, False or 'auto', "
+                f"got {use_prioritized_weights!r}."
+            )
+        super().__init__()
+        self.use_prioritized_weights = use_prioritized_weights
+        self._in_keys = None
+        self.delay_value = delay_value
+        value_network = ensure_tensordict_compatible(
+            module=value_network,
+            wrapper_type=QValueActor,
+            action_space=action_space,
+        )
+        # Without delay_value the "target" params are a detached view of the
+        # online ones, so the target follows every optimizer step.
+        self.convert_to_functional(
+            value_network,
+            "value_network",
+            create_target_params=self.delay_value,
+        )
+        self.value_network_in_keys = value_network.in_keys
+
+        self.loss_function = loss_function
+        if action_space is None:
+            try:
+                action_space = value_network.spec
+            except AttributeError:
+                try:
+                    action_space = value_network.action_space
+                except AttributeError:
+                    raise ValueError(
+                        "The action space could not be retrieved from the value_network. "
+                        "Pass action_space='one-hot' or 'categorical' to SARSALoss."
+                    )
+        if action_space is None:
+            warnings.warn(
+                "action_space was not specified. SARSALoss will default to 'one-hot'. "
+                "Pass action_space='one-hot' or 'categorical' to silence this warning."
+            )
+            action_space = "one-hot"
+        self.action_space = _find_action_space(action_space)
+        if self.action_space not in _ACTION_SPACES:
+            raise ValueError(
+                "SARSALoss supports the action spaces 'one-hot' and 'categorical', "
+                f"got {self.action_space!r}."
+            )
+        self.reduction = reduction
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                advantage=self.tensor_keys.advantage,
+                value_target=self.tensor_keys.value_target,
+                value=self.tensor_keys.value,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._set_in_keys()
+
+    def _set_in_keys(self):
+        keys = [
+            self.tensor_keys.action,
+            ("next", self.tensor_keys.action),
+            ("next", self.tensor_keys.reward),
+            ("next", self.tensor_keys.done),
+            ("next", self.tensor_keys.terminated),
+            *self.value_network.in_keys,
+            *[("next", key) for key in self.value_network.in_keys],
+        ]
+        # dict.fromkeys: deduplicate but keep a stable order (dispatch uses it).
+        self._in_keys = list(dict.fromkeys(keys))
+
+    @property
+    def in_keys(self):
+        if self._in_keys is None:
+            self._set_in_keys()
+        return self._in_keys
+
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        """Builds the value estimator that holds gamma (TD(0) only).
+
+        Examples:
+            >>> loss.make_value_estimator(gamma=0.99)  # doctest: +SKIP
+        """
+        if value_type is None:
+            value_type = self.default_value_estimator
+        if isinstance(value_type, ValueEstimatorBase) or (
+            isinstance(value_type, type) and issubclass(value_type, ValueEstimatorBase)
+        ):
+            return LossModule.make_value_estimator(self, value_type, **hyperparams)
+        dispatch_value_estimator(
+            self,
+            value_type,
+            supported=self.SUPPORTED_VALUE_ESTIMATORS,
+            tensor_keys={
+                "advantage": self.tensor_keys.advantage,
+                "value_target": self.tensor_keys.value_target,
+                "value": self.tensor_keys.value,
+                "reward": self.tensor_keys.reward,
+                "done": self.tensor_keys.done,
+                "terminated": self.tensor_keys.terminated,
+            },
+            **hyperparams,
+        )
+
+    def _chosen_value(
+        self, action_value: torch.Tensor, action: torch.Tensor, key: NestedKey
+    ) -> torch.Tensor:
+        """Q(s, a) of shape ``action_value.shape[:-1]``."""
+        n_act = action_value.shape[-1]
+        batch = action_value.shape[:-1]
+        if self.action_space == "categorical":
+            if action.shape == batch:
+                action = action.unsqueeze(-1)
+            if action.shape != (*batch, 1):
+                raise ValueError(
+                    f"SARSALoss: {_key_str(key)} has shape {tuple(action.shape)}; a "
+                    f"categorical action must have shape {tuple(batch)} or "
+                    f"{(*batch, 1)} to match the action values {tuple(action_value.shape)}."
+                )
+            if action.dtype.is_floating_point or action.dtype == torch.bool:
+                raise ValueError(
+                    f"SARSALoss: {_key_str(key)} has dtype {action.dtype}; a categorical "
+                    "action must hold integer indices (is the action space one-hot?)."
+                )
+            return torch.gather(action_value, -1, index=action.long()).squeeze(-1)
+        if action.shape != action_value.shape:
+            raise ValueError(
+                f"SARSALoss: {_key_str(key)} has shape {tuple(action.shape)}; a one-hot "
+                f"action must have the shape of the action values {tuple(action_value.shape)} "
+                f"({n_act} actions)."
+            )
+        return (action_value * action.to(action_value.dtype)).sum(-1)
+
+    def _check_next_entry(self, tensordict: TensorDictBase, name: str, shape) -> None:
+        key = ("next", getattr(self.tensor_keys, name))
+        value = tensordict.get(key, default=None)
+        if value is not None and value.shape != shape:
+            raise ValueError(
+                f"SARSALoss: {_key_str(key)} has shape {tuple(value.shape)}, expected "
+                f"{tuple(shape)} (one entry per sample, trailing dimension of 1)."
+            )
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Computes the SARSA loss given a tensordict sampled from the replay buffer.
+
+        Also writes the squared TD error to ``"td_error"`` (the priority key)
+        in ``tensordict``, shaped ``[*batch, 1]``, for prioritized samplers.
+
+        Args:
+            tensordict (TensorDictBase): a tensordict with ``"action"``,
+                ``("next", "action")`` and the in_keys of the value network,
+                at the root and in ``"next"`` (along with ``"reward"``,
+                ``"done"`` and ``"terminated"`` in ``"next"``).
+
+        Returns:
+            a tensordict with the ``"loss"`` entry.
+        """
+        action_key = self.tensor_keys.action
+        next_action_key = ("next", action_key)
+        action = tensordict.get(action_key, default=None)
+        if action is None:
+            raise KeyError(
+                f"SARSALoss: the input tensordict has no {_key_str(action_key)} entry "
+                "(the action taken)."
+            )
+        next_action = tensordict.get(next_action_key, default=None)
+        if next_action is None:
+            raise KeyError(
+                f"SARSALoss: the input tensordict has no {_key_str(next_action_key)} "
+                "entry, the action taken at the next step that the SARSA target "
+                "bootstraps on. BackwardSampler / PrioritizedBackwardSampler provide "
+                "it; sample with one of them, or set it yourself."
+            )
+        if next_action.shape != action.shape:
+            raise ValueError(
+                f"SARSALoss: {_key_str(next_action_key)} has shape "
+                f"{tuple(next_action.shape)} but {_key_str(action_key)} has shape "
+                f"{tuple(action.shape)}; they must match."
+            )
+
+        # The actor overwrites "action" with its greedy choice, hence the copy
+        # and reading both actions from the original tensordict.
+        td_copy = tensordict.clone(False)
+        with self.value_network_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            self.value_network(td_copy)
+        pred_val = td_copy.get(self.tensor_keys.action_value)
+        pred_val_index = self._chosen_value(pred_val, action, action_key)
+
+        target_shape = (*pred_val_index.shape, 1)
+        for name in ("reward", "done", "terminated"):
+            self._check_next_entry(tensordict, name, target_shape)
+
+        next_td = step_mdp(tensordict, keep_other=False)
+        with torch.no_grad(), self.target_value_network_params.to_module(
+            self.value_network, preserve_module_state=False
+        ):
+            self.value_network(next_td)
+            next_pred_val = next_td.get(self.tensor_keys.action_value)
+            next_value = self._chosen_value(
+                next_pred_val, next_action, next_action_key
+            ).unsqueeze(-1)
+        # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
+        target_value = self.value_estimator.value_estimate(
+            td_copy, next_value=next_value
+        ).squeeze(-1)
+        target_value = target_value.detach()
+
+        with torch.no_grad():
+            priority_tensor = (pred_val_index - target_value).pow(2).unsqueeze(-1)
+        if tensordict.device is not None:
+            priority_tensor = priority_tensor.to(tensordict.device)
+        tensordict.set(self.tensor_keys.priority, priority_tensor, inplace=True)
+
+        loss = distance_loss(pred_val_index, target_value, self.loss_function)
+        weights = None
+        if (
+            self.use_prioritized_weights in (True, "auto")
+            and self.tensor_keys.priority_weight in tensordict.keys(True)
+        ):
+            weights = tensordict.get(self.tensor_keys.priority_weight)
+            # Accept [*batch, 1] weights as well as the samplers' [*batch].
+            if weights.shape == (*loss.shape, 1):
+                weights = weights.squeeze(-1)
+            if weights.shape != loss.shape:
+                raise ValueError(
+                    f"SARSALoss: {_key_str(self.tensor_keys.priority_weight)} has shape "
+                    f"{tuple(weights.shape)}, expected {tuple(loss.shape)}."
+                )
+            weights = weights.to(loss.dtype)
+        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
+        td_out = TensorDict(loss=loss)
+
+        self._clear_weakrefs(
+            tensordict,
+            td_out,
+            "value_network_params",
+            "target_value_network_params",
+        )
+        return td_out
