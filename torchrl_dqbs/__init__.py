@@ -6,7 +6,18 @@
   and the paper's sub-trajectory priority update (Algorithm 4).
 - :class:`SARSALoss`: the backward steps' loss, next to TorchRL's ``DQNLoss``.
 """
-from torchrl_dqbs.objectives import SARSALoss
-from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
+import importlib
 
 __all__ = ["BackwardSampler", "PrioritizedBackwardSampler", "SARSALoss"]
+_HOMES = {
+    "BackwardSampler": "torchrl_dqbs.samplers",
+    "PrioritizedBackwardSampler": "torchrl_dqbs.samplers",
+    "SARSALoss": "torchrl_dqbs.objectives",
+}
+
+
+def __getattr__(name):
+    # Lazy, so that `python -m torchrl_dqbs.report` does not import torch.
+    if name in _HOMES:
+        return getattr(importlib.import_module(_HOMES[name]), name)
+    raise AttributeError(f"module 'torchrl_dqbs' has no attribute {name!r}")

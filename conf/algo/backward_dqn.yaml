@@ -1,0 +1,2 @@
+# Bellman step on B1, then Bellman (target net, max) steps on the predecessors of the previous step.
+name: backward_dqn

@@ -1,0 +1,2 @@
+# backward_steps Bellman steps, each on a fresh base batch of batch_size // backward_steps rows.
+name: multibatch_dqn

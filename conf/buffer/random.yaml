@@ -1,0 +1,2 @@
+name: random
+size: 100000

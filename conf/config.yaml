@@ -1,0 +1,47 @@
+# python train.py env=acrobot algo=dqbs backward_steps=5
+# Defaults reproduce the paper's code (its run.py); see DESIGN.md section 6.
+defaults:
+  - env: cartpole
+  - algo: dqbs
+  - buffer: random
+  - logger: csv
+  - _self_
+
+seed: 227
+# Gradient steps per iteration, the Bellman one included (1 = DQN). Ignored by algo=dqn.
+backward_steps: 3
+# Transitions one iteration consumes; each step gets batch_size // backward_steps rows.
+batch_size: 64
+lr: 2e-3
+gamma: 0.99
+episodes: ${env.episodes}
+device: cpu
+# Continue the run in this run directory from its last checkpoint.
+resume: false
+
+network:
+  num_cells: [64, 64]
+
+exploration:
+  eps_init: 0.8
+  eps_decay: 0.95  # epsilon *= eps_decay after every episode
+  eps_end: 0.05
+
+eval:
+  interval: 5     # episodes between evaluations (and checkpoints)
+  episodes: 5     # greedy episodes per evaluation
+  gamma: 0.999    # discount of the reported return
+
+progress: true    # tqdm bar over episodes
+
+hydra:
+  job:
+    config:
+      override_dirname:
+        # the same command with resume=true lands in the same directory
+        exclude_keys: [resume, progress, logger, hydra.launcher.n_jobs]
+  run:
+    dir: outputs/${env.name}/${algo.name}-${buffer.name}/${hydra:job.override_dirname}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra:job.override_dirname}

@@ -1,0 +1,3 @@
+name: cartpole
+id: CartPole-v0   # 200 steps per episode
+episodes: 200

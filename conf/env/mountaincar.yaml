@@ -1,0 +1,3 @@
+name: mountaincar
+id: MountainCar-v0
+episodes: 400     # as in the paper's figure

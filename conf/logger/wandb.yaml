@@ -1,0 +1,2 @@
+backend: wandb         # offline mode; needs: pip install -e ".[loggers]"
+project: torchrl-dqbs

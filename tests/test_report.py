@@ -1,0 +1,213 @@
+"""torchrl_dqbs.report on synthetic run directories whose statistics are known by hand.
+
+Each run dir is written the way the trainer's contract says (``.hydra/config.yaml``,
+``.hydra/overrides.yaml``, ``eval.csv`` with one row per 5 episodes, maybe ``FAILED``),
+so the expected means, AUCs and listings are computed here independently of the report.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from omegaconf import OmegaConf
+
+from torchrl_dqbs import report
+
+SEEDS = (227, 222, 1003, 1123)
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def make_run(job: Path, *, env="cartpole", algo="dqbs", buffer="random", seed=227,
+             episodes=20, smoothed=None, backward_steps=3, lr=2e-3, size=100000,
+             eval_csv=True, failed=None, overrides=()) -> Path:
+    """A run dir; ``smoothed`` is the return_smoothed column (one value per 5 episodes)."""
+    (job / ".hydra").mkdir(parents=True)
+    cfg = {  # shaped like conf/config.yaml: episodes interpolated, alpha/beta PER only
+        "env": {"name": env, "episodes": episodes},
+        "algo": {"name": algo},
+        "buffer": {"name": buffer, "size": size},
+        "seed": seed, "episodes": "${env.episodes}", "backward_steps": backward_steps,
+        "lr": lr, "gamma": 0.99,
+    }
+    if buffer == "prioritized":
+        cfg["buffer"].update(alpha=0.5, beta=0.01)
+    OmegaConf.save(OmegaConf.create(cfg), job / ".hydra" / "config.yaml")
+    ov = [f"env={env}", f"algo={algo}", f"buffer={buffer}", f"seed={seed}", *overrides]
+    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(ov))
+    if eval_csv:
+        lines = ["episode,frames,return,return_smoothed,wall_s"]
+        for i, v in enumerate(smoothed or []):
+            ep = 5 * (i + 1)
+            lines.append(f"{ep},{100 * ep},{v + 1.5},{v},{0.1 * ep:.1f}")
+        (job / "eval.csv").write_text("\n".join(lines) + "\n")
+    if failed is not None:
+        (job / "FAILED").write_text(failed)
+    return job
+
+
+def curve(final: float, n: int = 4) -> list[float]:
+    """``n`` evaluations (episodes 5, 10, ..., 5 n) rising linearly from 0 to ``final``."""
+    return [final * i / (n - 1) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def comparison_sweep(tmp_path_factory) -> Path:
+    """Multirun layout <sweep>/<job>/: CartPole (200 episodes, the paper's length) dqbs x 4
+    seeds (finals 10, 20, 30, 40), dqn x 1 seed, an incomplete dqbs run and a crashed one;
+    Acrobot runs of 20 episodes; lr differs per env only."""
+    root = tmp_path_factory.mktemp("sweep")
+    job = 0
+    for seed, final in zip(SEEDS, (10, 20, 30, 40)):
+        make_run(root / str(job), algo="dqbs", seed=seed, episodes=200,
+                 smoothed=curve(final, 40))
+        job += 1
+    make_run(root / str(job), algo="dqn", seed=227, episodes=200, smoothed=curve(50, 40))
+    job += 1
+    make_run(root / str(job), algo="dqbs", seed=9, episodes=200,
+             smoothed=[1000.0, 1000.0])  # short
+    job += 1
+    make_run(root / str(job), algo="dqbs", seed=10, episodes=200, eval_csv=False,
+             failed="RuntimeError: CUDA out of memory\nTraceback ...")
+    job += 1
+    make_run(root / str(job), env="acrobot", algo="dqbs", lr=5e-4, seed=227,
+             smoothed=[-500.0, -400.0, -300.0, -200.0])
+    job += 1
+    make_run(root / str(job), env="acrobot", algo="dqbs", buffer="prioritized", lr=1e-4,
+             seed=227, smoothed=[-500.0, -400.0, -300.0, -100.0])
+    return root
+
+
+@pytest.fixture(scope="module")
+def comparison_report(comparison_sweep, tmp_path_factory):
+    out = tmp_path_factory.mktemp("out")
+    assert report.main([str(comparison_sweep), "--out", str(out)]) == 0
+    return out
+
+
+def test_load_runs_one_row_per_evaluation(comparison_sweep):
+    df = report.load_runs(comparison_sweep)
+    runs = df.drop_duplicates("run_dir")
+    assert len(runs) == 9
+    assert len(df) == 4 * 40 + 40 + 2 + 1 + 4 + 4  # the crashed run keeps one NaN row
+    assert dict(runs["status"].value_counts()) == {"complete": 7, "incomplete": 1, "failed": 1}
+    assert set(runs["episodes"]) == {200, 20}  # ${env.episodes} resolved
+    assert runs["buffer.alpha"].isna().sum() == 8  # only the PER run has alpha
+    assert set(report.EVAL_COLUMNS) <= set(df.columns)
+    assert set(runs["seed"]) == {*SEEDS, 9, 10}
+
+
+def test_known_means_and_ci(comparison_sweep):
+    df = report.load_runs(comparison_sweep)
+    s = report.summarize(df)
+    assert s.attrs["group_by"] == []  # lr varies only across envs: not a swept key
+    row = s[(s.env == "cartpole") & (s.algo == "dqbs")].iloc[0]
+    assert row.n_seeds == 4 and row.n_not_complete == 2
+    assert row.final_mean == pytest.approx(25.0, abs=1e-12)  # the short run's 1000s stay out
+    assert 10.0 <= row.final_ci_low <= 25.0 <= row.final_ci_high <= 40.0
+    assert row.final_ci_low < row.final_ci_high
+    hand_auc = np.mean([np.mean(curve(f, 40)) for f in (10, 20, 30, 40)])
+    assert hand_auc == pytest.approx(12.5)  # each linear curve averages final / 2
+    assert row.auc_mean == pytest.approx(hand_auc, abs=1e-12)
+    assert row.auc_ci_low <= hand_auc <= row.auc_ci_high
+    assert row.paper_final == 180.0
+    acro = s[s.env == "acrobot"]  # 20 episodes, not the paper's 200: no paper value
+    assert len(acro) == 2 and acro.paper_final.isna().all()
+    # same CI again: the bootstrap is seeded
+    again = report.summarize(df)
+    assert again.loc[row.name, "final_ci_low"] == row.final_ci_low
+    assert again.loc[row.name, "auc_ci_high"] == row.auc_ci_high
+
+
+def test_single_seed_has_no_ci(comparison_sweep):
+    s = report.summarize(report.load_runs(comparison_sweep))
+    dqn = s[(s.env == "cartpole") & (s.algo == "dqn")].iloc[0]
+    assert dqn.n_seeds == 1 and dqn.final_mean == 50.0
+    assert math.isnan(dqn.final_ci_low) and math.isnan(dqn.final_ci_high)
+    assert math.isnan(dqn.auc_ci_low) and math.isnan(dqn.auc_ci_high)
+    assert report.bootstrap_ci([3.0]) == (pytest.approx(math.nan, nan_ok=True),) * 2
+
+
+def test_summary_files_list_incomplete_and_failed(comparison_sweep, comparison_report):
+    md = (comparison_report / "summary.md").read_text()
+    assert "| CartPole-v0 | random | DQBS | 4 (+2 not complete) | 25.0 | [" in md
+    assert "| CartPole-v0 | random | DQN | 1 | 50.0 | - |" in md  # n=1: CI missing
+    assert "~180" in md
+    _, bad = md.split("## Incomplete / failed runs")
+    assert str((comparison_sweep / "5").resolve()) in bad
+    assert "last evaluation at episode 10 of 200" in bad
+    assert str((comparison_sweep / "6").resolve()) in bad
+    assert "no eval.csv; FAILED: RuntimeError: CUDA out of memory" in bad
+    assert "Traceback" not in bad  # only the FAILED file's first line
+    import pandas as pd
+
+    csv = pd.read_csv(comparison_report / "summary.csv")
+    # DQN, DQBS, acrobot random, acrobot prioritized
+    assert len(csv) == 4 and csv["n_seeds"].tolist() == [1, 4, 1, 1]
+    runs = pd.read_csv(comparison_report / "runs.csv")
+    assert sorted(runs["status"]) == ["complete"] * 7 + ["failed", "incomplete"]
+
+
+def test_comparison_figure_written(comparison_report):
+    png = comparison_report / "comparison.png"
+    assert png.stat().st_size > 1000 and png.read_bytes()[:8] == PNG_MAGIC
+    assert not list(comparison_report.glob("ablation_*.png"))  # nothing was swept
+
+
+def test_ablation_sweep_detected_and_plotted(tmp_path):
+    root = tmp_path / "ablation"
+    job = 0
+    for k in (1, 3, 5):
+        for seed in SEEDS[:2]:
+            make_run(root / str(job), backward_steps=k, seed=seed,
+                     smoothed=curve(10.0 * k + seed % 2), overrides=[f"backward_steps={k}"])
+            job += 1
+    df = report.load_runs(root)
+    assert report.swept_keys(df) == ["backward_steps"]
+    s = report.summarize(df)
+    assert "backward_steps" in s.columns and s["backward_steps"].tolist() == [1, 3, 5]
+    assert s["n_seeds"].tolist() == [2, 2, 2]
+    assert s["final_mean"].tolist() == pytest.approx([10.5, 30.5, 50.5])
+    assert report.main([str(root)]) == 0  # default out: <sweep>/report
+    out = root / "report"
+    abl = out / "ablation_cartpole_random.png"
+    assert abl.read_bytes()[:8] == PNG_MAGIC and abl.stat().st_size > 1000
+    assert "| CartPole-v0 | random | DQBS | 3 | 2 |" in (out / "summary.md").read_text()
+    # --group-by overrides the detection; with no key, env x buffer x algo only
+    assert report.main([str(root), "--out", str(tmp_path / "o2"), "--group-by"]) == 0
+    s2 = (tmp_path / "o2" / "summary.md").read_text()
+    assert "| CartPole-v0 | random | DQBS | 6 |" in s2
+    assert report.summarize(report.load_runs(root, keys=["gamma"]), ["gamma"]).shape[0] == 1
+
+
+def test_half_written_last_line_is_dropped(tmp_path):
+    job = make_run(tmp_path / "run", smoothed=curve(40))
+    with open(job / "eval.csv", "a") as f:
+        f.write("25,2500,3")  # the trainer died mid-write
+    df = report.load_runs(tmp_path)
+    assert df["episode"].tolist() == [5, 10, 15, 20]
+    assert (df["status"] == "complete").all()
+
+
+@pytest.mark.parametrize("what", ["missing", "empty"])
+def test_bad_input_exits_2_with_one_line(tmp_path, capsys, what):
+    path = tmp_path / "nope" if what == "missing" else tmp_path
+    assert report.main([str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("report: error:") and str(path) in err
+    assert "Traceback" not in err
+
+
+@pytest.mark.filterwarnings("ignore:.*found in sys.modules:RuntimeWarning")
+def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
+    """``python -m torchrl_dqbs.report`` (run in-process: a subprocess re-imports torch)."""
+    import runpy
+    import sys
+
+    monkeypatch.setattr(sys, "argv", ["report", str(tmp_path / "x")])
+    with pytest.raises(SystemExit) as e:
+        runpy.run_module("torchrl_dqbs.report", run_name="__main__")
+    assert e.value.code == 2
+    assert capsys.readouterr().err.count("\n") == 1

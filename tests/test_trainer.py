@@ -1,0 +1,243 @@
+"""The trainer end to end, the DQBS schedule on a chain MDP, determinism, resume, bad input."""
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
+from torchrl.modules import QValueActor
+from torchrl.objectives import DQNLoss
+
+from torchrl_dqbs import BackwardSampler, SARSALoss
+from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
+from torchrl_dqbs.trainer import ConfigError, make_target_update, train, validate
+
+ROOT = Path(__file__).resolve().parents[1]
+FAST = ["episodes=4", "eval.interval=2", "eval.episodes=2", "batch_size=12", "progress=false"]
+
+
+def config(*overrides):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=[*FAST, *overrides])
+
+
+def eval_rows(run_dir: Path) -> list[dict]:
+    with open(run_dir / "eval.csv", newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def returns(run_dir: Path) -> list[tuple]:
+    """eval.csv without its wall-clock column."""
+    return [(r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)]
+
+
+# --- end to end ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("buffer", ["random", "prioritized"])
+@pytest.mark.parametrize("algo", ALGOS)
+def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
+    progress = train(config(f"algo={algo}", f"buffer={buffer}"), tmp_path)
+    rows = eval_rows(tmp_path)
+    assert [int(r["episode"]) for r in rows] == [2, 4]
+    assert progress.episode == 4 and progress.iterations > 0
+    assert int(rows[-1]["frames"]) == progress.frames
+    first, second = (float(r["return"]) for r in rows)
+    assert float(rows[1]["return_smoothed"]) == pytest.approx(0.3 * second + 0.7 * first)
+    assert (tmp_path / "checkpoint" / "state.pt").exists()
+    assert (tmp_path / "train").is_dir()  # the TorchRL logger's output
+
+
+def test_same_seed_same_eval_csv(tmp_path):
+    cfg = config("buffer=prioritized", "episodes=6")
+    train(cfg, tmp_path / "a")
+    train(cfg, tmp_path / "b")
+    assert returns(tmp_path / "a") == returns(tmp_path / "b")
+    train(config("buffer=prioritized", "episodes=6", "seed=1"), tmp_path / "c")
+    assert returns(tmp_path / "c") != returns(tmp_path / "a")
+
+
+def test_backward_steps_1_is_dqn(tmp_path):
+    for buffer in ("random", "prioritized"):
+        train(config("algo=dqn", f"buffer={buffer}"), tmp_path / f"dqn-{buffer}")
+        train(config("algo=dqbs", "backward_steps=1", f"buffer={buffer}"), tmp_path / f"dqbs-{buffer}")
+        assert returns(tmp_path / f"dqn-{buffer}") == returns(tmp_path / f"dqbs-{buffer}")
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path):
+    args = ["algo=dqbs", "buffer=prioritized", "episodes=12", "eval.interval=3"]
+    train(config(*args), tmp_path / "whole")
+    run_dir = tmp_path / "killed"
+    command = [sys.executable, str(ROOT / "train.py"), *FAST, *args, f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        if (run_dir / "eval.csv").exists() and len(eval_rows(run_dir)) >= 2:
+            break
+        time.sleep(0.02)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    rows_at_kill = len(eval_rows(run_dir))
+    assert 1 <= rows_at_kill < 4, "the kill must land mid-run"
+    resumed = subprocess.run([*command, "resume=true"], env=env, capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert returns(run_dir) == returns(tmp_path / "whole")
+
+
+def test_target_network_is_copied_at_every_episode_end():
+    """DESIGN: hard copy at the end of every episode (HardUpdate counts off by one)."""
+    net, bellman, _, _ = tabular_q()
+    update = make_target_update(bellman)
+    for _ in range(3):
+        with torch.no_grad():
+            net.weight.add_(1.0)
+        update.step()
+        target = bellman.target_value_network_params.data.flatten_keys()
+        online = bellman.value_network_params.data.flatten_keys()
+        for key in online.keys():
+            torch.testing.assert_close(target[key], online[key])
+
+
+# --- the schedule on a chain MDP ----------------------------------------------
+
+N_STATES = 4  # 0 -> 1 -> 2 -> 3 (terminal); reward 1 on the last transition
+
+
+def chain_mdp_buffer(sampler, episodes=1):
+    """A deterministic chain: transition t goes s_t = t -> t + 1, action t % 2."""
+    t = torch.arange(N_STATES - 1).repeat(episodes)
+    eye = torch.eye(N_STATES)
+    last = t == N_STATES - 2
+    data = TensorDict(
+        {
+            "observation": eye[t],
+            "action": nn.functional.one_hot(t % 2, 2),
+            ("next", "observation"): eye[t + 1],
+            ("next", "reward"): last.float().unsqueeze(-1),
+            ("next", "done"): last.unsqueeze(-1),
+            ("next", "terminated"): last.unsqueeze(-1),
+        },
+        batch_size=[t.numel()],
+    )
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100), sampler=sampler, generator=torch.Generator().manual_seed(0)
+    )
+    rb.extend(data)
+    return rb
+
+
+def tabular_q():
+    """Q(s, a) = W[a, s]: a step on one state leaves the others untouched."""
+    net = nn.Linear(N_STATES, 2, bias=False)
+    nn.init.zeros_(net.weight)
+    spec = OneHot(2)
+    actor = QValueActor(TensorDictModule(net, ["observation"], ["action_value"]), spec=spec)
+    bellman = DQNLoss(actor, delay_value=True, action_space=spec)
+    bellman.make_value_estimator(gamma=0.9)
+    sarsa = SARSALoss(actor, action_space=spec)
+    sarsa.make_value_estimator(gamma=0.9)
+    return net, bellman, sarsa, torch.optim.SGD(net.parameters(), lr=0.5)
+
+
+def test_chain_rows_are_the_known_transitions():
+    rb = chain_mdp_buffer(BackwardSampler(3), episodes=2)
+    batches = list(iteration_batches(rb, "dqbs", 3, 30))
+    assert [b.shape[0] for b in batches] == [10, 10, 10]
+    for j in (1, 2):
+        for c in range(10):
+            row, later = batches[j][c], batches[j - 1][c]
+            s = int(row["observation"].argmax())
+            # (s, a, r, s', a') of the chain MDP's transition s -> s + 1
+            assert int(row["action"].argmax()) == s % 2
+            assert int(row["next", "observation"].argmax()) == s + 1
+            assert float(row["next", "reward"]) == float(s + 1 == N_STATES - 1)
+            assert int(row["next", "action"].argmax()) == (s + 1) % 2
+            if not bool(row["chain_restart"]):
+                assert int(later["observation"].argmax()) == s + 1
+
+
+@pytest.mark.parametrize("algo", ["dqn", "backward_dqn"])
+def test_dqbs_moves_start_value_further_than_dqn(algo):
+    moved = {}
+    for name in (algo, "dqbs"):
+        sampler = BackwardSampler(3) if name != "dqn" else BackwardSampler(1)
+        rb = chain_mdp_buffer(sampler)
+        net, bellman, sarsa, optimizer = tabular_q()
+        dqbs_iteration(rb, name, 3, 90, bellman, sarsa, optimizer)
+        moved[name] = float(net.weight[0, 0])  # Q(start, its action)
+    # one DQN / BackwardDQN iteration cannot reach the start state: its target
+    # max Q_target(s1) is still 0; SARSA carries the fresh Q(s2) back two steps
+    assert moved[algo] == 0.0
+    assert moved["dqbs"] > 0.0
+
+
+# --- bad input ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("backward_steps=0", "backward_steps"),
+        ("batch_size=2", "batch_size"),  # < backward_steps (3)
+        ("episodes=0", "episodes"),
+        ("buffer.size=0", "buffer.size"),
+        ("lr=0", "lr"),
+        ("lr=-1e-3", "lr"),
+        ("gamma=0", "gamma"),
+        ("gamma=1.5", "gamma"),
+        ("eval.interval=0", "eval.interval"),
+        ("eval.episodes=0", "eval.episodes"),
+        ("eval.gamma=2", "eval.gamma"),
+        ("backward_steps=2.5", "backward_steps"),
+        ("lr=fast", "lr"),
+    ],
+)
+def test_invalid_setting_names_its_key(override, key, tmp_path):
+    with pytest.raises(ConfigError, match=rf"^{key}="):
+        validate(config(override), tmp_path)
+
+
+@pytest.mark.parametrize("override, key", [("buffer.alpha=-0.1", "buffer.alpha"), ("buffer.beta=-1", "buffer.beta")])
+def test_invalid_prioritized_setting(override, key, tmp_path):
+    with pytest.raises(ConfigError, match=rf"^{key}="):
+        validate(config("buffer=prioritized", override), tmp_path)
+
+
+def test_resume_without_checkpoint(tmp_path):
+    with pytest.raises(ConfigError, match="holds no checkpoint"):
+        validate(config("resume=true"), tmp_path)
+
+
+def test_existing_run_is_not_overwritten(tmp_path):
+    train(config("episodes=2"), tmp_path)
+    before = (tmp_path / "eval.csv").read_text()
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train(config("episodes=2"), tmp_path)
+    assert (tmp_path / "eval.csv").read_text() == before
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [("backward_steps=0", "error: backward_steps=0 is invalid"), ("buffer=nonsense", "Could not find 'buffer/nonsense'")],
+)
+def test_cli_bad_input_is_one_line_without_traceback(override, message, tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), override, f"hydra.run.dir={tmp_path}"],
+        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert result.returncode != 0
+    assert message in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not (tmp_path / "eval.csv").exists()

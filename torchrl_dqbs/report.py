@@ -1,0 +1,799 @@
+"""Turn trainer run directories (Hydra runs / multirun sweeps) into figures and tables.
+
+Usage::
+
+    python -m torchrl_dqbs.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--group-by KEY ...]
+
+A *run directory* is any directory holding ``.hydra/config.yaml`` (a Hydra single run,
+or one job dir ``<sweep_dir>/<job_num>/`` of a multirun). The trainer writes ``eval.csv``
+(``episode,frames,return,return_smoothed,wall_s``, one row per evaluation) next to it.
+A run is *complete* iff its ``eval.csv`` has a last evaluation at ``episode >= episodes``
+(the configured training length); anything else is listed as incomplete / failed, with
+the first line of its ``FAILED`` file where one exists, and never enters the statistics.
+
+Runs are grouped by env x buffer x algo plus every ablation key
+(:data:`ABLATION_KEYS`) whose value varies inside at least one env x buffer x algo cell,
+i.e. what the sweep swept; seeds are the replicates. ``--group-by`` replaces the detected
+keys (env, buffer and algo are always kept; ``--group-by`` with no key groups by those
+three only).
+
+Outputs (in ``--out``, default ``<first dir>/report``):
+
+- ``comparison.png``: the paper's Figure 2 form, one panel per env x buffer, mean of
+  ``return_smoothed`` over seeds with a +-1 std band (population std, ``ddof=0``, as
+  ``numpy.std``), one line per group;
+- ``ablation_<env>_<buffer>.png``: when a key was swept, one figure per env x buffer with
+  one line per value of the swept key(s);
+- ``summary.csv`` / ``summary.md``: one row per group with n seeds, final smoothed return
+  and normalized area under the smoothed curve (mean over evaluations of
+  ``return_smoothed``), each as mean and 95% percentile-bootstrap CI over seeds
+  (``scipy.stats.bootstrap``, fixed seed; missing for n = 1), and the paper's Figure-2
+  value for the cell (read off its plots, approximate); ``summary.md`` then lists the
+  incomplete / failed runs;
+- ``runs.csv``: one row per discovered run (status, reason, final, AUC).
+
+Notebook use: :func:`load_runs`, :func:`summarize`, :func:`plot_comparison`,
+:func:`plot_ablation`, :func:`incomplete_runs`, :func:`run_table`, :func:`main`.
+The plotting functions build :class:`matplotlib.figure.Figure` objects directly (no
+pyplot, no global backend switch; PNGs are rendered by Agg).
+"""
+from __future__ import annotations
+
+import argparse
+import inspect
+import math
+import os
+import sys
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "ABLATION_KEYS",
+    "PAPER_FIGURE2_FINAL",
+    "bootstrap_ci",
+    "discover_runs",
+    "incomplete_runs",
+    "load_runs",
+    "main",
+    "plot_ablation",
+    "plot_comparison",
+    "run_table",
+    "summarize",
+    "swept_keys",
+]
+
+#: Config keys (dotted) of the ablations; a sweep "swept" those that vary in a cell.
+#: ``episodes`` is included so that runs of different lengths are never averaged together.
+ABLATION_KEYS: tuple[str, ...] = (
+    "backward_steps",
+    "buffer.size",
+    "buffer.alpha",
+    "buffer.beta",
+    "lr",
+    "episodes",
+)
+CELL_KEYS: tuple[str, ...] = ("env", "buffer", "algo")
+EVAL_COLUMNS: tuple[str, ...] = ("episode", "frames", "return", "return_smoothed", "wall_s")
+RUN_COLUMNS: tuple[str, ...] = (
+    "run_dir", "status", "reason", "env", "buffer", "algo", "seed", "episodes",
+    "backward_steps", "buffer.size", "buffer.alpha", "buffer.beta", "lr", "overrides",
+)
+_CONFIG_PATHS = {  # column -> dotted config key
+    "env": "env.name",
+    "buffer": "buffer.name",
+    "algo": "algo.name",
+    "seed": "seed",
+    "episodes": "episodes",
+    "backward_steps": "backward_steps",
+    "buffer.size": "buffer.size",
+    "buffer.alpha": "buffer.alpha",
+    "buffer.beta": "buffer.beta",
+    "lr": "lr",
+}
+
+ENV_LABELS = {"cartpole": "CartPole-v0", "acrobot": "Acrobot-v1", "mountaincar": "MountainCar-v0"}
+ALGO_LABELS = {
+    "dqn": "DQN",
+    "backward_dqn": "BackwardDQN",
+    "multibatch_dqn": "MultiBatchDQN",
+    "dqbs": "DQBS",
+}
+_ENV_ORDER = list(ENV_LABELS)
+_BUFFER_ORDER = ["random", "prioritized"]
+_ALGO_ORDER = ["dqn", "backward_dqn", "multibatch_dqn", "dqbs"]
+_ALGO_COLORS = {"dqn": "tab:blue", "backward_dqn": "tab:orange",
+                "multibatch_dqn": "tab:green", "dqbs": "tab:red"}
+
+#: The paper's Figure 2 at the last episode, read by eye off its plots (APPROXIMATE:
+#: +-5 on CartPole, +-15 elsewhere), transcribed from shared/paper/figure2-values.md.
+#: Keys: (env, buffer, algo) as in the trainer's config names. Mean over 4 seeds of the
+#: smoothed greedy return (gamma 0.999) at the paper's own settings.
+PAPER_FIGURE2_FINAL: dict[tuple[str, str, str], float] = {
+    ("cartpole", "random", "dqn"): 165.0,
+    ("cartpole", "random", "backward_dqn"): 160.0,
+    ("cartpole", "random", "multibatch_dqn"): 155.0,
+    ("cartpole", "random", "dqbs"): 180.0,
+    ("acrobot", "random", "dqn"): -140.0,
+    ("acrobot", "random", "backward_dqn"): -210.0,
+    ("acrobot", "random", "multibatch_dqn"): -200.0,
+    ("acrobot", "random", "dqbs"): -225.0,
+    ("mountaincar", "random", "dqn"): -145.0,
+    ("mountaincar", "random", "backward_dqn"): -150.0,
+    ("mountaincar", "random", "multibatch_dqn"): -145.0,
+    ("mountaincar", "random", "dqbs"): -120.0,
+    ("cartpole", "prioritized", "dqn"): 168.0,
+    ("cartpole", "prioritized", "backward_dqn"): 110.0,
+    ("cartpole", "prioritized", "multibatch_dqn"): 153.0,
+    ("cartpole", "prioritized", "dqbs"): 178.0,
+    ("acrobot", "prioritized", "dqn"): -290.0,
+    ("acrobot", "prioritized", "backward_dqn"): -350.0,
+    ("acrobot", "prioritized", "multibatch_dqn"): -350.0,
+    ("acrobot", "prioritized", "dqbs"): -220.0,
+    ("mountaincar", "prioritized", "dqn"): -181.0,
+    ("mountaincar", "prioritized", "backward_dqn"): -181.0,
+    ("mountaincar", "prioritized", "multibatch_dqn"): -181.0,
+    ("mountaincar", "prioritized", "dqbs"): -167.0,
+}
+
+
+#: The paper's training length per env: its Figure-2 value is shown only for groups
+#: whose runs were configured to train exactly that long.
+PAPER_EPISODES: dict[str, int] = {"cartpole": 200, "acrobot": 200, "mountaincar": 400}
+
+
+class ReportError(Exception):
+    """Bad input for the report (reported as one line, exit code 2)."""
+
+
+# --------------------------------------------------------------------------- loading
+
+def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
+    """Every directory under ``dirs`` (recursively, the dirs themselves included) that
+    holds ``.hydra/config.yaml``; sorted, duplicates removed. Raises :class:`ReportError`
+    for a path that does not exist or holds no run."""
+    found: dict[Path, None] = {}
+    for d in dirs:
+        root = Path(d)
+        if not root.exists():
+            raise ReportError(f"no such directory: {d}")
+        if not root.is_dir():
+            raise ReportError(f"not a directory: {d}")
+        here: list[Path] = []
+        for cur, subdirs, _files in os.walk(root):
+            if (Path(cur) / ".hydra" / "config.yaml").is_file():
+                here.append(Path(cur))
+            subdirs[:] = sorted(s for s in subdirs if not s.startswith("."))
+        if not here:
+            raise ReportError(f"no run directories (holding .hydra/config.yaml) under: {d}")
+        for p in here:
+            found.setdefault(p.resolve(), None)
+    return sorted(found, key=lambda p: _natural_key(str(p)))
+
+
+def _natural_key(s: str) -> list:
+    """Sort ``sweep/2`` before ``sweep/10``."""
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", s)]
+
+
+def _normalize(v: Any) -> Any:
+    """Config value -> hashable scalar: numeric strings (``"1e5"``) become numbers,
+    integral floats become ints, nodes become their YAML-ish string."""
+    if v is None or isinstance(v, bool):
+        return v
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        f = float(v)
+        return int(f) if f.is_integer() and abs(f) < 1e15 else f
+    if isinstance(v, str):
+        s = v.strip()
+        for conv in (int, float):
+            try:
+                return _normalize(conv(s))
+            except ValueError:
+                pass
+        return s
+    return str(v)
+
+
+def _read_config(run_dir: Path, keys: Sequence[str]) -> tuple[dict[str, Any], str | None]:
+    """Selected keys of ``.hydra/config.yaml`` (missing -> None) and an error or None."""
+    from omegaconf import OmegaConf
+
+    try:
+        cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
+    except Exception as e:  # noqa: BLE001 - any parse error makes the run unreadable
+        return {}, f"unreadable .hydra/config.yaml: {type(e).__name__}: {_first_line(str(e))}"
+    out: dict[str, Any] = {}
+    for col, path in keys_to_paths(keys).items():
+        try:
+            v = OmegaConf.select(cfg, path, default=None, throw_on_resolution_failure=False)
+        except Exception:  # noqa: BLE001
+            v = None
+        if v is not None and OmegaConf.is_config(v):
+            v = OmegaConf.to_yaml(v, resolve=False).strip()
+        out[col] = _normalize(v)
+    return out, None
+
+
+def keys_to_paths(keys: Sequence[str]) -> dict[str, str]:
+    """Column name -> dotted config key, for the standard columns plus ``keys``."""
+    paths = dict(_CONFIG_PATHS)
+    for k in keys:
+        paths.setdefault(k, k)
+    return paths
+
+
+def _read_overrides(run_dir: Path) -> str:
+    p = run_dir / ".hydra" / "overrides.yaml"
+    if not p.is_file():
+        return ""
+    try:
+        import yaml
+
+        items = yaml.safe_load(p.read_text()) or []
+        return " ".join(str(x) for x in items) if isinstance(items, list) else str(items)
+    except Exception:  # noqa: BLE001 - overrides are informative only
+        return ""
+
+
+def _first_line(text: str) -> str:
+    for line in text.splitlines():
+        if line.strip():
+            return line.strip()
+    return ""
+
+
+def _read_failed(run_dir: Path) -> str | None:
+    p = run_dir / "FAILED"
+    if not p.exists():
+        return None
+    try:
+        return _first_line(p.read_text(errors="replace")) or "(FAILED file is empty)"
+    except OSError as e:
+        return f"(FAILED file unreadable: {e})"
+
+
+def _read_eval(run_dir: Path) -> tuple[pd.DataFrame | None, str | None]:
+    """Valid evaluation rows (sorted by episode, duplicate episodes keep the last
+    written) or None, and the problem if any."""
+    p = run_dir / "eval.csv"
+    if not p.is_file():
+        return None, "no eval.csv"
+    if p.stat().st_size == 0:
+        return None, "eval.csv is empty"
+    try:
+        ev = pd.read_csv(p)
+    except pd.errors.EmptyDataError:
+        return None, "eval.csv is empty"
+    except Exception as e:  # noqa: BLE001
+        return None, f"eval.csv unreadable: {type(e).__name__}: {_first_line(str(e))}"
+    ev.columns = [str(c).strip() for c in ev.columns]
+    missing = [c for c in ("episode", "return_smoothed") if c not in ev.columns]
+    if missing:
+        return None, f"eval.csv lacks column(s) {', '.join(missing)}"
+    for c in EVAL_COLUMNS:
+        ev[c] = pd.to_numeric(ev[c], errors="coerce") if c in ev.columns else np.nan
+    ev = ev[list(EVAL_COLUMNS)]
+    ev = ev.dropna(subset=["episode", "return_smoothed"])  # e.g. a half-written last line
+    if ev.empty:
+        return None, "eval.csv has no evaluation rows"
+    ev["episode"] = ev["episode"].astype(int)
+    ev = ev.drop_duplicates("episode", keep="last").sort_values("episode")
+    return ev.reset_index(drop=True), None
+
+
+def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFrame:
+    """One run directory -> its evaluation rows, each carrying the run's keys and
+    ``run_dir``, ``status`` (complete | incomplete | failed) and ``reason``. A run with
+    no readable evaluation is one row with NaN evaluation fields."""
+    run_dir = Path(run_dir)
+    info, cfg_err = _read_config(run_dir, keys)
+    ev, ev_err = _read_eval(run_dir)
+    failed = _read_failed(run_dir)
+
+    status, reason = "complete", ""
+    if cfg_err:
+        status, reason = "failed", cfg_err
+    elif info.get("env") is None or info.get("algo") is None or info.get("buffer") is None:
+        absent = [p for c, p in _CONFIG_PATHS.items()
+                  if c in CELL_KEYS and info.get(c) is None]
+        status, reason = "failed", f"config lacks {', '.join(absent)}"
+    elif ev_err:
+        status, reason = ("failed" if failed or ev_err == "no eval.csv" else "incomplete"), ev_err
+    else:
+        last = int(ev["episode"].iloc[-1])
+        episodes = info.get("episodes")
+        if not isinstance(episodes, (int, float)):
+            status, reason = "incomplete", "config lacks a numeric episodes"
+        elif last < episodes:
+            status = "failed" if failed else "incomplete"
+            reason = f"last evaluation at episode {last} of {int(episodes)}"
+    if failed is not None:
+        if status == "complete":
+            reason = f"complete, but a FAILED file says: {failed}"
+        else:
+            reason = f"{reason}; FAILED: {failed}"
+
+    meta = {"run_dir": str(run_dir), "status": status, "reason": reason,
+            "overrides": _read_overrides(run_dir)}
+    for col in keys_to_paths(keys):
+        meta[col] = info.get(col)
+    if ev is None:
+        ev = pd.DataFrame({c: [np.nan] for c in EVAL_COLUMNS})
+    for col, v in meta.items():
+        ev[col] = pd.Series([v] * len(ev), dtype=object, index=ev.index)
+    ordered = [c for c in RUN_COLUMNS if c in ev.columns]
+    ordered += [c for c in meta if c not in ordered]
+    return ev[ordered + list(EVAL_COLUMNS)]
+
+
+def load_runs(dirs: str | os.PathLike | Iterable[str | os.PathLike],
+              keys: Sequence[str] = ()) -> pd.DataFrame:
+    """All runs under ``dirs`` -> one row per evaluation (columns: :data:`RUN_COLUMNS`,
+    any extra dotted config ``keys``, then :data:`EVAL_COLUMNS`). Runs without a readable
+    evaluation keep one row with NaN evaluation fields so that they can be listed."""
+    if isinstance(dirs, (str, os.PathLike)):
+        dirs = [dirs]
+    frames = [load_run(p, keys) for p in discover_runs(dirs)]
+    df = pd.concat(frames, ignore_index=True)
+    for c in ("episode", "frames"):
+        df[c] = df[c].astype("Int64") if df[c].isna().any() else df[c].astype(int)
+    return df
+
+
+# --------------------------------------------------------------------------- statistics
+
+def bootstrap_ci(values: Sequence[float], confidence: float = 0.95, seed: int = 0,
+                 n_resamples: int = 9999) -> tuple[float, float]:
+    """Percentile-bootstrap CI of the mean (``scipy.stats.bootstrap``, fixed seed);
+    ``(nan, nan)`` with fewer than 2 values - a CI is never invented from one seed."""
+    from scipy import stats
+
+    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    if x.size < 2:
+        return math.nan, math.nan
+    if np.all(x == x[0]):
+        return float(x[0]), float(x[0])
+    gen = np.random.default_rng(seed)
+    seed_kw = ({"rng": gen} if "rng" in inspect.signature(stats.bootstrap).parameters
+               else {"random_state": gen})
+    res = stats.bootstrap((x,), np.mean, confidence_level=confidence, method="percentile",
+                          n_resamples=n_resamples, vectorized=True, **seed_kw)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def _in_budget(df: pd.DataFrame) -> pd.DataFrame:
+    """Complete runs' evaluations up to the configured ``episodes``."""
+    d = df[(df["status"] == "complete") & df["episode"].notna()]
+    return d[d["episode"].astype(float) <= d["episodes"].astype(float)]
+
+
+def run_table(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per run: its keys, status, reason, n_evals, ``final`` (last
+    ``return_smoothed`` within the configured episodes) and ``auc`` (mean of
+    ``return_smoothed`` over those evaluations); NaN for runs that are not complete."""
+    key_cols = [c for c in df.columns if c not in EVAL_COLUMNS]
+    runs = df.drop_duplicates("run_dir")[key_cols].set_index("run_dir")
+    good = _in_budget(df).sort_values(["run_dir", "episode"])
+    g = good.groupby("run_dir")["return_smoothed"]
+    runs["n_evals"] = g.size().reindex(runs.index).fillna(0).astype(int)
+    runs["final"] = g.last().reindex(runs.index).astype(float)
+    runs["auc"] = g.mean().reindex(runs.index).astype(float)
+    return runs.reset_index()
+
+
+def _present_keys(df: pd.DataFrame, keys: Iterable[str]) -> list[str]:
+    return [k for k in keys if k in df.columns]
+
+
+def swept_keys(df: pd.DataFrame, candidates: Sequence[str] = ABLATION_KEYS) -> list[str]:
+    """The candidate keys whose value varies inside at least one env x buffer x algo cell
+    (over all runs with a readable config, failed ones included)."""
+    runs = df.drop_duplicates("run_dir")
+    runs = runs[runs["env"].notna() & runs["algo"].notna() & runs["buffer"].notna()]
+    out = []
+    for k in _present_keys(runs, candidates):
+        vals = runs[list(CELL_KEYS)].assign(_v=runs[k].map(_hashable))
+        if (vals.groupby(list(CELL_KEYS), dropna=False)["_v"].nunique(dropna=False) > 1).any():
+            out.append(k)
+    return out
+
+
+def _hashable(v: Any) -> Any:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return None
+    return v
+
+
+def _order(value: Any, order: list) -> tuple:
+    if value in order:
+        return (0, order.index(value), "")
+    return (1, 0, str(value))
+
+
+def _value_key(v: Any) -> tuple:
+    v = _hashable(v)
+    if v is None:
+        return (2, 0.0, "")
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return (0, float(v), "")
+    return (1, 0.0, str(v))
+
+
+def _group_sort_key(row: tuple, extra: Sequence[str]) -> tuple:
+    env, buf, algo, *rest = row
+    return (_order(env, _ENV_ORDER), _order(buf, _BUFFER_ORDER), _order(algo, _ALGO_ORDER),
+            *(_value_key(v) for v in rest))
+
+
+def _resolve_group_by(df: pd.DataFrame, group_by: Sequence[str] | None) -> list[str]:
+    if group_by is None:
+        return swept_keys(df)
+    extra = [k for k in group_by if k not in CELL_KEYS]
+    missing = [k for k in extra if k not in df.columns]
+    if missing:
+        raise ReportError(f"--group-by key(s) not loaded: {', '.join(missing)} "
+                          "(pass them to load_runs(..., keys=...))")
+    absent = [k for k in extra if df[k].map(_hashable).isna().all()]
+    if absent:
+        raise ReportError(f"--group-by key(s) in no run's config: {', '.join(absent)}")
+    return list(dict.fromkeys(extra))
+
+
+def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.DataFrame:
+    """One row per group (env, buffer, algo, the swept keys or ``group_by``): n_seeds
+    (complete runs), seeds, n_not_complete, final smoothed return and normalized AUC
+    (mean, sample std, 95% bootstrap CI low/high; CI NaN for n < 2), and ``paper_final``
+    (the paper's Figure 2 at the last episode, approximate; NaN where it has none or
+    where the runs' ``episodes`` is not the paper's length, :data:`PAPER_EPISODES`).
+    ``df.attrs['group_by']`` names the extra keys used."""
+    extra = _resolve_group_by(df, group_by)
+    runs = run_table(df)
+    runs = runs[runs["env"].notna() & runs["algo"].notna() & runs["buffer"].notna()]
+    keys = [*CELL_KEYS, *extra]
+    groups: dict[tuple, list[int]] = {}
+    for i, row in runs.iterrows():
+        groups.setdefault(tuple(_hashable(row[k]) for k in keys), []).append(i)
+
+    rows = []
+    for gkey in sorted(groups, key=lambda r: _group_sort_key(r, extra)):
+        members = runs.loc[groups[gkey]]
+        done = members[members["status"] == "complete"]
+        final = done["final"].to_numpy(float)
+        auc = done["auc"].to_numpy(float)
+        row = dict(zip(keys, gkey))
+        row["n_seeds"] = len(done)
+        row["seeds"] = " ".join(str(s) for s in sorted(done["seed"], key=_value_key))
+        row["n_not_complete"] = len(members) - len(done)
+        for name, x in (("final", final), ("auc", auc)):
+            lo, hi = bootstrap_ci(x)
+            row[f"{name}_mean"] = float(np.mean(x)) if x.size else math.nan
+            row[f"{name}_std"] = float(np.std(x, ddof=1)) if x.size > 1 else math.nan
+            row[f"{name}_ci_low"], row[f"{name}_ci_high"] = lo, hi
+        lengths = set(done["episodes"]) if len(done) else set(members["episodes"])
+        paper = PAPER_FIGURE2_FINAL.get(tuple(gkey[:3]), math.nan)
+        row["paper_final"] = paper if lengths == {PAPER_EPISODES.get(gkey[0])} else math.nan
+        rows.append(row)
+    out = pd.DataFrame(rows, columns=[*keys, "n_seeds", "seeds", "n_not_complete",
+                                      "final_mean", "final_std", "final_ci_low",
+                                      "final_ci_high", "auc_mean", "auc_std", "auc_ci_low",
+                                      "auc_ci_high", "paper_final"])
+    out.attrs["group_by"] = extra
+    return out
+
+
+def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
+    """The runs that are not complete: run_dir, status, reason and their keys."""
+    runs = run_table(df)
+    cols = ["run_dir", "status", "reason", "env", "buffer", "algo", "seed", "n_evals"]
+    return runs.loc[runs["status"] != "complete", cols].reset_index(drop=True)
+
+
+# --------------------------------------------------------------------------- figures
+
+def env_label(env: Any) -> str:
+    return ENV_LABELS.get(env, str(env))
+
+
+def algo_label(algo: Any) -> str:
+    return ALGO_LABELS.get(algo, str(algo))
+
+
+def _fmt_value(v: Any) -> str:
+    v = _hashable(v)
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:g}"
+    return str(v)
+
+
+def _group_curves(df: pd.DataFrame, keys: Sequence[str]):
+    """(group key tuple, episodes, mean, std, n) per group of complete runs, sorted."""
+    d = _in_budget(df)
+    groups: dict[tuple, pd.DataFrame] = {}
+    for run_dir, part in d.groupby("run_dir", sort=False):
+        first = part.iloc[0]
+        groups.setdefault(tuple(_hashable(first[k]) for k in keys), []).append(part)
+    out = []
+    extra = keys[3:]
+    for gkey in sorted(groups, key=lambda r: _group_sort_key(r, extra)):
+        wide = pd.concat(
+            [p.set_index("episode")["return_smoothed"].rename(i)
+             for i, p in enumerate(groups[gkey])], axis=1).sort_index()
+        full = wide.dropna()  # the episodes every seed evaluated
+        wide = full if len(full) else wide
+        vals = wide.to_numpy(float)
+        mean = np.nanmean(vals, axis=1)
+        std = np.nanstd(vals, axis=1)  # population std (ddof=0), as numpy.std
+        out.append((gkey, wide.index.to_numpy(float), mean, std, len(groups[gkey])))
+    return out
+
+
+def _cells(df: pd.DataFrame) -> tuple[list, list]:
+    runs = df.drop_duplicates("run_dir")
+    runs = runs[runs["status"] == "complete"]
+    envs = sorted(runs["env"].dropna().unique(), key=lambda e: _order(e, _ENV_ORDER))
+    bufs = sorted(runs["buffer"].dropna().unique(), key=lambda b: _order(b, _BUFFER_ORDER))
+    return envs, bufs
+
+
+def _line_label(gkey: tuple, extra: Sequence[str], n: int, with_algo: bool = True) -> str:
+    parts = [algo_label(gkey[2])] if with_algo else []
+    parts += [f"{k}={_fmt_value(v)}" for k, v in zip(extra, gkey[3:])]
+    return f"{' '.join(parts)} (n={n})"
+
+
+def _style_panel(ax, env: Any, buf: Any, suffix: str = "") -> None:
+    ax.set_title(f"{env_label(env)} / {buf} replay{suffix}")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("smoothed greedy return (gamma 0.999)")
+    ax.grid(True, alpha=0.3)
+
+
+def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None,
+                    group_by: Sequence[str] | None = None):
+    """The paper's Figure 2 form: one panel per env x buffer (rows env, columns buffer),
+    mean ``return_smoothed`` over seeds with a +-1 std band, one line per group (algo,
+    plus the swept keys if any), complete runs only. Saved as PNG to ``path`` if given;
+    returns the :class:`~matplotlib.figure.Figure`."""
+    from matplotlib.figure import Figure
+
+    extra = _resolve_group_by(df, group_by)
+    keys = [*CELL_KEYS, *extra]
+    envs, bufs = _cells(df)
+    if not envs:
+        raise ReportError("no complete run to plot")
+    curves = _group_curves(df, keys)
+    fig = Figure(figsize=(5.2 * len(bufs), 3.8 * len(envs)), layout="constrained")
+    axes = fig.subplots(len(envs), len(bufs), squeeze=False)
+    colors = _colors([c[0] for c in curves], extra)
+    for r, env in enumerate(envs):
+        for c, buf in enumerate(bufs):
+            ax = axes[r][c]
+            mine = [cv for cv in curves if cv[0][0] == env and cv[0][1] == buf]
+            if not mine:
+                ax.set_axis_off()
+                ax.text(0.5, 0.5, f"{env_label(env)} / {buf} replay:\nno complete run",
+                        ha="center", va="center", transform=ax.transAxes)
+                continue
+            for gkey, x, mean, std, n in mine:
+                col = colors[gkey]
+                ax.plot(x, mean, color=col, lw=1.6, label=_line_label(gkey, extra, n))
+                ax.fill_between(x, mean - std, mean + std, color=col, alpha=0.2, lw=0)
+            _style_panel(ax, env, buf)
+            ax.legend(fontsize="small", loc="best")
+    fig.suptitle("mean over seeds, band +-1 std")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+def _colors(gkeys: list[tuple], extra: Sequence[str]) -> dict[tuple, Any]:
+    """Per algorithm a fixed colour without ablation keys; with them, a sequential map
+    over the swept values (per algorithm if several)."""
+    from matplotlib import colormaps
+
+    if not extra:
+        cycle = colormaps["tab10"].colors
+        return {g: _ALGO_COLORS.get(g[2], cycle[i % len(cycle)]) for i, g in enumerate(gkeys)}
+    out = {}
+    by_cell: dict[tuple, list[tuple]] = {}
+    for g in gkeys:
+        by_cell.setdefault(g[:3], []).append(g)
+    maps = ["viridis", "plasma", "cividis", "magma"]
+    algos = sorted({g[2] for g in gkeys}, key=lambda a: _order(a, _ALGO_ORDER))
+    for cell, members in by_cell.items():
+        cmap = colormaps[maps[algos.index(cell[2]) % len(maps)]]
+        members = sorted(members, key=lambda r: _group_sort_key(r, extra))
+        for i, g in enumerate(members):
+            out[g] = cmap(0.85 * i / max(1, len(members) - 1))
+    return out
+
+
+def plot_ablation(df: pd.DataFrame, env: Any, buffer: Any, keys: Sequence[str],
+                  path: str | os.PathLike | None = None):
+    """One env x buffer, one line (mean +- std over seeds) per value of the swept
+    ``keys`` (and per algorithm where several were run); complete runs only."""
+    from matplotlib.figure import Figure
+
+    keys = list(keys)
+    allkeys = [*CELL_KEYS, *keys]
+    curves = [cv for cv in _group_curves(df, allkeys) if cv[0][0] == env and cv[0][1] == buffer]
+    if not curves:
+        raise ReportError(f"no complete run for {env} / {buffer}")
+    with_algo = len({cv[0][2] for cv in curves}) > 1
+    colors = _colors([cv[0] for cv in curves], keys)
+    fig = Figure(figsize=(7.0, 4.6), layout="constrained")
+    ax = fig.subplots()
+    for gkey, x, mean, std, n in curves:
+        col = colors[gkey]
+        ax.plot(x, mean, color=col, lw=1.6, label=_line_label(gkey, keys, n, with_algo))
+        ax.fill_between(x, mean - std, mean + std, color=col, alpha=0.15, lw=0)
+    algos = "" if with_algo else f" / {algo_label(curves[0][0][2])}"
+    _style_panel(ax, env, buffer, f"{algos}: {', '.join(keys)}")
+    ax.legend(fontsize="small", loc="best")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
+# --------------------------------------------------------------------------- output
+
+def _fmt(x: Any, nd: int = 1) -> str:
+    if x is None or (isinstance(x, float) and not np.isfinite(x)):
+        return "-"
+    return f"{x:.{nd}f}"
+
+
+def _fmt_ci(lo: float, hi: float) -> str:
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "-"
+    return f"[{lo:.1f}, {hi:.1f}]"
+
+
+def _md_escape(s: Any) -> str:
+    return str(s).replace("|", "\\|").replace("\n", " ")
+
+
+def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str]) -> str:
+    extra = summary.attrs.get("group_by", [])
+    runs = run_table(df)
+    n_complete = int((runs["status"] == "complete").sum())
+    lines = [
+        "# DQBS report",
+        "",
+        f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
+        f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not.",
+        f"Grouped by env x buffer x algo"
+        + (f" x {' x '.join(f'`{k}`' for k in extra)}" if extra else "")
+        + "; seeds are the replicates.",
+        "",
+        "Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
+        "AUC = mean of `return_smoothed` over the evaluations (normalized area under the "
+        "smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean "
+        "(scipy, fixed seed; `-` with one seed, and crude with few). "
+        "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
+        "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
+        "the paper's 200 episodes, 400 on MountainCar).",
+        "",
+    ]
+    head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "final 95% CI",
+            "AUC mean", "AUC 95% CI", "paper final (approx.)"]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "|".join("---" for _ in head) + "|")
+    for _, r in summary.iterrows():
+        n = f"{r['n_seeds']}" + (f" (+{r['n_not_complete']} not complete)"
+                                 if r["n_not_complete"] else "")
+        paper = "-" if not np.isfinite(r["paper_final"]) else f"~{r['paper_final']:.0f}"
+        cells = [env_label(r["env"]), r["buffer"], algo_label(r["algo"]),
+                 *(_fmt_value(r[k]) for k in extra), n,
+                 _fmt(r["final_mean"]), _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
+                 _fmt(r["auc_mean"]), _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]), paper]
+        lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+    lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
+    bad = incomplete_runs(df)
+    if bad.empty:
+        lines.append("None.")
+    else:
+        lines.append("| run dir | status | env | buffer | algo | seed | reason |")
+        lines.append("|---|---|---|---|---|---|---|")
+        for _, r in bad.iterrows():
+            cells = [f"`{r['run_dir']}`", r["status"], _fmt_value(r["env"]),
+                     _fmt_value(r["buffer"]), _fmt_value(r["algo"]), _fmt_value(r["seed"]),
+                     r["reason"]]
+            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+    warn = runs[(runs["status"] == "complete") & (runs["reason"] != "")]
+    if not warn.empty:
+        lines += ["", "## Notes on complete runs", ""]
+        lines += [f"- `{r['run_dir']}`: {_md_escape(r['reason'])}" for _, r in warn.iterrows()]
+    return "\n".join(lines) + "\n"
+
+
+def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
+    out = frame.copy()
+    stat = [c for c in out.columns
+            if c in ("final", "auc", "paper_final") or c.startswith(("final_", "auc_"))]
+    out[stat] = out[stat].astype(float).round(2)
+    return out
+
+
+def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | None = None,
+                 group_by: Sequence[str] | None = None) -> dict[str, Path]:
+    """Load, summarize, plot and write everything; returns the written paths by name."""
+    dirs = [str(d) for d in dirs]
+    df = load_runs(dirs, keys=[k for k in (group_by or []) if k not in CELL_KEYS])
+    summary = summarize(df, group_by)
+    extra = summary.attrs["group_by"]
+    out = Path(out) if out is not None else Path(dirs[0]) / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    written: dict[str, Path] = {}
+
+    written["summary.csv"] = out / "summary.csv"
+    _csv_ready(summary).to_csv(written["summary.csv"], index=False)
+    written["runs.csv"] = out / "runs.csv"
+    _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
+    written["summary.md"] = out / "summary.md"
+    written["summary.md"].write_text(summary_markdown(summary, df, dirs))
+
+    envs, bufs = _cells(df)
+    if envs:
+        written["comparison.png"] = out / "comparison.png"
+        plot_comparison(df, written["comparison.png"], group_by=extra)
+        if extra:
+            complete = df[df["status"] == "complete"]
+            for env in envs:
+                for buf in bufs:
+                    if not ((complete["env"] == env) & (complete["buffer"] == buf)).any():
+                        continue
+                    name = f"ablation_{_slug(env)}_{_slug(buf)}.png"
+                    written[name] = out / name
+                    plot_ablation(df, env, buf, extra, written[name])
+    return written
+
+
+def _slug(v: Any) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(v))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m torchrl_dqbs.report",
+        description="Figures (paper's Figure 2 form, ablations) and a summary table "
+                    "(final and AUC returns with 95%% bootstrap CIs) from trainer run "
+                    "directories / Hydra multirun sweeps.")
+    p.add_argument("dirs", nargs="+", metavar="sweep_dir",
+                   help="run or sweep directories, searched recursively for .hydra/config.yaml")
+    p.add_argument("--out", default=None,
+                   help="output directory (default: <first sweep_dir>/report)")
+    p.add_argument("--group-by", nargs="*", default=None, metavar="KEY",
+                   help="dotted config keys to group by besides env, buffer, algo, "
+                        "replacing the detected swept keys (none given: those three only)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit code (0 ok, 2 bad input)."""
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as e:  # argparse has printed its message already
+        return int(e.code) if isinstance(e.code, int) else 2
+    try:
+        written = write_report(args.dirs, args.out, args.group_by)
+    except ReportError as e:
+        print(f"report: error: {e}", file=sys.stderr)
+        return 2
+    out_dir = written["summary.md"].parent
+    print(f"report: wrote {', '.join(written)} to {out_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

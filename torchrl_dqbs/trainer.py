@@ -1,0 +1,387 @@
+"""Config -> env, collector, buffer, losses, evaluation; the training loop.
+
+Read :func:`train` next to the paper's Algorithm 1: one env step through the
+collector, store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`),
+and at every episode end the target copy, the epsilon decay, and every
+``eval.interval`` episodes an evaluation, a row of ``eval.csv`` and a checkpoint.
+"""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import shutil
+import sys
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+from omegaconf import DictConfig, OmegaConf
+from tensordict.nn import TensorDictSequential
+from torch import nn
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.scheduler import LambdaScheduler
+from torchrl.envs import GymWrapper
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.record.loggers import get_logger
+
+from torchrl_dqbs.objectives import SARSALoss
+from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
+
+EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
+CHECKPOINT = "checkpoint"
+
+
+class ConfigError(ValueError):
+    """A user's configuration mistake: reported as one line, before any work."""
+
+
+# -- validation --------------------------------------------------------------
+
+
+def validate(cfg: DictConfig, run_dir: Path) -> None:
+    """Raises :class:`ConfigError` naming the first invalid key and what is allowed."""
+
+    def need(ok: bool, key: str, allowed: str) -> None:
+        if not ok:
+            value = OmegaConf.select(cfg, key, default=None)
+            raise ConfigError(f"{key}={value!r} is invalid: {allowed}.")
+
+    def number(key: str):
+        value = OmegaConf.select(cfg, key, default=None)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key}={value!r} is invalid: it must be a number.")
+        return value
+
+    def integer(key: str) -> int:
+        value = number(key)
+        need(float(value).is_integer(), key, "it must be an integer")
+        return int(value)
+
+    need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
+    need(cfg.buffer.name in ("random", "prioritized"), "buffer.name", "random or prioritized")
+    k = integer("backward_steps")
+    need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
+    need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
+    need(integer("episodes") >= 1, "episodes", "it must be >= 1")
+    need(integer("buffer.size") >= 1, "buffer.size", "it must be >= 1")
+    need(number("lr") > 0, "lr", "it must be > 0")
+    need(0 < number("gamma") <= 1, "gamma", "it must be in (0, 1]")
+    need(integer("eval.interval") >= 1, "eval.interval", "it must be >= 1")
+    need(integer("eval.episodes") >= 1, "eval.episodes", "it must be >= 1")
+    need(0 < number("eval.gamma") <= 1, "eval.gamma", "it must be in (0, 1]")
+    need(0 <= number("exploration.eps_end") <= number("exploration.eps_init") <= 1,
+         "exploration.eps_init", "need 0 <= exploration.eps_end <= exploration.eps_init <= 1")
+    need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
+    if cfg.buffer.name == "prioritized":
+        need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
+        need(number("buffer.beta") >= 0, "buffer.beta", "it must be >= 0")
+        need(number("buffer.eps") > 0, "buffer.eps", "it must be > 0")
+    need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
+    if str(cfg.device).startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError(f"device={cfg.device!r} is invalid: no CUDA device is available here.")
+    if cfg.env.id not in gym.registry:
+        raise ConfigError(f"env.id={cfg.env.id!r} is invalid: not a registered gymnasium env.")
+    need(cfg.logger.backend in ("csv", "tensorboard", "wandb"), "logger.backend",
+         "csv, tensorboard or wandb")
+    has_checkpoint = _checkpoint_dir(run_dir) is not None
+    if cfg.resume and not has_checkpoint:
+        raise ConfigError(
+            f"resume=true but {run_dir} holds no checkpoint: run without resume=true "
+            "first, or point hydra.run.dir at the run to continue."
+        )
+    if not cfg.resume and (has_checkpoint or (run_dir / "eval.csv").exists()):
+        raise ConfigError(
+            f"{run_dir} already holds a run: pass resume=true to continue it, or choose "
+            "another directory with hydra.run.dir=... (nothing was overwritten)."
+        )
+
+
+# -- parts -------------------------------------------------------------------
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Seeds episode ``i`` with ``seed + i``: episodes depend on their index only.
+
+    That makes a resumed run meet the same initial states as an uninterrupted
+    one without saving the simulator's RNG mid-episode.
+    """
+
+    def __init__(self, env: gym.Env, seed: int):
+        super().__init__(env)
+        self.seed = seed
+        self.episode = 0
+
+    def reset(self, *, seed=None, options=None):
+        seed = self.seed + self.episode
+        self.episode += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_env(env_id: str, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
+        seeded = EpisodeSeeds(gym.make(env_id), seed)
+    return GymWrapper(seeded, device=device), seeded
+
+
+def make_actor(env: GymWrapper, num_cells) -> QValueActor:
+    net = MLP(
+        in_features=env.observation_spec["observation"].shape[-1],
+        out_features=env.action_spec.shape[-1],
+        num_cells=list(num_cells),
+        activation_class=nn.ReLU,
+        device=env.device,
+    )
+    return QValueActor(net, in_keys=["observation"], spec=env.action_spec)
+
+
+def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
+    """A hard copy at every ``step()`` (called at every episode end).
+
+    TorchRL 0.14's HardUpdate copies when its counter equals the interval and
+    counts 0..interval, so interval=1 would copy every *other* call; 0 copies every call.
+    """
+    return HardUpdate(bellman_loss, value_network_update_interval=0)
+
+
+def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
+    """Uniform or prioritized; chains for the backward algorithms."""
+    chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
+    if cfg.buffer.name == "prioritized":
+        # Priorities are |delta|; with chain_steps=1 Algorithm 4 is plain PER.
+        # beta starts at 1 so that the scheduler's factor is the exponent itself.
+        sampler = PrioritizedBackwardSampler(
+            cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
+        )
+    elif chain_steps > 1:
+        sampler = BackwardSampler(chain_steps)
+    else:
+        sampler = RandomSampler()
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.buffer.size, device=cfg.device),
+        sampler=sampler,
+        generator=generator,
+    )
+
+
+def make_beta_scheduler(rb: TensorDictReplayBuffer, rate: float) -> LambdaScheduler:
+    """The paper's annealed importance-sampling exponent: 1 - exp(-rate * iterations)."""
+    scheduler = LambdaScheduler(rb, "beta", lambda n: 1.0 - math.exp(-rate * n))
+    rb.sampler.beta = 0.0  # iteration 0
+    return scheduler
+
+
+def epsilon(cfg: DictConfig, episodes_done: int) -> float:
+    e = cfg.exploration
+    return max(e.eps_end, e.eps_init * e.eps_decay**episodes_done)
+
+
+@torch.no_grad()
+def evaluate(env: GymWrapper, seeded: EpisodeSeeds, actor, episodes: int, gamma: float,
+             first_episode: int) -> float:
+    """Mean discounted return of ``episodes`` greedy episodes."""
+    seeded.episode = first_episode  # evaluation i meets the same starts, resumed or not
+    returns = []
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(episodes):
+            rollout = env.rollout(100_000, actor, break_when_any_done=True)
+            reward = rollout["next", "reward"].reshape(-1).double()
+            discount = gamma ** torch.arange(reward.numel(), dtype=torch.float64)
+            returns.append(float((reward * discount).sum()))
+    return sum(returns) / len(returns)
+
+
+# -- run directory -------------------------------------------------------------
+
+
+@dataclass
+class Progress:
+    """Counters a checkpoint carries; everything else is derived from them."""
+
+    episode: int = 0
+    frames: int = 0
+    iterations: int = 0
+    evaluations: int = 0
+    return_smoothed: float | None = None
+    wall_s: float = 0.0
+
+
+def _checkpoint_dir(run_dir: Path) -> Path | None:
+    for name in (CHECKPOINT, CHECKPOINT + ".old"):  # .old: a crash between two renames
+        if (run_dir / name / "state.pt").exists():
+            return run_dir / name
+    return None
+
+
+def save_checkpoint(run_dir: Path, state: dict, rb: TensorDictReplayBuffer) -> None:
+    """Writes a complete checkpoint beside the old one, then swaps them."""
+    tmp, final, old = (run_dir / f"{CHECKPOINT}{s}" for s in (".tmp", "", ".old"))
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    rb.dumps(tmp / "buffer")
+    torch.save(state, tmp / "state.pt")
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(final, old)
+    os.replace(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def append_eval_row(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as file:
+        writer = csv.DictWriter(file, EVAL_COLUMNS)
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def truncate_eval_csv(path: Path, last_episode: int) -> None:
+    """Drops rows written after the checkpoint a resumed run restarts from."""
+    if not path.exists():
+        return
+    with open(path, newline="") as file:
+        rows = [r for r in csv.DictReader(file) if int(r["episode"]) <= last_episode]
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as file:
+        writer = csv.DictWriter(file, EVAL_COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    os.replace(tmp, path)
+
+
+def make_logger(cfg: DictConfig, run_dir: Path):
+    kwargs = {}
+    if cfg.logger.backend == "wandb":
+        kwargs = {"offline": True, "project": cfg.logger.project}
+    try:
+        return get_logger(cfg.logger.backend, str(run_dir), "train", **kwargs)
+    except ImportError as err:
+        raise ConfigError(
+            f"logger={cfg.logger.backend} needs a package that is not installed ({err}); "
+            'install it with pip install -e ".[loggers]" or use logger=csv.'
+        ) from None
+
+
+# -- training ------------------------------------------------------------------
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
+    """Trains one configuration in ``run_dir``; returns the final counters."""
+    run_dir = Path(run_dir)
+    validate(cfg, run_dir)
+    torch.set_num_threads(1)  # tiny networks: more threads only add overhead
+    torch.manual_seed(cfg.seed)
+    algo, k = cfg.algo.name, cfg.backward_steps
+    batch_size = cfg.batch_size
+
+    env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
+    eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
+    actor = make_actor(env, cfg.network.num_cells)
+    exploration = EGreedyModule(env.action_spec, eps_init=cfg.exploration.eps_init,
+                                eps_end=cfg.exploration.eps_init, annealing_num_steps=1)
+    bellman_loss = DQNLoss(actor, delay_value=True, action_space=env.action_spec)
+    bellman_loss.make_value_estimator(gamma=cfg.gamma)
+    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=env.action_spec)
+    sarsa_loss.make_value_estimator(gamma=cfg.gamma)
+    target_update = make_target_update(bellman_loss)
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
+    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
+
+    progress = Progress()
+    eval_csv = run_dir / "eval.csv"
+    if cfg.resume:
+        checkpoint = _checkpoint_dir(run_dir)
+        state = torch.load(checkpoint / "state.pt", weights_only=False)
+        actor.load_state_dict(state["actor"])
+        # in place: loading the loss's state dict would unshare its parameters from the actor
+        bellman_loss.target_value_network_params.data.update_(state["target_params"])
+        target_update.load_state_dict(state["target_update"])
+        optimizer.load_state_dict(state["optimizer"])
+        rb.loads(checkpoint / "buffer")
+        if beta is not None:
+            beta.load_state_dict(state["beta"])
+        progress = Progress(**state["progress"])
+        truncate_eval_csv(eval_csv, progress.episode)
+    seeded.episode = progress.episode  # the collector's first reset starts this episode
+    exploration.eps.fill_(epsilon(cfg, progress.episode))
+    collector = Collector(env, TensorDictSequential(actor, exploration), frames_per_batch=1,
+                          total_frames=-1, auto_register_policy_transforms=False)
+    logger = make_logger(cfg, run_dir)
+    if cfg.resume:  # last: building the collector draws random numbers
+        torch.set_rng_state(state["torch_rng"])
+
+    bar = _progress_bar(cfg, progress)
+    started = time.perf_counter() - progress.wall_s
+    frames_at_start = progress.frames
+    for data in collector if progress.episode < cfg.episodes else ():
+        rb.extend(data)
+        progress.frames += data.numel()
+        if len(rb) >= batch_size:
+            losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, optimizer)
+            progress.iterations += 1
+            if beta is not None:
+                beta.step()
+        if not data["next", "done"].any():
+            continue
+        # end of an episode: target copy, epsilon decay
+        progress.episode += 1
+        target_update.step()
+        exploration.eps.fill_(epsilon(cfg, progress.episode))
+        if progress.episode % cfg.eval.interval and progress.episode < cfg.episodes:
+            bar.update(1)
+            continue
+        new = evaluate(eval_env, eval_seeded, actor, cfg.eval.episodes, cfg.eval.gamma,
+                       progress.evaluations * cfg.eval.episodes)
+        progress.evaluations += 1
+        old = progress.return_smoothed
+        progress.return_smoothed = new if old is None else 0.3 * new + 0.7 * old
+        progress.wall_s = time.perf_counter() - started
+        append_eval_row(eval_csv, {"episode": progress.episode, "frames": progress.frames,
+                                   "return": new, "return_smoothed": progress.return_smoothed,
+                                   "wall_s": round(progress.wall_s, 3)})
+        fps = (progress.frames - frames_at_start) / max(progress.wall_s, 1e-9)
+        for name, value in (("eval/return", new), ("eval/return_smoothed", progress.return_smoothed),
+                            ("train/epsilon", float(exploration.eps)), ("train/fps", fps),
+                            ("train/loss", float(losses.mean()) if progress.iterations else math.nan)):
+            logger.log_scalar(name, value, step=progress.frames)
+        save_checkpoint(run_dir, {
+            "actor": actor.state_dict(),
+            "target_params": bellman_loss.target_value_network_params.data.clone(),
+            "target_update": target_update.state_dict(),
+            "optimizer": optimizer.state_dict(),
+            "beta": {"_step_cnt": beta._step_cnt} if beta is not None else None,
+            "torch_rng": torch.get_rng_state(),
+            "progress": asdict(progress),
+        }, rb)
+        bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(exploration.eps):.3f}", fps=f"{fps:.0f}")
+        bar.update(1)
+        if progress.episode >= cfg.episodes:
+            break
+    collector.shutdown()
+    bar.close()
+    print(
+        f"done: return_smoothed={progress.return_smoothed:.2f} frames={progress.frames} "
+        f"wall={progress.wall_s:.1f}s run_dir={run_dir}",
+        file=sys.stderr,
+    )
+    return progress
+
+
+def _progress_bar(cfg: DictConfig, progress: Progress):
+    from tqdm import tqdm
+
+    return tqdm(total=cfg.episodes, initial=progress.episode, unit="ep", disable=not cfg.progress,
+                desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} seed {cfg.seed}",
+                dynamic_ncols=True)
