@@ -39,7 +39,7 @@ hydra:
     config:
       override_dirname:
         # the same command with resume=true lands in the same directory
-        exclude_keys: [resume, progress, logger, hydra.launcher.n_jobs]
+        exclude_keys: [resume, progress, logger, +experiment, experiment, hydra.launcher.n_jobs]
   run:
     dir: outputs/${env.name}/${algo.name}-${buffer.name}/${hydra:job.override_dirname}
   sweep:

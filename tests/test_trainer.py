@@ -241,3 +241,8 @@ def test_cli_bad_input_is_one_line_without_traceback(override, message, tmp_path
     assert message in result.stderr
     assert "Traceback" not in result.stderr
     assert not (tmp_path / "eval.csv").exists()
+
+
+def test_tensorboard_logger_writes_events(tmp_path):
+    train(config("logger=tensorboard", "episodes=2"), tmp_path)
+    assert list((tmp_path / "train").rglob("events.out.tfevents.*"))

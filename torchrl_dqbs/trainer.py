@@ -91,13 +91,15 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         raise ConfigError(f"env.id={cfg.env.id!r} is invalid: not a registered gymnasium env.")
     need(cfg.logger.backend in ("csv", "tensorboard", "wandb"), "logger.backend",
          "csv, tensorboard or wandb")
+    need(cfg.resume in (True, False, "auto"), "resume",
+         "true (continue this run), false (start one) or auto (continue if there is a checkpoint)")
     has_checkpoint = _checkpoint_dir(run_dir) is not None
-    if cfg.resume and not has_checkpoint:
+    if cfg.resume is True and not has_checkpoint:
         raise ConfigError(
             f"resume=true but {run_dir} holds no checkpoint: run without resume=true "
             "first, or point hydra.run.dir at the run to continue."
         )
-    if not cfg.resume and (has_checkpoint or (run_dir / "eval.csv").exists()):
+    if cfg.resume is False and (has_checkpoint or (run_dir / "eval.csv").exists()):
         raise ConfigError(
             f"{run_dir} already holds a run: pass resume=true to continue it, or choose "
             "another directory with hydra.run.dir=... (nothing was overwritten)."
@@ -301,8 +303,10 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
 
     progress = Progress()
     eval_csv = run_dir / "eval.csv"
-    if cfg.resume:
-        checkpoint = _checkpoint_dir(run_dir)
+    checkpoint = _checkpoint_dir(run_dir) if cfg.resume else None
+    if checkpoint is None:
+        truncate_eval_csv(eval_csv, 0)  # resume=auto: rows of a run killed before its first checkpoint
+    else:
         state = torch.load(checkpoint / "state.pt", weights_only=False)
         actor.load_state_dict(state["actor"])
         # in place: loading the loss's state dict would unshare its parameters from the actor
@@ -319,7 +323,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     collector = Collector(env, TensorDictSequential(actor, exploration), frames_per_batch=1,
                           total_frames=-1, auto_register_policy_transforms=False)
     logger = make_logger(cfg, run_dir)
-    if cfg.resume:  # last: building the collector draws random numbers
+    if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
 
     bar = _progress_bar(cfg, progress)
