@@ -19,6 +19,10 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
+# true: gradient steps run DQNLoss's / SARSALoss's operations on plain tensors
+# (bitwise the same results, several times faster on CPU); false: call the modules.
+fused: true
+
 network:
   num_cells: [64, 64]
 

@@ -20,6 +20,7 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
+from torchrl_dqbs.fused import loss_steps
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
 from torchrl_dqbs.trainer import ConfigError, make_target_update, train, validate
 
@@ -175,7 +176,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         sampler = BackwardSampler(3) if name != "dqn" else BackwardSampler(1)
         rb = chain_mdp_buffer(sampler)
         net, bellman, sarsa, optimizer = tabular_q()
-        dqbs_iteration(rb, name, 3, 90, bellman, sarsa, optimizer)
+        dqbs_iteration(rb, name, 3, 90, bellman, sarsa, loss_steps(optimizer))
         moved[name] = float(net.weight[0, 0])  # Q(start, its action)
     # one DQN / BackwardDQN iteration cannot reach the start state: its target
     # max Q_target(s1) is still 0; SARSA carries the fresh Q(s2) back two steps

@@ -15,7 +15,7 @@ dqbs               the same chain              Bellman for j = 0, SARSA for j >=
 """
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import torch
 from tensordict import TensorDictBase
@@ -54,17 +54,18 @@ def dqbs_iteration(
     batch_size: int,
     bellman_loss: LossModule,
     sarsa_loss: LossModule,
-    optimizer: torch.optim.Optimizer,
+    gradient_step: Callable[[LossModule, TensorDictBase], torch.Tensor],
 ) -> torch.Tensor:
-    """Runs one iteration's gradient steps; returns their losses (detached)."""
+    """Runs one iteration's gradient steps; returns their losses (detached).
+
+    ``gradient_step(loss_module, batch)`` computes the loss, steps the
+    optimizer and writes ``"td_error"`` (:func:`~torchrl_dqbs.fused.loss_steps`
+    or :class:`~torchrl_dqbs.fused.FusedSteps`).
+    """
     losses = []
     for step, batch in enumerate(iteration_batches(rb, algo, backward_steps, batch_size)):
         loss_module = sarsa_loss if algo == "dqbs" and step > 0 else bellman_loss
-        loss = loss_module(batch)["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
+        losses.append(gradient_step(loss_module, batch))
         # Algorithm 4 after every step (a no-op for uniform replay)
         rb.update_tensordict_priority(batch)
-        losses.append(loss.detach())
     return torch.stack(losses)

@@ -31,6 +31,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import get_logger
 
+from torchrl_dqbs.fused import FusedSteps, loss_steps
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
@@ -65,6 +66,7 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         need(float(value).is_integer(), key, "it must be an integer")
         return int(value)
 
+    need(isinstance(cfg.fused, bool), "fused", "true or false")
     need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
     need(cfg.buffer.name in ("random", "prioritized"), "buffer.name", "random or prioritized")
     k = integer("backward_steps")
@@ -290,6 +292,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
     eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
+    net = actor[0].module
     exploration = EGreedyModule(env.action_spec, eps_init=cfg.exploration.eps_init,
                                 eps_end=cfg.exploration.eps_init, annealing_num_steps=1)
     bellman_loss = DQNLoss(actor, delay_value=True, action_space=env.action_spec)
@@ -297,7 +300,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     sarsa_loss = SARSALoss(actor, delay_value=False, action_space=env.action_spec)
     sarsa_loss.make_value_estimator(gamma=cfg.gamma)
     target_update = make_target_update(bellman_loss)
-    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, foreach=True)
+    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, net, optimizer) if cfg.fused
+                     else loss_steps(optimizer))
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
     beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
 
@@ -333,7 +338,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         rb.extend(data)
         progress.frames += data.numel()
         if len(rb) >= batch_size:
-            losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, optimizer)
+            losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
             progress.iterations += 1
             if beta is not None:
                 beta.step()
