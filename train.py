@@ -11,27 +11,40 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from torchrl_dqbs.trainer import ConfigError, train
+from torchrl_dqbs.trainer import ConfigError, Diverged, train
+
+EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
 
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def main(cfg: DictConfig) -> float:
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     failed = run_dir / "FAILED"  # read by the report: this run crashed, and why
-    failed.unlink(missing_ok=True)
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        progress = train(cfg, run_dir)
+        result = train(cfg, run_dir).return_smoothed
+        failed.unlink(missing_ok=True)
+        return result
     except ConfigError as err:
-        if HydraConfig.get().mode != RunMode.MULTIRUN:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2)
-        # in a sweep, fail this job only: the launcher goes on with the others
-        failed.write_text(f"{err}\n")
-        raise
+        if multirun:  # a sweep fails this job only; the launcher goes on with the others
+            failed.write_text(f"ConfigError: {err}\n")
+            raise
+        print(f"error: {err}", file=sys.stderr)  # nothing was started: the directory is untouched
+        sys.exit(2)
     except BaseException as err:
-        failed.write_text(f"{type(err).__name__}: {err}\n")
-        raise
-    return progress.return_smoothed
+        message = str(err)
+        if isinstance(err, OSError):  # e.g. a full disk: the last complete checkpoint is intact
+            message = (f"could not write {err.filename or run_dir}: {err.strerror or err}; the "
+                       "last complete checkpoint is kept, resume=true continues from it")
+        try:
+            failed.write_text(f"{type(err).__name__}: {message}\n")
+        except OSError:
+            pass
+        code = next((c for kind, c in EXIT_CODES.items() if isinstance(err, kind)), None)
+        if code is None or multirun:
+            raise
+        print(f"error: {message}", file=sys.stderr)
+        sys.exit(code)
 
 
 if __name__ == "__main__":

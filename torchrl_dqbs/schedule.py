@@ -65,7 +65,10 @@ def dqbs_iteration(
     losses = []
     for step, batch in enumerate(iteration_batches(rb, algo, backward_steps, batch_size)):
         loss_module = sarsa_loss if algo == "dqbs" and step > 0 else bellman_loss
-        losses.append(gradient_step(loss_module, batch))
+        loss = gradient_step(loss_module, batch)
+        if not torch.isfinite(loss):  # before its td_error reaches the priorities
+            raise FloatingPointError(f"the loss of gradient step {step} is {loss.item()}")
+        losses.append(loss)
         # Algorithm 4 after every step (a no-op for uniform replay)
         rb.update_tensordict_priority(batch)
     return torch.stack(losses)

@@ -44,6 +44,10 @@ class ConfigError(ValueError):
     """A user's configuration mistake: reported as one line, before any work."""
 
 
+class Diverged(RuntimeError):
+    """The value estimates became NaN or inf: reported as one line, nothing logged for it."""
+
+
 # -- validation --------------------------------------------------------------
 
 
@@ -95,6 +99,13 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
          "csv, tensorboard or wandb")
     need(cfg.resume in (True, False, "auto"), "resume",
          "true (continue this run), false (start one) or auto (continue if there is a checkpoint)")
+    try:  # an unwritable directory fails now, not at the first checkpoint
+        run_dir.mkdir(parents=True, exist_ok=True)
+        probe = run_dir / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"cannot write to the run directory {run_dir}: {err.strerror}.") from None
     has_checkpoint = _checkpoint_dir(run_dir) is not None
     if cfg.resume is True and not has_checkpoint:
         raise ConfigError(
@@ -225,6 +236,51 @@ def _checkpoint_dir(run_dir: Path) -> Path | None:
     return None
 
 
+# Settings that do not change what a run computes: a checkpoint may resume under others.
+_RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
+
+
+def _fingerprint(cfg: DictConfig) -> dict:
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for key in _RUN_ONLY_KEYS:
+        config.pop(key, None)
+    return config
+
+
+def load_checkpoint(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict] | tuple[None, None]:
+    """The checkpoint to resume from, checked against ``cfg``; (None, None) to start afresh."""
+    checkpoint = _checkpoint_dir(run_dir) if cfg.resume else None
+    if checkpoint is None:
+        return None, None
+    try:
+        state = torch.load(checkpoint / "state.pt", weights_only=False)
+    except Exception as err:  # any unpickling failure means the same thing here
+        raise ConfigError(
+            f"the checkpoint {checkpoint} is unreadable ({type(err).__name__}: {err}); "
+            "delete it to start the run afresh."
+        ) from None
+    saved, now = state.get("config", {}), _fingerprint(cfg)
+    if saved != now:
+        changed = sorted(k for k in set(_flat(saved)) | set(_flat(now))
+                         if _flat(saved).get(k) != _flat(now).get(k))
+        raise ConfigError(
+            f"the checkpoint in {run_dir} was written by a different config "
+            f"({', '.join(changed[:5])} differ); resume with the same settings, or use "
+            "another hydra.run.dir."
+        )
+    return checkpoint, state
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
 def save_checkpoint(run_dir: Path, state: dict, rb: TensorDictReplayBuffer) -> None:
     """Writes a complete checkpoint beside the old one, then swaps them."""
     tmp, final, old = (run_dir / f"{CHECKPOINT}{s}" for s in (".tmp", "", ".old"))
@@ -284,6 +340,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     """Trains one configuration in ``run_dir``; returns the final counters."""
     run_dir = Path(run_dir)
     validate(cfg, run_dir)
+    checkpoint, state = load_checkpoint(cfg, run_dir)
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
     torch.manual_seed(cfg.seed)
     algo, k = cfg.algo.name, cfg.backward_steps
@@ -308,11 +365,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
 
     progress = Progress()
     eval_csv = run_dir / "eval.csv"
-    checkpoint = _checkpoint_dir(run_dir) if cfg.resume else None
     if checkpoint is None:
         truncate_eval_csv(eval_csv, 0)  # resume=auto: rows of a run killed before its first checkpoint
     else:
-        state = torch.load(checkpoint / "state.pt", weights_only=False)
         actor.load_state_dict(state["actor"])
         # in place: loading the loss's state dict would unshare its parameters from the actor
         bellman_loss.target_value_network_params.data.update_(state["target_params"])
@@ -338,7 +393,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         rb.extend(data)
         progress.frames += data.numel()
         if len(rb) >= batch_size:
-            losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
+            try:
+                losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss,
+                                        gradient_step)
+            except FloatingPointError as err:
+                raise Diverged(
+                    f"training diverged at iteration {progress.iterations + 1} (episode "
+                    f"{progress.episode + 1}, frame {progress.frames}): {err}; try a smaller lr "
+                    f"(lr={cfg.lr}). The last checkpoint is kept."
+                ) from None
             progress.iterations += 1
             if beta is not None:
                 beta.step()
@@ -373,6 +436,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
             "beta": {"_step_cnt": beta._step_cnt} if beta is not None else None,
             "torch_rng": torch.get_rng_state(),
             "progress": asdict(progress),
+            "config": _fingerprint(cfg),
         }, rb)
         bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(exploration.eps):.3f}", fps=f"{fps:.0f}")
         bar.update(1)

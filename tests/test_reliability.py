@@ -1,0 +1,56 @@
+"""Divergence (lr=1e20: with Adam, lr=1e3 stays finite, its steps are bounded by lr), corrupt or foreign checkpoints, unwritable directories: one clear line each."""
+from __future__ import annotations
+
+import csv
+import math
+import os
+import subprocess
+import sys
+
+import pytest
+
+from tests.test_trainer import ROOT, config
+from torchrl_dqbs.trainer import ConfigError, Diverged, train
+
+
+@pytest.mark.parametrize("buffer", ["random", "prioritized"])
+def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path):
+    with pytest.raises(Diverged, match=r"training diverged at iteration \d+ \(episode \d+, frame \d+\)"):
+        train(config("lr=1e20", "episodes=30", f"buffer={buffer}"), tmp_path)
+    if (tmp_path / "eval.csv").exists():
+        with open(tmp_path / "eval.csv", newline="") as file:
+            for row in csv.DictReader(file):
+                assert all(math.isfinite(float(row[k])) for k in ("return", "return_smoothed"))
+
+
+def test_divergence_cli_exit_code_and_one_line(tmp_path):
+    result = subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), "lr=1e20", "episodes=30", "progress=false",
+         f"hydra.run.dir={tmp_path}"],
+        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+    assert result.returncode == 3
+    assert "error: training diverged" in result.stderr and "Traceback" not in result.stderr
+    assert (tmp_path / "FAILED").read_text().startswith("Diverged: training diverged")
+
+
+def test_corrupt_checkpoint(tmp_path):
+    train(config("episodes=2"), tmp_path)
+    (tmp_path / "checkpoint" / "state.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="is unreadable"):
+        train(config("episodes=2", "resume=true"), tmp_path)
+
+
+def test_checkpoint_from_another_config(tmp_path):
+    train(config("episodes=2"), tmp_path)
+    with pytest.raises(ConfigError, match=r"different config \(lr differ\)"):
+        train(config("episodes=2", "resume=true", "lr=1e-4"), tmp_path)
+    # settings that do not change the computation may differ
+    train(config("episodes=2", "resume=true", "fused=false", "progress=true"), tmp_path)
+
+
+def test_unwritable_run_directory(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    with pytest.raises(ConfigError, match="cannot write to the run directory"):
+        train(config("episodes=2"), blocker / "run")
