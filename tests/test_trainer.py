@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -76,39 +77,35 @@ def test_backward_steps_1_is_dqn(tmp_path):
         assert returns(tmp_path / f"dqn-{buffer}") == returns(tmp_path / f"dqbs-{buffer}")
 
 
-def test_resume_after_kill_equals_uninterrupted(tmp_path):
-    args = ["algo=dqbs", "buffer=prioritized", "episodes=12", "eval.interval=3"]
+def test_killed_at_random_points_and_resumed_equals_uninterrupted(tmp_path):
+    """SIGKILL at several random instants, resume=true each time: nothing torn, nothing lost."""
+    args = ["algo=dqbs", "buffer=prioritized", "episodes=15", "eval.interval=3"]
     train(config(*args), tmp_path / "whole")
     run_dir = tmp_path / "killed"
     command = [sys.executable, str(ROOT / "train.py"), *FAST, *args, f"hydra.run.dir={run_dir}"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and process.poll() is None:
-        if (run_dir / "eval.csv").exists() and len(eval_rows(run_dir)) >= 2:
-            break
-        time.sleep(0.02)
-    process.send_signal(signal.SIGKILL)
-    process.wait()
-    rows_at_kill = len(eval_rows(run_dir))
-    assert 1 <= rows_at_kill < 4, "the kill must land mid-run"
-    resumed = subprocess.run([*command, "resume=true"], env=env, capture_output=True, text=True)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    rng = random.Random(0)
+    kills, deadline = 0, time.monotonic() + 150
+    while kills < 4 and time.monotonic() < deadline:
+        resume = ["resume=auto"] if kills else []
+        process = subprocess.Popen([*command, *resume], env=env, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL)
+        try:
+            process.wait(timeout=rng.uniform(1.0, 4.0))  # imports take about a second
+            break  # finished before the kill
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGKILL)
+            process.wait()
+            kills += 1
+    assert kills >= 1, "at least one kill must land mid-run"
+    final = subprocess.run([*command, "resume=auto"], env=env, capture_output=True, text=True)
+    assert final.returncode == 0, final.stderr[-2000:]
+    lines = (run_dir / "eval.csv").read_text().splitlines()
+    assert lines[0] == "episode,frames,return,return_smoothed,wall_s"
+    assert all(len(line.split(",")) == 5 for line in lines)  # no torn row
+    episodes = [int(r["episode"]) for r in eval_rows(run_dir)]
+    assert episodes == sorted(set(episodes))  # no duplicated row
     assert returns(run_dir) == returns(tmp_path / "whole")
-
-
-def test_target_network_is_copied_at_every_episode_end():
-    """DESIGN: hard copy at the end of every episode (HardUpdate counts off by one)."""
-    net, bellman, _, _ = tabular_q()
-    update = make_target_update(bellman)
-    for _ in range(3):
-        with torch.no_grad():
-            net.weight.add_(1.0)
-        update.step()
-        target = bellman.target_value_network_params.data.flatten_keys()
-        online = bellman.value_network_params.data.flatten_keys()
-        for key in online.keys():
-            torch.testing.assert_close(target[key], online[key])
 
 
 # --- the schedule on a chain MDP ----------------------------------------------

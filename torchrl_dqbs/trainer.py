@@ -361,6 +361,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     gradient_step = (FusedSteps(bellman_loss, sarsa_loss, net, optimizer) if cfg.fused
                      else loss_steps(optimizer))
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
+    # store what the losses and the sampler read (the sampler supplies ("next", "action"))
+    stored_keys = ({*bellman_loss.in_keys, *sarsa_loss.in_keys, ("next", "done"),
+                    ("collector", "traj_ids")} - {("next", "action")})
     beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
 
     progress = Progress()
@@ -390,7 +393,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     started = time.perf_counter() - progress.wall_s
     frames_at_start = progress.frames
     for data in collector if progress.episode < cfg.episodes else ():
-        rb.extend(data)
+        rb.extend(data.select(*stored_keys))
         progress.frames += data.numel()
         if len(rb) >= batch_size:
             try:
