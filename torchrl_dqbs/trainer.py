@@ -323,7 +323,7 @@ def truncate_eval_csv(path: Path, last_episode: int) -> None:
 def make_logger(cfg: DictConfig, run_dir: Path):
     kwargs = {}
     if cfg.logger.backend == "wandb":
-        kwargs = {"offline": True, "project": cfg.logger.project}
+        kwargs = {"wandb_kwargs": {"offline": True, "project": cfg.logger.project}}
     try:
         return get_logger(cfg.logger.backend, str(run_dir), "train", **kwargs)
     except ImportError as err:
