@@ -244,3 +244,8 @@ def test_cli_bad_input_is_one_line_without_traceback(override, message, tmp_path
 def test_tensorboard_logger_writes_events(tmp_path):
     train(config("logger=tensorboard", "episodes=2"), tmp_path)
     assert list((tmp_path / "train").rglob("events.out.tfevents.*"))
+
+
+def test_wandb_logger_runs_offline(tmp_path):
+    train(config("logger=wandb", "episodes=2"), tmp_path)
+    assert list((tmp_path / "wandb").glob("offline-run-*"))
