@@ -454,3 +454,58 @@ def test_doctests():
 
     result = doctest.testmod(torchrl_dqbs.samplers, optionflags=doctest.ELLIPSIS)
     assert result.attempted > 0 and result.failed == 0
+
+
+# --- the fast paths ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_samples_do_not_share_memory(prioritized):
+    """Cached constants must not leak into samples a user may modify in place."""
+    k, b = 3, 4
+    sampler = (
+        PrioritizedBackwardSampler(40, alpha=0.7, beta=0.5, backward_steps=k)
+        if prioritized
+        else BackwardSampler(k)
+    )
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(40), sampler=sampler, batch_size=k * b)
+    rb.extend(make_stream([9, 3, 12, 5, 7], 0, True))
+    stored = stored_records(rb)
+    first = rb.sample()
+    for key in ("backward_step", ("next", "action"), "successor_valid", "chain_restart", "index"):
+        first[key].zero_()
+    for _ in range(5):
+        check_chain(rb.sample(), k, stored)
+
+
+def test_restart_anchors_when_predecessors_are_rare():
+    """A single transition with a predecessor: rejection rarely finds it, the exact draw must."""
+    k, b = 2, 4
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(3000),
+        sampler=BackwardSampler(k),
+        batch_size=k * b,
+        generator=torch.Generator().manual_seed(0),
+    )
+    rb.extend(make_stream([1] * 1000 + [2] + [1] * 1000, 0, False))
+    stored = stored_records(rb)
+    for _ in range(5):
+        chain = rb.sample()
+        check_chain(chain, k, stored)
+        steps = chain.reshape(k, b)
+        # every chain restarts on the one anchor that has a predecessor
+        assert steps[1]["chain_restart"].all()
+        assert (steps[1]["step"] == 0).all() and (steps[1]["episode"] == 1000).all()
+
+
+def test_next_action_of_a_dtype_numpy_lacks():
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(20), sampler=BackwardSampler(3), batch_size=3 * 4
+    )
+    stream = make_stream([10], 0, True)
+    stream["action"] = stream["step"].to(torch.bfloat16)
+    rb.extend(stream)
+    steps = rb.sample().reshape(3, 4)
+    assert steps["next", "action"].dtype == torch.bfloat16
+    # one open episode: every backward row's successor is the next step
+    assert (steps[1:]["next", "action"] == steps[1:]["action"] + 1).all()

@@ -13,13 +13,23 @@ that is not full yet), the slot before it ended an episode (``end_key``), or it
 belongs to another trajectory (``traj_key``, when the storage has it). Time is
 dimension 0; further dimensions (``ndim=2`` storages filled with
 ``dim_extend=1``) are independent lanes.
+
+A chain handles a few hundred positions, so its cost is per-call overhead,
+not arithmetic: positions are numpy arrays (a numpy call costs a fraction of
+a torch one), the storage must live on the CPU, and its columns are read
+through views, never copied.
 """
 from __future__ import annotations
 
+import functools
+import itertools
 import json
+import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict import is_tensor_collection
 from tensordict.utils import NestedKey
@@ -29,7 +39,7 @@ from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 __all__ = ["BackwardSampler", "PrioritizedBackwardSampler"]
 
-# Rejection rounds for restart anchors before falling back to an exact draw
+# Rounds of fresh draws for restart anchors before falling back to an exact draw
 # over all transitions that have a predecessor (an O(N) pass, only reached
 # when such transitions are rare).
 _RESTART_ROUNDS = 16
@@ -42,11 +52,59 @@ def _normalize_key(key: NestedKey | None) -> NestedKey | None:
     return tuple(key)
 
 
+@functools.lru_cache(maxsize=64)
+def _offsets(back: int, lanes: int) -> np.ndarray:
+    """Flat offsets of the ring slots ``0..back`` steps back, as a column."""
+    offsets = (np.arange(back + 1) * lanes)[:, None]
+    offsets.flags.writeable = False  # shared by every call
+    return offsets
+
+
+@functools.lru_cache(maxsize=64)
+def _trues(n: int) -> np.ndarray:
+    trues = np.ones(n, dtype=bool)
+    trues.flags.writeable = False  # shared by every call
+    return trues
+
+
+@functools.lru_cache(maxsize=64)
+def _step_numbers(steps: int, rows: int) -> np.ndarray:
+    # Copied into each sample: a user may modify a sample in place.
+    numbers = np.arange(steps).repeat(rows)
+    numbers.flags.writeable = False
+    return numbers
+
+
+def _per_position(column: torch.Tensor, ndim: int) -> torch.Tensor:
+    """A view of ``column`` with one row per flat position: ``[positions, *features]``."""
+    if not column.is_cpu:
+        raise NotImplementedError(
+            "backward sampling reads the storage with numpy: keep the replay "
+            f"buffer's storage on the CPU (got a column on {column.device})."
+        )
+    if type(column) is not torch.Tensor:
+        # e.g. a MemoryMappedTensor: the same memory, without its per-op overhead.
+        column = column.as_subclass(torch.Tensor)
+    # ``view``, not ``reshape``: a column is never copied (it may be huge).
+    return column if ndim == 1 else column.view(-1, *column.shape[ndim:])
+
+
+def _first_element(column: torch.Tensor) -> np.ndarray:
+    """A 1-D numpy view of the first feature of each position (flags, trajectory ids)."""
+    column = column.numpy()
+    while column.ndim > 1:
+        column = column[..., 0]
+    return column
+
+
 class _Trajectories:
     """Episode adjacency of the transitions in a storage, at one instant.
 
-    Holds references to the storage's columns (no copies); every query costs
-    O(rows asked), whatever the storage size.
+    Positions are flat numpy indices, ``time * lanes + lane`` (row-major, as
+    TorchRL's priority trees number them), so the ring slot before a position
+    is ``lanes`` positions earlier, modulo the written size. Holds views of
+    the storage's columns (no copies); every query costs O(positions asked),
+    whatever the storage size.
     """
 
     def __init__(
@@ -65,27 +123,42 @@ class _Trajectories:
                 "(LazyTensorStorage or LazyMemmapStorage filled with TensorDicts) "
                 f"to read episode boundaries; got {type(storage).__name__}."
             )
-        if len(storage) == 0:
+        # storage.shape and storage._is_full each call len(storage), which goes
+        # through torch.compile's disable wrapper (several us): read the length
+        # once, and derive them as TorchRL does.
+        length = storage._len
+        if length == 0:
             raise RuntimeError(
                 "Cannot sample from an empty storage: extend the buffer first."
             )
         data = storage._storage
         self.ndim = storage.ndim
-        self.shape = storage.shape  # the written part: (time, *lanes)
-        self.written = self.shape[0]
+        lanes = data.batch_size[1 : self.ndim]
+        self.lanes = math.prod(lanes)
+        written = -(-length // self.lanes)  # time slots
+        self.shape = (written, *lanes)  # the written part
+        self.size = written * self.lanes  # flat positions wrap modulo this
+        full = length == storage.max_size
         if newest is None:
-            if storage._is_full and storage._last_cursor_index is None:
+            if full and storage._last_cursor_index is None:
                 raise RuntimeError(
                     "cannot locate the write seam of this full storage: it was loaded "
                     "without the sampler's state. Load the whole buffer (rb.loads / "
                     "rb.load_state_dict) so the sampler knows the newest slot."
                 )
-            newest = Sequence._newest_index(storage, self.written)
-        self.newest = newest
-        self.oldest = (newest + 1) % self.written if storage._is_full else 0
-        self.end = None if end_key is None else data.get(end_key, None)
-        self.traj = None if traj_key is None else data.get(traj_key, None)
-        self.action = None if action_key is None else data.get(action_key, None)
+            newest = Sequence._newest_index(storage, written)
+        oldest = (newest + 1) % written if full else 0
+        # The time slot that nothing follows: the ring slot after it is the oldest.
+        self.last = (oldest - 1) % written
+
+        def column(key):
+            value = None if key is None else data.get(key, None)
+            return None if value is None else _per_position(value, self.ndim)
+
+        end, traj = column(end_key), column(traj_key)
+        self.end = None if end is None else _first_element(end)
+        self.traj = None if traj is None else _first_element(traj)
+        self.action = column(action_key)
         if action_key is not None and self.action is None:
             raise KeyError(
                 f"backward sampling reads the successor's action from key "
@@ -93,49 +166,64 @@ class _Trajectories:
                 "to the key your data stores actions under."
             )
 
-    def _flag(self, column: torch.Tensor, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        value = column[pos]
-        return value.reshape(value.shape[0], -1)[:, 0]
+    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ring positions from ``pos`` back ``back`` slots, and where they end.
 
-    def _linked(
-        self, earlier: tuple[torch.Tensor, ...], later: tuple[torch.Tensor, ...]
-    ) -> torch.Tensor:
-        """Whether ``earlier`` and ``later`` (adjacent ring slots) share an episode."""
-        linked = torch.ones(earlier[0].shape, dtype=torch.bool, device=earlier[0].device)
+        For flat positions ``pos`` of shape ``[..., n]``, returns ``walk``,
+        ``[..., back + 1, n]``, whose row ``r`` lies ``r`` slots before
+        ``pos``, and ``ends``, the same shape: true where the slot after a
+        position does not hold its successor (the position is the newest slot,
+        ended an episode, or the next slot holds another trajectory). So for
+        ``r >= 1``, ``ends[r]`` tells where ``walk[r]`` is *not* the
+        predecessor of ``walk[r - 1]``.
+        """
+        walk = (pos[..., None, :] - _offsets(back, self.lanes)) % self.size
+        time = walk if self.lanes == 1 else walk // self.lanes
+        ends = time == self.last  # the write seam
         if self.end is not None:
-            linked &= ~self._flag(self.end, earlier).bool()
+            np.logical_or(ends, self.end[walk], out=ends)
         if self.traj is not None:
-            linked &= self._flag(self.traj, earlier) == self._flag(self.traj, later)
-        return linked
+            ids = self.traj[walk]
+            ends[..., 1:, :] |= ids[..., 1:, :] != ids[..., :-1, :]
+            ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
+        return walk, ends
 
     def predecessor(
         self, pos: tuple[torch.Tensor, ...]
     ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
         """Position of each transition's predecessor, and whether it has one."""
-        time = pos[0]
-        prev = ((time - 1) % self.written,) + pos[1:]
-        valid = (time != self.oldest) & self._linked(prev, pos)
-        return prev, valid
+        walk, ends = self.walk(self.flat(pos), back=1)
+        return self.coordinates(walk[1]), torch.from_numpy(~ends[1])
 
     def successor(
         self, pos: tuple[torch.Tensor, ...]
     ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
         """Position of each transition's successor, and whether it is stored."""
-        time = pos[0]
-        nxt = ((time + 1) % self.written,) + pos[1:]
-        valid = (time != self.newest) & self._linked(pos, nxt)
-        return nxt, valid
+        flat = self.flat(pos)
+        _, ends = self.walk(flat, back=0)
+        return self.coordinates((flat + self.lanes) % self.size), torch.from_numpy(~ends[0])
 
-    def action_at(self, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        return self.action[pos]
+    def action_at(self, flat: np.ndarray) -> torch.Tensor:
+        """The actions stored at flat positions, as a new tensor."""
+        try:
+            # At a few hundred rows, numpy's gather costs half of torch's.
+            return torch.from_numpy(self.action.numpy().take(flat, axis=0))
+        except TypeError:  # a dtype numpy lacks, e.g. bfloat16
+            return self.action.index_select(0, torch.from_numpy(flat))
 
-    def all_positions(self) -> tuple[torch.Tensor, ...]:
-        """Every written position (O(N): only for rare fallback paths)."""
-        flat = torch.arange(self.shape.numel())
-        return tuple(torch.unravel_index(flat, tuple(self.shape)))
+    def flat(self, pos: tuple[torch.Tensor, ...]) -> np.ndarray:
+        """Flat positions of coordinate tuples."""
+        coordinates = [torch.as_tensor(c).numpy() for c in pos]
+        return coordinates[0] if self.ndim == 1 else np.ravel_multi_index(coordinates, self.shape)
 
-    def flat(self, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
-        return pos[0] if self.ndim == 1 else _ravel(pos, tuple(self.shape))
+    def coordinates(self, flat: np.ndarray) -> tuple[torch.Tensor, ...]:
+        if self.ndim == 1:
+            return (torch.from_numpy(flat),)
+        return tuple(map(torch.from_numpy, np.unravel_index(flat, self.shape)))
+
+    def storage_index(self, flat: np.ndarray):
+        """The index ``storage.get`` takes: flat for 1-D storages, coordinates else."""
+        return torch.from_numpy(flat) if self.ndim == 1 else self.coordinates(flat)
 
 
 def _ravel(pos: tuple[torch.Tensor, ...], shape: tuple[int, ...]) -> torch.Tensor:
@@ -153,6 +241,25 @@ def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
     if ndim > 1 and index.ndim >= 2 and index.shape[-1] == ndim:
         return tuple(index.reshape(-1, ndim).unbind(-1))
     return (index.reshape(-1),)
+
+
+def _lengths(ends: np.ndarray) -> dict[int, int]:
+    """The walks that break, with how many steps each lasts.
+
+    ``ends`` is :meth:`_Trajectories.walk`'s, ``[blocks, steps, n]``: walk
+    ``c`` of block ``i`` is numbered ``i * n + c``. Walks that never break
+    are left out.
+    """
+    steps, n = ends.shape[-2:]
+    lengths = {}
+    # Row-major order, so each walk's first break comes first. Row 0 would
+    # only say that a walk's start has no successor.
+    for flat in ends.ravel().nonzero()[0].tolist():
+        block, step = divmod(flat, steps * n)
+        step, column = divmod(step, n)
+        if step:
+            lengths.setdefault(block * n + column, step)
+    return lengths
 
 
 class _ChainSampling:
@@ -197,13 +304,16 @@ class _ChainSampling:
         )
 
     # -- the base rule, per subclass -------------------------------------
-    def _draw_base(self, storage: Storage, n: int) -> tuple[torch.Tensor, ...]:
+    def _draw_base(
+        self, storage: Storage, trajectories: _Trajectories, n: int
+    ) -> np.ndarray:
+        """``n`` flat positions drawn by the base rule."""
         raise NotImplementedError
 
     def _draw_exact(
-        self, trajectories: _Trajectories, candidates: tuple[torch.Tensor, ...], n: int
-    ) -> torch.Tensor:
-        """Indices into ``candidates`` of ``n`` draws by the base rule."""
+        self, trajectories: _Trajectories, candidates: np.ndarray, n: int
+    ) -> np.ndarray:
+        """Indices into the flat positions ``candidates`` of ``n`` draws by the base rule."""
         raise NotImplementedError
 
     # -- the chain -------------------------------------------------------
@@ -217,85 +327,110 @@ class _ChainSampling:
             )
         return batch_size // self.backward_steps
 
-    def _anchors_with_predecessor(
-        self, storage: Storage, trajectories: _Trajectories, n: int
-    ) -> tuple[tuple[torch.Tensor, ...], tuple[torch.Tensor, ...]]:
-        """``n`` fresh anchors (base rule) that have a predecessor, and those predecessors."""
-        anchors = [torch.empty(n, dtype=torch.long) for _ in range(trajectories.ndim)]
-        preds = [torch.empty(n, dtype=torch.long) for _ in range(trajectories.ndim)]
-        todo = torch.arange(n)
-        for _ in range(_RESTART_ROUNDS):
-            drawn = self._draw_base(storage, todo.numel())
-            prev, valid = trajectories.predecessor(drawn)
-            hit = todo[valid]
-            for d in range(trajectories.ndim):
-                anchors[d][hit] = drawn[d][valid]
-                preds[d][hit] = prev[d][valid]
-            todo = todo[~valid]
-            if not todo.numel():
-                return tuple(anchors), tuple(preds)
-        # Transitions with a predecessor are rare here: draw exactly among them.
-        candidates = trajectories.all_positions()
-        prev, valid = trajectories.predecessor(candidates)
-        if not valid.any():
+    def _sample_chain(
+        self, storage: Storage, batch_size: int
+    ) -> tuple[np.ndarray, dict[str, Any], _Trajectories]:
+        """Flat positions of one chain, step-major, and its per-row info."""
+        k = self.backward_steps
+        b = self._rows_per_step(batch_size)
+        trajectories = self._trajectories(storage, self.action_key)
+        # One draw by the base rule gives step 0 of the b chains and, when
+        # there are backward steps, b spare anchors for the chains that break
+        # (about one per episode length). All their walks are checked at once.
+        blocks = 1 if k == 1 else 2
+        start = self._draw_base(storage, trajectories, blocks * b)
+        walk, ends = trajectories.walk(start.reshape(blocks, b), back=k - 1)
+        # walk[0, j] is step j of the chains, walk[1] the spares' walks.
+        rows = walk[0].reshape(-1)
+        restart = np.zeros(k * b, dtype=bool)
+        lengths = _lengths(ends)
+        broken_chains = [chain for chain in lengths if chain < b]
+        if broken_chains:
+            self._restart(storage, trajectories, start, lengths, broken_chains, rows, restart)
+        # Step 0's successors are only read, never trained on by a backward step.
+        successor_valid = np.concatenate([~ends[0, 0], _trues((k - 1) * b)])
+        # One slot later where the successor is valid; where step 0 has none,
+        # its next action repeats its own.
+        following = (rows + successor_valid * trajectories.lanes) % trajectories.size
+        info = {
+            "backward_step": torch.from_numpy(_step_numbers(k, b).copy()),
+            ("next", self.action_key): trajectories.action_at(following),
+            "successor_valid": torch.from_numpy(successor_valid),
+            "chain_restart": torch.from_numpy(restart),
+        }
+        return rows, info, trajectories
+
+    def _restart(
+        self,
+        storage: Storage,
+        trajectories: _Trajectories,
+        start: np.ndarray,
+        lengths: dict[int, int],
+        broken_chains: list[int],
+        rows: np.ndarray,
+        restart: np.ndarray,
+    ) -> None:
+        """Restarts the chains that break (in place in ``rows`` and ``restart``).
+
+        A chain whose walk breaks at step ``s`` takes the next spare anchor that
+        has a predecessor: step ``s`` becomes that predecessor and the chain goes
+        on down the anchor's walk, restarting again where that one breaks.
+        Breaks are rare, so this is plain Python on a few numbers.
+        """
+        k, lanes, size = self.backward_steps, trajectories.lanes, trajectories.size
+        b = rows.size // k
+        spares = self._spares(storage, trajectories, start, lengths, first=b)
+        for chain in broken_chains:
+            step = lengths[chain]
+            while step < k:
+                anchor, length = next(spares)
+                restart[step * b + chain] = True
+                # The anchor's steps 1.. (its predecessors) become steps step..
+                for back in range(1, min(length, k - step + 1)):
+                    rows[(step + back - 1) * b + chain] = (anchor - back * lanes) % size
+                step += length - 1
+
+    def _spares(
+        self,
+        storage: Storage,
+        trajectories: _Trajectories,
+        anchors: np.ndarray,
+        lengths: dict[int, int],
+        first: int,
+    ) -> Iterator[tuple[int, int]]:
+        """Fresh base-rule anchors that have a predecessor, with their walks' lengths.
+
+        First ``anchors[first:]`` (their walks' ``lengths`` as
+        :func:`_lengths` gives them), then fresh draws of ``first`` anchors at
+        a time; after ``_RESTART_ROUNDS`` of those, exact draws among the
+        transitions that have a predecessor.
+        """
+        k, n = self.backward_steps, first
+        for round in itertools.count(1):
+            for column in range(first, len(anchors)):
+                length = lengths.get(column, k)
+                if length > 1:
+                    yield int(anchors[column]), length
+            if round <= _RESTART_ROUNDS:
+                fresh = self._draw_base(storage, trajectories, n)
+            else:
+                fresh = self._draw_with_predecessor(trajectories, n)
+            _, ends = trajectories.walk(fresh.reshape(1, n), back=k - 1)
+            anchors, lengths, first = fresh, _lengths(ends), 0
+
+    def _draw_with_predecessor(self, trajectories: _Trajectories, n: int) -> np.ndarray:
+        """``n`` base-rule draws among the transitions that have a predecessor (O(N))."""
+        every = np.arange(trajectories.size)
+        _, ends = trajectories.walk(every, back=1)
+        candidates = every[~ends[1]]
+        if not candidates.size:
             raise ValueError(
                 "no stored transition has a predecessor in its episode, so no backward "
                 "step can be sampled: every stored episode has length 1, or end_key "
                 f"({self.end_key!r}) / traj_key ({self.traj_key!r}) mark every "
                 "transition as a boundary. Store longer episodes or use backward_steps=1."
             )
-        candidates = tuple(c[valid] for c in candidates)
-        prev = tuple(p[valid] for p in prev)
-        pick = self._draw_exact(trajectories, candidates, todo.numel())
-        for d in range(trajectories.ndim):
-            anchors[d][todo] = candidates[d][pick]
-            preds[d][todo] = prev[d][pick]
-        return tuple(anchors), tuple(preds)
-
-    def _sample_chain(
-        self, storage: Storage, batch_size: int
-    ) -> tuple[tuple[torch.Tensor, ...], dict[str, Any], _Trajectories]:
-        b = self._rows_per_step(batch_size)
-        trajectories = self._trajectories(storage, self.action_key)
-        rows = self._draw_base(storage, b)
-        # Step 0's successors are only read, never trained on by a backward step.
-        successor, has_successor = trajectories.successor(rows)
-        action = trajectories.action_at(rows)
-        next_action = trajectories.action_at(successor)
-        mask = has_successor.reshape(-1, *([1] * (action.ndim - 1)))
-        steps = [rows]
-        next_actions = [torch.where(mask, next_action, action)]
-        successor_valid = [has_successor]
-        restarts = [torch.zeros(b, dtype=torch.bool)]
-        for _ in range(1, self.backward_steps):
-            successor = rows
-            rows, valid = trajectories.predecessor(successor)
-            restart = ~valid
-            if restart.any():
-                anchors, preds = self._anchors_with_predecessor(
-                    storage, trajectories, int(restart.sum())
-                )
-                successor = tuple(s.clone() for s in successor)
-                rows = tuple(r.clone() for r in rows)
-                for d in range(trajectories.ndim):
-                    successor[d][restart] = anchors[d]
-                    rows[d][restart] = preds[d]
-            steps.append(rows)
-            next_actions.append(trajectories.action_at(successor))
-            successor_valid.append(torch.ones(b, dtype=torch.bool))
-            restarts.append(restart)
-        index = tuple(torch.cat([s[d] for s in steps]) for d in range(trajectories.ndim))
-        info = {
-            "backward_step": torch.arange(self.backward_steps).repeat_interleave(b),
-            ("next", self.action_key): torch.cat(next_actions),
-            "successor_valid": torch.cat(successor_valid),
-            "chain_restart": torch.cat(restarts),
-        }
-        return index, info, trajectories
-
-    @staticmethod
-    def _storage_index(index: tuple[torch.Tensor, ...], storage: Storage):
-        return index[0] if storage.ndim == 1 else index
+        return candidates[self._draw_exact(trajectories, candidates, n)]
 
 
 class BackwardSampler(_ChainSampling, Sampler):
@@ -373,16 +508,16 @@ class BackwardSampler(_ChainSampling, Sampler):
     ) -> None:
         self._init_chain(backward_steps, end_key, traj_key, action_key)
 
-    def _draw_base(self, storage: Storage, n: int) -> tuple[torch.Tensor, ...]:
-        index = storage._rand_given_ndim(n)
-        return index if isinstance(index, tuple) else (index,)
+    def _draw_base(self, storage, trajectories, n):
+        # Uniform over every written position, lanes included.
+        return torch.randint(trajectories.size, (n,), generator=self._rng).numpy()
 
     def _draw_exact(self, trajectories, candidates, n):
-        return torch.randint(candidates[0].numel(), (n,), generator=self._rng)
+        return torch.randint(candidates.size, (n,), generator=self._rng).numpy()
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
-        index, info, _ = self._sample_chain(storage, batch_size)
-        return self._storage_index(index, storage), info
+        rows, info, trajectories = self._sample_chain(storage, batch_size)
+        return trajectories.storage_index(rows), info
 
     def add(self, index) -> None:
         self._record_write(index)
@@ -514,22 +649,20 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         self._delta = torch.zeros(self._max_capacity, dtype=torch.float64)
 
     # -- sampling ----------------------------------------------------------
-    def _draw_base(self, storage: Storage, n: int) -> tuple[torch.Tensor, ...]:
+    def _draw_base(self, storage, trajectories, n):
         index, _ = PrioritizedSampler.sample(self, storage, n)
-        return index if isinstance(index, tuple) else (index,)
+        return trajectories.flat(index if isinstance(index, tuple) else (index,))
 
     def _draw_exact(self, trajectories, candidates, n):
-        weight = torch.as_tensor(
-            self._sum_tree[trajectories.flat(candidates)], dtype=torch.float64
-        )
-        return torch.multinomial(weight, n, replacement=True, generator=self._rng)
+        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64)
+        return torch.multinomial(weight, n, replacement=True, generator=self._rng).numpy()
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
-        index, info, trajectories = self._sample_chain(storage, batch_size)
+        rows, info, trajectories = self._sample_chain(storage, batch_size)
         p_min = self._min_tree.query(0, len(storage))
-        priority = torch.as_tensor(self._sum_tree[trajectories.flat(index)])
+        priority = torch.as_tensor(self._sum_tree[rows])
         info["priority_weight"] = torch.pow(priority / p_min, -self._beta)
-        return self._storage_index(index, storage), info
+        return trajectories.storage_index(rows), info
 
     # -- priorities (Algorithm 4) -------------------------------------------
     def _flat_valid(self, index, storage: Storage | None):
@@ -539,7 +672,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         else:
             flat = pos[0]
         valid = flat >= 0  # MaxValueWriter marks skipped rows with -1
-        return tuple(p[valid] for p in pos), flat[valid], valid
+        return flat[valid], valid
 
     @torch.no_grad()
     def update_priority(
@@ -560,7 +693,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "predecessors; call it through the replay buffer "
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
-        pos, flat, valid = self._flat_valid(index, storage)
+        flat, valid = self._flat_valid(index, storage)
         priority = torch.as_tensor(priority, dtype=torch.float64).detach().cpu()
         if priority.numel() == 1:
             priority = priority.reshape(1).expand(valid.numel())
@@ -578,14 +711,13 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             )
         delta = priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
         self._delta[flat] = delta
-        total = self._delta[flat].clone()
         trajectories = self._trajectories(storage)
-        alive = torch.ones_like(flat, dtype=torch.bool)
-        for _ in range(1, self.backward_steps):
-            pos, linked = trajectories.predecessor(pos)
-            alive &= linked
-            total += torch.where(alive, self._delta[trajectories.flat(pos)], 0.0)
-        PrioritizedSampler.update_priority(self, flat, total.to(torch.float))
+        walk, ends = trajectories.walk(flat.numpy(), back=self.backward_steps - 1)
+        # Predecessors count until the walk back first leaves the episode.
+        inside = ~np.logical_or.accumulate(ends[1:], axis=0)
+        deltas = self._delta.numpy()[walk]
+        total = deltas[0] + np.where(inside, deltas[1:], 0.0).sum(0)
+        PrioritizedSampler.update_priority(self, flat, torch.from_numpy(total).float())
 
     def add(self, index) -> None:
         super().add(index)
@@ -601,7 +733,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def mark_update(self, index, *, storage: Storage | None = None) -> None:
         # Newly written transitions: no known delta yet, maximum priority.
-        _, flat, _ = self._flat_valid(index, storage)
+        flat, _ = self._flat_valid(index, storage)
         self._delta[flat] = 0.0
         PrioritizedSampler.update_priority(self, flat, self.default_priority)
 
