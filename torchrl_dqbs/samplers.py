@@ -115,6 +115,10 @@ class _Trajectories:
         action_key: NestedKey | None = None,
         newest: int | None = None,
     ):
+        if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
+            raise RuntimeError(
+                "Cannot sample from an empty storage: extend the buffer first."
+            )
         if not isinstance(storage, TensorStorage) or not is_tensor_collection(
             getattr(storage, "_storage", None)
         ):
@@ -127,10 +131,6 @@ class _Trajectories:
         # through torch.compile's disable wrapper (several us): read the length
         # once, and derive them as TorchRL does.
         length = storage._len
-        if length == 0:
-            raise RuntimeError(
-                "Cannot sample from an empty storage: extend the buffer first."
-            )
         data = storage._storage
         self.ndim = storage.ndim
         lanes = data.batch_size[1 : self.ndim]

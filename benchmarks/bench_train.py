@@ -1,0 +1,305 @@
+"""Trainer throughput against a minimal eager DQN loop, and the cost of a DQBS iteration.
+
+Target 1, in ONE process, contenders interleaved (a, b, c, a, b, c, ...) ``--repeats``
+times, measuring the source tree this file sits in, same episodes and seed, CartPole-v0, paper protocol (batch 64, MLP 64-64,
+Adam 2e-3, gamma 0.99, epsilon 0.8 x0.95 per episode floor 0.05, target copy per
+episode, buffer 1e5, one iteration per env step); median frames/s per contender:
+
+(a) ``benchmarks/minimal_dqn.py``: raw gymnasium + eager PyTorch, no evaluation;
+(b) ``torchrl_dqbs.trainer.train`` with ``algo=dqn``;
+(c) ``torchrl_dqbs.trainer.train`` with ``algo=dqbs`` (backward_steps=3).
+
+(b) and (c) run in-process on a ``hydra.compose``d config (as ``python train.py
+env=cartpole algo=...`` would) with ``progress=false``, ``eval.interval=episodes``
+and ``eval.episodes=1``: one greedy evaluation episode at the very end, which the
+trainer's ``wall_s`` includes (its checkpoint write, after ``wall_s``, is not).
+frames/s = ``frames / wall_s`` of the last ``eval.csv`` row; nothing else is
+subtracted. ``wall_s`` starts after the env, networks, buffer and collector are built.
+Targets: b/a >= 0.75, c/a >= 0.57.
+
+Target 2: one ``dqbs_iteration`` with algo="dqbs", k=3 (a chain of 3 x 21 rows,
+Bellman + 2 SARSA steps) vs 3 calls of ``dqbs_iteration`` with algo="dqn",
+batch_size=21 (3 DQN steps of 21 rows), with networks, losses, optimizer and
+buffers built as the trainer builds them (its make_env / make_actor / make_buffer;
+where ``dqbs_iteration`` takes a ``gradient_step`` instead of an optimizer, the
+trainer's choice of it, per ``cfg.update``), on buffers holding the same 20,000
+CartPole-like transitions (the collector's keys, episodes of 10-200 steps).
+Interleaved call by call, median time. Target: ratio <= 1.15.
+
+    OMP_NUM_THREADS=1 python benchmarks/bench_train.py [--episodes 30] [--repeats 2] [--seed 227]
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import datetime  # noqa: E402
+import gc  # noqa: E402
+import logging  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import inspect  # noqa: E402
+
+import torch  # noqa: E402
+import torchrl  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+from tensordict import TensorDict  # noqa: E402
+from torchrl.objectives import DQNLoss  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+# Measure the tree this file sits in (not whatever an editable install points at).
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import minimal_dqn  # noqa: E402
+
+import torchrl_dqbs  # noqa: E402
+from torchrl_dqbs.objectives import SARSALoss  # noqa: E402
+from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
+from torchrl_dqbs.trainer import make_actor, make_buffer, make_env, train  # noqa: E402
+
+TARGETS = {"dqn": 0.75, "dqbs": 0.57}
+TARGET_ITERATION = 1.15
+
+
+# -- target 1 -------------------------------------------------------------------
+
+
+def trainer_config(algo: str, episodes: int, seed: int, extra=()):
+    overrides = [
+        "env=cartpole", f"algo={algo}", f"episodes={episodes}", f"seed={seed}",
+        "progress=false", f"eval.interval={episodes}", "eval.episodes=1", *extra,
+    ]
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+def run_trainer(algo: str, episodes: int, seed: int, workdir: Path) -> dict:
+    cfg = trainer_config(algo, episodes, seed)
+    run_dir = Path(tempfile.mkdtemp(prefix=f"{algo}-", dir=workdir))
+    train(cfg, run_dir)
+    with open(run_dir / "eval.csv", newline="") as file:
+        last = list(csv.DictReader(file))[-1]
+    frames, seconds = int(last["frames"]), float(last["wall_s"])
+    return {"frames": frames, "seconds": seconds, "fps": frames / seconds}
+
+
+# -- target 2 -------------------------------------------------------------------
+
+
+def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
+    """``n`` transitions with the collector's keys, in episodes of 10-200 steps."""
+    lengths, total = [], 0
+    while total < n:
+        length = int(torch.randint(10, 201, (1,), generator=generator))
+        lengths.append(length)
+        total += length
+    lengths_t = torch.tensor(lengths)
+    ends = lengths_t.cumsum(0) - 1
+    done = torch.zeros(total, 1, dtype=torch.bool)
+    done[ends] = True
+    truncated = torch.zeros(total, 1, dtype=torch.bool)
+    truncated[ends[lengths_t == 200]] = True
+    traj = torch.repeat_interleave(torch.arange(len(lengths)), lengths_t)
+    obs = torch.randn(total + 1, 4, generator=generator)
+    action = torch.nn.functional.one_hot(torch.randint(2, (total,), generator=generator), 2)
+    action_value = torch.randn(total, 2, generator=generator)
+    false = torch.zeros(total, 1, dtype=torch.bool)
+    td = TensorDict(
+        {
+            "observation": obs[:-1],
+            "action": action.to(torch.int64),
+            "action_value": action_value,
+            "chosen_action_value": (action_value * action).sum(-1, keepdim=True),
+            "collector": {"traj_ids": traj},
+            "done": false, "terminated": false.clone(), "truncated": false.clone(),
+            "next": {
+                "observation": obs[1:],
+                "reward": torch.ones(total, 1),
+                "done": done,
+                "terminated": done & ~truncated,
+                "truncated": truncated,
+            },
+        },
+        batch_size=[total],
+    )
+    return td[:n]
+
+
+def iteration_setup(algo: str, seed: int, data: TensorDict):
+    """The trainer's parts for ``algo`` (see trainer.train), buffer filled with ``data``."""
+    cfg = trainer_config(algo, 1, seed)
+    torch.manual_seed(seed)
+    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+    actor = make_actor(env, cfg.network.num_cells)
+    bellman = DQNLoss(actor, delay_value=True, action_space=env.action_spec)
+    bellman.make_value_estimator(gamma=cfg.gamma)
+    sarsa = SARSALoss(actor, delay_value=False, action_space=env.action_spec)
+    sarsa.make_value_estimator(gamma=cfg.gamma)
+    rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
+    rb.extend(data)
+    if "optimizer" in inspect.signature(dqbs_iteration).parameters:
+        # dqbs_iteration(..., optimizer): the loss modules, zero_grad, backward, Adam step
+        step = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
+    else:
+        # dqbs_iteration(..., gradient_step): built as trainer.train builds it
+        from torchrl_dqbs.fused import FusedSteps, loss_steps
+
+        optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, foreach=True)
+        step = (FusedSteps(bellman, sarsa, actor[0].module, optimizer)
+                if cfg.get("update", "modules") == "fused" else loss_steps(optimizer))
+    return cfg, rb, bellman, sarsa, step
+
+
+def bench_iteration(seed: int, repeats: int, warmup: int, k: int = 3, rows: int = 21) -> dict:
+    # the trainer pairs DQNLoss with a HardUpdate; here no target copy is timed
+    warnings.filterwarnings("ignore", message="No target network updater")
+    data = cartpole_like(20_000, torch.Generator().manual_seed(seed))
+    _, rb_c, bell_c, sarsa_c, opt_c = iteration_setup("dqbs", seed, data)
+    _, rb_d, bell_d, sarsa_d, opt_d = iteration_setup("dqn", seed, data)
+
+    def chain():
+        dqbs_iteration(rb_c, "dqbs", k, k * rows, bell_c, sarsa_c, opt_c)
+
+    def singles():
+        for _ in range(k):
+            dqbs_iteration(rb_d, "dqn", 1, rows, bell_d, sarsa_d, opt_d)
+
+    ops = {"dqbs": chain, "dqn": singles}
+    for _ in range(warmup):
+        for op in ops.values():
+            op()
+    times = {name: [] for name in ops}
+    clock = time.perf_counter
+    gc.disable()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    try:
+        for r in range(repeats):
+            for name in (list(ops) if r % 2 == 0 else list(ops)[::-1]):
+                start = clock()
+                ops[name]()
+                times[name].append(clock() - start)
+    finally:
+        gc.enable()
+    cpu_share = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
+    med = {name: statistics.median(t) for name, t in times.items()}
+    return {"dqbs_s": med["dqbs"], "dqn_s": med["dqn"], "ratio": med["dqbs"] / med["dqn"],
+            "cpu_share": cpu_share}
+
+
+# -- report -----------------------------------------------------------------------
+
+
+def commit() -> str:
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
+                              capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, check=True,
+                               capture_output=True, text=True).stdout.strip()
+        return head + ("+dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def mark(ok: bool) -> str:
+    return "PASS" if ok else "MISS"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--episodes", type=int, default=30)
+    parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of a, b, c")
+    parser.add_argument("--seed", type=int, default=227)
+    parser.add_argument("--iter-repeats", type=int, default=400,
+                        help="timed calls per contender for target 2")
+    parser.add_argument("--iter-warmup", type=int, default=30)
+    args = parser.parse_args()
+
+    torch.set_num_threads(1)
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
+    print(f"# Trainer throughput benchmark  ({datetime.datetime.now().isoformat(timespec='seconds')})")
+    print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
+          f"os.cpu_count()={os.cpu_count()} | torch threads={torch.get_num_threads()} | "
+          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
+    print(f"python {platform.python_version()} | torch {torch.__version__} | "
+          f"torchrl {torchrl.__version__} | commit {commit()} | "
+          f"torchrl_dqbs from {Path(torchrl_dqbs.__file__).parent}")
+    print(f"CartPole-v0, {args.episodes} episodes, seed {args.seed}, {args.repeats} interleaved "
+          f"rounds (a, b, c); median frames/s. Trainer: eval.interval={args.episodes}, "
+          "eval.episodes=1 (one greedy episode at the end, inside wall_s), progress=false; "
+          "fps = frames / wall_s from eval.csv.\n")
+
+    contenders = {
+        "minimal": lambda wd: minimal_dqn.run(args.episodes, args.seed),
+        "dqn": lambda wd: run_trainer("dqn", args.episodes, args.seed, wd),
+        "dqbs": lambda wd: run_trainer("dqbs", args.episodes, args.seed, wd),
+    }
+    results = {name: [] for name in contenders}
+    with tempfile.TemporaryDirectory(prefix="bench_train-") as workdir:
+        for r in range(args.repeats):
+            for name, fn in contenders.items():
+                gc.collect()
+                wall0, cpu0 = time.perf_counter(), time.process_time()
+                out = fn(Path(workdir))
+                # CPU share of the whole call (setup included): well under 1 = the
+                # process waited for a core, i.e. the machine was contended
+                out["cpu_share"] = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
+                results[name].append(out)
+                print(f"  round {r + 1} {name:<8} {out['frames']:>6} frames {out['seconds']:7.2f}s "
+                      f"{out['fps']:7.0f} frames/s  cpu share {out['cpu_share']:.2f}",
+                      file=sys.stderr, flush=True)
+
+    fps = {name: statistics.median(o["fps"] for o in outs) for name, outs in results.items()}
+    frames = {name: statistics.median(o["frames"] for o in outs) for name, outs in results.items()}
+    secs = {name: statistics.median(o["seconds"] for o in outs) for name, outs in results.items()}
+    share = {name: min(o["cpu_share"] for o in outs) for name, outs in results.items()}
+
+    print("  timing target 2 ...", file=sys.stderr, flush=True)
+    it = bench_iteration(args.seed, args.iter_repeats, args.iter_warmup)
+
+    sys.stdout.flush()
+    labels = {
+        "minimal": "(a) minimal eager DQN (`benchmarks/minimal_dqn.py`)",
+        "dqn": "(b) `train.py env=cartpole algo=dqn`",
+        "dqbs": "(c) `train.py env=cartpole algo=dqbs` (k=3)",
+    }
+    print("| contender | frames | wall (s) | frames/s | vs (a) | target | | min CPU share |")
+    print("|---|---:|---:|---:|---:|---:|---|---:|")
+    for name, label in labels.items():
+        ratio = fps[name] / fps["minimal"]
+        if name in TARGETS:
+            target, result = f">= {TARGETS[name]:.2f}x", mark(ratio >= TARGETS[name])
+        else:
+            target, result = "", ""
+        print(f"| {label} | {frames[name]:,.0f} | {secs[name]:.2f} | {fps[name]:,.0f} | "
+              f"{ratio:.2f}x | {target} | {result} | {share[name]:.2f} |")
+    print("\n(medians over rounds; min CPU share = least process CPU time / wall time of a "
+          "contender's calls: well under 1.00 means another process held the core)\n")
+    print(f"| one iteration, 63 rows ({args.iter_repeats} interleaved calls, CPU share "
+          f"{it['cpu_share']:.2f}) | median time (us) | ratio | target | |")
+    print("|---|---:|---:|---:|---|")
+    print(f"| `dqbs_iteration` algo=dqbs, k=3 x 21 rows | {it['dqbs_s'] * 1e6:,.0f} | "
+          f"{it['ratio']:.2f}x | <= {TARGET_ITERATION:.2f}x | {mark(it['ratio'] <= TARGET_ITERATION)} |")
+    print(f"| 3 x `dqbs_iteration` algo=dqn, 21 rows | {it['dqn_s'] * 1e6:,.0f} | 1.00x | | |")
+
+    print("\ntargets:")
+    for name in ("dqn", "dqbs"):
+        ratio = fps[name] / fps["minimal"]
+        print(f"  [{mark(ratio >= TARGETS[name])}] algo={name}: {fps[name]:.0f} / {fps['minimal']:.0f} "
+              f"frames/s = {ratio:.2f}x of the minimal loop (target >= {TARGETS[name]:.2f}x)")
+    print(f"  [{mark(it['ratio'] <= TARGET_ITERATION)}] DQBS iteration k=3: {it['ratio']:.2f}x of 3 "
+          f"DQN steps of 21 rows (target <= {TARGET_ITERATION:.2f}x)")
+
+
+if __name__ == "__main__":
+    main()
