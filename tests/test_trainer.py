@@ -174,7 +174,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         rb = chain_mdp_buffer(sampler)
         net, bellman, sarsa, optimizer = tabular_q()
         dqbs_iteration(rb, name, 3, 90, bellman, sarsa, loss_steps(optimizer))
-        moved[name] = float(net.weight[0, 0])  # Q(start, its action)
+        moved[name] = float(net.weight[0, 0].detach())  # Q(start, its action)
     # one DQN / BackwardDQN iteration cannot reach the start state: its target
     # max Q_target(s1) is still 0; SARSA carries the fresh Q(s2) back two steps
     assert moved[algo] == 0.0
