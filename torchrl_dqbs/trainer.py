@@ -363,8 +363,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
                      else loss_steps(optimizer))
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
     # store what the losses and the sampler read (the sampler supplies ("next", "action"))
-    stored_keys = ({*bellman_loss.in_keys, *sarsa_loss.in_keys, ("next", "done"),
-                    ("collector", "traj_ids")} - {("next", "action")})
+    stored_keys = {*bellman_loss.in_keys, *sarsa_loss.in_keys, ("next", "done")} - {("next", "action")}
     beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
 
     progress = Progress()
@@ -384,8 +383,11 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         truncate_eval_csv(eval_csv, progress.episode)
     seeded.episode = progress.episode  # the collector's first reset starts this episode
     exploration.eps.fill_(epsilon(cfg, progress.episode))
+    # One env written in order: done flags mark every episode boundary, so the
+    # collector's trajectory ids (a quarter of its per-step cost) are not needed.
     collector = Collector(env, TensorDictSequential(actor, exploration), frames_per_batch=1,
-                          total_frames=-1, auto_register_policy_transforms=False)
+                          total_frames=-1, track_traj_ids=False, trust_policy=True,
+                          auto_register_policy_transforms=False)
     logger = make_logger(cfg, run_dir)
     if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
