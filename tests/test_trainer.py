@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
@@ -200,6 +201,14 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("eval.gamma=2", "eval.gamma"),
         ("backward_steps=2.5", "backward_steps"),
         ("lr=fast", "lr"),
+        ("exploration.eps_init=1.5", "exploration.eps_init"),
+        ("exploration.eps_end=0.9", "exploration.eps_init"),  # end above init
+        ("exploration.eps_decay=0", "exploration.eps_decay"),
+        ("device=tpu", "device"),
+        ("resume=maybe", "resume"),
+        ("fused=yes", "fused"),
+        ("env.id=NoSuchEnv-v0", "env.id"),
+        ("logger.backend=stdout", "logger.backend"),
     ],
 )
 def test_invalid_setting_names_its_key(override, key, tmp_path):
@@ -207,7 +216,9 @@ def test_invalid_setting_names_its_key(override, key, tmp_path):
         validate(config(override), tmp_path)
 
 
-@pytest.mark.parametrize("override, key", [("buffer.alpha=-0.1", "buffer.alpha"), ("buffer.beta=-1", "buffer.beta")])
+@pytest.mark.parametrize("override, key", [("buffer.alpha=-0.1", "buffer.alpha"),
+                                           ("buffer.beta=-1", "buffer.beta"),
+                                           ("buffer.eps=0", "buffer.eps")])
 def test_invalid_prioritized_setting(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
         validate(config("buffer=prioritized", override), tmp_path)
@@ -249,3 +260,24 @@ def test_tensorboard_logger_writes_events(tmp_path):
 def test_wandb_logger_runs_offline(tmp_path):
     train(config("logger=wandb", "episodes=2"), tmp_path)
     assert list((tmp_path / "wandb").glob("offline-run-*"))
+
+
+@pytest.mark.parametrize(
+    "env, buffer, expected",
+    [
+        ("cartpole", "random", {"lr": 5e-3, "backward_steps": 3, "buffer.size": 100_000}),
+        ("cartpole", "prioritized", {"lr": 5e-3, "backward_steps": 5, "buffer.alpha": 0.4, "buffer.beta": 1e-4}),
+        ("acrobot", "random", {"lr": 5e-4, "buffer.size": 1000}),
+        ("acrobot", "prioritized", {"lr": 1e-4, "buffer.size": 1000, "buffer.alpha": 0.4, "buffer.beta": 1e-4}),
+        ("mountaincar", "random", {"lr": 5e-4, "buffer.size": 10_000, "episodes": 400}),
+        ("mountaincar", "prioritized", {"lr": 1e-4, "buffer.size": 10_000, "buffer.alpha": 0.2, "buffer.beta": 1e-2}),
+    ],
+)
+def test_paper_best_preset(env, buffer, expected):
+    """DESIGN section 6: the paper's best settings per environment (its scripts/)."""
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=[f"env={env}", f"buffer={buffer}", "+preset=paper_best"])
+        override = compose("config", overrides=[f"env={env}", "+preset=paper_best", "lr=1e-2"])
+    for key, value in expected.items():
+        assert OmegaConf.select(cfg, key) == pytest.approx(value), key
+    assert override.lr == 1e-2  # the command line still wins
