@@ -11,6 +11,7 @@ from __future__ import annotations
 import pickle
 import tempfile
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import HealthCheck, given, settings
@@ -229,10 +230,9 @@ def test_slot_zero_does_not_wrap_to_last_slot():
         storage=LazyTensorStorage(10), sampler=BackwardSampler(2), batch_size=2
     )
     rb.extend(make_stream([6], 0, True))  # one open episode, slots 0-5
-    position = (torch.tensor([0]),)
     trajectories = rb.sampler._sample_chain(rb.storage, 2)[2]
-    _, valid = trajectories.predecessor(position)
-    assert not bool(valid)
+    walk, ends = trajectories.walk(np.array([0]), back=1)
+    assert int(walk[1, 0]) == 5 and bool(ends[1, 0])  # slot 5 is not slot 0's predecessor
     for _ in range(50):
         chain = rb.sample().reshape(2, 1)
         assert int(chain[1]["index"]) != 9
@@ -246,10 +246,9 @@ def test_write_seam_is_not_crossed():
     rb.extend(make_stream([7], 0, True))  # one open episode of 7 steps in 5 slots
     # slots: [5, 6, 2, 3, 4]; slot 2 (step 2) is the oldest, slot 1 (step 6) the newest
     trajectories = rb.sampler._sample_chain(rb.storage, 2)[2]
-    prev, valid = trajectories.predecessor((torch.arange(5),))
-    assert valid.tolist() == [True, True, False, True, True]
-    nxt, has_next = trajectories.successor((torch.arange(5),))
-    assert has_next.tolist() == [True, False, True, True, True]
+    _, ends = trajectories.walk(np.arange(5), back=1)
+    assert (~ends[1]).tolist() == [True, True, False, True, True]  # has a predecessor
+    assert (~ends[0]).tolist() == [True, False, True, True, True]  # has a stored successor
 
 
 # --- Algorithm 4 on a hand-made chain ---------------------------------------

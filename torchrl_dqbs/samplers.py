@@ -188,21 +188,6 @@ class _Trajectories:
             ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
         return walk, ends
 
-    def predecessor(
-        self, pos: tuple[torch.Tensor, ...]
-    ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
-        """Position of each transition's predecessor, and whether it has one."""
-        walk, ends = self.walk(self.flat(pos), back=1)
-        return self.coordinates(walk[1]), torch.from_numpy(~ends[1])
-
-    def successor(
-        self, pos: tuple[torch.Tensor, ...]
-    ) -> tuple[tuple[torch.Tensor, ...], torch.Tensor]:
-        """Position of each transition's successor, and whether it is stored."""
-        flat = self.flat(pos)
-        _, ends = self.walk(flat, back=0)
-        return self.coordinates((flat + self.lanes) % self.size), torch.from_numpy(~ends[0])
-
     def action_at(self, flat: np.ndarray) -> torch.Tensor:
         """The actions stored at flat positions, as a new tensor."""
         try:
