@@ -155,7 +155,7 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
     """Every directory under ``dirs`` (recursively, the dirs themselves included) that
     holds ``.hydra/config.yaml``; sorted, duplicates removed. Raises :class:`ReportError`
     for a path that does not exist or holds no run."""
-    found: dict[Path, None] = {}
+    found: dict[Path, Path] = {}  # resolved (to drop duplicates) -> as given (for the tables)
     for d in dirs:
         root = Path(d)
         if not root.exists():
@@ -170,8 +170,8 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
         if not here:
             raise ReportError(f"no run directories (holding .hydra/config.yaml) under: {d}")
         for p in here:
-            found.setdefault(p.resolve(), None)
-    return sorted(found, key=lambda p: _natural_key(str(p)))
+            found.setdefault(p.resolve(), p)
+    return sorted(found.values(), key=lambda p: _natural_key(str(p)))
 
 
 def _natural_key(s: str) -> list:
