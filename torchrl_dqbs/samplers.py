@@ -211,13 +211,6 @@ class _Trajectories:
         return torch.from_numpy(flat) if self.ndim == 1 else self.coordinates(flat)
 
 
-def _ravel(pos: tuple[torch.Tensor, ...], shape: tuple[int, ...]) -> torch.Tensor:
-    flat = torch.zeros_like(pos[0])
-    for coordinate, size in zip(pos, shape):
-        flat = flat * size + coordinate
-    return flat
-
-
 def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
     """Any TorchRL index form (int, flat tensor, tuple, [n, ndim]) -> coordinate tuple."""
     if isinstance(index, tuple):
@@ -652,12 +645,12 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     # -- priorities (Algorithm 4) -------------------------------------------
     def _flat_valid(self, index, storage: Storage | None):
         pos = _positions(index, 1 if storage is None else storage.ndim)
-        if len(pos) > 1 and storage is not None:
-            flat = _ravel(pos, tuple(storage.shape))
-        else:
-            flat = pos[0]
-        valid = flat >= 0  # MaxValueWriter marks skipped rows with -1
-        return flat[valid], valid
+        valid = torch.stack(pos).ge(0).all(0)  # MaxValueWriter marks skipped rows with -1
+        pos = [p[valid].numpy() for p in pos]
+        if len(pos) == 1:
+            return torch.from_numpy(pos[0]), valid
+        # the numbering of TorchRL's priority trees and of _Trajectories.flat
+        return torch.from_numpy(np.ravel_multi_index(pos, tuple(storage.shape))), valid
 
     @torch.no_grad()
     def update_priority(
