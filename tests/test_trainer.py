@@ -24,7 +24,10 @@ from torchrl.objectives import DQNLoss
 from torchrl_dqbs import BackwardSampler, SARSALoss
 from torchrl_dqbs.fused import loss_steps
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
-from torchrl_dqbs.trainer import ConfigError, make_target_update, train, validate
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl_dqbs.trainer import (
+    ConfigError, evaluate, make_actor, make_env, make_target_update, train, validate,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["episodes=4", "eval.interval=2", "eval.episodes=2", "batch_size=12", "progress=false"]
@@ -69,6 +72,27 @@ def test_same_seed_same_eval_csv(tmp_path):
     assert returns(tmp_path / "a") == returns(tmp_path / "b")
     train(config("buffer=prioritized", "episodes=6", "seed=1"), tmp_path / "c")
     assert returns(tmp_path / "c") != returns(tmp_path / "a")
+
+
+@pytest.mark.parametrize("env_id", ["CartPole-v0", "Acrobot-v1", "MountainCar-v0"])
+def test_evaluate_equals_torchrl_greedy_rollout(env_id):
+    """The direct-gym evaluation returns what TorchRL's greedy rollout of the actor returns."""
+    env, seeded = make_env(env_id, 11, "cpu")
+    for net_seed in range(3):
+        torch.manual_seed(net_seed)
+        actor = make_actor(env, [8])
+        net = actor[0].module
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            seeded.episode = 4
+            oracle = []
+            for _ in range(2):
+                reward = env.rollout(100_000, actor, break_when_any_done=True)["next", "reward"]
+                reward = reward.reshape(-1).double()
+                oracle.append(float((reward * 0.999 ** torch.arange(reward.numel(), dtype=torch.float64)).sum()))
+        rng = torch.get_rng_state()
+        assert evaluate(env, seeded, net, 2, 0.999, first_episode=4) == sum(oracle) / 2
+        assert torch.equal(torch.get_rng_state(), rng)  # evaluation leaves training's RNG alone
+        assert seeded.episode == 6
 
 
 def test_backward_steps_1_is_dqn(tmp_path):

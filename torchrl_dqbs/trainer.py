@@ -26,8 +26,8 @@ from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, EGreedyModule, QValueActor
+from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.record.loggers import get_logger
 
@@ -200,17 +200,32 @@ def epsilon(cfg: DictConfig, episodes_done: int) -> float:
 
 
 @torch.no_grad()
-def evaluate(env: GymWrapper, seeded: EpisodeSeeds, actor, episodes: int, gamma: float,
+def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: int, gamma: float,
              first_episode: int) -> float:
-    """Mean discounted return of ``episodes`` greedy episodes."""
+    """Mean discounted return of ``episodes`` greedy episodes.
+
+    Steps the gym env under ``env`` directly: ``env.rollout`` costs about 0.5 ms
+    of TensorDict bookkeeping per step, as much as a training step, and greedy
+    episodes need none of it. Observations, rewards and actions still go through
+    ``env``'s own conversions and ``QValueModule``'s greedy rule, so the returns
+    are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
+    under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
+    """
     seeded.episode = first_episode  # evaluation i meets the same starts, resumed or not
     returns = []
-    with set_exploration_type(ExplorationType.DETERMINISTIC):
-        for _ in range(episodes):
-            rollout = env.rollout(100_000, actor, break_when_any_done=True)
-            reward = rollout["next", "reward"].reshape(-1).double()
-            discount = gamma ** torch.arange(reward.numel(), dtype=torch.float64)
-            returns.append(float((reward * discount).sum()))
+    for _ in range(episodes):
+        observation, _ = seeded.reset()
+        rewards = []
+        for _ in range(100_000):
+            q = net(env.read_obs(observation)["observation"])
+            action = env.action_spec.to_numpy(QValueModule._one_hot(q), safe=False)
+            observation, reward, terminated, truncated, _ = seeded.step(action)
+            rewards.append(env.read_reward(reward))
+            if terminated or truncated:
+                break
+        reward = torch.stack(rewards).reshape(-1).double()
+        discount = gamma ** torch.arange(reward.numel(), dtype=torch.float64)
+        returns.append(float((reward * discount).sum()))
     return sum(returns) / len(returns)
 
 
@@ -420,7 +435,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         if progress.episode % cfg.eval.interval and progress.episode < cfg.episodes:
             bar.update(1)
             continue
-        new = evaluate(eval_env, eval_seeded, actor, cfg.eval.episodes, cfg.eval.gamma,
+        new = evaluate(eval_env, eval_seeded, net, cfg.eval.episodes, cfg.eval.gamma,
                        progress.evaluations * cfg.eval.episodes)
         progress.evaluations += 1
         old = progress.return_smoothed
