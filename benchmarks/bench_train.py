@@ -20,9 +20,8 @@ Targets: b/a >= 0.75, c/a >= 0.57.
 Target 2: one ``dqbs_iteration`` with algo="dqbs", k=3 (a chain of 3 x 21 rows,
 Bellman + 2 SARSA steps) vs 3 calls of ``dqbs_iteration`` with algo="dqn",
 batch_size=21 (3 DQN steps of 21 rows), with networks, losses, optimizer and
-buffers built as the trainer builds them (its make_env / make_actor / make_buffer;
-where ``dqbs_iteration`` takes a ``gradient_step`` instead of an optimizer, the
-trainer's choice of it, per ``cfg.update``), on buffers holding the same 20,000
+buffers built as the trainer builds them (its make_env / make_actor / make_learner /
+make_buffer, so the fused gradient step of the defaults), on buffers holding the same 20,000
 CartPole-like transitions (the collector's keys, episodes of 10-200 steps).
 Interleaved call by call, median time. Target: ratio <= 1.15.
 
@@ -48,13 +47,13 @@ import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
-import inspect  # noqa: E402
-
 import torch  # noqa: E402
 import torchrl  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from torchrl.objectives import DQNLoss  # noqa: E402
+from tensordict.nn import TensorDictSequential  # noqa: E402
+from torch import nn  # noqa: E402
+from torchrl.modules import EGreedyModule  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 # Measure the tree this file sits in (not whatever an editable install points at).
@@ -64,9 +63,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_dqn  # noqa: E402
 
 import torchrl_dqbs  # noqa: E402
-from torchrl_dqbs.objectives import SARSALoss  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
-from torchrl_dqbs.trainer import make_actor, make_buffer, make_env, train  # noqa: E402
+from torchrl_dqbs.trainer import (  # noqa: E402
+    make_actor, make_buffer, make_collector, make_env, make_learner, stored_keys, train,
+)
 
 TARGETS = {"dqn": 0.75, "dqbs": 0.57}
 TARGET_ITERATION = 1.15
@@ -137,27 +137,14 @@ def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
 
 
 def iteration_setup(algo: str, seed: int, data: TensorDict):
-    """The trainer's parts for ``algo`` (see trainer.train), buffer filled with ``data``."""
+    """The trainer's parts for ``algo`` (its make_* functions), buffer filled with ``data``."""
     cfg = trainer_config(algo, 1, seed)
     torch.manual_seed(seed)
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
-    bellman = DQNLoss(actor, delay_value=True, action_space=env.action_spec)
-    bellman.make_value_estimator(gamma=cfg.gamma)
-    sarsa = SARSALoss(actor, delay_value=False, action_space=env.action_spec)
-    sarsa.make_value_estimator(gamma=cfg.gamma)
+    bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
     rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
     rb.extend(data)
-    if "optimizer" in inspect.signature(dqbs_iteration).parameters:
-        # dqbs_iteration(..., optimizer): the loss modules, zero_grad, backward, Adam step
-        step = torch.optim.Adam(actor.parameters(), lr=cfg.lr)
-    else:
-        # dqbs_iteration(..., gradient_step): built as trainer.train builds it
-        from torchrl_dqbs.fused import FusedSteps, loss_steps
-
-        optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, foreach=True)
-        step = (FusedSteps(bellman, sarsa, actor[0].module, optimizer)
-                if cfg.get("update", "modules") == "fused" else loss_steps(optimizer))
     return cfg, rb, bellman, sarsa, step
 
 
@@ -197,6 +184,65 @@ def bench_iteration(seed: int, repeats: int, warmup: int, k: int = 3, rows: int 
             "cpu_share": cpu_share}
 
 
+# -- where a frame's time goes ---------------------------------------------------------
+
+
+def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> dict:
+    """Median us per steady-state frame of the trainer's loop, phase by phase.
+
+    The parts are the trainer's own (make_env / make_actor / make_learner /
+    make_buffer / make_collector / stored_keys); the buffer is first filled with
+    ``warmup`` frames of the untrained policy.
+    """
+    warnings.filterwarnings("ignore", message="No target network updater")
+    cfg = trainer_config(algo, 1, seed)
+    torch.manual_seed(seed)
+    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+    actor = make_actor(env, cfg.network.num_cells)
+    bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
+    rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
+    keys = stored_keys(bellman, sarsa)
+    exploration = EGreedyModule(env.action_spec, eps_init=0.1, eps_end=0.1, annealing_num_steps=1)
+    collector = make_collector(env, TensorDictSequential(actor, exploration))
+    batches = iter(collector)
+    for _ in range(warmup):
+        rb.extend(next(batches).select(*keys))
+    phases = {"collector": [], "extend": [], "iteration": []}
+    clock = time.perf_counter
+    for _ in range(frames):
+        t0 = clock()
+        data = next(batches)
+        t1 = clock()
+        rb.extend(data.select(*keys))
+        t2 = clock()
+        dqbs_iteration(rb, algo, cfg.backward_steps, cfg.batch_size, bellman, sarsa, step)
+        t3 = clock()
+        for name, seconds in zip(phases, (t1 - t0, t2 - t1, t3 - t2)):
+            phases[name].append(seconds)
+    collector.shutdown()
+    return {name: 1e6 * statistics.median(t) for name, t in phases.items()}
+
+
+def eager_step_floor(rows: int, repeats: int) -> float:
+    """Median us of the minimal loop's gradient step alone (MLP 64-64, ``rows`` rows)."""
+    torch.manual_seed(0)
+    q, target = minimal_dqn.QNetwork(4, 2), minimal_dqn.QNetwork(4, 2)
+    optimizer = torch.optim.Adam(q.parameters(), lr=minimal_dqn.LR)
+    obs, next_obs = torch.randn(rows, 4), torch.randn(rows, 4)
+    action, reward, terminated = torch.randint(2, (rows,)), torch.ones(rows), torch.zeros(rows)
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        with torch.no_grad():
+            td_target = reward + minimal_dqn.GAMMA * target(next_obs).max(1).values * (1 - terminated)
+        loss = nn.functional.mse_loss(q(obs).gather(1, action.unsqueeze(1)).squeeze(1), td_target)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        times.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(times)
+
+
 # -- report -----------------------------------------------------------------------
 
 
@@ -223,6 +269,8 @@ def main() -> None:
     parser.add_argument("--iter-repeats", type=int, default=400,
                         help="timed calls per contender for target 2")
     parser.add_argument("--iter-warmup", type=int, default=30)
+    parser.add_argument("--breakdown-frames", type=int, default=1_000,
+                        help="timed frames per algo for the per-phase breakdown")
     args = parser.parse_args()
 
     torch.set_num_threads(1)
@@ -267,6 +315,10 @@ def main() -> None:
     print("  timing target 2 ...", file=sys.stderr, flush=True)
     it = bench_iteration(args.seed, args.iter_repeats, args.iter_warmup)
 
+    print("  timing the phases of a frame ...", file=sys.stderr, flush=True)
+    breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
+    floor = {rows: eager_step_floor(rows, args.iter_repeats) for rows in (64, 21)}
+
     sys.stdout.flush()
     labels = {
         "minimal": "(a) minimal eager DQN (`benchmarks/minimal_dqn.py`)",
@@ -291,6 +343,19 @@ def main() -> None:
     print(f"| `dqbs_iteration` algo=dqbs, k=3 x 21 rows | {it['dqbs_s'] * 1e6:,.0f} | "
           f"{it['ratio']:.2f}x | <= {TARGET_ITERATION:.2f}x | {mark(it['ratio'] <= TARGET_ITERATION)} |")
     print(f"| 3 x `dqbs_iteration` algo=dqn, 21 rows | {it['dqn_s'] * 1e6:,.0f} | 1.00x | | |")
+
+    print("\n| where a frame's time goes, us (median of "
+          f"{args.breakdown_frames} steady-state frames) | collector | rb.extend | "
+          "dqbs_iteration | sum | minimal loop frame (1e6 / fps of (a)) |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name in ("dqn", "dqbs"):
+        b = breakdown[name]
+        print(f"| algo={name} | {b['collector']:,.0f} | {b['extend']:,.0f} | {b['iteration']:,.0f} | "
+              f"{sum(b.values()):,.0f} | {1e6 / fps['minimal']:,.0f} |")
+    print(f"\nthe eager floor: the minimal loop's gradient step alone (forward, MSE, backward, Adam) "
+          f"takes {floor[64]:,.0f} us for 64 rows and {floor[21]:,.0f} us for 21 rows; a DQBS "
+          f"frame (k=3) needs three of the latter, {3 * floor[21]:,.0f} us = "
+          f"{3 * floor[21] * fps['minimal'] / 1e6:.2f} minimal-loop frames before any env step.")
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):

@@ -28,7 +28,7 @@ from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.modules.tensordict_module.actors import QValueModule
-from torchrl.objectives import DQNLoss, HardUpdate
+from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl.record.loggers import get_logger
 
 from torchrl_dqbs.fused import FusedSteps, loss_steps
@@ -156,6 +156,35 @@ def make_actor(env: GymWrapper, num_cells) -> QValueActor:
         device=env.device,
     )
     return QValueActor(net, in_keys=["observation"], spec=env.action_spec)
+
+
+def make_learner(cfg: DictConfig, actor: QValueActor, action_spec):
+    """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step."""
+    bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec)
+    bellman_loss.make_value_estimator(gamma=cfg.gamma)
+    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec)
+    sarsa_loss.make_value_estimator(gamma=cfg.gamma)
+    # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
+    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer)
+                     if cfg.fused else loss_steps(optimizer))
+    return bellman_loss, sarsa_loss, optimizer, gradient_step
+
+
+def make_collector(env: GymWrapper, policy) -> Collector:
+    """One env step per batch: the paper's schedule trains after every step.
+
+    One env written in order: done flags mark every episode boundary, so the
+    collector's trajectory ids (a quarter of its per-step cost) are not needed.
+    """
+    return Collector(env, policy, frames_per_batch=1, total_frames=-1, track_traj_ids=False,
+                     trust_policy=True, auto_register_policy_transforms=False)
+
+
+def stored_keys(*losses: LossModule) -> set:
+    """What the losses and the sampler read; the sampler supplies ``("next", "action")``."""
+    keys = {("next", "done")}.union(*(loss.in_keys for loss in losses))
+    return keys - {("next", "action")}
 
 
 def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
@@ -367,18 +396,10 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     net = actor[0].module
     exploration = EGreedyModule(env.action_spec, eps_init=cfg.exploration.eps_init,
                                 eps_end=cfg.exploration.eps_init, annealing_num_steps=1)
-    bellman_loss = DQNLoss(actor, delay_value=True, action_space=env.action_spec)
-    bellman_loss.make_value_estimator(gamma=cfg.gamma)
-    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=env.action_spec)
-    sarsa_loss.make_value_estimator(gamma=cfg.gamma)
+    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, env.action_spec)
     target_update = make_target_update(bellman_loss)
-    # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
-    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
-    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, net, optimizer) if cfg.fused
-                     else loss_steps(optimizer))
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
-    # store what the losses and the sampler read (the sampler supplies ("next", "action"))
-    stored_keys = {*bellman_loss.in_keys, *sarsa_loss.in_keys, ("next", "done")} - {("next", "action")}
+    keys = stored_keys(bellman_loss, sarsa_loss)
     beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
 
     progress = Progress()
@@ -398,11 +419,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         truncate_eval_csv(eval_csv, progress.episode)
     seeded.episode = progress.episode  # the collector's first reset starts this episode
     exploration.eps.fill_(epsilon(cfg, progress.episode))
-    # One env written in order: done flags mark every episode boundary, so the
-    # collector's trajectory ids (a quarter of its per-step cost) are not needed.
-    collector = Collector(env, TensorDictSequential(actor, exploration), frames_per_batch=1,
-                          total_frames=-1, track_traj_ids=False, trust_policy=True,
-                          auto_register_policy_transforms=False)
+    collector = make_collector(env, TensorDictSequential(actor, exploration))
     logger = make_logger(cfg, run_dir)
     if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
@@ -411,7 +428,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     started = time.perf_counter() - progress.wall_s
     frames_at_start = progress.frames
     for data in collector if progress.episode < cfg.episodes else ():
-        rb.extend(data.select(*stored_keys))
+        rb.extend(data.select(*keys))
         progress.frames += data.numel()
         if len(rb) >= batch_size:
             try:
