@@ -13,7 +13,7 @@ from a buffer of CartPole-like transitions, median us per gradient step of:
     the loss as one compiled function, ``backward`` and the fused Adam step eager.
 
 Each compiled contender's first call (the compilation) is timed separately as its
-warm-up; "break-even" is the number of steps after which the warm-up is paid back,
+warm-up (with an empty inductor cache); "break-even" is the number of steps after which the warm-up is paid back,
 "never" when the compiled step is not faster. A paper run of CartPole-v0 is about
 30,000 iterations (90,000 gradient steps for DQBS, k=3).
 
@@ -24,6 +24,8 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# a cold compile: inductor's on-disk cache would hide the warm-up of a fresh machine
+os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", __import__("tempfile").mkdtemp(prefix="inductor-"))
 
 import argparse  # noqa: E402
 import datetime  # noqa: E402

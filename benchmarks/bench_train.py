@@ -223,15 +223,15 @@ def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> d
     return {name: 1e6 * statistics.median(t) for name, t in phases.items()}
 
 
-def eager_step_floor(rows: int, repeats: int) -> float:
-    """Median us of the minimal loop's gradient step alone (MLP 64-64, ``rows`` rows)."""
+def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> dict[int, float]:
+    """Median us of the minimal loop's gradient step alone (MLP 64-64), per row count, interleaved."""
     torch.manual_seed(0)
     q, target = minimal_dqn.QNetwork(4, 2), minimal_dqn.QNetwork(4, 2)
     optimizer = torch.optim.Adam(q.parameters(), lr=minimal_dqn.LR)
-    obs, next_obs = torch.randn(rows, 4), torch.randn(rows, 4)
-    action, reward, terminated = torch.randint(2, (rows,)), torch.ones(rows), torch.zeros(rows)
-    times = []
-    for _ in range(repeats):
+
+    def step(n: int) -> None:
+        obs, next_obs = torch.randn(n, 4), torch.randn(n, 4)
+        action, reward, terminated = torch.randint(2, (n,)), torch.ones(n), torch.zeros(n)
         start = time.perf_counter()
         with torch.no_grad():
             td_target = reward + minimal_dqn.GAMMA * target(next_obs).max(1).values * (1 - terminated)
@@ -239,8 +239,16 @@ def eager_step_floor(rows: int, repeats: int) -> float:
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()
-        times.append(time.perf_counter() - start)
-    return 1e6 * statistics.median(times)
+        return time.perf_counter() - start
+
+    for _ in range(warmup):
+        for n in rows:
+            step(n)
+    times = {n: [] for n in rows}
+    for _ in range(repeats):
+        for n in rows:
+            times[n].append(step(n))
+    return {n: 1e6 * statistics.median(t) for n, t in times.items()}
 
 
 # -- report -----------------------------------------------------------------------
@@ -317,7 +325,7 @@ def main() -> None:
 
     print("  timing the phases of a frame ...", file=sys.stderr, flush=True)
     breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
-    floor = {rows: eager_step_floor(rows, args.iter_repeats) for rows in (64, 21)}
+    floor = eager_step_floor((64, 21), args.iter_repeats)
 
     sys.stdout.flush()
     labels = {
