@@ -53,6 +53,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from tensordict.nn import TensorDictSequential  # noqa: E402
 from torch import nn  # noqa: E402
+from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import EGreedyModule  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +66,7 @@ import minimal_dqn  # noqa: E402
 import torchrl_dqbs  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.trainer import (  # noqa: E402
-    make_actor, make_buffer, make_collector, make_env, make_learner, stored_keys, train,
+    evaluate, make_actor, make_buffer, make_collector, make_env, make_learner, stored_keys, train,
 )
 
 TARGETS = {"dqn": 0.75, "dqbs": 0.57}
@@ -251,6 +252,47 @@ def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> d
     return {n: 1e6 * statistics.median(t) for n, t in times.items()}
 
 
+# -- evaluation ----------------------------------------------------------------------
+
+
+def bench_evaluation(seed: int, rounds: int, episodes: int = 5) -> dict:
+    """us per greedy step: the trainer's ``evaluate`` against TorchRL's rollout of the actor.
+
+    Both play the same ``episodes`` episodes of one untrained actor (same returns, see
+    tests/test_trainer.py); interleaved ``rounds`` times, median per contender. On
+    MountainCar-v0, whose untrained greedy episodes last the full 200 steps, as a
+    trained CartPole-v0 policy's do (an untrained CartPole one falls in ~10 steps, and
+    the per-episode reset would dominate).
+    """
+    cfg = trainer_config("dqn", 1, seed, extra=("env=mountaincar",))
+    torch.manual_seed(seed)
+    env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
+    actor = make_actor(env, cfg.network.num_cells)
+    net = actor[0].module
+
+    def rollout() -> int:
+        seeded.episode = 0
+        steps = 0
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            for _ in range(episodes):
+                steps += env.rollout(100_000, actor, break_when_any_done=True).numel()
+        return steps
+
+    def direct() -> int:
+        evaluate(env, seeded, net, episodes, cfg.eval.gamma, first_episode=0)
+        return rollout_steps  # the same episodes
+
+    rollout_steps = rollout()
+    times = {"rollout": [], "evaluate": []}
+    for _ in range(rounds):
+        for name, fn in (("rollout", rollout), ("evaluate", direct)):
+            start = time.perf_counter()
+            steps = fn()
+            times[name].append((time.perf_counter() - start) / steps)
+    med = {name: 1e6 * statistics.median(t) for name, t in times.items()}
+    return {**med, "steps": rollout_steps, "ratio": med["rollout"] / med["evaluate"]}
+
+
 # -- report -----------------------------------------------------------------------
 
 
@@ -277,6 +319,7 @@ def main() -> None:
     parser.add_argument("--iter-repeats", type=int, default=400,
                         help="timed calls per contender for target 2")
     parser.add_argument("--iter-warmup", type=int, default=30)
+    parser.add_argument("--eval-rounds", type=int, default=10)
     parser.add_argument("--breakdown-frames", type=int, default=1_000,
                         help="timed frames per algo for the per-phase breakdown")
     args = parser.parse_args()
@@ -326,6 +369,7 @@ def main() -> None:
     print("  timing the phases of a frame ...", file=sys.stderr, flush=True)
     breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
     floor = eager_step_floor((64, 21), args.iter_repeats)
+    evaluation = bench_evaluation(args.seed, args.eval_rounds)
 
     sys.stdout.flush()
     labels = {
@@ -364,6 +408,12 @@ def main() -> None:
           f"takes {floor[64]:,.0f} us for 64 rows and {floor[21]:,.0f} us for 21 rows; a DQBS "
           f"frame (k=3) needs three of the latter, {3 * floor[21]:,.0f} us = "
           f"{3 * floor[21] * fps['minimal'] / 1e6:.2f} minimal-loop frames before any env step.")
+
+    print(f"\nevaluation (MountainCar-v0 greedy episodes, {evaluation['steps']} steps per round, "
+          f"{args.eval_rounds} interleaved rounds): TorchRL's env.rollout of the actor "
+          f"{evaluation['rollout']:,.0f} us per step, the trainer's evaluate() "
+          f"{evaluation['evaluate']:,.0f} us per step ({evaluation['ratio']:.1f}x faster, "
+          "same returns); the paper's protocol plays 5 greedy episodes every 5 training episodes.")
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):
