@@ -211,3 +211,37 @@ def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
         runpy.run_module("torchrl_dqbs.report", run_name="__main__")
     assert e.value.code == 2
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
+    """DQBS finals 10, 20, 30, 40 against DQN finals 5, 15, 25: difference 25 - 15 = 10; 9
+    of the 12 seed pairs have DQBS above (40 > all three, 30 > 5 and 15, 20 > 5 and 15,
+    10 > 5), so P(improvement) = 9 / 12; a cell without DQN is left out."""
+    for i, final in enumerate((10, 20, 30, 40)):
+        make_run(tmp_path / f"q{i}", algo="dqbs", seed=i, smoothed=curve(final))
+    for i, final in enumerate((5, 15, 25)):
+        make_run(tmp_path / f"d{i}", algo="dqn", seed=i, smoothed=curve(final))
+    make_run(tmp_path / "other", env="acrobot", algo="dqbs", smoothed=curve(-100))
+    vs = report.versus(report.load_runs(tmp_path))
+    assert list(vs["metric"]) == ["final", "auc"] and set(vs["env"]) == {"cartpole"}
+    final = vs.iloc[0]
+    assert final["difference"] == pytest.approx(10.0)
+    assert (final["n_algo"], final["n_baseline"]) == (4, 3)
+    assert final["p_improvement"] == pytest.approx(9 / 12)
+    assert final["ci_low"] < 10.0 < final["ci_high"]
+    # the CI of a difference is wider than either mean's own: both sides vary
+    lo, hi = report.bootstrap_ci([10, 20, 30, 40])
+    assert final["ci_high"] - final["ci_low"] > hi - lo
+    # AUC of a linear rise over 4 evaluations is half the final
+    assert vs.iloc[1]["difference"] == pytest.approx(5.0)
+    written = report.write_report([tmp_path], tmp_path / "out")
+    md = written["summary.md"].read_text()
+    assert "## DQBS against DQN" in md and "| CartPole-v0 | random | final | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
+    assert len(written["versus.csv"].read_text().splitlines()) == 3
+
+
+def test_difference_ci_separated_samples_excludes_zero():
+    lo, hi = report.difference_ci([100, 101, 102, 103], [0, 1, 2, 3])
+    assert 97 <= lo < 100 < hi <= 103
+    assert math.isnan(report.difference_ci([1.0], [0.0, 1.0])[0])
+    assert report.difference_ci([2, 2], [1, 1]) == (1.0, 1.0)

@@ -28,11 +28,14 @@ Outputs (in ``--out``, default ``<first dir>/report``):
   and normalized area under the smoothed curve (mean over evaluations of
   ``return_smoothed``), each as mean and 95% percentile-bootstrap CI over seeds
   (``scipy.stats.bootstrap``, fixed seed; missing for n = 1), and the paper's Figure-2
-  value for the cell (read off its plots, approximate); ``summary.md`` then lists the
-  incomplete / failed runs;
+  value for the cell (read off its plots, approximate); ``summary.md`` then compares
+  DQBS with DQN per env x buffer and lists the incomplete / failed runs;
+- ``versus.csv``: DQBS against DQN per env x buffer (final and AUC): both means, the
+  difference with its 95% bootstrap CI, the probability of improvement (written when a
+  sweep has both algorithms and no swept key);
 - ``runs.csv``: one row per discovered run (status, reason, final, AUC).
 
-Notebook use: :func:`load_runs`, :func:`summarize`, :func:`plot_comparison`,
+Notebook use: :func:`load_runs`, :func:`summarize`, :func:`versus`, :func:`plot_comparison`,
 :func:`plot_ablation`, :func:`incomplete_runs`, :func:`run_table`, :func:`main`.
 The plotting functions build :class:`matplotlib.figure.Figure` objects directly (no
 pyplot, no global backend switch; PNGs are rendered by Agg).
@@ -55,6 +58,7 @@ __all__ = [
     "ABLATION_KEYS",
     "PAPER_FIGURE2_FINAL",
     "bootstrap_ci",
+    "difference_ci",
     "discover_runs",
     "incomplete_runs",
     "load_runs",
@@ -64,6 +68,7 @@ __all__ = [
     "run_table",
     "summarize",
     "swept_keys",
+    "versus",
 ]
 
 #: Config keys (dotted) of the ablations; a sweep "swept" those that vary in a cell.
@@ -489,6 +494,56 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
     return out
 
 
+def difference_ci(a: Sequence[float], b: Sequence[float], confidence: float = 0.95,
+                  seed: int = 0, n_resamples: int = 9999) -> tuple[float, float]:
+    """Percentile-bootstrap CI of ``mean(a) - mean(b)``, the seeds of each resampled
+    independently (``scipy.stats.bootstrap``, fixed seed); NaN unless both have 2 values."""
+    from scipy import stats
+
+    x, y = (np.asarray(v, dtype=float) for v in (a, b))
+    if x.size < 2 or y.size < 2:
+        return math.nan, math.nan
+    if np.all(x == x[0]) and np.all(y == y[0]):
+        return float(x[0] - y[0]), float(x[0] - y[0])
+    gen = np.random.default_rng(seed)
+    seed_kw = ({"rng": gen} if "rng" in inspect.signature(stats.bootstrap).parameters
+               else {"random_state": gen})
+    res = stats.bootstrap((x, y), lambda u, v, axis: u.mean(axis) - v.mean(axis),
+                          confidence_level=confidence, method="percentile",
+                          n_resamples=n_resamples, vectorized=True, **seed_kw)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.DataFrame:
+    """``algo`` against ``baseline`` per env x buffer, for final and AUC: both means, their
+    difference with its 95% bootstrap CI (:func:`difference_ci`) and the probability of
+    improvement P(a seed of ``algo`` ends above a seed of ``baseline``), the Mann-Whitney
+    U statistic over n_a * n_b (ties count half). Cells lacking either side are left out."""
+    from scipy import stats
+
+    runs = run_table(df)
+    runs = runs[runs["status"] == "complete"]
+    rows = []
+    cells = runs[["env", "buffer"]].drop_duplicates().itertuples(index=False)
+    for env, buf in sorted(cells, key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER))):
+        cell = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
+        ours, base = cell[cell["algo"] == algo], cell[cell["algo"] == baseline]
+        if ours.empty or base.empty:
+            continue
+        for metric in ("final", "auc"):
+            x, y = ours[metric].to_numpy(float), base[metric].to_numpy(float)
+            lo, hi = difference_ci(x, y)
+            u = stats.mannwhitneyu(x, y, alternative="two-sided").statistic
+            rows.append({"env": env, "buffer": buf, "metric": metric, "algo": algo,
+                         "baseline": baseline, "n_algo": x.size, "n_baseline": y.size,
+                         "algo_mean": x.mean(), "baseline_mean": y.mean(),
+                         "difference": x.mean() - y.mean(), "ci_low": lo, "ci_high": hi,
+                         "p_improvement": float(u) / (x.size * y.size)})
+    return pd.DataFrame(rows, columns=["env", "buffer", "metric", "algo", "baseline", "n_algo",
+                                       "n_baseline", "algo_mean", "baseline_mean",
+                                       "difference", "ci_low", "ci_high", "p_improvement"])
+
+
 def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
     """The runs that are not complete: run_dir, status, reason and their keys."""
     runs = run_table(df)
@@ -698,6 +753,23 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
                  _fmt(r["final_mean"]), _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
                  _fmt(r["auc_mean"]), _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]), paper]
         lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+    vs = versus(df) if not extra else pd.DataFrame()
+    if not vs.empty:
+        lines += ["", "## DQBS against DQN", "",
+                  "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
+                  "(each algorithm's seeds resampled independently; crude with 4 seeds) and the "
+                  "probability of improvement P(DQBS seed > DQN seed) over all seed pairs "
+                  "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every DQN seed, "
+                  "0.5 = no difference).", "",
+                  "| env | buffer | metric | DQBS | DQN | DQBS - DQN | 95% CI | P(improvement) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for _, r in vs.iterrows():
+            cells = [env_label(r["env"]), r["buffer"], r["metric"].replace("auc", "AUC"),
+                     f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
+                     f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
+                     f"{r['difference']:+.1f}", _fmt_ci(r["ci_low"], r["ci_high"]),
+                     f"{r['p_improvement']:.2f}"]
+            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
     bad = incomplete_runs(df)
     if bad.empty:
@@ -740,6 +812,12 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
     _csv_ready(summary).to_csv(written["summary.csv"], index=False)
     written["runs.csv"] = out / "runs.csv"
     _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
+    vs = versus(df) if not extra else pd.DataFrame()
+    if not vs.empty:
+        written["versus.csv"] = out / "versus.csv"
+        vs.round({c: 2 for c in ("algo_mean", "baseline_mean", "difference", "ci_low",
+                                 "ci_high", "p_improvement")}).to_csv(written["versus.csv"],
+                                                                      index=False)
     written["summary.md"] = out / "summary.md"
     written["summary.md"].write_text(summary_markdown(summary, df, dirs))
 
