@@ -137,14 +137,20 @@ def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
     return td[:n]
 
 
-def iteration_setup(algo: str, seed: int, data: TensorDict):
-    """The trainer's parts for ``algo`` (its make_* functions), buffer filled with ``data``."""
+def trainer_parts(algo: str, seed: int):
+    """The trainer's parts for ``algo``, built by its make_* functions."""
     cfg = trainer_config(algo, 1, seed)
     torch.manual_seed(seed)
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
     rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
+    return cfg, env, actor, rb, bellman, sarsa, step
+
+
+def iteration_setup(algo: str, seed: int, data: TensorDict):
+    """The trainer's parts for ``algo``, buffer filled with ``data``."""
+    cfg, _, _, rb, bellman, sarsa, step = trainer_parts(algo, seed)
     rb.extend(data)
     return cfg, rb, bellman, sarsa, step
 
@@ -196,12 +202,7 @@ def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> d
     ``warmup`` frames of the untrained policy.
     """
     warnings.filterwarnings("ignore", message="No target network updater")
-    cfg = trainer_config(algo, 1, seed)
-    torch.manual_seed(seed)
-    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
-    actor = make_actor(env, cfg.network.num_cells)
-    bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
-    rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
+    cfg, env, actor, rb, bellman, sarsa, step = trainer_parts(algo, seed)
     keys = stored_keys(bellman, sarsa)
     exploration = EGreedyModule(env.action_spec, eps_init=0.1, eps_end=0.1, annealing_num_steps=1)
     collector = make_collector(env, TensorDictSequential(actor, exploration))
