@@ -144,8 +144,8 @@ def make_env(env_id: str, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
         seeded = EpisodeSeeds(gym.make(env_id), seed)
-    # On CPU a device-less env: the collector then skips its per-step device casts
-    # (~130 us of a ~700 us step), and every tensor is on the CPU all the same.
+    # On CPU a device-less env: the collector then skips its per-step device casts,
+    # and every tensor is on the CPU all the same.
     on_cpu = torch.device(device).type == "cpu"
     return GymWrapper(seeded, device=None if on_cpu else device), seeded
 
