@@ -53,6 +53,7 @@ from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 from tensordict.nn import TensorDictSequential  # noqa: E402
 from torch import nn  # noqa: E402
+from torchrl.envs import GymWrapper  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 from torchrl.modules import EGreedyModule  # noqa: E402
 
@@ -253,6 +254,38 @@ def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> d
     return {n: 1e6 * statistics.median(t) for n, t in times.items()}
 
 
+# -- the collector's env device ---------------------------------------------------------
+
+
+def bench_env_device(seed: int, steps: int) -> dict:
+    """us per collector step: the trainer's device-less CPU env against ``device="cpu"``.
+
+    The same policy (the trainer's actor and epsilon-greedy module) and episode seeds;
+    the two collectors alternate step by step; median per contender.
+    """
+    cfg = trainer_config("dqn", 1, seed)
+    collectors = {}
+    for name, device in (("device-less", None), ("cpu", "cpu")):
+        torch.manual_seed(seed)
+        env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+        if device is not None:  # the same gym env, wrapped as make_env did before
+            env = GymWrapper(env._env, device=device)
+        actor = make_actor(env, cfg.network.num_cells)
+        exploration = EGreedyModule(env.action_spec, eps_init=0.1, eps_end=0.1,
+                                    annealing_num_steps=1)
+        collectors[name] = make_collector(env, TensorDictSequential(actor, exploration))
+    batches = {name: iter(c) for name, c in collectors.items()}
+    times = {name: [] for name in collectors}
+    for _ in range(steps):
+        for name, it in batches.items():
+            start = time.perf_counter()
+            next(it)
+            times[name].append(time.perf_counter() - start)
+    for c in collectors.values():
+        c.shutdown()
+    return {name: 1e6 * statistics.median(t) for name, t in times.items()}
+
+
 # -- evaluation ----------------------------------------------------------------------
 
 
@@ -371,6 +404,7 @@ def main() -> None:
     breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
     floor = eager_step_floor((64, 21), args.iter_repeats)
     evaluation = bench_evaluation(args.seed, args.eval_rounds)
+    env_device = bench_env_device(args.seed, args.breakdown_frames)
 
     sys.stdout.flush()
     labels = {
@@ -415,6 +449,11 @@ def main() -> None:
           f"{evaluation['rollout']:,.0f} us per step, the trainer's evaluate() "
           f"{evaluation['evaluate']:,.0f} us per step ({evaluation['ratio']:.1f}x faster, "
           "same returns); the paper's protocol plays 5 greedy episodes every 5 training episodes.")
+
+    less, cpu = env_device["device-less"], env_device["cpu"]
+    print(f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
+          f"device-less CPU env {less:,.0f} us, the same env wrapped with device='cpu' "
+          f"{cpu:,.0f} us ({cpu / less:.2f}x).")
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):
