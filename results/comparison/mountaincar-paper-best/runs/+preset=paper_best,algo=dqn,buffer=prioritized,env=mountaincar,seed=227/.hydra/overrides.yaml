@@ -1,0 +1,6 @@
+- algo=dqn
+- buffer=prioritized
+- seed=227
+- +experiment=comparison
+- env=mountaincar
+- +preset=paper_best
