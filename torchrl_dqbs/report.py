@@ -718,7 +718,9 @@ def _md_escape(s: Any) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str]) -> str:
+def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str],
+                     vs: pd.DataFrame | None = None) -> str:
+    """``summary.md``; ``vs`` is :func:`versus`'s table (computed here when not given)."""
     extra = summary.attrs.get("group_by", [])
     runs = run_table(df)
     n_complete = int((runs["status"] == "complete").sum())
@@ -753,7 +755,8 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
                  _fmt(r["final_mean"]), _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
                  _fmt(r["auc_mean"]), _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]), paper]
         lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    vs = versus(df) if not extra else pd.DataFrame()
+    if vs is None:
+        vs = versus(df) if not extra else pd.DataFrame()
     if not vs.empty:
         lines += ["", "## DQBS against DQN", "",
                   "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
@@ -819,7 +822,7 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
                                  "ci_high", "p_improvement")}).to_csv(written["versus.csv"],
                                                                       index=False)
     written["summary.md"] = out / "summary.md"
-    written["summary.md"].write_text(summary_markdown(summary, df, dirs))
+    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs))
 
     envs, bufs = _cells(df)
     if envs:

@@ -236,9 +236,9 @@ def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: in
              first_episode: int) -> float:
     """Mean discounted return of ``episodes`` greedy episodes.
 
-    Steps the gym env under ``env`` directly: ``env.rollout`` costs about 0.5 ms
-    of TensorDict bookkeeping per step, as much as a training step, and greedy
-    episodes need none of it. Observations, rewards and actions still go through
+    Steps the gym env under ``env`` directly: ``env.rollout`` spends about three
+    times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
+    and greedy episodes need none of it. Observations, rewards and actions still go through
     ``env``'s own conversions and ``QValueModule``'s greedy rule, so the returns
     are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
     under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
