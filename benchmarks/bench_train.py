@@ -51,11 +51,9 @@ import torch  # noqa: E402
 import torchrl  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
-from tensordict.nn import TensorDictSequential  # noqa: E402
 from torch import nn  # noqa: E402
 from torchrl.envs import GymWrapper  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
-from torchrl.modules import EGreedyModule  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 # Measure the tree this file sits in (not whatever an editable install points at).
@@ -67,7 +65,8 @@ import minimal_dqn  # noqa: E402
 import torchrl_dqbs  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.trainer import (  # noqa: E402
-    evaluate, make_actor, make_buffer, make_collector, make_env, make_learner, stored_keys, train,
+    evaluate, make_actor, make_buffer, make_collector, make_env, make_learner, make_policy,
+    stored_keys, train,
 )
 
 TARGETS = {"dqn": 0.75, "dqbs": 0.57}
@@ -205,8 +204,7 @@ def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> d
     warnings.filterwarnings("ignore", message="No target network updater")
     cfg, env, actor, rb, bellman, sarsa, step = trainer_parts(algo, seed)
     keys = stored_keys(bellman, sarsa)
-    exploration = EGreedyModule(env.action_spec, eps_init=0.1, eps_end=0.1, annealing_num_steps=1)
-    collector = make_collector(env, TensorDictSequential(actor, exploration))
+    collector = make_collector(env, make_policy(actor, 0.1)[0])
     batches = iter(collector)
     for _ in range(warmup):
         rb.extend(next(batches).select(*keys))
@@ -254,26 +252,33 @@ def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> d
     return {n: 1e6 * statistics.median(t) for n, t in times.items()}
 
 
-# -- the collector's env device ---------------------------------------------------------
+# -- the collector step -------------------------------------------------------------------
 
 
-def bench_env_device(seed: int, steps: int) -> dict:
-    """us per collector step: the trainer's device-less CPU env against ``device="cpu"``.
+COLLECTOR_CONTENDERS = {  # name: (env device, fused policy)
+    "trainer": (None, True),
+    "modules policy": (None, False),
+    "device='cpu'": ("cpu", True),
+}
 
-    The same policy (the trainer's actor and epsilon-greedy module) and episode seeds;
-    the two collectors alternate step by step; median per contender.
+
+def bench_collector_step(seed: int, steps: int) -> dict:
+    """us per collector step: the trainer's (a device-less CPU env, the fused
+    epsilon-greedy policy) against TorchRL's ``TensorDictSequential(actor, EGreedyModule)``
+    policy, and against the env wrapped with ``device="cpu"``.
+
+    The same network and episode seeds; the collectors alternate step by step;
+    median per contender.
     """
     cfg = trainer_config("dqn", 1, seed)
     collectors = {}
-    for name, device in (("device-less", None), ("cpu", "cpu")):
+    for name, (device, fused) in COLLECTOR_CONTENDERS.items():
         torch.manual_seed(seed)
         env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
         if device is not None:  # the same gym env, wrapped as make_env did before
             env = GymWrapper(env._env, device=device)
         actor = make_actor(env, cfg.network.num_cells)
-        exploration = EGreedyModule(env.action_spec, eps_init=0.1, eps_end=0.1,
-                                    annealing_num_steps=1)
-        collectors[name] = make_collector(env, TensorDictSequential(actor, exploration))
+        collectors[name] = make_collector(env, make_policy(actor, 0.1, fused)[0])
     batches = {name: iter(c) for name, c in collectors.items()}
     times = {name: [] for name in collectors}
     for _ in range(steps):
@@ -404,7 +409,7 @@ def main() -> None:
     breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
     floor = eager_step_floor((64, 21), args.iter_repeats)
     evaluation = bench_evaluation(args.seed, args.eval_rounds)
-    env_device = bench_env_device(args.seed, args.breakdown_frames)
+    collector_step = bench_collector_step(args.seed, args.breakdown_frames)
 
     sys.stdout.flush()
     labels = {
@@ -450,10 +455,11 @@ def main() -> None:
           f"{evaluation['evaluate']:,.0f} us per step ({evaluation['ratio']:.1f}x faster, "
           "same returns); the paper's protocol plays 5 greedy episodes every 5 training episodes.")
 
-    less, cpu = env_device["device-less"], env_device["cpu"]
+    ours = collector_step["trainer"]
+    others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in collector_step.items()
+                       if name != "trainer")
     print(f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
-          f"device-less CPU env {less:,.0f} us, the same env wrapped with device='cpu' "
-          f"{cpu:,.0f} us ({cpu / less:.2f}x).")
+          f"(device-less CPU env, fused epsilon-greedy policy) {ours:,.0f} us; {others}.")
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):

@@ -1,4 +1,5 @@
-"""FusedSteps runs exactly the loss modules' arithmetic: bitwise-equal losses, td_error, weights."""
+"""FusedSteps runs exactly the loss modules' arithmetic: bitwise-equal losses, td_error, weights;
+FusedEGreedyPolicy picks exactly the actions of QValueActor + EGreedyModule."""
 from __future__ import annotations
 
 import copy
@@ -6,13 +7,15 @@ import copy
 import pytest
 import torch
 from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torchrl.data import OneHot
-from torchrl.modules import MLP, QValueActor
+from torchrl.data import Categorical, OneHot
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.fused import FusedSteps, loss_steps
+from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps
 from torchrl_dqbs.trainer import make_target_update
 from tests.test_trainer import config, returns
 from torchrl_dqbs.trainer import train
@@ -85,3 +88,38 @@ def test_trainer_update_fused_equals_modules(buffer, tmp_path):
     train(config("fused=false", f"buffer={buffer}", "episodes=6"), tmp_path / "modules")
     train(config("fused=true", f"buffer={buffer}", "episodes=6"), tmp_path / "fused")
     assert returns(tmp_path / "modules") == returns(tmp_path / "fused")
+
+
+@pytest.mark.parametrize("batch_shape", [(), (5,)])
+@pytest.mark.parametrize("exploration_type", [ExplorationType.RANDOM, ExplorationType.DETERMINISTIC])
+def test_fused_policy_picks_the_actions_of_qvalue_actor_and_egreedy(batch_shape, exploration_type):
+    spec = OneHot(3)
+    net = MLP(in_features=4, out_features=3, num_cells=[16], activation_class=nn.ReLU)
+    actor = QValueActor(net, in_keys=["observation"], spec=spec)
+    exploration = EGreedyModule(spec, eps_init=1.0, eps_end=1.0, annealing_num_steps=1)
+    reference = TensorDictSequential(actor, exploration)
+    fused = TensorDictModule(FusedEGreedyPolicy(net, exploration), ["observation"], ["action"])
+    g = torch.Generator().manual_seed(0)
+    explored = 0
+    with set_exploration_type(exploration_type):
+        for step in range(300):
+            exploration.eps.fill_((0.0, 0.3, 1.0)[step % 3])  # the policy reads eps per call
+            observation = torch.randn(*batch_shape, 4, generator=g)
+            observation[..., :1] = 0.0 if step % 7 == 0 else observation[..., :1]
+            actions = []
+            for policy in (reference, fused):
+                torch.manual_seed(step)
+                td = TensorDict({"observation": observation}, batch_size=batch_shape)
+                actions.append(policy(td)["action"])
+            assert actions[0].dtype == actions[1].dtype
+            assert torch.equal(actions[0], actions[1]), step
+            explored += int((actions[0] != QValueActor(net, spec=spec)(
+                TensorDict({"observation": observation}, batch_size=batch_shape))["action"]).any())
+    # the exploration branch was taken (or, deterministic, never)
+    assert (explored > 20) == (exploration_type is ExplorationType.RANDOM)
+
+
+def test_fused_policy_refuses_what_it_does_not_cover():
+    net = MLP(in_features=4, out_features=3, num_cells=[16])
+    with pytest.raises(ValueError, match="one-hot action spec"):
+        FusedEGreedyPolicy(net, EGreedyModule(Categorical(3), eps_init=0.5, eps_end=0.5))

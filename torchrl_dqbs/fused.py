@@ -1,4 +1,4 @@
-"""The trainer's gradient steps, with and without the TensorDict plumbing.
+"""The trainer's gradient steps and exploration policy, with and without the TensorDict plumbing.
 
 A tiny Q-network on CPU spends most of a ``DQNLoss`` call in TensorDict
 bookkeeping (cloning, swapping parameters in and out of the module, the
@@ -9,6 +9,9 @@ own pieces (``distance_loss``, ``_reduce_loss``, TD(0), the chosen-value
 rules) in the same order, so that losses, gradients and ``"td_error"`` are
 bitwise the same (``tests/test_fused.py``). It reads every setting from the
 loss modules, which stay the single source of configuration.
+:class:`FusedEGreedyPolicy` does the same for the collector's
+``TensorDictSequential(QValueActor, EGreedyModule)``: the same actions from the
+same random draws.
 """
 from __future__ import annotations
 
@@ -17,6 +20,9 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torchrl.data import OneHot
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import EGreedyModule
 from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, LossModule
 from torchrl.objectives.utils import distance_loss
@@ -66,6 +72,7 @@ class FusedSteps:
         path = next(name for name, m in bellman.value_network.named_modules() if m is net)
         self.target_net = copy.deepcopy(net)
         bellman.target_value_network_params.get(tuple(path.split("."))).to_module(self.target_net)
+        self.parameters = [p for group in optimizer.param_groups for p in group["params"]]
 
     def _next_value(self, loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
         next_obs = batch.get(("next", "observation"))
@@ -100,7 +107,44 @@ class FusedSteps:
         if loss_module.use_prioritized_weights is False:
             weights = None
         loss = loss_module._reduce_loss(loss, weights=weights)
-        self.optimizer.zero_grad(set_to_none=True)
+        for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
+            parameter.grad = None
         loss.backward()
         self.optimizer.step()
         return loss.detach()
+
+
+class FusedEGreedyPolicy(nn.Module):
+    """``TensorDictSequential(QValueActor(net), exploration)`` on plain tensors: observation -> action.
+
+    The greedy one-hot action by ``QValueModule``'s rule, then ``EGreedyModule``'s
+    draws in its order (one ``torch.rand`` for the coin, then ``spec.rand()``
+    whether or not it is used), so the same global seed gives the same actions
+    (``tests/test_fused.py``). It reads ``exploration.eps`` at every call, so
+    ``exploration.eps.fill_(...)`` steers both, and it skips writing
+    ``"action_value"`` and ``"chosen_action_value"``, which nothing stored reads.
+    Wrap it as ``TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])``.
+
+    Args:
+        net (nn.Module): the Q-network, observation -> action values.
+        exploration (EGreedyModule): with a one-hot action spec and no action mask.
+    """
+
+    def __init__(self, net: nn.Module, exploration: EGreedyModule):
+        super().__init__()
+        spec = exploration.spec[exploration.action_key]
+        if not isinstance(spec, OneHot) or exploration.action_mask_key is not None:
+            raise ValueError("FusedEGreedyPolicy covers a one-hot action spec without an action "
+                             "mask; use TensorDictSequential(QValueActor, EGreedyModule) otherwise.")
+        # not "spec": the collector reads a policy's spec through TensorDictModule
+        self.net, self.exploration, self.action_spec = net, exploration, spec
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        action = QValueModule._one_hot(self.net(observation))
+        if exploration_type() not in (ExplorationType.RANDOM, None):
+            return action
+        eps = self.exploration.eps
+        explore = torch.rand(observation.shape[:-1], device=eps.device) < eps
+        spec = self.action_spec
+        spec = spec if spec.shape == action.shape else spec.expand(action.shape)
+        return torch.where(explore.unsqueeze(-1), spec.rand(), action)

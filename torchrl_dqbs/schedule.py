@@ -44,7 +44,7 @@ def iteration_batches(
             yield rb.sample(rows)
         return
     # steps[0] = B1, steps[j] = the predecessors of steps[j - 1]
-    yield from rb.sample(rows * backward_steps).reshape(backward_steps, rows).unbind(0)
+    yield from rb.sample(rows * backward_steps).split(rows)
 
 
 def dqbs_iteration(

@@ -20,7 +20,7 @@ from pathlib import Path
 import gymnasium as gym
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
@@ -31,7 +31,7 @@ from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl.record.loggers import get_logger
 
-from torchrl_dqbs.fused import FusedSteps, loss_steps
+from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
@@ -172,6 +172,20 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec):
     gradient_step = (FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer)
                      if cfg.fused else loss_steps(optimizer))
     return bellman_loss, sarsa_loss, optimizer, gradient_step
+
+
+def make_policy(actor: QValueActor, eps: float, fused: bool = True):
+    """The exploration policy, and its ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
+
+    ``fused``: the same actions from the same draws as TorchRL's
+    ``TensorDictSequential(actor, exploration)``, without its TensorDict writes
+    (:class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`).
+    """
+    exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1)
+    if not fused:
+        return TensorDictSequential(actor, exploration), exploration
+    policy = FusedEGreedyPolicy(actor[0].module, exploration)
+    return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
 
 
 def make_collector(env: GymWrapper, policy) -> Collector:
@@ -397,8 +411,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     net = actor[0].module
-    exploration = EGreedyModule(env.action_spec, eps_init=cfg.exploration.eps_init,
-                                eps_end=cfg.exploration.eps_init, annealing_num_steps=1)
+    policy, exploration = make_policy(actor, cfg.exploration.eps_init, cfg.fused)
     bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, env.action_spec)
     target_update = make_target_update(bellman_loss)
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
@@ -422,7 +435,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         truncate_eval_csv(eval_csv, progress.episode)
     seeded.episode = progress.episode  # the collector's first reset starts this episode
     exploration.eps.fill_(epsilon(cfg, progress.episode))
-    collector = make_collector(env, TensorDictSequential(actor, exploration))
+    collector = make_collector(env, policy)
     logger = make_logger(cfg, run_dir)
     if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
