@@ -1,4 +1,4 @@
-"""What training seeds as lanes of one process would buy: the gradient steps (speed issue, target 3).
+"""What training seeds as lanes of one process would buy (speed issue, target 3).
 
 Measures one DQBS iteration (a Bellman step, then two SARSA steps, 21 rows each,
 MLP 64-64, Adam) for N independent learners, done (a) as N separate eager steps,
@@ -8,21 +8,49 @@ backward for the sum of the per-lane losses (the lanes share no parameter, so ea
 gets exactly its own gradient), and one fused Adam over the stacked tensors (Adam is
 elementwise, so this is N independent Adams); (c) the same with the N MLPs written
 as batched matmuls over stacked weights (``LaneMLP``). Prints time per lane-iteration and
-the speed-up; it does not yet include the per-step environment / buffer costs that
-lanes would also share.
+the speed-up.
 
-    python benchmarks/bench_lanes.py [--lanes 1 4 8 16] [--repeats 300]
+Then the per-step halves that lanes would share, per lane: one collector step of one
+batched env (gymnasium's ``SyncVectorEnv`` of N CartPole-v0, ``SAME_STEP`` autoreset,
+through TorchRL's ``GymWrapper`` and ``Collector``; the policy is ``LaneMLP`` plus
+epsilon-greedy with one epsilon per lane), one ``rb.extend`` of that step into an
+``ndim=2`` storage (time x lanes, ``BackwardSampler(3)``) and one chain sample of N x 63
+rows, against the trainer's own single-run parts (``make_env`` / ``make_policy`` /
+``make_collector`` / ``make_buffer``). The chain sample draws over all lanes, not per
+lane: a lane-stratified sampler, which lanes need and which does not exist yet, does the
+same work per row plus a split. Evaluation is not counted.
+
+    python benchmarks/bench_lanes.py [--lanes 1 4 8 16] [--repeats 300] [--steps 1000]
 """
 from __future__ import annotations
 
 import argparse
 import copy
 import platform
+import statistics
+import sys
 import time
+import warnings
+from pathlib import Path
 
+import gymnasium as gym
 import torch
+from hydra import compose, initialize_config_dir
+from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.func import functional_call, stack_module_state
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import GymWrapper
+from torchrl.modules.tensordict_module.actors import QValueModule
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # measure the tree this file sits in
+
+from torchrl_dqbs import BackwardSampler  # noqa: E402
+from torchrl_dqbs.trainer import (  # noqa: E402
+    make_actor, make_buffer, make_collector, make_env, make_learner, make_policy, stored_keys,
+)
 
 torch.set_num_threads(1)
 OBS, ACTIONS, ROWS, GAMMA = 4, 2, 21, 0.99
@@ -109,6 +137,80 @@ def lane_mlp(net, target, optimizer, data):
         optimizer.step()
 
 
+class LanePolicy(nn.Module):
+    """Observation [N, obs] -> one-hot action [N, actions]: greedy on the lane's MLP, then
+    epsilon-greedy with the lane's own epsilon (the draws of ``FusedEGreedyPolicy``, batched)."""
+
+    def __init__(self, net: LaneMLP, eps: torch.Tensor, spec):
+        super().__init__()
+        self.net, self.eps, self.action_spec = net, eps, spec
+
+    def forward(self, observation):
+        with torch.no_grad():
+            action = QValueModule._one_hot(self.net(observation.unsqueeze(1)).squeeze(1))
+        explore = torch.rand(observation.shape[:-1]) < self.eps
+        return torch.where(explore.unsqueeze(-1), self.action_spec.rand(), action)
+
+
+def median_us(fn, steps: int) -> float:
+    times = []
+    for _ in range(steps):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1e6 * statistics.median(times)
+
+
+def trainer_halves(steps: int, fill: int = 2_000) -> dict[str, float]:
+    """us per frame of one run, with the trainer's parts (CartPole, algo=dqbs, uniform)."""
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=["env=cartpole", "algo=dqbs"])
+    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+    actor = make_actor(env, cfg.network.num_cells)
+    bellman, sarsa, _, _ = make_learner(cfg, actor, env.action_spec)
+    keys = stored_keys(bellman, sarsa)
+    rb = make_buffer(cfg, torch.Generator().manual_seed(0))
+    collector = make_collector(env, make_policy(actor, 0.1)[0])
+    batches = iter(collector)
+    for _ in range(fill):
+        rb.extend(next(batches).select(*keys))
+    data = next(batches).select(*keys)
+    out = {"collector": median_us(lambda: next(batches), steps),
+           "extend": median_us(lambda: rb.extend(data), steps),
+           "sample": median_us(lambda: rb.sample(63), steps)}
+    collector.shutdown()
+    return out
+
+
+def lane_halves(lanes: int, steps: int, keys, fill: int = 2_000) -> dict[str, float]:
+    """us per lane-frame of ``lanes`` lanes sharing one env step, one extend, one sample."""
+    envs = gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v0") for _ in range(lanes)],
+                                    autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    env = GymWrapper(envs, device=None)
+    policy = LanePolicy(LaneMLP([make_net() for _ in range(lanes)]), torch.full((lanes,), 0.1),
+                        env.action_spec)
+    collector = Collector(env, TensorDictModule(policy, ["observation"], ["action"]),
+                          frames_per_batch=lanes, total_frames=-1, track_traj_ids=False,
+                          trust_policy=True, auto_register_policy_transforms=False)
+    # time x lanes; one step is data [1, lanes] along dim 0 (TorchRL 0.14.1 mis-shapes the
+    # index of a one-step extend along dim 1)
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100_000, ndim=2),
+                                sampler=BackwardSampler(3), dim_extend=0)
+    batches = iter(collector)
+
+    def step():
+        return next(batches).select(*keys).transpose(0, 1)
+
+    for _ in range(fill):
+        rb.extend(step())
+    data = step()
+    out = {"collector": median_us(lambda: next(batches), steps),
+           "extend": median_us(lambda: rb.extend(data), steps),
+           "sample": median_us(lambda: rb.sample(63 * lanes), steps)}
+    collector.shutdown()
+    return {name: t / lanes for name, t in out.items()}
+
+
 def timed(fn, repeats):
     for _ in range(20):
         fn()
@@ -122,11 +224,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lanes", type=int, nargs="+", default=[1, 4, 8, 16])
     parser.add_argument("--repeats", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=1000, help="timed steps of the halves")
     args = parser.parse_args()
+    warnings.filterwarnings("ignore", message="No target network updater")
     print(f"# lanes benchmark ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
           f"torch {torch.__version__} | 1 thread")
     print("| lanes | separate (us / lane-iteration) | vmap over stacked params (speed-up) | batched matmuls, LaneMLP (speed-up) |")
     print("|---:|---:|---:|---:|")
+    iteration = {}
     for lanes in args.lanes:
         nets = [make_net() for _ in range(lanes)]
         targets = [copy.deepcopy(n) for n in nets]
@@ -146,6 +251,24 @@ def main() -> None:
             times["bmm"].append(timed(lambda: lane_mlp(lanes_net, lanes_target, lanes_optimizer, data), args.repeats))
         a, b, c = (sorted(v)[1] / lanes * 1e6 for v in times.values())
         print(f"| {lanes} | {a:,.0f} | {b:,.0f} ({a / b:.2f}x) | {c:,.0f} ({a / c:.2f}x) |")
+        iteration[lanes] = (a, c)
+
+    single = trainer_halves(args.steps)
+    keys = ["observation", "action", ("next", "observation"), ("next", "reward"),
+            ("next", "terminated"), ("next", "done")]
+    print(f"\n| lanes | per lane-frame (us, median of {args.steps} steps): collector | rb.extend | "
+          "chain sample (63 rows a lane) | DQBS iteration (LaneMLP, above) | sum | "
+          "vs one run with the trainer's parts |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    one = sum(single.values()) + iteration[min(iteration)][0]
+    print(f"| 1 (the trainer's parts, separate iteration) | {single['collector']:,.0f} | "
+          f"{single['extend']:,.0f} | {single['sample']:,.0f} | {iteration[min(iteration)][0]:,.0f} | "
+          f"{one:,.0f} | 1.00x |")
+    for lanes in (n for n in args.lanes if n > 1):
+        halves = lane_halves(lanes, args.steps, keys)
+        total = sum(halves.values()) + iteration[lanes][1]
+        print(f"| {lanes} | {halves['collector']:,.0f} | {halves['extend']:,.0f} | "
+              f"{halves['sample']:,.0f} | {iteration[lanes][1]:,.0f} | {total:,.0f} | {one / total:.2f}x |")
 
 
 if __name__ == "__main__":
