@@ -55,12 +55,17 @@ def make_storage(kind: str, capacity: int, ndim: int):
     return LazyTensorStorage(capacity, ndim=ndim)
 
 
-def fill(rb, streams: list[TensorDict], chunks: list[int]) -> None:
-    """Writes the lanes' streams in chunks of the given sizes (time-aligned)."""
+def fill(rb, streams: list[TensorDict], chunks: list[int], time_major: bool = False) -> None:
+    """Extends the buffer with the lanes' streams in chunks of time steps.
+
+    Lanes go in as ``[lanes, time]`` along ``dim_extend=1``, or ``time_major`` as
+    ``[time, lanes]`` along ``dim_extend=0``, the form that takes one step of a batched
+    env at a time.
+    """
     total = streams[0].shape[0]
-    # TorchRL 0.14.1 cannot extend an ndim=2 buffer by one time step at a time
-    # (TensorDictReplayBuffer._set_index_in_td mis-shapes the index): lanes get >= 2.
-    shortest = 1 if len(streams) == 1 else 2
+    # TorchRL 0.14.1 cannot extend an ndim=2 buffer by one time step at a time along
+    # dim_extend=1 (TensorDictReplayBuffer._set_index_in_td mis-shapes the index): lanes get >= 2.
+    shortest = 1 if len(streams) == 1 or time_major else 2
     start, c = 0, 0
     while start < total:
         size = max(shortest, chunks[c % len(chunks)])
@@ -71,7 +76,7 @@ def fill(rb, streams: list[TensorDict], chunks: list[int]) -> None:
         if len(streams) == 1:
             rb.extend(streams[0][start:end])
         else:
-            rb.extend(torch.stack([s[start:end] for s in streams], 0))
+            rb.extend(torch.stack([s[start:end] for s in streams], 1 if time_major else 0))
         start = end
 
 
@@ -128,9 +133,11 @@ episode_lengths = st.lists(st.integers(1, 9), min_size=1, max_size=12)
     prioritized=st.booleans(),
     use_traj_key=st.booleans(),
     last_open=st.booleans(),
+    time_major=st.booleans(),
 )
 def test_chains_match_oracle(
-    data, lanes, capacity_per_lane, chunks, k, b, kind, prioritized, use_traj_key, last_open
+    data, lanes, capacity_per_lane, chunks, k, b, kind, prioritized, use_traj_key, last_open,
+    time_major,
 ):
     streams = []
     for lane in range(lanes):
@@ -157,10 +164,10 @@ def test_chains_match_oracle(
         storage=make_storage(kind, capacity, ndim),
         sampler=sampler,
         batch_size=k * b,
-        dim_extend=1 if ndim == 2 else None,
+        dim_extend=(0 if time_major else 1) if ndim == 2 else None,
         generator=torch.Generator().manual_seed(0),
     )
-    fill(rb, streams, chunks)
+    fill(rb, streams, chunks, time_major)
     stored = stored_records(rb)
     has_predecessor = any((e, s - 1) in stored for e, s in stored)
     if k > 1 and not has_predecessor:

@@ -11,8 +11,9 @@ the ring-buffer slot before a transition holds its predecessor unless that
 transition is the oldest one stored (the write seam, or slot 0 of a storage
 that is not full yet), the slot before it ended an episode (``end_key``), or it
 belongs to another trajectory (``traj_key``, when the storage has it). Time is
-dimension 0; further dimensions (``ndim=2`` storages filled with
-``dim_extend=1``) are independent lanes.
+dimension 0; further dimensions (``ndim=2`` storages, filled with
+``[lanes, time]`` data along ``dim_extend=1`` or ``[time, lanes]`` along
+``dim_extend=0``) are independent lanes.
 
 A chain handles a few hundred positions, so its cost is per-call overhead,
 not arithmetic: positions are numpy arrays (a numpy call costs a fraction of
