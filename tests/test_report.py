@@ -161,8 +161,8 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     job = 0
     for k in (1, 3, 5):
         for seed in SEEDS[:2]:
-            make_run(root / str(job), backward_steps=k, seed=seed,
-                     smoothed=curve(10.0 * k + seed % 2), overrides=[f"backward_steps={k}"])
+            make_run(root / str(job), backward_steps=k, seed=seed, episodes=200,
+                     smoothed=curve(10.0 * k + seed % 2, 40), overrides=[f"backward_steps={k}"])
             job += 1
     df = report.load_runs(root)
     assert report.swept_keys(df) == ["backward_steps"]
@@ -170,6 +170,8 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     assert "backward_steps" in s.columns and s["backward_steps"].tolist() == [1, 3, 5]
     assert s["n_seeds"].tolist() == [2, 2, 2]
     assert s["final_mean"].tolist() == pytest.approx([10.5, 30.5, 50.5])
+    # the paper's length, but an ablation's rows are not Figure 2's runs: no paper value
+    assert s["paper_final"].isna().all()
     assert report.main([str(root)]) == 0  # default out: <sweep>/report
     out = root / "report"
     abl = out / "ablation_cartpole_random.png"

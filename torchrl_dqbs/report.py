@@ -43,6 +43,7 @@ pyplot, no global backend switch; PNGs are rendered by Agg).
 from __future__ import annotations
 
 import argparse
+import collections
 import inspect
 import math
 import os
@@ -456,8 +457,10 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
     """One row per group (env, buffer, algo, the swept keys or ``group_by``): n_seeds
     (complete runs), seeds, n_not_complete, final smoothed return and normalized AUC
     (mean, sample std, 95% bootstrap CI low/high; CI NaN for n < 2), and ``paper_final``
-    (the paper's Figure 2 at the last episode, approximate; NaN where it has none or
-    where the runs' ``episodes`` is not the paper's length, :data:`PAPER_EPISODES`).
+    (the paper's Figure 2 at the last episode, approximate; NaN where it has none,
+    where the runs' ``episodes`` is not the paper's length, :data:`PAPER_EPISODES`, and
+    in an ablation: a cell whose grouping keys vary holds runs at other settings than
+    Figure 2's, and Figure 2's value is not theirs).
     ``df.attrs['group_by']`` names the extra keys used."""
     extra = _resolve_group_by(df, group_by)
     runs = run_table(df)
@@ -466,6 +469,7 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
     groups: dict[tuple, list[int]] = {}
     for i, row in runs.iterrows():
         groups.setdefault(tuple(_hashable(row[k]) for k in keys), []).append(i)
+    groups_per_cell = collections.Counter(gkey[:len(CELL_KEYS)] for gkey in groups)
 
     rows = []
     for gkey in sorted(groups, key=lambda r: _group_sort_key(r, extra)):
@@ -484,7 +488,9 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
             row[f"{name}_ci_low"], row[f"{name}_ci_high"] = lo, hi
         lengths = set(done["episodes"]) if len(done) else set(members["episodes"])
         paper = PAPER_FIGURE2_FINAL.get(tuple(gkey[:3]), math.nan)
-        row["paper_final"] = paper if lengths == {PAPER_EPISODES.get(gkey[0])} else math.nan
+        at_paper_settings = (lengths == {PAPER_EPISODES.get(gkey[0])}
+                             and groups_per_cell[gkey[:len(CELL_KEYS)]] == 1)
+        row["paper_final"] = paper if at_paper_settings else math.nan
         rows.append(row)
     out = pd.DataFrame(rows, columns=[*keys, "n_seeds", "seeds", "n_not_complete",
                                       "final_mean", "final_std", "final_ci_low",
@@ -739,7 +745,8 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
         "(scipy, fixed seed; `-` with one seed, and crude with few). "
         "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
         "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
-        "the paper's 200 episodes, 400 on MountainCar).",
+        "the paper's 200 episodes, 400 on MountainCar, and `-` in a cell that an ablation "
+        "splits: Figure 2 is not the paper's ablation figures).",
         "",
     ]
     head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "final 95% CI",
