@@ -1,0 +1,5 @@
+- buffer=random
+- backward_steps=1
+- seed=227
+- env=cartpole
+- +experiment=ablation_backward_steps

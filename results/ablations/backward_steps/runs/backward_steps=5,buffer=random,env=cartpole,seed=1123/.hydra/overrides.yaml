@@ -1,0 +1,6 @@
+- +experiment=ablation_backward_steps
+- env=cartpole
+- buffer=random
+- backward_steps=5
+- seed=1123
+- resume=true
