@@ -172,6 +172,8 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     assert s["final_mean"].tolist() == pytest.approx([10.5, 30.5, 50.5])
     # the paper's length, but an ablation's rows are not Figure 2's runs: no paper value
     assert s["paper_final"].isna().all()
+    with pytest.raises(report.ReportError, match="backward_steps vary inside a cell"):
+        report.versus(df)  # the seeds of different settings are not one sample
     assert report.main([str(root)]) == 0  # default out: <sweep>/report
     out = root / "report"
     abl = out / "ablation_cartpole_random.png"

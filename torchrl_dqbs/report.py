@@ -524,9 +524,15 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
     """``algo`` against ``baseline`` per env x buffer, for final and AUC: both means, their
     difference with its 95% bootstrap CI (:func:`difference_ci`) and the probability of
     improvement P(a seed of ``algo`` ends above a seed of ``baseline``), the Mann-Whitney
-    U statistic over n_a * n_b (ties count half). Cells lacking either side are left out."""
+    U statistic over n_a * n_b (ties count half). Cells lacking either side are left out.
+    Raises :class:`ReportError` where an ablation key varies inside a cell: its seeds
+    would not be one sample."""
     from scipy import stats
 
+    swept = swept_keys(df)
+    if swept:
+        raise ReportError(f"versus() pools a cell's seeds, but {', '.join(swept)} vary inside "
+                          "a cell (an ablation); select one setting of it first")
     runs = run_table(df)
     runs = runs[runs["status"] == "complete"]
     rows = []
@@ -548,6 +554,11 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
     return pd.DataFrame(rows, columns=["env", "buffer", "metric", "algo", "baseline", "n_algo",
                                        "n_baseline", "algo_mean", "baseline_mean",
                                        "difference", "ci_low", "ci_high", "p_improvement"])
+
+
+def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
+    """:func:`versus` for a comparison sweep; empty for an ablation (it has no such table)."""
+    return pd.DataFrame() if swept_keys(df) else versus(df)
 
 
 def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
@@ -763,7 +774,7 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
                  _fmt(r["auc_mean"]), _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]), paper]
         lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if vs is None:
-        vs = versus(df) if not extra else pd.DataFrame()
+        vs = _versus_table(df)
     if not vs.empty:
         lines += ["", "## DQBS against DQN", "",
                   "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
@@ -822,7 +833,7 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
     _csv_ready(summary).to_csv(written["summary.csv"], index=False)
     written["runs.csv"] = out / "runs.csv"
     _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
-    vs = versus(df) if not extra else pd.DataFrame()
+    vs = _versus_table(df)
     if not vs.empty:
         written["versus.csv"] = out / "versus.csv"
         vs.round({c: 2 for c in ("algo_mean", "baseline_mean", "difference", "ci_low",
