@@ -1,0 +1,5 @@
+- algo=backward_dqn
+- buffer=prioritized
+- seed=222
+- +experiment=comparison
+- env=mountaincar

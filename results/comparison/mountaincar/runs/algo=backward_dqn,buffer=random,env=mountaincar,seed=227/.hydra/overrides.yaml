@@ -1,0 +1,5 @@
+- algo=backward_dqn
+- buffer=random
+- seed=227
+- +experiment=comparison
+- env=mountaincar

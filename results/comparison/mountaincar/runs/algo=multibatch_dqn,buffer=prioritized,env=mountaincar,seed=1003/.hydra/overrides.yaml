@@ -1,0 +1,5 @@
+- algo=multibatch_dqn
+- buffer=prioritized
+- seed=1003
+- +experiment=comparison
+- env=mountaincar

@@ -1,0 +1,5 @@
+- algo=multibatch_dqn
+- buffer=prioritized
+- seed=1123
+- +experiment=comparison
+- env=mountaincar

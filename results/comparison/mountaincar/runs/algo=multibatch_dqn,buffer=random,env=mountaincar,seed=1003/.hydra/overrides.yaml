@@ -1,0 +1,5 @@
+- algo=multibatch_dqn
+- buffer=random
+- seed=1003
+- +experiment=comparison
+- env=mountaincar

@@ -1,0 +1,5 @@
+- algo=multibatch_dqn
+- buffer=random
+- seed=222
+- +experiment=comparison
+- env=mountaincar
