@@ -1,0 +1,6 @@
+- algo=multibatch_dqn
+- buffer=random
+- seed=1003
+- +experiment=comparison
+- env=mountaincar
+- +preset=paper_best
