@@ -1,0 +1,5 @@
+- buffer=random
+- backward_steps=10
+- seed=1003
+- env=cartpole
+- +experiment=ablation_backward_steps

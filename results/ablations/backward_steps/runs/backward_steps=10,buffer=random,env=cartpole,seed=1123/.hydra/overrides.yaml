@@ -1,0 +1,5 @@
+- buffer=random
+- backward_steps=10
+- seed=1123
+- env=cartpole
+- +experiment=ablation_backward_steps
