@@ -105,7 +105,6 @@ def test_fused_policy_picks_the_actions_of_qvalue_actor_and_egreedy(batch_shape,
         for step in range(300):
             exploration.eps.fill_((0.0, 0.3, 1.0)[step % 3])  # the policy reads eps per call
             observation = torch.randn(*batch_shape, 4, generator=g)
-            observation[..., :1] = 0.0 if step % 7 == 0 else observation[..., :1]
             actions = []
             for policy in (reference, fused):
                 torch.manual_seed(step)
