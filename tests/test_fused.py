@@ -21,16 +21,16 @@ from tests.test_trainer import config, returns
 from torchrl_dqbs.trainer import train
 
 
-def learner(seed=0):
+def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach"):
     torch.manual_seed(seed)
     spec = OneHot(3)
-    net = MLP(in_features=4, out_features=3, num_cells=[16, 16], activation_class=nn.ReLU)
+    net = MLP(in_features=4, out_features=3, num_cells=[16, 16], activation_class=activation)
     actor = QValueActor(net, in_keys=["observation"], spec=spec)
-    bellman = DQNLoss(actor, delay_value=True, action_space=spec)
-    sarsa = SARSALoss(actor, action_space=spec)
+    bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function)
+    sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function)
     for loss in (bellman, sarsa):
         loss.make_value_estimator(gamma=0.9)
-    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, foreach=True)
+    optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, **{adam: True})
     return net, bellman, sarsa, optimizer, make_target_update(bellman)
 
 
@@ -53,11 +53,20 @@ def batch(b, seed, weights):
     return data
 
 
+# ReLU with l2 or smooth_l1: the written-out backward pass (with fused Adam: the direct kernel
+# call); Tanh: autograd's. Each against the loss modules' forward + backward + optimizer.step().
+@pytest.mark.parametrize("activation,loss_function", [
+    (nn.ReLU, "l2"), (nn.ReLU, "smooth_l1"), (nn.Tanh, "l2")])
+@pytest.mark.parametrize("adam", ["foreach", "fused"])
 @pytest.mark.parametrize("weights", [False, True])
-def test_fused_steps_equal_loss_module_steps_bitwise(weights):
-    net_a, bellman_a, sarsa_a, opt_a, update_a = learner()
-    net_b, bellman_b, sarsa_b, opt_b, update_b = learner()
+def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, loss_function):
+    net_a, bellman_a, sarsa_a, opt_a, update_a = learner(0, activation, loss_function, adam)
+    net_b, bellman_b, sarsa_b, opt_b, update_b = learner(0, activation, loss_function, adam)
     reference, fused = loss_steps(opt_a), FusedSteps(bellman_b, sarsa_b, net_b, opt_b)
+    assert (fused.layers is not None) == (activation is nn.ReLU)
+    optimizer_steps = []
+    step = opt_b.step
+    opt_b.step = lambda: optimizer_steps.append(1) or step()
     for i in range(12):
         kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
         data_a = batch(21, i, weights)
@@ -67,10 +76,14 @@ def test_fused_steps_equal_loss_module_steps_bitwise(weights):
         assert torch.equal(loss_a, loss_b), i
         assert torch.equal(data_a["td_error"], data_b["td_error"]), i
         for p_a, p_b in zip(net_a.parameters(), net_b.parameters()):
+            assert torch.equal(p_a.grad, p_b.grad), i
             assert torch.equal(p_a, p_b), i
         if kind == 2:  # an episode end: the target copy reaches the fused target net
             update_a.step()
             update_b.step()
+    # fused Adam on the written-out path: optimizer.step() only makes the state, at step 1
+    direct = adam == "fused" and activation is nn.ReLU
+    assert len(optimizer_steps) == (1 if direct else 12)
     target = bellman_b.target_value_network_params.data.flatten_keys()
     for (name, p), key in zip(fused.target_net.named_parameters(), sorted(target.keys())):
         assert torch.equal(p, dict(net_b.named_parameters())[name])

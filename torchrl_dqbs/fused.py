@@ -8,7 +8,12 @@ same operations as :class:`~torchrl.objectives.DQNLoss` and
 own pieces (``distance_loss``, ``_reduce_loss``, TD(0), the chosen-value
 rules) in the same order, so that losses, gradients and ``"td_error"`` are
 bitwise the same (``tests/test_fused.py``). It reads every setting from the
-loss modules, which stay the single source of configuration.
+loss modules, which stay the single source of configuration. For the trainer's
+network (``nn.Linear`` and ``nn.ReLU`` layers only) and loss (``l2`` or
+``smooth_l1``, mean reduction) it also writes out the backward pass autograd
+would run, kernel for kernel, and with ``Adam(fused=True)`` calls the fused Adam
+kernel the optimizer would call: autograd's graph bookkeeping and
+``Optimizer.step``'s Python wrapper cost more than the arithmetic at this size.
 :class:`FusedEGreedyPolicy` does the same for the collector's
 ``TensorDictSequential(QValueActor, EGreedyModule)``: the same actions from the
 same random draws.
@@ -20,6 +25,7 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torch.optim import optimizer as optim_module
 from torchrl.data import OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule
@@ -42,6 +48,53 @@ def loss_steps(optimizer: torch.optim.Optimizer):
         return loss.detach()
 
     return step
+
+
+# Backward kernels of the losses distance_loss builds (reduction "none"), as autograd calls them.
+_LOSS_BACKWARD = {
+    "l2": lambda grad, x, y: torch.ops.aten.mse_loss_backward(grad, x, y, 0),
+    "smooth_l1": lambda grad, x, y: torch.ops.aten.smooth_l1_loss_backward(grad, x, y, 0, 1.0),
+}
+
+
+def _linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
+    """``net``'s layers when it is a plain stack of ``nn.Linear`` and ``nn.ReLU`` (else None)."""
+    if not isinstance(net, nn.Sequential):
+        return None
+    layers = list(net)
+    if not layers or any(type(m) not in (nn.Linear, nn.ReLU) for m in layers):
+        return None
+    return layers
+
+
+def _forward(layers: list[nn.Module], x: torch.Tensor) -> list[torch.Tensor]:
+    """Input and every layer's output, by the kernels ``nn.Linear`` / ``nn.ReLU`` call on 2-d input."""
+    outputs = [x]
+    for layer in layers:
+        if type(layer) is nn.ReLU:
+            x = torch.relu(x)
+        elif layer.bias is None:
+            x = x.mm(layer.weight.t())
+        else:
+            x = torch.addmm(layer.bias, x, layer.weight.t())
+        outputs.append(x)
+    return outputs
+
+
+def _backward(layers: list[nn.Module], outputs: list[torch.Tensor], grad: torch.Tensor) -> dict:
+    """Parameter -> gradient, by the kernels autograd runs for ``addmm``/``mm`` and ``relu``."""
+    grads = {}
+    for i in range(len(layers) - 1, -1, -1):
+        layer = layers[i]
+        if type(layer) is nn.ReLU:
+            grad = torch.ops.aten.threshold_backward(grad, outputs[i + 1], 0)
+            continue
+        grads[layer.weight] = grad.t().mm(outputs[i])
+        if layer.bias is not None:
+            grads[layer.bias] = grad.sum(0)
+        if i > 0:
+            grad = grad.mm(layer.weight)
+    return grads
 
 
 class FusedSteps:
@@ -73,45 +126,103 @@ class FusedSteps:
         self.target_net = copy.deepcopy(net)
         bellman.target_value_network_params.get(tuple(path.split("."))).to_module(self.target_net)
         self.parameters = [p for group in optimizer.param_groups for p in group["params"]]
+        # the written-out backward pass: every parameter of a Linear/ReLU net, one device and dtype
+        self.layers = _linear_relu_layers(net)
+        if self.layers is not None and (
+            {id(p) for p in net.parameters()} != {id(p) for p in self.parameters}
+            or len({(p.device, p.dtype) for p in self.parameters}) != 1
+        ):
+            self.layers = None
+        self.target_layers = _linear_relu_layers(self.target_net)
+        group = optimizer.param_groups[0]
+        self.fused_adam = (
+            type(optimizer) is torch.optim.Adam and len(optimizer.param_groups) == 1
+            and group["fused"] and not group["capturable"] and not group["differentiable"]
+        )
 
-    def _next_value(self, loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
+    def _next_value(self, loss_module: LossModule, batch: TensorDictBase, manual: bool) -> torch.Tensor:
         next_obs = batch.get(("next", "observation"))
         with torch.no_grad():
             if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
-                q = self.net(next_obs)
+                q = _forward(self.layers, next_obs)[-1] if manual else self.net(next_obs)
                 key = ("next", self.sarsa.tensor_keys.action)
                 return self.sarsa._chosen_value(q, batch.get(key), key).unsqueeze(-1)
-            q = self.target_net(next_obs)  # max_a' Q_target(s', a') as QValueModule picks it
+            # max_a' Q_target(s', a') as QValueModule picks it
+            q = _forward(self.target_layers, next_obs)[-1] if manual else self.target_net(next_obs)
             return QValueModule._default_action_value(q, QValueModule._one_hot(q))
 
     def __call__(self, loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
         keys = loss_module.tensor_keys
         action = batch.get(keys.action)
-        q = self.net(batch.get("observation"))
-        if loss_module is self.sarsa:
-            chosen = self.sarsa._chosen_value(q, action, keys.action)
+        observation = batch.get("observation")
+        manual = (self.layers is not None and observation.dim() == 2
+                  and loss_module.loss_function in _LOSS_BACKWARD and loss_module.reduction == "mean")
+        with torch.set_grad_enabled(not manual):
+            outputs = _forward(self.layers, observation) if manual else [self.net(observation)]
+            q = outputs[-1]
+            one_hot = action.to(q.dtype)
+            if loss_module is self.sarsa:
+                chosen = self.sarsa._chosen_value(q, action, keys.action)
+            else:
+                chosen = (q * one_hot).sum(-1)
+            target = td0_return_estimate(
+                gamma=loss_module.value_estimator.gamma,
+                next_state_value=self._next_value(loss_module, batch, manual),
+                reward=batch.get(("next", keys.reward)),
+                terminated=batch.get(("next", keys.terminated)),
+            ).squeeze(-1)
+            if loss_module is self.sarsa:
+                target = target.detach()
+            with torch.no_grad():
+                batch.set(keys.priority, (chosen - target).pow(2).unsqueeze(-1))
+            loss = distance_loss(chosen, target, loss_module.loss_function)
+            weights = batch.get(keys.priority_weight, None)
+            if loss_module.use_prioritized_weights is False:
+                weights = None
+            loss_rows = loss
+            loss = loss_module._reduce_loss(loss, weights=weights)
+        if not manual:
+            for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
+                parameter.grad = None
+            loss.backward()
+            self.optimizer.step()
+            return loss.detach()
+        # autograd's backward of the mean (weighted: sum(l * w) / sum(w)), the loss and the choice
+        if weights is None:
+            grad_rows = torch.ones_like(loss_rows).div(loss_rows.numel())
         else:
-            chosen = (q * action.to(torch.float)).sum(-1)
-        target = td0_return_estimate(
-            gamma=loss_module.value_estimator.gamma,
-            next_state_value=self._next_value(loss_module, batch),
-            reward=batch.get(("next", keys.reward)),
-            terminated=batch.get(("next", keys.terminated)),
-        ).squeeze(-1)
-        if loss_module is self.sarsa:
-            target = target.detach()
-        with torch.no_grad():
-            batch.set(keys.priority, (chosen - target).pow(2).unsqueeze(-1))
-        loss = distance_loss(chosen, target, loss_module.loss_function)
-        weights = batch.get(keys.priority_weight, None)
-        if loss_module.use_prioritized_weights is False:
-            weights = None
-        loss = loss_module._reduce_loss(loss, weights=weights)
-        for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
-            parameter.grad = None
-        loss.backward()
-        self.optimizer.step()
-        return loss.detach()
+            grad_rows = torch.ones_like(loss).div(weights.sum()).expand_as(loss_rows) * weights
+        grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
+        grads = _backward(self.layers, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
+        for parameter in self.parameters:
+            parameter.grad = grads[parameter]
+        self._optimizer_step()
+        return loss
+
+    def _optimizer_step(self) -> None:
+        """``optimizer.step()``; for ``Adam(fused=True)`` its kernel call without the Python wrapper."""
+        optimizer, params = self.optimizer, self.parameters
+        direct = (self.fused_adam and len(optimizer.state) == len(params)  # state made by a first step
+                  and not optimizer._optimizer_step_pre_hooks and not optimizer._optimizer_step_post_hooks
+                  and not optim_module._global_optimizer_pre_hooks
+                  and not optim_module._global_optimizer_post_hooks)
+        if not direct:
+            optimizer.step()
+            return
+        group = optimizer.param_groups[0]
+        states = [optimizer.state[p] for p in params]
+        steps = [state["step"] for state in states]
+        torch._foreach_add_(steps, 1)
+        beta1, beta2 = group["betas"]
+        kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
+        kernel(
+            params, [p.grad for p in params], [state["exp_avg"] for state in states],
+            [state["exp_avg_sq"] for state in states],
+            [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [], steps,
+            amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
+            weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"],
+            grad_scale=None, found_inf=None,
+        )
 
 
 class FusedEGreedyPolicy(nn.Module):
