@@ -226,8 +226,10 @@ def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplay
         sampler = BackwardSampler(chain_steps)
     else:
         sampler = RandomSampler()
+    # "auto": the device of the collected data. On CPU that is the device-less env's
+    # None; a storage on "cpu" would cast every written row (a third of an extend).
     return TensorDictReplayBuffer(
-        storage=LazyTensorStorage(cfg.buffer.size, device=cfg.device),
+        storage=LazyTensorStorage(cfg.buffer.size, device="auto"),
         sampler=sampler,
         generator=generator,
     )
