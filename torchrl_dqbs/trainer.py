@@ -193,9 +193,12 @@ def make_collector(env: GymWrapper, policy) -> Collector:
 
     One env written in order: done flags mark every episode boundary, so the
     collector's trajectory ids (a quarter of its per-step cost) are not needed.
+    ``return_same_td``: each step's TensorDict is copied into the buffer before
+    the next one overwrites it, so the collector's per-step clone is not needed either.
     """
     return Collector(env, policy, frames_per_batch=1, total_frames=-1, track_traj_ids=False,
-                     trust_policy=True, auto_register_policy_transforms=False)
+                     trust_policy=True, auto_register_policy_transforms=False,
+                     return_same_td=True)
 
 
 def stored_keys(*losses: LossModule) -> set:
