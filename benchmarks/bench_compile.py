@@ -4,9 +4,13 @@ In ONE process, on the trainer's own parts (make_env / make_actor / make_learner
 make_buffer, CartPole-v0, MLP 64-64, fused Adam) and one batch of 21 rows drawn
 from a buffer of CartPole-like transitions, median us per gradient step of:
 
-(a) the trainer's eager step (``FusedSteps``, the default ``fused=true``);
-(b) the same step under ``torch.compile`` (default inductor backend: forward,
-    loss, backward and the Adam step traced through the TensorDict reads);
+(a) the trainer's eager step (``FusedSteps``, the default ``fused=true``: the
+    written-out backward pass and fused Adam's kernel called directly);
+(a2) the same ``FusedSteps`` through autograd's ``backward`` and ``optimizer.step()``
+    (its path for other networks and losses): what the written-out pass buys;
+(b) (a2) under ``torch.compile`` (default inductor backend: forward, loss,
+    backward and the Adam step traced through the TensorDict reads; dynamo cannot
+    trace (a)'s direct call of the fused Adam kernel);
 (c) the same Bellman step written on plain tensors (no TensorDict reads, no
     priority write), eager: what the TensorDict plumbing left in (a) costs;
 (d) (c) with only the differentiable part compiled: the network's forward and
@@ -28,6 +32,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", __import__("tempfile").mkdtemp(prefix="inductor-"))
 
 import argparse  # noqa: E402
+import copy  # noqa: E402
 import datetime  # noqa: E402
 import logging  # noqa: E402
 import platform  # noqa: E402
@@ -70,8 +75,10 @@ def main() -> None:
     _, rb, bellman, _, step = iteration_setup("dqbs", args.seed, data)
     batch = rb.sample(63)[:21]
     net, optimizer = step.net, step.optimizer
+    through_autograd = copy.copy(step)
+    through_autograd.layers = None  # FusedSteps' path for networks it cannot write out
 
-    compiled_step = torch.compile(step)
+    compiled_step = torch.compile(through_autograd)
     key = ("next", bellman.tensor_keys.reward)
 
     def loss_of(obs, action, reward, terminated, next_obs):  # the Bellman loss of FusedSteps
@@ -96,7 +103,9 @@ def main() -> None:
 
     contenders = {
         "(a) eager FusedSteps (the trainer's default)": (None, lambda: step(bellman, batch)),
-        "(b) torch.compile(FusedSteps)": (lambda: compiled_step(bellman, batch),
+        "(a2) FusedSteps through autograd and optimizer.step()": (
+            None, lambda: through_autograd(bellman, batch)),
+        "(b) torch.compile of (a2)": (lambda: compiled_step(bellman, batch),
                                           lambda: compiled_step(bellman, batch)),
         "(c) the same step on plain tensors, eager": (None, lambda: plain_step(loss_of)),
         "(d) (c) with forward + loss compiled, eager backward and Adam": (partly_compiled,

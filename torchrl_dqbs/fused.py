@@ -106,6 +106,11 @@ class FusedSteps:
         net (nn.Module): the Q-network inside both losses' ``QValueActor``,
             mapping ``"observation"`` to action values.
         optimizer: over ``net``'s parameters.
+
+    Attributes:
+        layers: ``net``'s ``Linear``/``ReLU`` layers, whose backward pass is written
+            out; ``None`` (other networks) runs autograd's ``backward`` and
+            ``optimizer.step()`` instead.
     """
 
     def __init__(self, bellman: DQNLoss, sarsa: SARSALoss, net: nn.Module, optimizer):
