@@ -644,14 +644,18 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         return trajectories.storage_index(rows), info
 
     # -- priorities (Algorithm 4) -------------------------------------------
-    def _flat_valid(self, index, storage: Storage | None):
-        pos = _positions(index, 1 if storage is None else storage.ndim)
-        valid = torch.stack(pos).ge(0).all(0)  # MaxValueWriter marks skipped rows with -1
-        pos = [p[valid].numpy() for p in pos]
-        if len(pos) == 1:
-            return torch.from_numpy(pos[0]), valid
+    def _flat_valid(self, index, storage: Storage | None) -> tuple[np.ndarray, np.ndarray]:
+        """Flat positions of the valid indices, and which indices are valid (numpy: a few
+        rows per call, where a torch op costs several times a numpy one)."""
+        coordinates = [p.numpy() for p in _positions(index, 1 if storage is None else storage.ndim)]
+        valid = coordinates[0] >= 0  # MaxValueWriter marks skipped rows with -1
+        for c in coordinates[1:]:
+            valid &= c >= 0
+        coordinates = [c[valid] for c in coordinates]
+        if len(coordinates) == 1:
+            return coordinates[0], valid
         # the numbering of TorchRL's priority trees and of _Trajectories.flat
-        return torch.from_numpy(np.ravel_multi_index(pos, tuple(storage.shape))), valid
+        return np.ravel_multi_index(coordinates, tuple(storage.shape)), valid
 
     @torch.no_grad()
     def update_priority(
@@ -673,30 +677,32 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
         flat, valid = self._flat_valid(index, storage)
-        priority = torch.as_tensor(priority, dtype=torch.float64).detach().cpu()
-        if priority.numel() == 1:
-            priority = priority.reshape(1).expand(valid.numel())
-        priority = priority.reshape(-1)
-        if priority.numel() != valid.numel():
+        priority = torch.as_tensor(priority, dtype=torch.float64).detach().cpu().numpy().reshape(-1)
+        if priority.size == 1:
+            priority = np.broadcast_to(priority, valid.shape)
+        if priority.size != valid.size:
             raise ValueError(
-                f"priority has {priority.numel()} values for {valid.numel()} indices."
+                f"priority has {priority.size} values for {valid.size} indices."
             )
         priority = priority[valid]
-        if not flat.numel():
+        if not flat.size:
             return
-        if not torch.isfinite(priority).all():
+        if not np.isfinite(priority).all():
             raise ValueError(
                 "non-finite priority (NaN or inf TD error): the value estimates diverged."
             )
-        delta = priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
-        self._delta[flat] = delta
+        delta = np.sqrt(np.maximum(priority, 0.0)) if self.squared_td_error else np.abs(priority)
+        stored = self._delta.numpy()
+        stored[flat] = delta
         trajectories = self._trajectories(storage)
-        walk, ends = trajectories.walk(flat.numpy(), back=self.backward_steps - 1)
+        walk, ends = trajectories.walk(flat, back=self.backward_steps - 1)
         # Predecessors count until the walk back first leaves the episode.
         inside = ~np.logical_or.accumulate(ends[1:], axis=0)
-        deltas = self._delta.numpy()[walk]
+        deltas = stored[walk]
         total = deltas[0] + np.where(inside, deltas[1:], 0.0).sum(0)
-        PrioritizedSampler.update_priority(self, flat, torch.from_numpy(total).float())
+        PrioritizedSampler.update_priority(
+            self, torch.from_numpy(flat), torch.from_numpy(total).float()
+        )
 
     def add(self, index) -> None:
         super().add(index)
@@ -713,8 +719,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     def mark_update(self, index, *, storage: Storage | None = None) -> None:
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
-        self._delta[flat] = 0.0
-        PrioritizedSampler.update_priority(self, flat, self.default_priority)
+        self._delta.numpy()[flat] = 0.0
+        PrioritizedSampler.update_priority(self, torch.from_numpy(flat), self.default_priority)
 
     # -- persistence -------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
