@@ -7,8 +7,10 @@ parameters: ``torch.func.functional_call`` under ``torch.vmap`` for the forward,
 backward for the sum of the per-lane losses (the lanes share no parameter, so each
 gets exactly its own gradient), and one fused Adam over the stacked tensors (Adam is
 elementwise, so this is N independent Adams); (c) the same with the N MLPs written
-as batched matmuls over stacked weights (``LaneMLP``). Prints time per lane-iteration and
-the speed-up.
+as batched matmuls over stacked weights (``LaneMLP``); (d) (c) with its backward pass
+written out and fused Adam's kernel called directly, as the trainer's ``FusedSteps`` does
+for one network (checked against (c) at start-up). Prints time per lane-iteration and the
+speed-up.
 
 Then the per-step halves that lanes would share, per lane: one collector step of one
 batched env (gymnasium's ``SyncVectorEnv`` of N CartPole-v0, ``SAME_STEP`` autoreset,
@@ -16,7 +18,8 @@ through TorchRL's ``GymWrapper`` and ``Collector``; the policy is ``LaneMLP`` pl
 epsilon-greedy with one epsilon per lane), one ``rb.extend`` of that step into an
 ``ndim=2`` storage (time x lanes, ``BackwardSampler(3)``) and one chain sample of N x 63
 rows, against the trainer's own single-run parts (``make_env`` / ``make_policy`` /
-``make_collector`` / ``make_buffer``). The chain sample draws over all lanes, not per
+``make_collector`` / ``make_buffer``; its gradient half is the trainer's own three
+``FusedSteps`` calls, whose written-out backward pass the lanes' autograd step lacks). The chain sample draws over all lanes, not per
 lane: a lane-stratified sampler, which lanes need and which does not exist yet, does the
 same work per row plus a split. Evaluation is not counted.
 
@@ -48,6 +51,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # measure the tree this file sits in
 
 from torchrl_dqbs import BackwardSampler  # noqa: E402
+from torchrl_dqbs.fused import fused_adam_step  # noqa: E402
 from torchrl_dqbs.trainer import (  # noqa: E402
     make_actor, make_buffer, make_collector, make_env, make_learner, make_policy, stored_keys,
 )
@@ -137,6 +141,50 @@ def lane_mlp(net, target, optimizer, data):
         optimizer.step()
 
 
+def lane_mlp_written(net, target, optimizer, data):
+    """``lane_mlp`` with the backward pass written out (as ``FusedSteps`` does for one net:
+    no autograd graph) and fused Adam's kernel called directly."""
+    params = [*net.weights, *net.biases]
+    rows = data["obs"].shape[-2]
+    with torch.no_grad():
+        for step in range(3):
+            sarsa = step > 0
+            next_q = (net if sarsa else target)(data["next_obs"])
+            bootstrap = next_q.gather(-1, data["next_action"]) if sarsa else next_q.max(-1, keepdim=True).values
+            td_target = data["reward"] + GAMMA * data["not_terminated"] * bootstrap
+            outputs = [data["obs"]]  # input, then every layer's output
+            for i, (w, b) in enumerate(zip(net.weights, net.biases)):
+                outputs.append(torch.baddbmm(b, outputs[-1], w))
+                if i < len(net.weights) - 1:
+                    outputs[-1] = torch.relu(outputs[-1])
+            chosen = outputs[-1].gather(-1, data["action"])
+            # d/dchosen of the sum over lanes of each lane's mean squared error
+            grad = torch.zeros_like(outputs[-1]).scatter_(
+                -1, data["action"], (chosen - td_target).mul_(2.0 / rows))
+            for i in range(len(net.weights) - 1, -1, -1):
+                net.weights[i].grad = outputs[i].transpose(1, 2).bmm(grad)
+                net.biases[i].grad = grad.sum(1, keepdim=True)
+                if i:
+                    grad = torch.ops.aten.threshold_backward(
+                        grad.bmm(net.weights[i].transpose(1, 2)), outputs[i], 0)
+            if not fused_adam_step(optimizer, params):
+                optimizer.step()
+
+
+def check_written_backward() -> None:
+    """The written-out lanes step moves the parameters as the autograd one does."""
+    nets = [make_net() for _ in range(3)]
+    written, reference = LaneMLP(nets), LaneMLP(nets)
+    target = copy.deepcopy(written)
+    optimizers = [torch.optim.Adam(n.parameters(), lr=2e-3, fused=True) for n in (written, reference)]
+    data = batch(3)
+    for _ in range(2):
+        lane_mlp_written(written, target, optimizers[0], data)
+        lane_mlp(reference, target, optimizers[1], data)
+    for a, b in zip(written.parameters(), reference.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+
+
 class LanePolicy(nn.Module):
     """Observation [N, obs] -> one-hot action [N, actions]: greedy on the lane's MLP, then
     epsilon-greedy with the lane's own epsilon (the draws of ``FusedEGreedyPolicy``, batched)."""
@@ -167,7 +215,7 @@ def trainer_halves(steps: int, fill: int = 2_000) -> dict[str, float]:
         cfg = compose("config", overrides=["env=cartpole", "algo=dqbs"])
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
-    bellman, sarsa, _, _ = make_learner(cfg, actor, env.action_spec)
+    bellman, sarsa, _, gradient_step = make_learner(cfg, actor, env.action_spec)
     keys = stored_keys(bellman, sarsa)
     rb = make_buffer(cfg, torch.Generator().manual_seed(0))
     collector = make_collector(env, make_policy(actor, 0.1)[0])
@@ -175,9 +223,16 @@ def trainer_halves(steps: int, fill: int = 2_000) -> dict[str, float]:
     for _ in range(fill):
         rb.extend(next(batches).select(*keys))
     data = next(batches).select(*keys)
+    chain = rb.sample(63).split(21)
+
+    def iteration():  # the trainer's gradient half: Bellman, then two SARSA steps (FusedSteps)
+        for j, batch in enumerate(chain):
+            gradient_step(sarsa if j else bellman, batch)
+
     out = {"collector": median_us(lambda: next(batches), steps),
            "extend": median_us(lambda: rb.extend(data), steps),
-           "sample": median_us(lambda: rb.sample(63), steps)}
+           "sample": median_us(lambda: rb.sample(63), steps),
+           "iteration": median_us(iteration, steps)}
     collector.shutdown()
     return out
 
@@ -229,8 +284,10 @@ def main() -> None:
     warnings.filterwarnings("ignore", message="No target network updater")
     print(f"# lanes benchmark ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
           f"torch {torch.__version__} | 1 thread")
-    print("| lanes | separate (us / lane-iteration) | vmap over stacked params (speed-up) | batched matmuls, LaneMLP (speed-up) |")
-    print("|---:|---:|---:|---:|")
+    check_written_backward()
+    print("| lanes | separate (us / lane-iteration) | vmap over stacked params (speed-up) | "
+          "batched matmuls, LaneMLP (speed-up) | LaneMLP, written-out backward (speed-up) |")
+    print("|---:|---:|---:|---:|---:|")
     iteration = {}
     for lanes in args.lanes:
         nets = [make_net() for _ in range(lanes)]
@@ -243,32 +300,39 @@ def main() -> None:
         lanes_net = LaneMLP(nets)
         lanes_target = copy.deepcopy(lanes_net)
         lanes_optimizer = torch.optim.Adam(lanes_net.parameters(), lr=2e-3, fused=True)
+        written_net = LaneMLP(nets)
+        written_optimizer = torch.optim.Adam(written_net.parameters(), lr=2e-3, fused=True)
         data = batch(lanes)
-        times = {"separate": [], "vmap": [], "bmm": []}
+        times = {"separate": [], "vmap": [], "bmm": [], "written": []}
         for _ in range(3):  # interleaved rounds against drift
             times["separate"].append(timed(lambda: separate(nets, targets, optimizers, data), args.repeats))
             times["vmap"].append(timed(lambda: stacked(base, params, target_params, stacked_optimizer, data), args.repeats))
             times["bmm"].append(timed(lambda: lane_mlp(lanes_net, lanes_target, lanes_optimizer, data), args.repeats))
-        a, b, c = (sorted(v)[1] / lanes * 1e6 for v in times.values())
-        print(f"| {lanes} | {a:,.0f} | {b:,.0f} ({a / b:.2f}x) | {c:,.0f} ({a / c:.2f}x) |")
-        iteration[lanes] = (a, c)
+            times["written"].append(timed(
+                lambda: lane_mlp_written(written_net, lanes_target, written_optimizer, data), args.repeats))
+        a, b, c, d = (sorted(v)[1] / lanes * 1e6 for v in times.values())
+        print(f"| {lanes} | {a:,.0f} | {b:,.0f} ({a / b:.2f}x) | {c:,.0f} ({a / c:.2f}x) | "
+              f"{d:,.0f} ({a / d:.2f}x) |")
+        iteration[lanes] = (c, d)
 
     single = trainer_halves(args.steps)
     keys = ["observation", "action", ("next", "observation"), ("next", "reward"),
             ("next", "terminated"), ("next", "done")]
     print(f"\n| lanes | per lane-frame (us, median of {args.steps} steps): collector | rb.extend | "
-          "chain sample (63 rows a lane) | DQBS iteration (LaneMLP, above) | sum | "
-          "vs one run with the trainer's parts |")
+          "chain sample (63 rows a lane) | DQBS iteration (LaneMLP: autograd / written-out, "
+          "above) | sum | vs one run with the trainer's parts |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
-    one = sum(single.values()) + iteration[min(iteration)][0]
-    print(f"| 1 (the trainer's parts, separate iteration) | {single['collector']:,.0f} | "
-          f"{single['extend']:,.0f} | {single['sample']:,.0f} | {iteration[min(iteration)][0]:,.0f} | "
+    one = sum(single.values())
+    print(f"| 1 (the trainer's parts; its FusedSteps iteration) | {single['collector']:,.0f} | "
+          f"{single['extend']:,.0f} | {single['sample']:,.0f} | {single['iteration']:,.0f} | "
           f"{one:,.0f} | 1.00x |")
     for lanes in (n for n in args.lanes if n > 1):
         halves = lane_halves(lanes, args.steps, keys)
-        total = sum(halves.values()) + iteration[lanes][1]
+        totals = [sum(halves.values()) + t for t in iteration[lanes]]
         print(f"| {lanes} | {halves['collector']:,.0f} | {halves['extend']:,.0f} | "
-              f"{halves['sample']:,.0f} | {iteration[lanes][1]:,.0f} | {total:,.0f} | {one / total:.2f}x |")
+              f"{halves['sample']:,.0f} | {' / '.join(f'{t:,.0f}' for t in iteration[lanes])} | "
+              f"{' / '.join(f'{t:,.0f}' for t in totals)} | "
+              f"{' / '.join(f'{one / t:.2f}x' for t in totals)} |")
 
 
 if __name__ == "__main__":

@@ -139,11 +139,6 @@ class FusedSteps:
         ):
             self.layers = None
         self.target_layers = _linear_relu_layers(self.target_net)
-        group = optimizer.param_groups[0]
-        self.fused_adam = (
-            type(optimizer) is torch.optim.Adam and len(optimizer.param_groups) == 1
-            and group["fused"] and not group["capturable"] and not group["differentiable"]
-        )
 
     def _next_value(self, loss_module: LossModule, batch: TensorDictBase, manual: bool) -> torch.Tensor:
         next_obs = batch.get(("next", "observation"))
@@ -205,29 +200,40 @@ class FusedSteps:
         return loss
 
     def _optimizer_step(self) -> None:
-        """``optimizer.step()``; for ``Adam(fused=True)`` its kernel call without the Python wrapper."""
-        optimizer, params = self.optimizer, self.parameters
-        direct = (self.fused_adam and len(optimizer.state) == len(params)  # state made by a first step
-                  and not optimizer._optimizer_step_pre_hooks and not optimizer._optimizer_step_post_hooks
-                  and not optim_module._global_optimizer_pre_hooks
-                  and not optim_module._global_optimizer_post_hooks)
-        if not direct:
-            optimizer.step()
-            return
-        group = optimizer.param_groups[0]
-        states = [optimizer.state[p] for p in params]
-        steps = [state["step"] for state in states]
-        torch._foreach_add_(steps, 1)
-        beta1, beta2 = group["betas"]
-        kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
-        kernel(
-            params, [p.grad for p in params], [state["exp_avg"] for state in states],
-            [state["exp_avg_sq"] for state in states],
-            [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [], steps,
-            amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
-            weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"],
-            grad_scale=None, found_inf=None,
-        )
+        if not fused_adam_step(self.optimizer, self.parameters):
+            self.optimizer.step()
+
+
+def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]) -> bool:
+    """``Adam(fused=True).step()`` as the kernel call it makes, without its Python wrapper.
+
+    For an ``Adam(fused=True)`` with one parameter group holding ``params`` (their
+    ``.grad`` set), not capturable or differentiable. Returns False, having done nothing,
+    for any other optimizer, before its first step (which makes its state), or where it
+    has step hooks: call ``optimizer.step()`` then.
+    """
+    group = optimizer.param_groups[0]
+    if (type(optimizer) is not torch.optim.Adam or len(optimizer.param_groups) != 1
+            or not group["fused"] or group["capturable"] or group["differentiable"]
+            or len(optimizer.state) != len(params)
+            or optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks
+            or optim_module._global_optimizer_pre_hooks
+            or optim_module._global_optimizer_post_hooks):
+        return False
+    states = [optimizer.state[p] for p in params]
+    steps = [state["step"] for state in states]
+    torch._foreach_add_(steps, 1)
+    beta1, beta2 = group["betas"]
+    kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
+    kernel(
+        params, [p.grad for p in params], [state["exp_avg"] for state in states],
+        [state["exp_avg_sq"] for state in states],
+        [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [], steps,
+        amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
+        weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"],
+        grad_scale=None, found_inf=None,
+    )
+    return True
 
 
 class FusedEGreedyPolicy(nn.Module):
