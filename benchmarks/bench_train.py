@@ -255,30 +255,33 @@ def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> d
 # -- the collector step -------------------------------------------------------------------
 
 
-COLLECTOR_CONTENDERS = {  # name: (env device, fused policy)
-    "trainer": (None, True),
-    "modules policy": (None, False),
-    "device='cpu'": ("cpu", True),
+COLLECTOR_CONTENDERS = {  # name: (env device, fused policy, the collector clones each step)
+    "trainer": (None, True, False),
+    "modules policy": (None, False, False),
+    "device='cpu'": ("cpu", True, False),
+    "clone per step": (None, True, True),
 }
 
 
 def bench_collector_step(seed: int, steps: int) -> dict:
     """us per collector step: the trainer's (a device-less CPU env, the fused
-    epsilon-greedy policy) against TorchRL's ``TensorDictSequential(actor, EGreedyModule)``
-    policy, and against the env wrapped with ``device="cpu"``.
+    epsilon-greedy policy, ``return_same_td``) against TorchRL's
+    ``TensorDictSequential(actor, EGreedyModule)`` policy, the env wrapped with
+    ``device="cpu"``, and the collector's default clone of every step.
 
     The same network and episode seeds; the collectors alternate step by step;
     median per contender.
     """
     cfg = trainer_config("dqn", 1, seed)
     collectors = {}
-    for name, (device, fused) in COLLECTOR_CONTENDERS.items():
+    for name, (device, fused, clone) in COLLECTOR_CONTENDERS.items():
         torch.manual_seed(seed)
         env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
         if device is not None:  # the same gym env, wrapped as make_env did before
             env = GymWrapper(env._env, device=device)
         actor = make_actor(env, cfg.network.num_cells)
         collectors[name] = make_collector(env, make_policy(actor, 0.1, fused)[0])
+        collectors[name].return_same_td = not clone  # read at every step
     batches = {name: iter(c) for name, c in collectors.items()}
     times = {name: [] for name in collectors}
     for _ in range(steps):
@@ -288,6 +291,29 @@ def bench_collector_step(seed: int, steps: int) -> dict:
             times[name].append(time.perf_counter() - start)
     for c in collectors.values():
         c.shutdown()
+    return {name: 1e6 * statistics.median(t) for name, t in times.items()}
+
+
+def bench_extend(seed: int, steps: int, fill: int = 2_000) -> dict:
+    """us per ``rb.extend`` of one collected step: the trainer's buffer (storage device
+    "auto", so the device-less data's None on CPU) against the same buffer with its
+    storage on "cpu", which casts every row it is given. Alternating, median."""
+    cfg, env, actor, _, bellman, sarsa, _ = trainer_parts("dqbs", seed)
+    buffers = {"trainer": make_buffer(cfg, torch.Generator().manual_seed(seed)),
+               "storage on 'cpu'": make_buffer(cfg, torch.Generator().manual_seed(seed))}
+    buffers["storage on 'cpu'"].storage.device = torch.device("cpu")  # before its first write
+    keys = stored_keys(bellman, sarsa)
+    collector = make_collector(env, make_policy(actor, 0.1)[0])
+    batches = iter(collector)
+    steps_data = [next(batches).select(*keys).clone() for _ in range(fill + steps)]
+    collector.shutdown()
+    times = {name: [] for name in buffers}
+    for i, data in enumerate(steps_data):
+        for name, rb in buffers.items():
+            start = time.perf_counter()
+            rb.extend(data)
+            if i >= fill:
+                times[name].append(time.perf_counter() - start)
     return {name: 1e6 * statistics.median(t) for name, t in times.items()}
 
 
@@ -410,6 +436,7 @@ def main() -> None:
     floor = eager_step_floor((64, 21), args.iter_repeats)
     evaluation = bench_evaluation(args.seed, args.eval_rounds)
     collector_step = bench_collector_step(args.seed, args.breakdown_frames)
+    extend = bench_extend(args.seed, args.breakdown_frames)
 
     sys.stdout.flush()
     labels = {
@@ -459,7 +486,12 @@ def main() -> None:
     others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in collector_step.items()
                        if name != "trainer")
     print(f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
-          f"(device-less CPU env, fused epsilon-greedy policy) {ours:,.0f} us; {others}.")
+          f"(device-less CPU env, fused epsilon-greedy policy, no clone) {ours:,.0f} us; {others}.")
+    ours = extend["trainer"]
+    others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in extend.items()
+                       if name != "trainer")
+    print(f"\nrb.extend of one step ({args.breakdown_frames} alternating, median): the trainer's "
+          f"(storage device 'auto') {ours:,.0f} us; {others}.")
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):
