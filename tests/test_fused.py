@@ -89,6 +89,16 @@ def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, 
         assert torch.equal(p, dict(net_b.named_parameters())[name])
 
 
+def test_fused_adam_kernel_call_leaves_hooked_optimizers_to_their_step():
+    _, bellman, sarsa, optimizer, _ = learner(adam="fused")
+    fused = FusedSteps(bellman, sarsa, bellman.value_network[0].module, optimizer)
+    hook_calls = []
+    optimizer.register_step_pre_hook(lambda *_: hook_calls.append(1))
+    for i in range(4):
+        fused(bellman, batch(21, i, weights=False))
+    assert len(hook_calls) == 4  # every step went through optimizer.step(), hooks and all
+
+
 def test_fused_refuses_what_it_does_not_cover():
     net, bellman, sarsa, optimizer, _ = learner()
     double = DQNLoss(bellman.value_network, delay_value=True, double_dqn=True, action_space="one-hot")
