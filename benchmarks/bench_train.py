@@ -47,6 +47,7 @@ import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
 
+import gymnasium as gym  # noqa: E402
 import torch  # noqa: E402
 import torchrl  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
@@ -294,6 +295,52 @@ def bench_collector_step(seed: int, steps: int) -> dict:
     return {name: 1e6 * statistics.median(t) for name, t in times.items()}
 
 
+def collector_step_parts(seed: int, steps: int) -> dict:
+    """Where a collector step's time goes: us per step (median, the four interleaved) of
+
+    - ``collector``: one step of the trainer's collector;
+    - ``policy``: the trainer's policy (``make_policy``) called on the step's TensorDict;
+    - ``env``: ``env.step_and_maybe_reset`` of the trainer's ``GymWrapper`` env, the
+      action set;
+    - ``raw``: what the minimal loop pays for the same: the network's forward, the
+      greedy action and one step of a raw gymnasium env.
+
+    ``collector - policy - env`` is the collector's own bookkeeping.
+    """
+    cfg = trainer_config("dqn", 1, seed)
+    torch.manual_seed(seed)
+    envs = [make_env(cfg.env.id, cfg.seed, cfg.device)[0] for _ in range(2)]
+    actor = make_actor(envs[0], cfg.network.num_cells)
+    policy = make_policy(actor, 0.1)[0]
+    net = actor[0].module
+    collector = make_collector(envs[0], policy)
+    batches = iter(collector)
+    env = envs[1]
+    td = env.reset()
+    raw = gym.make(cfg.env.id)
+    observation, _ = raw.reset(seed=seed)
+    times = {"collector": [], "policy": [], "env": [], "raw": []}
+    clock = time.perf_counter
+    with set_exploration_type(ExplorationType.RANDOM), torch.no_grad():
+        for _ in range(steps):
+            t0 = clock()
+            next(batches)
+            t1 = clock()
+            policy(td)
+            t2 = clock()
+            _, td = env.step_and_maybe_reset(td)
+            t3 = clock()
+            action = int(net(torch.as_tensor(observation, dtype=torch.float32)).argmax())
+            observation, _, terminated, truncated, _ = raw.step(action)
+            if terminated or truncated:
+                observation, _ = raw.reset()
+            t4 = clock()
+            for name, seconds in zip(times, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                times[name].append(seconds)
+    collector.shutdown()
+    return {name: 1e6 * statistics.median(t) for name, t in times.items()}
+
+
 def bench_extend(seed: int, steps: int, fill: int = 2_000) -> dict:
     """us per ``rb.extend`` of one collected step: the trainer's buffer (storage device
     "auto", so the device-less data's None on CPU) against the same buffer with its
@@ -437,6 +484,7 @@ def main() -> None:
     evaluation = bench_evaluation(args.seed, args.eval_rounds)
     collector_step = bench_collector_step(args.seed, args.breakdown_frames)
     extend = bench_extend(args.seed, args.breakdown_frames)
+    parts = collector_step_parts(args.seed, args.breakdown_frames)
 
     sys.stdout.flush()
     labels = {
@@ -487,6 +535,11 @@ def main() -> None:
                        if name != "trainer")
     print(f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
           f"(device-less CPU env, fused epsilon-greedy policy, no clone) {ours:,.0f} us; {others}.")
+    print(f"\nwhere a collector step goes ({args.breakdown_frames} interleaved steps, median us): "
+          f"the trainer's collector step {parts['collector']:,.0f} = its policy on a TensorDict "
+          f"{parts['policy']:,.0f} + the GymWrapper env's step_and_maybe_reset {parts['env']:,.0f} "
+          f"+ the collector's own bookkeeping {parts['collector'] - parts['policy'] - parts['env']:,.0f}; "
+          f"the minimal loop's forward, greedy action and raw gymnasium step: {parts['raw']:,.0f}.")
     ours = extend["trainer"]
     others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in extend.items()
                        if name != "trainer")
