@@ -21,10 +21,10 @@ from tests.test_trainer import config, returns
 from torchrl_dqbs.trainer import train
 
 
-def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach"):
+def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach", num_cells=(16, 16)):
     torch.manual_seed(seed)
     spec = OneHot(3)
-    net = MLP(in_features=4, out_features=3, num_cells=[16, 16], activation_class=activation)
+    net = MLP(in_features=4, out_features=3, num_cells=list(num_cells), activation_class=activation)
     actor = QValueActor(net, in_keys=["observation"], spec=spec)
     bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function)
     sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function)
@@ -53,15 +53,18 @@ def batch(b, seed, weights):
     return data
 
 
-# ReLU with l2 or smooth_l1: the written-out backward pass (with fused Adam: the direct kernel
-# call); Tanh: autograd's. Each against the loss modules' forward + backward + optimizer.step().
-@pytest.mark.parametrize("activation,loss_function", [
-    (nn.ReLU, "l2"), (nn.ReLU, "smooth_l1"), (nn.Tanh, "l2")])
+# ReLU with l2 or smooth_l1 (and a net of one Linear layer): the written-out backward pass
+# (with fused Adam: the direct kernel call); Tanh: autograd's. Each against the loss modules'
+# forward + backward + optimizer.step().
+@pytest.mark.parametrize("activation,loss_function,num_cells", [
+    (nn.ReLU, "l2", (16, 16)), (nn.ReLU, "smooth_l1", (16, 16)), (nn.ReLU, "l2", ()),
+    (nn.Tanh, "l2", (16, 16))])
 @pytest.mark.parametrize("adam", ["foreach", "fused"])
 @pytest.mark.parametrize("weights", [False, True])
-def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, loss_function):
-    net_a, bellman_a, sarsa_a, opt_a, update_a = learner(0, activation, loss_function, adam)
-    net_b, bellman_b, sarsa_b, opt_b, update_b = learner(0, activation, loss_function, adam)
+def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, loss_function,
+                                                     num_cells):
+    net_a, bellman_a, sarsa_a, opt_a, update_a = learner(0, activation, loss_function, adam, num_cells)
+    net_b, bellman_b, sarsa_b, opt_b, update_b = learner(0, activation, loss_function, adam, num_cells)
     reference, fused = loss_steps(opt_a), FusedSteps(bellman_b, sarsa_b, net_b, opt_b)
     assert (fused.layers is not None) == (activation is nn.ReLU)
     optimizer_steps = []
