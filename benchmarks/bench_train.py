@@ -25,6 +25,13 @@ make_buffer, so the fused gradient step of the defaults), on buffers holding the
 CartPole-like transitions (the collector's keys, episodes of 10-200 steps).
 Interleaved call by call, median time. Target: ratio <= 1.15.
 
+Then where the time goes, each part with the trainer's own pieces: a steady-state frame
+phase by phase (collector step, ``rb.extend``, iteration); the minimal loop's eager gradient
+step alone; evaluation (``evaluate`` against TorchRL's rollout); a collector step against
+variants without each of the trainer's choices, and split into its policy call, the
+``GymWrapper`` step and the collector's bookkeeping; and ``rb.extend`` against a storage
+on "cpu".
+
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py [--episodes 30] [--repeats 2] [--seed 227]
 """
 from __future__ import annotations
