@@ -1,0 +1,4 @@
+- buffer.alpha=0.2
+- seed=1123
+- env=cartpole
+- +experiment=ablation_alpha

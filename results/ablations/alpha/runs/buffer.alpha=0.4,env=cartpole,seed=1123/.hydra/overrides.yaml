@@ -1,0 +1,4 @@
+- buffer.alpha=0.4
+- seed=1123
+- env=cartpole
+- +experiment=ablation_alpha

@@ -1,0 +1,4 @@
+- buffer.alpha=0.6
+- seed=222
+- env=cartpole
+- +experiment=ablation_alpha

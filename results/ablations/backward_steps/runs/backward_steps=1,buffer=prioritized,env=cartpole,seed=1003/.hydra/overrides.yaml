@@ -1,0 +1,5 @@
+- buffer=prioritized
+- backward_steps=1
+- seed=1003
+- env=cartpole
+- +experiment=ablation_backward_steps

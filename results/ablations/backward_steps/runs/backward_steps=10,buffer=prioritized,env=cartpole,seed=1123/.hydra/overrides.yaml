@@ -1,0 +1,5 @@
+- buffer=prioritized
+- backward_steps=10
+- seed=1123
+- env=cartpole
+- +experiment=ablation_backward_steps

@@ -1,0 +1,5 @@
+- buffer=prioritized
+- backward_steps=5
+- seed=222
+- env=cartpole
+- +experiment=ablation_backward_steps
