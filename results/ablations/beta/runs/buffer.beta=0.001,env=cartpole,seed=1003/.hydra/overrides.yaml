@@ -1,0 +1,4 @@
+- buffer.beta=0.001
+- seed=1003
+- env=cartpole
+- +experiment=ablation_beta

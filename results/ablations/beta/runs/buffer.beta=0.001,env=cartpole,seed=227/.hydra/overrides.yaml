@@ -1,0 +1,4 @@
+- buffer.beta=0.001
+- seed=227
+- env=cartpole
+- +experiment=ablation_beta
