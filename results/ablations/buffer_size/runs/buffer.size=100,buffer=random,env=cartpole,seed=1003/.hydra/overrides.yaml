@@ -1,0 +1,5 @@
+- buffer=random
+- buffer.size=100
+- seed=1003
+- env=cartpole
+- +experiment=ablation_buffer_size

@@ -1,0 +1,5 @@
+- buffer=prioritized
+- buffer.size=10000
+- seed=1123
+- env=cartpole
+- +experiment=ablation_buffer_size

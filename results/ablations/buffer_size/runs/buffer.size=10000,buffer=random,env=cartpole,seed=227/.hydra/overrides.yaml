@@ -1,0 +1,5 @@
+- buffer=random
+- buffer.size=10000
+- seed=227
+- env=cartpole
+- +experiment=ablation_buffer_size
