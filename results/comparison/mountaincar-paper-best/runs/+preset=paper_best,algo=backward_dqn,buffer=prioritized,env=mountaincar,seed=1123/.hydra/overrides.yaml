@@ -1,0 +1,6 @@
+- algo=backward_dqn
+- buffer=prioritized
+- seed=1123
+- +experiment=comparison
+- env=mountaincar
+- +preset=paper_best

@@ -1,0 +1,6 @@
+- algo=multibatch_dqn
+- buffer=prioritized
+- seed=222
+- +experiment=comparison
+- env=mountaincar
+- +preset=paper_best
