@@ -122,12 +122,16 @@ class LaneMLP(nn.Module):
             nn.Parameter(torch.stack([l[i].bias.detach() for l in linears]).unsqueeze(1))
             for i in range(len(linears[0])))
 
-    def forward(self, x):  # x: [N, rows, in]
+    def outputs(self, x):  # x: [N, rows, in] -> the input, then every layer's output
+        outputs = [x]
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, w)
+            outputs.append(torch.baddbmm(b, outputs[-1], w))
             if i < len(self.weights) - 1:
-                x = torch.relu(x)
-        return x
+                outputs[-1] = torch.relu(outputs[-1])
+        return outputs
+
+    def forward(self, x):
+        return self.outputs(x)[-1]
 
 
 def lane_mlp(net, target, optimizer, data):
@@ -152,11 +156,7 @@ def lane_mlp_written(net, target, optimizer, data):
             next_q = (net if sarsa else target)(data["next_obs"])
             bootstrap = next_q.gather(-1, data["next_action"]) if sarsa else next_q.max(-1, keepdim=True).values
             td_target = data["reward"] + GAMMA * data["not_terminated"] * bootstrap
-            outputs = [data["obs"]]  # input, then every layer's output
-            for i, (w, b) in enumerate(zip(net.weights, net.biases)):
-                outputs.append(torch.baddbmm(b, outputs[-1], w))
-                if i < len(net.weights) - 1:
-                    outputs[-1] = torch.relu(outputs[-1])
+            outputs = net.outputs(data["obs"])
             chosen = outputs[-1].gather(-1, data["action"])
             # d/dchosen of the sum over lanes of each lane's mean squared error
             grad = torch.zeros_like(outputs[-1]).scatter_(
