@@ -1,0 +1,102 @@
+"""LaneSampler: a lane of a shared ndim=2 buffer draws what a buffer of its own would.
+
+The oracle is the run's own buffer: one TensorDictReplayBuffer per lane, holding
+that lane's column alone, with the same sampler kind and the same seed. Both get
+the same writes and the same priority updates; every sample must agree exactly.
+"""
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+
+from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.samplers import LaneSampler
+
+LANES, CAPACITY = 3, 40
+
+
+def make_sampler(kind: str):
+    if kind == "random":
+        return RandomSampler()
+    if kind == "backward":
+        return BackwardSampler(3)
+    return PrioritizedBackwardSampler(CAPACITY, alpha=0.7, beta=0.4, backward_steps=3)
+
+
+def step(t: int, done: torch.Tensor) -> TensorDict:
+    """Step t of every lane: action codes lane and time, so rows can be told apart."""
+    return TensorDict({
+        "action": (torch.arange(LANES) * 10_000 + t).unsqueeze(0),
+        "observation": torch.randn(1, LANES, 2),
+        ("next", "done"): done.view(1, LANES, 1),
+    }, batch_size=[1, LANES])
+
+
+@pytest.mark.parametrize("kind", ["random", "backward", "prioritized"])
+def test_each_lane_samples_as_its_own_buffer(kind):
+    seeds = [7, 11, 13]
+    shared = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(CAPACITY * LANES, ndim=2),
+        sampler=LaneSampler([make_sampler(kind) for _ in seeds],
+                            [torch.Generator().manual_seed(s) for s in seeds]),
+        dim_extend=0,
+    )
+    own = [TensorDictReplayBuffer(storage=LazyTensorStorage(CAPACITY), sampler=make_sampler(kind),
+                                  generator=torch.Generator().manual_seed(s)) for s in seeds]
+    episodes = torch.Generator().manual_seed(0)
+    rows = 4 if kind == "random" else 6  # a chain: 3 steps of 2 rows
+    for t in range(130):  # past the capacity: the ring wraps three times
+        data = step(t, torch.rand(LANES, generator=episodes) < 0.15)
+        shared.extend(data)
+        for lane, rb in enumerate(own):
+            rb.extend(data[0, lane:lane + 1])
+        if t < 10:
+            continue
+        sample = shared.sample(rows * LANES).reshape(LANES, rows)
+        for lane, rb in enumerate(own):
+            expected = rb.sample(rows)
+            got = sample[lane]
+            assert torch.equal(got["action"], expected["action"]), (t, lane)
+            assert torch.equal(got["index"][:, 1], torch.full((rows,), lane))
+            for key in set(expected.keys(True, True)) - {"index"}:
+                assert torch.equal(got[key], expected[key]), (t, lane, key)
+            if kind == "prioritized":  # the same new |delta| for the same rows, both ways
+                td_error = (got["action"] % 97).float()
+                rb.update_priority(expected["index"], td_error)
+        if kind == "prioritized":
+            shared.update_priority(sample["index"].reshape(-1, 2), (sample["action"] % 97).float().reshape(-1))
+
+
+def test_beta_reaches_every_lane():
+    sampler = LaneSampler([make_sampler("prioritized") for _ in range(LANES)])
+    sampler.beta = 0.25
+    assert [s.beta for s in sampler.samplers] == [0.25] * LANES
+
+
+def test_wrong_storage_is_refused():
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=LaneSampler([RandomSampler()] * 2))
+    with pytest.raises(ValueError, match="ndim=2 TensorStorage of \\[time, 2\\]"):
+        rb.extend(TensorDict({"action": torch.arange(4)}, [4]))
+
+
+def test_dumps_loads_round_trip(tmp_path):
+    def make():
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(CAPACITY * LANES, ndim=2),
+            sampler=LaneSampler([make_sampler("prioritized") for _ in range(LANES)],
+                                [torch.Generator().manual_seed(s) for s in range(LANES)]),
+            dim_extend=0)
+
+    rb = make()
+    for t in range(60):
+        rb.extend(step(t, torch.tensor([t % 7 == 6, t % 5 == 4, False])))
+    sample = rb.sample(6 * LANES)
+    rb.update_priority(sample["index"].reshape(-1, 2), torch.arange(18.0))
+    rb.dumps(tmp_path)
+    loaded = make()
+    loaded.loads(tmp_path)
+    for a, b in zip(rb.sampler.samplers, loaded.sampler.samplers):
+        b._rng.set_state(a._rng.get_state())
+    assert torch.equal(rb.sample(6 * LANES)["index"], loaded.sample(6 * LANES)["index"])
