@@ -15,7 +15,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps
+from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, lane_network, loss_steps
 from torchrl_dqbs.trainer import make_target_update
 from tests.test_trainer import config, returns
 from torchrl_dqbs.trainer import train
@@ -90,6 +90,38 @@ def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, 
     target = bellman_b.target_value_network_params.data.flatten_keys()
     for (name, p), key in zip(fused.target_net.named_parameters(), sorted(target.keys())):
         assert torch.equal(p, dict(net_b.named_parameters())[name])
+
+
+@pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
+@pytest.mark.parametrize("weights", [False, True])
+def test_lanes_step_as_their_single_runs_bitwise(weights, loss_function):
+    """A network of lanes trained on [lanes, rows] batches: every lane's loss, td_error and
+    parameters are bitwise those of its own network trained on its rows alone."""
+    seeds = [0, 1, 2]
+    singles = [learner(seed, loss_function=loss_function, adam="fused") for seed in seeds]
+    steps = [FusedSteps(b, s, net, opt) for net, b, s, opt, _ in singles]
+    lane_nets = [copy.deepcopy(net) for net, *_ in singles]
+    lanes = lane_network(lane_nets)
+    spec = OneHot(3)
+    actor = QValueActor(lanes, in_keys=["observation"], spec=spec)
+    bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function)
+    sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function)
+    for loss in (bellman, sarsa):
+        loss.make_value_estimator(gamma=0.9)
+    lane_steps = FusedSteps(bellman, sarsa, lanes, torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True))
+    assert lane_steps.lanes and lane_steps.layers is not None
+    # the lanes' networks are the lane network's parameters, not copies
+    assert {id(p) for n in lane_nets for p in n.parameters()} == {id(p) for p in lanes.parameters()}
+    for i in range(12):
+        kind = i % 3
+        data = [batch(21, 100 * i + lane, weights) for lane in range(len(seeds))]
+        stacked = torch.stack([d.clone() for d in data])  # [lanes, rows]
+        lane_loss = lane_steps(sarsa if kind else bellman, stacked)
+        for lane, ((net, b, s, *_), step) in enumerate(zip(singles, steps)):
+            assert torch.equal(step(s if kind else b, data[lane]), lane_loss[lane]), (i, lane)
+            assert torch.equal(data[lane]["td_error"], stacked[lane]["td_error"]), (i, lane)
+            for p_single, p_lane in zip(net.parameters(), lane_nets[lane].parameters(), strict=True):
+                assert torch.equal(p_single, p_lane), (i, lane)
 
 
 def test_fused_adam_kernel_call_leaves_hooked_optimizers_to_their_step():

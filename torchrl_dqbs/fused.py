@@ -57,22 +57,62 @@ _LOSS_BACKWARD = {
 }
 
 
+class LaneLinear(nn.Module):
+    """The ``nn.Linear`` layers of several networks (one per lane) as one layer: ``[lanes, rows, in]``
+    -> ``[lanes, rows, out]``.
+
+    It holds the lanes' own parameters (shared, not copied), so each lane's network stays a
+    working module of its own and each parameter a standalone tensor: an optimizer over them
+    steps every lane exactly as it would step that lane's network alone (fused Adam's
+    kernels round an element by its place in its tensor, so stacked parameters would not).
+    The forward stacks them for the batched kernels (``baddbmm``, ``bmm``), which give each
+    lane the bits its own ``addmm``/``mm`` would (``tests/test_fused.py``).
+    """
+
+    def __init__(self, linears: list[nn.Linear]):
+        super().__init__()
+        self.weights = nn.ParameterList([m.weight for m in linears])
+        self.biases = nn.ParameterList([m.bias for m in linears])
+
+    def stacked(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Weights ``[lanes, out, in]`` and biases ``[lanes, out]``."""
+        return torch.stack(list(self.weights)), torch.stack(list(self.biases))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        weight, bias = self.stacked()
+        return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+
+def lane_network(nets: list[nn.Module]) -> nn.Sequential:
+    """Plain ``Linear``/``ReLU`` stacks of one architecture as one network of lanes, sharing their
+    parameters: training it trains them."""
+    layers = [_linear_relu_layers(net) for net in nets]
+    if any(lane is None or len(lane) != len(layers[0]) for lane in layers) or any(
+            m.bias is None for lane in layers for m in lane if type(m) is nn.Linear):
+        raise ValueError("lanes need nets of nn.Linear (with bias) and nn.ReLU layers, one architecture.")
+    return nn.Sequential(*(LaneLinear(list(stage)) if type(stage[0]) is nn.Linear else nn.ReLU()
+                           for stage in zip(*layers)))
+
+
 def _linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
-    """``net``'s layers when it is a plain stack of ``nn.Linear`` and ``nn.ReLU`` (else None)."""
+    """``net``'s layers when it is a plain stack of ``nn.Linear`` (or ``LaneLinear``) and
+    ``nn.ReLU`` (else None)."""
     if not isinstance(net, nn.Sequential):
         return None
     layers = list(net)
-    if not layers or any(type(m) not in (nn.Linear, nn.ReLU) for m in layers):
+    if not layers or any(type(m) not in (nn.Linear, LaneLinear, nn.ReLU) for m in layers):
         return None
     return layers
 
 
 def _forward(layers: list[nn.Module], x: torch.Tensor) -> list[torch.Tensor]:
-    """Input and every layer's output, by the kernels ``nn.Linear`` / ``nn.ReLU`` call on 2-d input."""
+    """Input and every layer's output, by the kernels the layers call (2-d input, or 3-d for lanes)."""
     outputs = [x]
     for layer in layers:
         if type(layer) is nn.ReLU:
             x = torch.relu(x)
+        elif type(layer) is LaneLinear:
+            x = layer(x)
         elif layer.bias is None:
             x = x.mm(layer.weight.t())
         else:
@@ -82,12 +122,20 @@ def _forward(layers: list[nn.Module], x: torch.Tensor) -> list[torch.Tensor]:
 
 
 def _backward(layers: list[nn.Module], outputs: list[torch.Tensor], grad: torch.Tensor) -> dict:
-    """Parameter -> gradient, by the kernels autograd runs for ``addmm``/``mm`` and ``relu``."""
+    """Parameter -> gradient, by the kernels autograd runs for ``addmm``/``mm`` (``baddbmm``/``bmm``
+    for lanes) and ``relu``."""
     grads = {}
     for i in range(len(layers) - 1, -1, -1):
         layer = layers[i]
         if type(layer) is nn.ReLU:
             grad = torch.ops.aten.threshold_backward(grad, outputs[i + 1], 0)
+            continue
+        if type(layer) is LaneLinear:
+            weight = layer.stacked()[0]
+            grads.update(zip(layer.weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()))
+            grads.update(zip(layer.biases, grad.sum(1).unbind()))
+            if i > 0:
+                grad = grad.bmm(weight)
             continue
         grads[layer.weight] = grad.t().mm(outputs[i])
         if layer.bias is not None:
@@ -139,6 +187,10 @@ class FusedSteps:
         ):
             self.layers = None
         self.target_layers = _linear_relu_layers(self.target_net)
+        # a network of lanes (LaneLinear layers) trains on [lanes, rows] batches, one loss per lane
+        self.lanes = any(type(m) is LaneLinear for m in net.modules())
+        if self.lanes and (self.layers is None or loss_module_reduction(bellman, sarsa) != "mean"):
+            raise ValueError("FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses.")
 
     def _next_value(self, loss_module: LossModule, batch: TensorDictBase, manual: bool) -> torch.Tensor:
         next_obs = batch.get(("next", "observation"))
@@ -155,7 +207,7 @@ class FusedSteps:
         keys = loss_module.tensor_keys
         action = batch.get(keys.action)
         observation = batch.get("observation")
-        manual = (self.layers is not None and observation.dim() == 2
+        manual = (self.layers is not None and observation.dim() == 2 + self.lanes
                   and loss_module.loss_function in _LOSS_BACKWARD and loss_module.reduction == "mean")
         with torch.set_grad_enabled(not manual):
             outputs = _forward(self.layers, observation) if manual else [self.net(observation)]
@@ -180,18 +232,19 @@ class FusedSteps:
             if loss_module.use_prioritized_weights is False:
                 weights = None
             loss_rows = loss
-            loss = loss_module._reduce_loss(loss, weights=weights)
+            loss = (_lane_means(loss, weights) if self.lanes
+                    else loss_module._reduce_loss(loss, weights=weights))
         if not manual:
             for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
                 parameter.grad = None
-            loss.backward()
+            loss.sum().backward()  # lanes: the sum of the lanes' losses
             self.optimizer.step()
             return loss.detach()
         # autograd's backward of the mean (weighted: sum(l * w) / sum(w)), the loss and the choice
         if weights is None:
-            grad_rows = torch.ones_like(loss_rows).div(loss_rows.numel())
+            grad_rows = torch.ones_like(loss_rows).div(loss_rows.shape[-1])
         else:
-            grad_rows = torch.ones_like(loss).div(weights.sum()).expand_as(loss_rows) * weights
+            grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
         grads = _backward(self.layers, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
         for parameter in self.parameters:
@@ -202,6 +255,19 @@ class FusedSteps:
     def _optimizer_step(self) -> None:
         if not fused_adam_step(self.optimizer, self.parameters):
             self.optimizer.step()
+
+
+def loss_module_reduction(*loss_modules: LossModule) -> str | None:
+    """The reduction the loss modules share (None where they differ)."""
+    reductions = {m.reduction for m in loss_modules}
+    return reductions.pop() if len(reductions) == 1 else None
+
+
+def _lane_means(loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
+    """Each lane's mean loss over its rows (weighted: sum(l * w) / sum(w)), as ``_reduce_loss`` per lane."""
+    if weights is None:
+        return loss.mean(-1)
+    return (loss * weights).sum(-1) / weights.sum(-1)
 
 
 def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]) -> bool:
