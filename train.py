@@ -1,5 +1,7 @@
 """Train one configuration: python train.py env=acrobot algo=dqbs backward_steps=5
 
+Several seeds as lanes of one process: python train.py 'seed=[227,222,1003,1123]'
+
 Sweeps: python train.py -m +experiment=comparison env=cartpole
 See README.md for the config groups and keys, and conf/ for the defaults.
 """
@@ -11,6 +13,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from torchrl_dqbs.lanes import lane_seeds, train_lanes
 from torchrl_dqbs.trainer import ConfigError, Diverged, train
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
@@ -22,7 +25,11 @@ def main(cfg: DictConfig) -> float:
     failed = run_dir / "FAILED"  # read by the report: this run crashed, and why
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        result = train(cfg, run_dir).return_smoothed
+        if lane_seeds(cfg) is not None:  # seed=[...]: the seeds as lanes of this process
+            train_lanes(cfg, run_dir)
+            result = None
+        else:
+            result = train(cfg, run_dir).return_smoothed
         failed.unlink(missing_ok=True)
         return result
     except ConfigError as err:

@@ -5,7 +5,8 @@ Usage::
     python -m torchrl_dqbs.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--group-by KEY ...]
 
 A *run directory* is any directory holding ``.hydra/config.yaml`` (a Hydra single run,
-or one job dir ``<sweep_dir>/<job_num>/`` of a multirun). The trainer writes ``eval.csv``
+or one job dir ``<sweep_dir>/<job_num>/`` of a multirun; a job of ``seed=[...]`` lanes is not
+a run, its lanes' ``seed=<s>/`` directories are, unless it failed). The trainer writes ``eval.csv``
 (``episode,frames,return,return_smoothed,wall_s``, one row per evaluation) next to it.
 A run is *complete* iff its ``eval.csv`` has a last evaluation at ``episode >= episodes``
 (the configured training length); anything else is listed as incomplete / failed, with
@@ -170,7 +171,7 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
             raise ReportError(f"not a directory: {d}")
         here: list[Path] = []
         for cur, subdirs, _files in os.walk(root):
-            if (Path(cur) / ".hydra" / "config.yaml").is_file():
+            if (Path(cur) / ".hydra" / "config.yaml").is_file() and not _is_lanes_job(Path(cur)):
                 here.append(Path(cur))
             subdirs[:] = sorted(s for s in subdirs if not s.startswith("."))
         if not here:
@@ -178,6 +179,18 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
         for p in here:
             found.setdefault(p.resolve(), p)
     return sorted(found.values(), key=lambda p: _natural_key(str(p)))
+
+
+def _is_lanes_job(run_dir: Path) -> bool:
+    """A job of ``seed=[...]`` lanes that did not fail: its runs are its ``seed=<s>/`` directories."""
+    if (run_dir / "FAILED").exists():
+        return False
+    from omegaconf import ListConfig, OmegaConf
+
+    try:
+        return isinstance(OmegaConf.load(run_dir / ".hydra" / "config.yaml").get("seed"), ListConfig)
+    except Exception:  # noqa: BLE001 - an unreadable config is reported as a failed run
+        return False
 
 
 def _natural_key(s: str) -> list:

@@ -70,6 +70,8 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         need(float(value).is_integer(), key, "it must be an integer")
         return int(value)
 
+    need(isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool), "seed",
+         "an int, or a list of ints to train as lanes of one process")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
     need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
     need(cfg.buffer.name in ("random", "prioritized"), "buffer.name", "random or prioritized")
@@ -189,14 +191,15 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = True):
 
 
 def make_collector(env: GymWrapper, policy) -> Collector:
-    """One env step per batch: the paper's schedule trains after every step.
+    """One env step per batch (of every lane of a batched env): the paper's schedule trains
+    after every step.
 
     One env written in order: done flags mark every episode boundary, so the
     collector's trajectory ids (a quarter of its per-step cost) are not needed.
     ``return_same_td``: each step's TensorDict is copied into the buffer before
     the next one overwrites it, so the collector's per-step clone is not needed either.
     """
-    return Collector(env, policy, frames_per_batch=1, total_frames=-1, track_traj_ids=False,
+    return Collector(env, policy, frames_per_batch=max(1, env.batch_size.numel()), total_frames=-1, track_traj_ids=False,
                      trust_policy=True, auto_register_policy_transforms=False,
                      return_same_td=True)
 
@@ -216,24 +219,24 @@ def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
     return HardUpdate(bellman_loss, value_network_update_interval=0)
 
 
-def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
+def make_sampler(cfg: DictConfig):
     """Uniform or prioritized; chains for the backward algorithms."""
     chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
     if cfg.buffer.name == "prioritized":
         # Priorities are |delta|; with chain_steps=1 Algorithm 4 is plain PER.
         # beta starts at 1 so that the scheduler's factor is the exponent itself.
-        sampler = PrioritizedBackwardSampler(
+        return PrioritizedBackwardSampler(
             cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
         )
-    elif chain_steps > 1:
-        sampler = BackwardSampler(chain_steps)
-    else:
-        sampler = RandomSampler()
+    return BackwardSampler(chain_steps) if chain_steps > 1 else RandomSampler()
+
+
+def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.buffer.size, device="auto"),
-        sampler=sampler,
+        sampler=make_sampler(cfg),
         generator=generator,
     )
 

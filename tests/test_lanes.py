@@ -1,0 +1,87 @@
+"""Lanes (``seed=[...]``): each lane is the single run of its seed, eval.csv for eval.csv."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+from omegaconf import OmegaConf
+
+from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
+from tests.test_trainer import config, returns
+from torchrl_dqbs import report
+from torchrl_dqbs.lanes import train_lanes
+from torchrl_dqbs.trainer import ConfigError, train
+
+SEEDS = [227, 5, 11]
+LONGER = ["episodes=20", "eval.interval=5"]  # a few hundred iterations, a dozen target copies
+
+
+@pytest.mark.parametrize("overrides", [
+    ("algo=dqbs", "buffer=random"),
+    ("algo=dqbs", "buffer=prioritized", "buffer.size=150"),  # the ring wraps
+    ("algo=dqn", "buffer=random", "buffer.size=150"),
+    ("algo=multibatch_dqn", "buffer=prioritized"),
+    ("algo=backward_dqn", "buffer=random", "backward_steps=4"),
+])
+def test_each_lane_is_its_single_run(overrides, tmp_path):
+    lanes = train_lanes(config(f"seed={SEEDS}".replace(" ", ""), *LONGER, *overrides), tmp_path / "lanes")
+    for seed, progress in zip(SEEDS, lanes):
+        single = train(config(f"seed={seed}", *LONGER, *overrides), tmp_path / f"single-{seed}")
+        assert returns(tmp_path / "lanes" / f"seed={seed}") == returns(tmp_path / f"single-{seed}"), seed
+        assert (progress.episode, progress.frames, progress.iterations) == (
+            single.episode, single.frames, single.iterations)
+    # episodes end at different frames: the lanes really ran apart
+    assert len({p.frames for p in lanes}) > 1
+
+
+def test_lane_directories_are_runs_for_the_report(tmp_path):
+    train_lanes(config("seed=[1,2]"), tmp_path)
+    for seed in (1, 2):
+        lane = OmegaConf.load(tmp_path / f"seed={seed}" / ".hydra" / "config.yaml")
+        assert lane.seed == seed
+    runs = report.load_runs([tmp_path])
+    assert sorted(runs["run_dir"].unique()) == [str(tmp_path / "seed=1"), str(tmp_path / "seed=2")]
+    assert set(runs["status"]) == {"complete"}
+
+
+@pytest.mark.parametrize("override,message", [
+    ("seed=[1,1]", "seed=[1, 1] is invalid: an int, or a list of distinct ints"),
+    ("seed=[]", "seed=[] is invalid"),
+    ("seed=abc", "seed='abc' is invalid"),
+    ("fused=false", "fused=false is invalid with lanes"),
+    ("resume=true", "resume=true is invalid with lanes"),
+    ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
+])
+def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
+    lanes = [] if override.startswith("seed=") else ["seed=[1,2]"]
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        cfg = config(*lanes, override)
+        (train_lanes if override != "seed=abc" else train)(cfg, tmp_path / "run")
+    assert not (tmp_path / "run" / "seed=1" / "eval.csv").exists()
+
+
+def test_rerun_skips_a_complete_job_and_restarts_an_incomplete_one(tmp_path):
+    cfg = config("seed=[1,2]", "resume=auto")
+    train_lanes(cfg, tmp_path)
+    rows = {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2)}
+    assert train_lanes(cfg, tmp_path) == []  # complete: skipped, nothing rewritten
+    assert {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2)} == rows
+    cut = tmp_path / "seed=2" / "eval.csv"  # as if killed after its first evaluation
+    cut.write_text("".join(rows[2].splitlines(keepends=True)[:2]))
+    train_lanes(cfg, tmp_path)  # incomplete: every lane again from the start, the same rows
+    for seed in (1, 2):
+        assert returns(tmp_path / f"seed={seed}") == [
+            tuple(line.split(",")[:4]) for line in rows[seed].splitlines()[1:]]
+
+
+def test_lanes_sweep_through_hydra(tmp_path):
+    command = [sys.executable, str(ROOT / "train.py"), "-m", "+experiment=comparison", "buffer=random",
+               "algo=dqn,dqbs", "seed=[1,2]", "hydra.launcher.n_jobs=2",
+               f"hydra.sweep.dir={tmp_path / 's'}", *TINY]
+    result = subprocess.run(command, capture_output=True, text=True, env=ENV)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert len(job_dirs(tmp_path / "s")) == 2  # one job per algo, each with both seeds
+    runs = report.load_runs([tmp_path / "s"])
+    assert len(runs["run_dir"].unique()) == 4 and set(runs["status"]) == {"complete"}
+    assert report.main([str(tmp_path / "s"), "--out", str(tmp_path / "report")]) == 0

@@ -1,0 +1,278 @@
+"""Several seeds of one configuration trained as lanes of one process: ``seed=[227,222,1003,1123]``.
+
+A lane is the run ``seed=<s>`` would be, bit for bit on CPU (``tests/test_lanes.py``
+compares their ``eval.csv``), but TorchRL's per-step costs are paid once for all lanes:
+
+- one collector steps a gymnasium ``SyncVectorEnv`` of the lanes' envs (each seeding its
+  episodes as a single run's does) with :class:`LaneEGreedyPolicy`;
+- one ``ndim=2`` replay storage, ``[time, lanes]``, takes a step of every lane per ``extend``;
+  a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
+  sampler and generator, so a lane reads the rows its single run would;
+- one batched gradient step: :class:`~torchrl_dqbs.fused.FusedSteps` over a network of
+  :class:`~torchrl_dqbs.fused.LaneLinear` layers, which holds the lanes' own parameters.
+
+Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``),
+a generator for its exploration draws (the global RNG's state after that initialisation, so
+it replays the single run's draws), epsilon, episodes, the target copy at its episode ends,
+evaluations, and its run directory ``<run_dir>/seed=<s>/`` with ``.hydra/config.yaml`` and
+``eval.csv``, which the report reads like any run. A lane that has finished its episodes
+keeps being stepped (its results are final) until the last lane finishes.
+
+Lanes keep no checkpoint: an interrupted lanes job starts again from the beginning
+(``resume=auto`` in a sweep skips a job whose lanes are all complete); as every lane is
+deterministic, it writes the same rows again.
+"""
+from __future__ import annotations
+
+import csv
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+import yaml
+from omegaconf import DictConfig, ListConfig, OmegaConf
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torch.nn import functional as F
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import GymWrapper
+from torchrl.envs.utils import ExplorationType, exploration_type
+from torchrl.modules import QValueActor
+from torchrl.modules.tensordict_module.actors import QValueModule
+from torchrl.objectives import HardUpdate
+
+from torchrl_dqbs.fused import lane_network
+from torchrl_dqbs.samplers import LaneSampler
+from torchrl_dqbs.schedule import dqbs_iteration
+from torchrl_dqbs.trainer import (
+    ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, epsilon, evaluate,
+    make_actor, make_beta_scheduler, make_collector, make_env, make_learner, make_logger,
+    make_sampler, stored_keys, truncate_eval_csv, validate,
+)
+
+
+def lane_seeds(cfg: DictConfig) -> list | None:
+    """The lanes' seeds when ``seed`` is a list, else None (a single run)."""
+    return list(cfg.seed) if isinstance(cfg.seed, (ListConfig, list, tuple)) else None
+
+
+def lane_config(cfg: DictConfig, seed: int) -> DictConfig:
+    """The config of the single run a lane is."""
+    lane = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
+    lane.seed = seed
+    return lane
+
+
+def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
+    """Raises :class:`ConfigError` for what lanes cannot do; returns the lanes' run directories."""
+    seeds = lane_seeds(cfg)
+    if not seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds) \
+            or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each).")
+    if cfg.fused is not True:
+        raise ConfigError("fused=false is invalid with lanes (seed=[...]): lanes train with the "
+                          "fused steps only; run the seeds one by one to call the modules.")
+    if cfg.device != "cpu":
+        raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
+    if cfg.resume is True:
+        raise ConfigError("resume=true is invalid with lanes (seed=[...]): lanes keep no checkpoint; "
+                          "rerun the job (resume=auto skips it when every lane is complete).")
+    dirs = [run_dir / f"seed={s}" for s in seeds]
+    for seed, lane_dir in zip(seeds, dirs):
+        validate(lane_config(cfg, seed), lane_dir)
+    return dirs
+
+
+def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[EpisodeSeeds]]:
+    """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env` does.
+
+    ``AutoresetMode.DISABLED``: TorchRL resets each lane when its episode ends, as it resets a
+    single env, so each lane's transitions are its single run's.
+    """
+    def lane(seed):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
+            return EpisodeSeeds(gym.make(env_id), seed)
+
+    envs = gym.vector.SyncVectorEnv([lambda s=s: lane(s) for s in seeds],
+                                    autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    return GymWrapper(envs, device=None), list(envs.envs)
+
+
+class LaneEGreedyPolicy(nn.Module):
+    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`.
+
+    Lane ``i`` acts greedily on ``nets[i]`` (its own one-row kernels, so the same bits as its
+    single run's), then draws the epsilon coin and the random action from ``generators[i]``,
+    in ``EGreedyModule``'s order, with ``eps[i]`` (set it in place).
+    """
+
+    def __init__(self, nets: list[nn.Module], eps: torch.Tensor, generators: list[torch.Generator],
+                 spec):
+        super().__init__()
+        self.nets, self.eps, self.generators = nets, eps, generators
+        self.actions, self.dtype = spec.shape[-1], spec.dtype
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        explore = exploration_type() in (ExplorationType.RANDOM, None)
+        actions = []
+        for net, eps, generator, obs in zip(self.nets, self.eps, self.generators, observation):
+            action = QValueModule._one_hot(net(obs))
+            if explore:
+                coin = torch.rand((), generator=generator) < eps
+                random = F.one_hot(torch.randint(self.actions, (), generator=generator),
+                                   self.actions).to(self.dtype)
+                action = torch.where(coin.unsqueeze(-1), random, action)
+            actions.append(action)
+        return torch.stack(actions)
+
+
+def make_lane_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
+    """One ``[time, lanes]`` storage; each lane sampled by the sampler its single run would use."""
+    samplers = [make_sampler(cfg) for _ in seeds]
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
+        sampler=LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds]),
+        dim_extend=0,
+    )
+
+
+class LaneHardUpdate(HardUpdate):
+    """TorchRL's ``HardUpdate`` one lane at a time: ``step(lane)`` copies that lane's parameters
+    of a :class:`~torchrl_dqbs.fused.LaneLinear` network to its target, as the lane's single run
+    copies its network at each of its episode ends."""
+
+    def __init__(self, loss_module):
+        super().__init__(loss_module, value_network_update_interval=0)
+        self.init_()
+        self._pairs: dict[int, list] = {}  # lane -> [(source, target)]
+        for key, source in self._sources.items(True, True):
+            if key[-2] in ("weights", "biases"):  # LaneLinear's ParameterLists, one entry per lane
+                target = self._targets.get(("target_" + key[0], *key[1:]))
+                self._pairs.setdefault(int(key[-1]), []).append((source, target))
+
+    def step(self, lane: int) -> None:
+        for source, target in self._pairs[lane]:
+            target.data.copy_(source.data)
+
+
+def _complete(cfg: DictConfig, lane_dir: Path) -> bool:
+    """Whether the lane's ``eval.csv`` reaches its last episode."""
+    try:
+        with open(lane_dir / "eval.csv", newline="") as file:
+            episodes = [int(row["episode"]) for row in csv.DictReader(file)]
+    except (OSError, KeyError, ValueError):
+        return False
+    return bool(episodes) and episodes[-1] >= cfg.episodes
+
+
+def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
+    """The lane's ``.hydra/``: its config and the job's overrides with its own seed."""
+    hydra_dir = lane_dir / ".hydra"
+    hydra_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, hydra_dir / "config.yaml")
+    job_overrides = run_dir / ".hydra" / "overrides.yaml"
+    overrides = yaml.safe_load(job_overrides.read_text()) if job_overrides.is_file() else []
+    overrides = [o for o in overrides or [] if not str(o).startswith("seed=")] + [f"seed={cfg.seed}"]
+    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+
+
+def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
+    """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns each lane's final counters."""
+    run_dir = Path(run_dir)
+    seeds = lane_seeds(cfg)
+    lane_dirs = validate_lanes(cfg, run_dir)
+    lane_cfgs = [lane_config(cfg, s) for s in seeds]
+    if cfg.resume == "auto" and all(_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)):
+        print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
+        return []
+    torch.set_num_threads(1)
+    algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
+
+    # per lane, as its single run: the network from torch.manual_seed(seed), then a generator
+    # that continues the global RNG from there (its exploration draws)
+    eval_envs, nets, generators = [], [], []
+    for seed in seeds:
+        eval_envs.append(make_env(cfg.env.id, seed + 1_000_000, cfg.device))
+        torch.manual_seed(seed)
+        nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
+        generators.append(torch.Generator().manual_seed(0))
+        generators[-1].set_state(torch.get_rng_state())
+    env, seeded = make_lane_env(cfg.env.id, seeds)
+    lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=eval_envs[0][0].action_spec)
+    bellman_loss, sarsa_loss, _, gradient_step = make_learner(cfg, lane_actor, eval_envs[0][0].action_spec)
+    target_update = LaneHardUpdate(bellman_loss)
+    rb = make_lane_buffer(cfg, seeds)
+    keys = stored_keys(bellman_loss, sarsa_loss)
+    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
+    eps = torch.full((lanes,), epsilon(cfg, 0), dtype=torch.float32)
+    policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
+    collector = make_collector(env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"]))
+
+    progress = [Progress() for _ in seeds]
+    loggers = []
+    for lane_cfg, lane_dir in zip(lane_cfgs, lane_dirs):
+        _write_lane_dir(lane_cfg, lane_dir, run_dir)
+        truncate_eval_csv(lane_dir / "eval.csv", 0)  # a restarted job writes every row again
+        loggers.append(make_logger(lane_cfg, lane_dir))
+    running = [True] * lanes
+    bar = _progress_bar(cfg, lanes)
+    started = time.perf_counter()
+    iterations = 0
+    for data in collector:
+        rb.extend(data.select(*keys).reshape(1, lanes))
+        for lane in range(lanes):
+            progress[lane].frames += running[lane]
+        if len(rb) >= batch_size * lanes:
+            try:
+                losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
+            except FloatingPointError as err:
+                raise Diverged(f"training diverged at iteration {iterations + 1} of the lanes "
+                               f"{seeds}: {err}; try a smaller lr (lr={cfg.lr}).") from None
+            iterations += 1
+            if beta is not None:
+                beta.step()
+        for lane in data["next", "done"].reshape(lanes).nonzero().flatten().tolist():
+            if not running[lane]:
+                continue
+            p = progress[lane]
+            p.iterations = iterations
+            p.episode += 1
+            target_update.step(lane)
+            eps[lane] = epsilon(cfg, p.episode)
+            bar.update(1)
+            if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
+                continue
+            eval_env, eval_seeded = eval_envs[lane]
+            new = evaluate(eval_env, eval_seeded, nets[lane], cfg.eval.episodes, cfg.eval.gamma,
+                           p.evaluations * cfg.eval.episodes)
+            p.evaluations += 1
+            p.return_smoothed = new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+            p.wall_s = time.perf_counter() - started
+            append_eval_row(lane_dirs[lane] / "eval.csv", {
+                "episode": p.episode, "frames": p.frames, "return": new,
+                "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
+            loss = float(losses[:, lane].mean()) if iterations else float("nan")
+            for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
+                                ("train/epsilon", float(eps[lane])), ("train/loss", loss),
+                                ("train/fps", p.frames * lanes / max(p.wall_s, 1e-9))):
+                loggers[lane].log_scalar(name, value, step=p.frames)
+            running[lane] = p.episode < cfg.episodes
+        if not any(running):
+            break
+    collector.shutdown()
+    bar.close()
+    for seed, p, lane_dir in zip(seeds, progress, lane_dirs):
+        print(f"done: seed={seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
+              f"wall={p.wall_s:.1f}s run_dir={lane_dir}", file=sys.stderr)
+    return progress
+
+
+def _progress_bar(cfg: DictConfig, lanes: int):
+    from tqdm import tqdm
+
+    return tqdm(total=cfg.episodes * lanes, unit="ep", disable=not cfg.progress, dynamic_ncols=True,
+                desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes")
