@@ -6,7 +6,7 @@ For each algorithm, in ONE process on one core, the same seeds three ways:
     and 0.28x (DQBS) of this loop's frames/s on this kind of machine (issue 5), so its time
     for a run of F frames is taken as F / (ratio x the minimal loop's frames/s here);
 (b) the trainer's single runs, ``python train.py seed=<s>`` one after another;
-(c) one lanes job, ``python train.py 'seed=[s1,...,sn]'``.
+(c) lanes jobs, ``python train.py 'seed=[s1,...,sn]'``, of the first n seeds for each ``--lanes`` n.
 
 (b) and (c) run the sweep's settings (CartPole-v0, the paper's protocol with its evaluation
 every 5 episodes, ``progress=false``), in process on a ``hydra.compose``d config, timed from
@@ -15,7 +15,7 @@ before the job builds anything to its return; (c) is checked to write every seed
 runs n such jobs side by side, so the ratios hold for the same cores.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_sweep.py [--episodes 200] [--algos dqn dqbs]
-        [--seeds 227 222 1003 1123 1 2 3 4]
+        [--seeds 227 222 1003 1123 1 2 3 4] [--lanes 4 8]
 """
 from __future__ import annotations
 
@@ -75,7 +75,11 @@ def main() -> None:
     parser.add_argument("--algos", nargs="+", default=["dqn", "dqbs"], choices=sorted(PAPER_CODE))
     parser.add_argument("--buffer", default="random", choices=["random", "prioritized"])
     parser.add_argument("--seeds", type=int, nargs="+", default=[227, 222, 1003, 1123, 1, 2, 3, 4])
+    parser.add_argument("--lanes", type=int, nargs="+", default=[4, 8],
+                        help="lanes jobs of the first n seeds (4: the paper's seeds)")
     args = parser.parse_args()
+    if any(not 1 <= n <= len(args.seeds) for n in args.lanes):
+        parser.error(f"--lanes must be between 1 and the number of --seeds ({len(args.seeds)})")
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     warnings.filterwarnings("ignore")
@@ -91,19 +95,22 @@ def main() -> None:
     for algo in args.algos:
         with tempfile.TemporaryDirectory(prefix="bench_sweep-") as tmp:
             tmp = Path(tmp)
-            single = sum(timed(lambda s=s: train(config(algo, args.episodes, s, args.buffer),
-                                                 tmp / f"single-{s}")) for s in args.seeds)
-            lanes = timed(lambda: train_lanes(config(algo, args.episodes, args.seeds, args.buffer),
-                                              tmp / "lanes"))
-            identical = all(rows(tmp / f"single-{s}" / "eval.csv") == rows(tmp / "lanes" / f"seed={s}" / "eval.csv")
-                            for s in args.seeds)
-            frames = [int(rows(tmp / f"single-{s}" / "eval.csv")[-1][1]) for s in args.seeds]
-            paper = sum(frames) / (PAPER_CODE[algo] * minimal_fps)
-        vs_paper = paper / lanes
-        print(f"| {algo} | {len(args.seeds)} | {minimal_fps:,.0f} | {paper:,.0f} | {single:,.0f} | "
-              f"{lanes:,.0f} | {single / lanes:.2f}x | {vs_paper:.2f}x "
-              f"({'PASS' if vs_paper >= TARGET else 'MISS'} >= {TARGET:.0f}x) | "
-              f"{'yes' if identical else 'NO'} |", flush=True)
+            single = {s: timed(lambda s=s: train(config(algo, args.episodes, s, args.buffer), tmp / f"single-{s}"))
+                      for s in args.seeds}
+            frames = {s: int(rows(tmp / f"single-{s}" / "eval.csv")[-1][1]) for s in args.seeds}
+            for width in args.lanes:
+                seeds = args.seeds[:width]
+                job = tmp / f"lanes-{width}"
+                lanes = timed(lambda: train_lanes(config(algo, args.episodes, seeds, args.buffer), job))
+                identical = all(rows(tmp / f"single-{s}" / "eval.csv") == rows(job / f"seed={s}" / "eval.csv")
+                                for s in seeds)
+                singles = sum(single[s] for s in seeds)
+                paper = sum(frames[s] for s in seeds) / (PAPER_CODE[algo] * minimal_fps)
+                vs_paper = paper / lanes
+                print(f"| {algo} | {width} | {minimal_fps:,.0f} | {paper:,.1f} | {singles:,.1f} | "
+                      f"{lanes:,.1f} | {singles / lanes:.2f}x | {vs_paper:.2f}x "
+                      f"({'PASS' if vs_paper >= TARGET else 'MISS'} >= {TARGET:.0f}x) | "
+                      f"{'yes' if identical else 'NO'} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.samplers import LaneSampler
+from torchrl_dqbs import LaneSampler
 
 LANES, CAPACITY = 3, 40
 

@@ -4,13 +4,16 @@
   in-episode predecessors of the previous one, for a stock TorchRL buffer.
 - :class:`PrioritizedBackwardSampler`: the same with a prioritized base batch
   and the paper's sub-trajectory priority update (Algorithm 4).
+- :class:`LaneSampler`: each lane of an ``ndim=2`` storage of independent runs drawn by
+  its own sampler and generator, as from a storage of its own.
 - :class:`SARSALoss`: the backward steps' loss, next to TorchRL's ``DQNLoss``.
 """
 import importlib
 
-__all__ = ["BackwardSampler", "PrioritizedBackwardSampler", "SARSALoss"]
+__all__ = ["BackwardSampler", "LaneSampler", "PrioritizedBackwardSampler", "SARSALoss"]
 _HOMES = {
     "BackwardSampler": "torchrl_dqbs.samplers",
+    "LaneSampler": "torchrl_dqbs.samplers",
     "PrioritizedBackwardSampler": "torchrl_dqbs.samplers",
     "SARSALoss": "torchrl_dqbs.objectives",
 }

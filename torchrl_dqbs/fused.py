@@ -74,13 +74,18 @@ class LaneLinear(nn.Module):
         self.weights = nn.ParameterList([m.weight for m in linears])
         self.biases = nn.ParameterList([m.bias for m in linears])
 
+    def lane_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """The lanes' weights and biases, as registered now (a target network's are bound in by
+        ``to_module``); iterating a ParameterList costs several times more."""
+        return list(self.weights._parameters.values()), list(self.biases._parameters.values())
+
     def stacked(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Weights ``[lanes, out, in]`` and biases ``[lanes, out]``."""
-        return torch.stack(list(self.weights)), torch.stack(list(self.biases))
+        weights, biases = self.lane_tensors()
+        return torch.stack(weights), torch.stack(biases)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        weight, bias = self.stacked()
-        return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+        return _forward([self.stacked()], x)[-1]
 
 
 def lane_network(nets: list[nn.Module]) -> nn.Sequential:
@@ -105,23 +110,34 @@ def _linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
     return layers
 
 
-def _forward(layers: list[nn.Module], x: torch.Tensor) -> list[torch.Tensor]:
-    """Input and every layer's output, by the kernels the layers call (2-d input, or 3-d for lanes)."""
+def _kernel_weights(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.Tensor | None] | None]:
+    """Each layer's weight and bias as its kernels take them (a LaneLinear's stacked), None for ReLU.
+
+    Read once per gradient step: the forward passes and the backward pass all use them.
+    """
+    return [None if type(layer) is nn.ReLU else layer.stacked() if type(layer) is LaneLinear
+            else (layer.weight, layer.bias) for layer in layers]
+
+
+def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
+    """Input and every layer's output (``kernels`` from :func:`_kernel_weights`), by the kernels
+    ``nn.Linear`` / ``nn.ReLU`` call on 2-d input (``LaneLinear``: on 3-d input)."""
     outputs = [x]
-    for layer in layers:
-        if type(layer) is nn.ReLU:
+    for layer in kernels:
+        if layer is None:
             x = torch.relu(x)
-        elif type(layer) is LaneLinear:
-            x = layer(x)
-        elif layer.bias is None:
-            x = x.mm(layer.weight.t())
+        elif layer[0].dim() == 3:
+            x = torch.baddbmm(layer[1].unsqueeze(1), x, layer[0].transpose(1, 2))
+        elif layer[1] is None:
+            x = x.mm(layer[0].t())
         else:
-            x = torch.addmm(layer.bias, x, layer.weight.t())
+            x = torch.addmm(layer[1], x, layer[0].t())
         outputs.append(x)
     return outputs
 
 
-def _backward(layers: list[nn.Module], outputs: list[torch.Tensor], grad: torch.Tensor) -> dict:
+def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor],
+              grad: torch.Tensor) -> dict:
     """Parameter -> gradient, by the kernels autograd runs for ``addmm``/``mm`` (``baddbmm``/``bmm``
     for lanes) and ``relu``."""
     grads = {}
@@ -130,10 +146,11 @@ def _backward(layers: list[nn.Module], outputs: list[torch.Tensor], grad: torch.
         if type(layer) is nn.ReLU:
             grad = torch.ops.aten.threshold_backward(grad, outputs[i + 1], 0)
             continue
+        weight = kernels[i][0]
         if type(layer) is LaneLinear:
-            weight = layer.stacked()[0]
-            grads.update(zip(layer.weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()))
-            grads.update(zip(layer.biases, grad.sum(1).unbind()))
+            lane_weights, lane_biases = layer.lane_tensors()
+            grads.update(zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()))
+            grads.update(zip(lane_biases, grad.sum(1).unbind()))
             if i > 0:
                 grad = grad.bmm(weight)
             continue
@@ -141,7 +158,7 @@ def _backward(layers: list[nn.Module], outputs: list[torch.Tensor], grad: torch.
         if layer.bias is not None:
             grads[layer.bias] = grad.sum(0)
         if i > 0:
-            grad = grad.mm(layer.weight)
+            grad = grad.mm(weight)
     return grads
 
 
@@ -192,15 +209,18 @@ class FusedSteps:
         if self.lanes and (self.layers is None or loss_module_reduction(bellman, sarsa) != "mean"):
             raise ValueError("FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses.")
 
-    def _next_value(self, loss_module: LossModule, batch: TensorDictBase, manual: bool) -> torch.Tensor:
+    def _next_value(self, loss_module: LossModule, batch: TensorDictBase, kernels) -> torch.Tensor:
+        """``kernels``: the online network's kernel weights (the written-out path), else None."""
         next_obs = batch.get(("next", "observation"))
+        manual = kernels is not None
         with torch.no_grad():
             if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
-                q = _forward(self.layers, next_obs)[-1] if manual else self.net(next_obs)
+                q = _forward(kernels, next_obs)[-1] if manual else self.net(next_obs)
                 key = ("next", self.sarsa.tensor_keys.action)
                 return self.sarsa._chosen_value(q, batch.get(key), key).unsqueeze(-1)
             # max_a' Q_target(s', a') as QValueModule picks it
-            q = _forward(self.target_layers, next_obs)[-1] if manual else self.target_net(next_obs)
+            q = (_forward(_kernel_weights(self.target_layers), next_obs)[-1] if manual
+                 else self.target_net(next_obs))
             return QValueModule._default_action_value(q, QValueModule._one_hot(q))
 
     def __call__(self, loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
@@ -209,8 +229,9 @@ class FusedSteps:
         observation = batch.get("observation")
         manual = (self.layers is not None and observation.dim() == 2 + self.lanes
                   and loss_module.loss_function in _LOSS_BACKWARD and loss_module.reduction == "mean")
+        kernels = _kernel_weights(self.layers) if manual else None
         with torch.set_grad_enabled(not manual):
-            outputs = _forward(self.layers, observation) if manual else [self.net(observation)]
+            outputs = _forward(kernels, observation) if manual else [self.net(observation)]
             q = outputs[-1]
             one_hot = action.to(q.dtype)
             if loss_module is self.sarsa:
@@ -219,7 +240,7 @@ class FusedSteps:
                 chosen = (q * one_hot).sum(-1)
             target = td0_return_estimate(
                 gamma=loss_module.value_estimator.gamma,
-                next_state_value=self._next_value(loss_module, batch, manual),
+                next_state_value=self._next_value(loss_module, batch, kernels),
                 reward=batch.get(("next", keys.reward)),
                 terminated=batch.get(("next", keys.terminated)),
             ).squeeze(-1)
@@ -246,7 +267,7 @@ class FusedSteps:
         else:
             grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
-        grads = _backward(self.layers, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
+        grads = _backward(self.layers, kernels, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
         for parameter in self.parameters:
             parameter.grad = grads[parameter]
         self._optimizer_step()
@@ -287,8 +308,8 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
             or optim_module._global_optimizer_post_hooks):
         return False
     states = [optimizer.state[p] for p in params]
+    _packed_steps(states).add_(1)
     steps = [state["step"] for state in states]
-    torch._foreach_add_(steps, 1)
     beta1, beta2 = group["betas"]
     kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
     kernel(
@@ -300,6 +321,25 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
         grad_scale=None, found_inf=None,
     )
     return True
+
+
+def _packed_steps(states: list[dict]) -> torch.Tensor:
+    """One tensor of the parameters' step counts, each state's ``"step"`` a view of it.
+
+    The parameters of the group step together, so one ``add_`` steps them all; a
+    ``_foreach_add_`` over 0-d tensors costs about 2 us per tensor (48 for 8 lanes of a
+    three-layer network: more than fused Adam's kernel). Each state keeps a step tensor of
+    its own, so ``optimizer.step()`` and ``state_dict()`` see what they always do; a loaded
+    state is packed again at its first step.
+    """
+    steps = [state["step"] for state in states]
+    packed = steps[0]._base
+    if packed is None or packed.shape != (len(steps),) or any(
+            step._base is not packed or step.storage_offset() != i for i, step in enumerate(steps)):
+        packed = torch.stack(steps)
+        for i, state in enumerate(states):
+            state["step"] = packed[i]
+    return packed
 
 
 class FusedEGreedyPolicy(nn.Module):

@@ -44,7 +44,7 @@ from torchrl.modules import QValueActor
 from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import HardUpdate
 
-from torchrl_dqbs.fused import lane_network
+from torchrl_dqbs.fused import _kernel_weights, _linear_relu_layers, lane_network
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.trainer import (
@@ -105,22 +105,26 @@ def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[Episo
 class LaneEGreedyPolicy(nn.Module):
     """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`.
 
-    Lane ``i`` acts greedily on ``nets[i]`` (its own one-row kernels, so the same bits as its
-    single run's), then draws the epsilon coin and the random action from ``generators[i]``,
-    in ``EGreedyModule``'s order, with ``eps[i]`` (set it in place).
+    Lane ``i`` acts greedily on ``nets[i]`` (a ``Linear``/``ReLU`` stack, called through the
+    functions its modules call, on one row: the same bits as its single run's), then draws the
+    epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
+    with ``eps[i]`` (set it in place).
     """
 
     def __init__(self, nets: list[nn.Module], eps: torch.Tensor, generators: list[torch.Generator],
                  spec):
         super().__init__()
-        self.nets, self.eps, self.generators = nets, eps, generators
+        self.eps, self.generators = eps, generators
+        self.layers = [_kernel_weights(_linear_relu_layers(net)) for net in nets]
         self.actions, self.dtype = spec.shape[-1], spec.dtype
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         actions = []
-        for net, eps, generator, obs in zip(self.nets, self.eps, self.generators, observation):
-            action = QValueModule._one_hot(net(obs))
+        for layers, eps, generator, x in zip(self.layers, self.eps, self.generators, observation):
+            for layer in layers:  # nn.Linear.forward and nn.ReLU.forward, without the module calls
+                x = torch.relu(x) if layer is None else F.linear(x, *layer)
+            action = QValueModule._one_hot(x)
             if explore:
                 coin = torch.rand((), generator=generator) < eps
                 random = F.one_hot(torch.randint(self.actions, (), generator=generator),

@@ -192,8 +192,11 @@ class _Trajectories:
     def action_at(self, flat: np.ndarray) -> torch.Tensor:
         """The actions stored at flat positions, as a new tensor."""
         try:
-            # At a few hundred rows, numpy's gather costs half of torch's.
-            return torch.from_numpy(self.action.numpy().take(flat, axis=0))
+            # At a few hundred rows, numpy's gather costs half of torch's. ``take`` first
+            # copies a strided array whole (a lane's column): index that one instead.
+            column = self.action.numpy()
+            return torch.from_numpy(column.take(flat, axis=0) if column.flags.c_contiguous
+                                    else column[flat])
         except TypeError:  # a dtype numpy lacks, e.g. bfloat16
             return self.action.index_select(0, torch.from_numpy(flat))
 
@@ -786,8 +789,7 @@ class LaneSampler(Sampler):
         >>> import torch
         >>> from tensordict import TensorDict
         >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-        >>> from torchrl_dqbs import BackwardSampler
-        >>> from torchrl_dqbs.samplers import LaneSampler
+        >>> from torchrl_dqbs import BackwardSampler, LaneSampler
         >>> rb = TensorDictReplayBuffer(
         ...     storage=LazyTensorStorage(2 * 50, ndim=2),  # 50 steps of 2 lanes
         ...     sampler=LaneSampler([BackwardSampler(2), BackwardSampler(2)],
