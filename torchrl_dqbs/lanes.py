@@ -28,6 +28,7 @@ import csv
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -37,14 +38,16 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torch.nn import functional as F
+from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import QValueActor
 from torchrl.modules.tensordict_module.actors import QValueModule
-from torchrl.objectives import HardUpdate
+from torchrl.objectives import DQNLoss, HardUpdate
 
-from torchrl_dqbs.fused import _kernel_weights, _linear_relu_layers, lane_network
+from torchrl_dqbs.fused import FusedSteps, _kernel_weights, _linear_relu_layers, lane_network
+from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.trainer import (
@@ -184,6 +187,49 @@ def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
     (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
 
 
+@dataclass
+class Lanes:
+    """What the lanes share and what each keeps, built as each lane's single run builds its own."""
+
+    env: GymWrapper                 # the lanes' envs, batched
+    eval_envs: list[tuple]          # per lane: (GymWrapper, EpisodeSeeds) of make_env
+    nets: list[nn.Module]           # per lane: its Q-network (its parameters train in place)
+    eps: torch.Tensor               # per lane: its epsilon (the policy reads it at every step)
+    bellman_loss: DQNLoss
+    sarsa_loss: SARSALoss
+    gradient_step: FusedSteps       # over the lane network: [lanes, rows] batches
+    target_update: LaneHardUpdate
+    rb: TensorDictReplayBuffer
+    keys: set
+    collector: Collector
+
+
+def make_lanes(cfg: DictConfig, seeds: list[int]) -> Lanes:
+    """The lanes of ``seeds``, ready to collect: every random draw so far each lane's single run's."""
+    # per lane, as its single run: the network from torch.manual_seed(seed), then a generator
+    # that continues the global RNG from there (its exploration draws)
+    eval_envs, nets, generators = [], [], []
+    for seed in seeds:
+        eval_envs.append(make_env(cfg.env.id, seed + 1_000_000, cfg.device))
+        torch.manual_seed(seed)
+        nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
+        generators.append(torch.Generator())
+        generators[-1].set_state(torch.get_rng_state())
+    env, _ = make_lane_env(cfg.env.id, seeds)
+    spec = eval_envs[0][0].action_spec
+    lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
+    bellman_loss, sarsa_loss, _, gradient_step = make_learner(cfg, lane_actor, spec)
+    eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
+    policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
+    return Lanes(
+        env=env, eval_envs=eval_envs, nets=nets, eps=eps, bellman_loss=bellman_loss,
+        sarsa_loss=sarsa_loss, gradient_step=gradient_step, target_update=LaneHardUpdate(bellman_loss),
+        rb=make_lane_buffer(cfg, seeds), keys=stored_keys(bellman_loss, sarsa_loss),
+        # last: building the collector calls the policy once (each lane's first draws, as in its run)
+        collector=make_collector(env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])),
+    )
+
+
 def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns each lane's final counters."""
     run_dir = Path(run_dir)
@@ -196,25 +242,11 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     torch.set_num_threads(1)
     algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
 
-    # per lane, as its single run: the network from torch.manual_seed(seed), then a generator
-    # that continues the global RNG from there (its exploration draws)
-    eval_envs, nets, generators = [], [], []
-    for seed in seeds:
-        eval_envs.append(make_env(cfg.env.id, seed + 1_000_000, cfg.device))
-        torch.manual_seed(seed)
-        nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
-        generators.append(torch.Generator().manual_seed(0))
-        generators[-1].set_state(torch.get_rng_state())
-    env, seeded = make_lane_env(cfg.env.id, seeds)
-    lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=eval_envs[0][0].action_spec)
-    bellman_loss, sarsa_loss, _, gradient_step = make_learner(cfg, lane_actor, eval_envs[0][0].action_spec)
-    target_update = LaneHardUpdate(bellman_loss)
-    rb = make_lane_buffer(cfg, seeds)
-    keys = stored_keys(bellman_loss, sarsa_loss)
+    parts = make_lanes(cfg, seeds)
+    eval_envs, nets, eps = parts.eval_envs, parts.nets, parts.eps
+    bellman_loss, sarsa_loss, gradient_step = parts.bellman_loss, parts.sarsa_loss, parts.gradient_step
+    rb, keys, collector, target_update = parts.rb, parts.keys, parts.collector, parts.target_update
     beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
-    eps = torch.full((lanes,), epsilon(cfg, 0), dtype=torch.float32)
-    policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
-    collector = make_collector(env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"]))
 
     progress = [Progress() for _ in seeds]
     loggers = []
