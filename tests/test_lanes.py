@@ -51,6 +51,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     ("seed=abc", "seed='abc' is invalid"),
     ("fused=false", "fused=false is invalid with lanes"),
     ("resume=true", "resume=true is invalid with lanes"),
+    ("logger=wandb", "logger=wandb is invalid with lanes"),
     ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
 ])
 def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
@@ -59,6 +60,11 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
         cfg = config(*lanes, override)
         (train_lanes if override != "seed=abc" else train)(cfg, tmp_path / "run")
     assert not (tmp_path / "run" / "seed=1" / "eval.csv").exists()
+
+
+def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
+    with pytest.raises(ConfigError, match="which trains lanes: call torchrl_dqbs.lanes.train_lanes"):
+        train(config("seed=[1,2]"), tmp_path)
 
 
 def test_rerun_skips_a_complete_job_and_restarts_an_incomplete_one(tmp_path):

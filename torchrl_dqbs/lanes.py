@@ -80,6 +80,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
                           "fused steps only; run the seeds one by one to call the modules.")
     if cfg.device != "cpu":
         raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
+    if cfg.logger.backend == "wandb":
+        raise ConfigError("logger=wandb is invalid with lanes (seed=[...]): one process would hold "
+                          "a wandb run per lane; use logger=csv or logger=tensorboard.")
     if cfg.resume is True:
         raise ConfigError("resume=true is invalid with lanes (seed=[...]): lanes keep no checkpoint; "
                           "rerun the job (resume=auto skips it when every lane is complete).")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
@@ -70,6 +70,9 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         need(float(value).is_integer(), key, "it must be an integer")
         return int(value)
 
+    if isinstance(cfg.seed, ListConfig):
+        raise ConfigError(f"seed={list(cfg.seed)} is a list, which trains lanes: call "
+                          "torchrl_dqbs.lanes.train_lanes (python train.py does).")
     need(isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool), "seed",
          "an int, or a list of ints to train as lanes of one process")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
