@@ -25,6 +25,7 @@ import copy
 import torch
 from tensordict import TensorDictBase
 from torch import nn
+from torch.nn import functional as F
 from torch.optim import optimizer as optim_module
 from torchrl.data import OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
@@ -102,7 +103,7 @@ def lane_network(nets: list[nn.Module]) -> nn.Sequential:
 def _linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
     """``net``'s layers when it is a plain stack of ``nn.Linear`` (or ``LaneLinear``) and
     ``nn.ReLU`` (else None)."""
-    if not isinstance(net, nn.Sequential):
+    if not isinstance(net, nn.Sequential) or getattr(net, "_reshape_out", False):  # MLP may reshape
         return None
     layers = list(net)
     if not layers or any(type(m) not in (nn.Linear, LaneLinear, nn.ReLU) for m in layers):
@@ -117,6 +118,23 @@ def _kernel_weights(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.T
     """
     return [None if type(layer) is nn.ReLU else layer.stacked() if type(layer) is LaneLinear
             else (layer.weight, layer.bias) for layer in layers]
+
+
+def module_free_forward(net: nn.Module):
+    """``net``'s forward by the functions its ``Linear``/``ReLU`` modules call (``F.linear``,
+    ``torch.relu``), without the module calls: the same kernels on the same tensors, so the same
+    bits, at a fraction of the cost for one row. ``net`` itself for any other network."""
+    layers = _linear_relu_layers(net)
+    if layers is None or any(type(m) is LaneLinear for m in layers):
+        return net
+    kernels = _kernel_weights(layers)  # the parameters themselves: they train in place
+
+    def forward(x: torch.Tensor) -> torch.Tensor:
+        for layer in kernels:
+            x = torch.relu(x) if layer is None else F.linear(x, *layer)
+        return x
+
+    return forward
 
 
 def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
@@ -366,9 +384,10 @@ class FusedEGreedyPolicy(nn.Module):
                              "mask; use TensorDictSequential(QValueActor, EGreedyModule) otherwise.")
         # not "spec": the collector reads a policy's spec through TensorDictModule
         self.net, self.exploration, self.action_spec = net, exploration, spec
+        self._q = module_free_forward(net)
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        action = QValueModule._one_hot(self.net(observation))
+        action = QValueModule._one_hot(self._q(observation))
         if exploration_type() not in (ExplorationType.RANDOM, None):
             return action
         eps = self.exploration.eps

@@ -46,7 +46,7 @@ from torchrl.modules import QValueActor
 from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from torchrl_dqbs.fused import FusedSteps, _kernel_weights, _linear_relu_layers, lane_network
+from torchrl_dqbs.fused import FusedSteps, lane_network, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
@@ -111,8 +111,8 @@ def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[Episo
 class LaneEGreedyPolicy(nn.Module):
     """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`.
 
-    Lane ``i`` acts greedily on ``nets[i]`` (a ``Linear``/``ReLU`` stack, called through the
-    functions its modules call, on one row: the same bits as its single run's), then draws the
+    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.fused.module_free_forward`,
+    on one row, as its single run's policy does: the same bits), then draws the
     epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
     with ``eps[i]`` (set it in place).
     """
@@ -121,16 +121,14 @@ class LaneEGreedyPolicy(nn.Module):
                  spec):
         super().__init__()
         self.eps, self.generators = eps, generators
-        self.layers = [_kernel_weights(_linear_relu_layers(net)) for net in nets]
+        self.q = [module_free_forward(net) for net in nets]
         self.actions, self.dtype = spec.shape[-1], spec.dtype
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         actions = []
-        for layers, eps, generator, x in zip(self.layers, self.eps, self.generators, observation):
-            for layer in layers:  # nn.Linear.forward and nn.ReLU.forward, without the module calls
-                x = torch.relu(x) if layer is None else F.linear(x, *layer)
-            action = QValueModule._one_hot(x)
+        for q, eps, generator, x in zip(self.q, self.eps, self.generators, observation):
+            action = QValueModule._one_hot(q(x))
             if explore:
                 coin = torch.rand((), generator=generator) < eps
                 random = F.one_hot(torch.randint(self.actions, (), generator=generator),

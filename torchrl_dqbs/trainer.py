@@ -31,7 +31,7 @@ from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl.record.loggers import get_logger
 
-from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps
+from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
@@ -264,18 +264,20 @@ def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: in
     Steps the gym env under ``env`` directly: ``env.rollout`` spends about three
     times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
     and greedy episodes need none of it. Observations, rewards and actions still go through
-    ``env``'s own conversions and ``QValueModule``'s greedy rule, so the returns
+    ``env``'s own conversions and ``QValueModule``'s greedy rule, and ``net`` through the functions
+    its modules call (:func:`~torchrl_dqbs.fused.module_free_forward`), so the returns
     are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
     under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
     """
     seeded.episode = first_episode  # evaluation i meets the same starts, resumed or not
+    q_values, action_spec = module_free_forward(net), env.action_spec  # a spec lookup costs ~20 us
     returns = []
     for _ in range(episodes):
         observation, _ = seeded.reset()
         rewards = []
         for _ in range(100_000):
-            q = net(env.read_obs(observation)["observation"])
-            action = env.action_spec.to_numpy(QValueModule._one_hot(q), safe=False)
+            q = q_values(env.read_obs(observation)["observation"])
+            action = action_spec.to_numpy(QValueModule._one_hot(q), safe=False)
             observation, reward, terminated, truncated, _ = seeded.step(action)
             rewards.append(env.read_reward(reward))
             if terminated or truncated:
