@@ -62,16 +62,9 @@ def _offsets(back: int, lanes: int) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _trues(n: int) -> np.ndarray:
-    trues = np.ones(n, dtype=bool)
-    trues.flags.writeable = False  # shared by every call
-    return trues
-
-
-@functools.lru_cache(maxsize=64)
-def _step_numbers(steps: int, rows: int) -> np.ndarray:
+def _step_numbers(lanes: int, steps: int, rows: int) -> np.ndarray:
     # Copied into each sample: a user may modify a sample in place.
-    numbers = np.arange(steps).repeat(rows)
+    numbers = np.tile(np.arange(steps).repeat(rows), lanes)
     numbers.flags.writeable = False
     return numbers
 
@@ -215,6 +208,27 @@ class _Trajectories:
         return torch.from_numpy(flat) if self.ndim == 1 else self.coordinates(flat)
 
 
+class _LaneTrajectories:
+    """One lane of a ``[time, lanes]`` :class:`_Trajectories`, as the lane's own storage would see it.
+
+    Position ``p`` is the lane's time slot, ``joint``'s position ``p * lanes + lane``. It answers
+    what a base rule and a restart ask (``size``, ``lanes``, ``flat``, ``walk``) through ``joint``,
+    without reading the storage again.
+    """
+
+    def __init__(self, joint: _Trajectories, lane: int):
+        self.joint, self.lane = joint, lane
+        self.size, self.lanes = joint.size // joint.lanes, 1
+
+    @staticmethod
+    def flat(pos: tuple[torch.Tensor, ...]) -> np.ndarray:
+        return torch.as_tensor(pos[0]).numpy()
+
+    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+        walk, ends = self.joint.walk(pos * self.joint.lanes + self.lane, back)
+        return walk // self.joint.lanes, ends
+
+
 def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
     """Any TorchRL index form (int, flat tensor, tuple, [n, ndim]) -> coordinate tuple."""
     if isinstance(index, tuple):
@@ -242,6 +256,55 @@ def _lengths(ends: np.ndarray) -> dict[int, int]:
         if step:
             lengths.setdefault(block * n + column, step)
     return lengths
+
+
+def _sample_chains(
+    lanes: list[tuple[Any, Storage, _Trajectories]], joint: _Trajectories, b: int
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """One chain of ``b`` rows a step for each lane, walked at once over ``joint``.
+
+    ``lanes`` holds ``(sampler, storage, trajectories)`` per lane: its sampler's base rule,
+    generator and restarts act on its own storage and trajectories, whose position ``p`` is
+    ``joint``'s position ``p * len(lanes) + lane`` (one lane: ``joint`` itself). Returns the
+    rows' positions in ``joint``, lane-major and step-major within a lane, and their info.
+    """
+    sampler = lanes[0][0]
+    k, n = sampler.backward_steps, len(lanes)
+    # One draw by the base rule gives step 0 of the b chains and, when there are backward
+    # steps, b spare anchors for the chains that break (about one per episode length).
+    blocks = 1 if k == 1 else 2
+    start = [s._draw_base(storage, trajectories, blocks * b) for s, storage, trajectories in lanes]
+    start = start[0][None] if n == 1 else np.stack(start)
+    anchors = start if n == 1 else start * n + np.arange(n)[:, None]
+    walk, ends = joint.walk(anchors.reshape(n * blocks, b), back=k - 1)
+    # walk[lane * blocks] holds step j of the lane's chains in row j; the rest, its spares' walks.
+    walk, ends = walk.reshape(n, blocks, k, b), ends.reshape(n, blocks, k, b)
+    rows = walk[:, 0].reshape(n, k * b)
+    restart = np.zeros((n, k * b), dtype=bool)
+    per_lane = [{} for _ in lanes]  # lane -> {its walk number: length}, as _lengths numbers them
+    for walk_number, length in _lengths(ends.reshape(n * blocks, k, b)).items():
+        i, own = divmod(walk_number, blocks * b)
+        per_lane[i][own] = length
+    for i, ((s, storage, trajectories), own) in enumerate(zip(lanes, per_lane)):
+        broken_chains = [chain for chain in own if chain < b]
+        if broken_chains:  # restarts are the lane's own, in its own positions
+            own_rows = (rows[i] - i) // n
+            s._restart(storage, trajectories, start[i], own, broken_chains, own_rows, restart[i])
+            rows[i] = own_rows * n + i
+    # Step 0's successors are only read, never trained on by a backward step.
+    successor_valid = np.ones((n, k * b), dtype=bool)
+    np.logical_not(ends[:, 0, 0], out=successor_valid[:, :b])
+    # One slot later where the successor is valid; where step 0 has none,
+    # its next action repeats its own.
+    rows, successor_valid = rows.reshape(-1), successor_valid.reshape(-1)
+    following = (rows + successor_valid * joint.lanes) % joint.size
+    info = {
+        "backward_step": torch.from_numpy(_step_numbers(n, k, b).copy()),
+        ("next", sampler.action_key): joint.action_at(following),
+        "successor_valid": torch.from_numpy(successor_valid),
+        "chain_restart": torch.from_numpy(restart.reshape(-1)),
+    }
+    return rows, info
 
 
 class _ChainSampling:
@@ -313,33 +376,9 @@ class _ChainSampling:
         self, storage: Storage, batch_size: int
     ) -> tuple[np.ndarray, dict[str, Any], _Trajectories]:
         """Flat positions of one chain, step-major, and its per-row info."""
-        k = self.backward_steps
-        b = self._rows_per_step(batch_size)
         trajectories = self._trajectories(storage, self.action_key)
-        # One draw by the base rule gives step 0 of the b chains and, when
-        # there are backward steps, b spare anchors for the chains that break
-        # (about one per episode length). All their walks are checked at once.
-        blocks = 1 if k == 1 else 2
-        start = self._draw_base(storage, trajectories, blocks * b)
-        walk, ends = trajectories.walk(start.reshape(blocks, b), back=k - 1)
-        # walk[0, j] is step j of the chains, walk[1] the spares' walks.
-        rows = walk[0].reshape(-1)
-        restart = np.zeros(k * b, dtype=bool)
-        lengths = _lengths(ends)
-        broken_chains = [chain for chain in lengths if chain < b]
-        if broken_chains:
-            self._restart(storage, trajectories, start, lengths, broken_chains, rows, restart)
-        # Step 0's successors are only read, never trained on by a backward step.
-        successor_valid = np.concatenate([~ends[0, 0], _trues((k - 1) * b)])
-        # One slot later where the successor is valid; where step 0 has none,
-        # its next action repeats its own.
-        following = (rows + successor_valid * trajectories.lanes) % trajectories.size
-        info = {
-            "backward_step": torch.from_numpy(_step_numbers(k, b).copy()),
-            ("next", self.action_key): trajectories.action_at(following),
-            "successor_valid": torch.from_numpy(successor_valid),
-            "chain_restart": torch.from_numpy(restart),
-        }
+        rows, info = _sample_chains([(self, storage, trajectories)], trajectories,
+                                    self._rows_per_step(batch_size))
         return rows, info, trajectories
 
     def _restart(
@@ -641,10 +680,14 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
         rows, info, trajectories = self._sample_chain(storage, batch_size)
+        info["priority_weight"] = self._weights(storage, rows)
+        return trajectories.storage_index(rows), info
+
+    def _weights(self, storage: Storage, rows: np.ndarray) -> torch.Tensor:
+        """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
         p_min = self._min_tree.query(0, len(storage))
         priority = torch.as_tensor(self._sum_tree[rows])
-        info["priority_weight"] = torch.pow(priority / p_min, -self._beta)
-        return trajectories.storage_index(rows), info
+        return torch.pow(priority / p_min, -self._beta)
 
     # -- priorities (Algorithm 4) -------------------------------------------
     def _flat_valid(self, index, storage: Storage | None) -> tuple[np.ndarray, np.ndarray]:
@@ -815,6 +858,12 @@ class LaneSampler(Sampler):
         for sampler, generator in zip(self.samplers, self.generators):
             sampler._rng = generator
         self._views, self._viewed = None, None
+        # chain samplers alike (one class, steps and keys) walk all lanes at once
+        first = self.samplers[0]
+        self._chains = isinstance(first, _ChainSampling) and all(
+            type(s) is type(first) and (s.backward_steps, s.end_key, s.traj_key, s.action_key)
+            == (first.backward_steps, first.end_key, first.traj_key, first.action_key)
+            for s in self.samplers)
 
     @property
     def lanes(self) -> int:
@@ -863,14 +912,31 @@ class LaneSampler(Sampler):
         if batch_size % self.lanes:
             raise ValueError(f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes}).")
         rows = batch_size // self.lanes
+        views = self._lane_views(storage)
+        if self._chains:
+            return self._sample_chains(storage, views, rows)
         times, infos = [], []
-        for sampler, view in zip(self.samplers, self._lane_views(storage)):
+        for sampler, view in zip(self.samplers, views):
             index, info = sampler.sample(view, rows)
             times.append(_positions(index, 1)[0])
             infos.append(info)
         lane = torch.arange(self.lanes).repeat_interleave(rows)
         info = {key: torch.cat([i[key] for i in infos]) for key in infos[0]}
         return (torch.cat(times), lane), info
+
+    def _sample_chains(self, storage: Storage, views: list[TensorStorage], rows: int):
+        """Every lane's chain walked at once over the whole storage (one pass, not one per lane);
+        each lane's base draws and restarts are its own sampler's, on its own column."""
+        first = self.samplers[0]
+        joint = _Trajectories(storage, first.end_key, first.traj_key, first.action_key, newest=first._newest)
+        lanes = [(sampler, view, _LaneTrajectories(joint, lane))
+                 for lane, (sampler, view) in enumerate(zip(self.samplers, views))]
+        flat, info = _sample_chains(lanes, joint, first._rows_per_step(rows))
+        if isinstance(first, PrioritizedBackwardSampler):
+            own = flat.reshape(self.lanes, -1) // self.lanes  # each lane's rows in its own column
+            info["priority_weight"] = torch.cat([
+                sampler._weights(view, lane_rows) for sampler, view, lane_rows in zip(self.samplers, views, own)])
+        return joint.storage_index(flat), info
 
     def extend(self, index) -> None:
         for sampler, time in self._per_lane(index):
