@@ -21,6 +21,8 @@ same random draws.
 from __future__ import annotations
 
 import copy
+import operator
+import weakref
 
 import torch
 from tensordict import TensorDictBase
@@ -155,10 +157,9 @@ def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
 
 
 def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor],
-              grad: torch.Tensor) -> dict:
-    """Parameter -> gradient, by the kernels autograd runs for ``addmm``/``mm`` (``baddbmm``/``bmm``
-    for lanes) and ``relu``."""
-    grads = {}
+              grad: torch.Tensor) -> None:
+    """Sets every parameter's ``.grad``, by the kernels autograd runs for ``addmm``/``mm``
+    (``baddbmm``/``bmm`` for lanes) and ``relu``."""
     for i in range(len(layers) - 1, -1, -1):
         layer = layers[i]
         if type(layer) is nn.ReLU:
@@ -167,17 +168,18 @@ def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor
         weight = kernels[i][0]
         if type(layer) is LaneLinear:
             lane_weights, lane_biases = layer.lane_tensors()
-            grads.update(zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()))
-            grads.update(zip(lane_biases, grad.sum(1).unbind()))
+            for parameter, lane_grad in zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()):
+                parameter.grad = lane_grad
+            for parameter, lane_grad in zip(lane_biases, grad.sum(1).unbind()):
+                parameter.grad = lane_grad
             if i > 0:
                 grad = grad.bmm(weight)
             continue
-        grads[layer.weight] = grad.t().mm(outputs[i])
+        layer.weight.grad = grad.t().mm(outputs[i])
         if layer.bias is not None:
-            grads[layer.bias] = grad.sum(0)
+            layer.bias.grad = grad.sum(0)
         if i > 0:
             grad = grad.mm(weight)
-    return grads
 
 
 class FusedSteps:
@@ -285,9 +287,7 @@ class FusedSteps:
         else:
             grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
-        grads = _backward(self.layers, kernels, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
-        for parameter in self.parameters:
-            parameter.grad = grads[parameter]
+        _backward(self.layers, kernels, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
         self._optimizer_step()
         return loss
 
@@ -326,7 +326,7 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
             or optim_module._global_optimizer_post_hooks):
         return False
     states = [optimizer.state[p] for p in params]
-    _packed_steps(states).add_(1)
+    _packed_steps(optimizer, states).add_(1)
     steps = [state["step"] for state in states]
     beta1, beta2 = group["betas"]
     kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
@@ -341,22 +341,26 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
     return True
 
 
-def _packed_steps(states: list[dict]) -> torch.Tensor:
+# optimizer -> (the packed step counts, the step tensors viewing them, in parameter order)
+_PACKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _packed_steps(optimizer: torch.optim.Optimizer, states: list[dict]) -> torch.Tensor:
     """One tensor of the parameters' step counts, each state's ``"step"`` a view of it.
 
     The parameters of the group step together, so one ``add_`` steps them all; a
     ``_foreach_add_`` over 0-d tensors costs about 2 us per tensor (48 for 8 lanes of a
     three-layer network: more than fused Adam's kernel). Each state keeps a step tensor of
-    its own, so ``optimizer.step()`` and ``state_dict()`` see what they always do; a loaded
-    state is packed again at its first step.
+    its own, so ``optimizer.step()`` and ``state_dict()`` see what they always do; a state
+    whose step tensors were replaced (``load_state_dict``) is packed again.
     """
     steps = [state["step"] for state in states]
-    packed = steps[0]._base
-    if packed is None or packed.shape != (len(steps),) or any(
-            step._base is not packed or step.storage_offset() != i for i, step in enumerate(steps)):
+    packed, views = _PACKED.get(optimizer, (None, ()))
+    if len(views) != len(steps) or not all(map(operator.is_, steps, views)):
         packed = torch.stack(steps)
         for i, state in enumerate(states):
             state["step"] = packed[i]
+        _PACKED[optimizer] = packed, [state["step"] for state in states]
     return packed
 
 
