@@ -91,3 +91,17 @@ def test_lanes_sweep_through_hydra(tmp_path):
     runs = report.load_runs([tmp_path / "s"])
     assert len(runs["run_dir"].unique()) == 4 and set(runs["status"]) == {"complete"}
     assert report.main([str(tmp_path / "s"), "--out", str(tmp_path / "report")]) == 0
+
+
+def test_report_lists_a_failed_lanes_job_as_failed(tmp_path):
+    cfg = config("seed=[1,2]")
+    train_lanes(cfg, tmp_path / "good")
+    for job in (tmp_path / "good", tmp_path / "bad"):  # what Hydra writes in a job's directory
+        (job / ".hydra").mkdir(parents=True)
+        OmegaConf.save(cfg, job / ".hydra" / "config.yaml")
+    (tmp_path / "bad" / "FAILED").write_text("Diverged: training diverged\n")
+    runs = report.load_runs([tmp_path]).drop_duplicates("run_dir").set_index("run_dir")
+    assert set(runs.index) == {str(tmp_path / "good" / "seed=1"), str(tmp_path / "good" / "seed=2"),
+                               str(tmp_path / "bad")}
+    assert runs.loc[str(tmp_path / "bad"), "status"] == "failed"
+    assert runs.loc[str(tmp_path / "bad"), "seed"] == "[1, 2]"

@@ -223,7 +223,7 @@ def _normalize(v: Any) -> Any:
 
 def _read_config(run_dir: Path, keys: Sequence[str]) -> tuple[dict[str, Any], str | None]:
     """Selected keys of ``.hydra/config.yaml`` (missing -> None) and an error or None."""
-    from omegaconf import OmegaConf
+    from omegaconf import ListConfig, OmegaConf
 
     try:
         cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
@@ -235,7 +235,9 @@ def _read_config(run_dir: Path, keys: Sequence[str]) -> tuple[dict[str, Any], st
             v = OmegaConf.select(cfg, path, default=None, throw_on_resolution_failure=False)
         except Exception:  # noqa: BLE001
             v = None
-        if v is not None and OmegaConf.is_config(v):
+        if isinstance(v, ListConfig):  # e.g. the seeds of a lanes job: [1, 2]
+            v = str(OmegaConf.to_container(v, resolve=False))
+        elif v is not None and OmegaConf.is_config(v):
             v = OmegaConf.to_yaml(v, resolve=False).strip()
         out[col] = _normalize(v)
     return out, None
