@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import copy
 import operator
+import warnings
 import weakref
 
 import torch
@@ -214,7 +215,10 @@ class FusedSteps:
         # that HardUpdate's copies reach it without swapping anything per step.
         path = next(name for name, m in bellman.value_network.named_modules() if m is net)
         self.target_net = copy.deepcopy(net)
-        bellman.target_value_network_params.get(tuple(path.split("."))).to_module(self.target_net)
+        with warnings.catch_warnings():  # the trainer attaches its target updater after this read
+            warnings.filterwarnings("ignore", message="No target network updater")
+            target_params = bellman.target_value_network_params
+        target_params.get(tuple(path.split("."))).to_module(self.target_net)
         self.parameters = [p for group in optimizer.param_groups for p in group["params"]]
         # the written-out backward pass: every parameter of a Linear/ReLU net, one device and dtype
         self.layers = _linear_relu_layers(net)

@@ -155,7 +155,6 @@ class LaneHardUpdate(HardUpdate):
 
     def __init__(self, loss_module):
         super().__init__(loss_module, value_network_update_interval=0)
-        self.init_()
         self._pairs: dict[int, list] = {}  # lane -> [(source, target)]
         for key, source in self._sources.items(True, True):
             if key[-2] in ("weights", "biases"):  # LaneLinear's ParameterLists, one entry per lane
