@@ -5,9 +5,10 @@
 set -euo pipefail
 sweep=${1:?usage: collect.sh SWEEP_DIR OUT_DIR}
 out=${2:?usage: collect.sh SWEEP_DIR OUT_DIR}
-for job in "$sweep"/*/; do
-  [ -f "$job/.hydra/config.yaml" ] || continue
-  name=$(basename "$job")
+# every run directory: a job's, and the seed=<s>/ lanes of a lanes job (seed=[...])
+find "$sweep" -mindepth 3 -maxdepth 4 -path '*/.hydra/config.yaml' | sort | while read -r config; do
+  job=$(dirname "$(dirname "$config")")
+  name=${job#"$sweep"/}
   mkdir -p "$out/runs/$name/.hydra"
   cp "$job/.hydra/config.yaml" "$job/.hydra/overrides.yaml" "$out/runs/$name/.hydra/"
   for file in eval.csv FAILED; do
