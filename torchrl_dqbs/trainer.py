@@ -202,8 +202,8 @@ def make_collector(env: GymWrapper, policy) -> Collector:
     ``return_same_td``: each step's TensorDict is copied into the buffer before
     the next one overwrites it, so the collector's per-step clone is not needed either.
     """
-    return Collector(env, policy, frames_per_batch=max(1, env.batch_size.numel()), total_frames=-1, track_traj_ids=False,
-                     trust_policy=True, auto_register_policy_transforms=False,
+    return Collector(env, policy, frames_per_batch=max(1, env.batch_size.numel()), total_frames=-1,
+                     track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
                      return_same_td=True)
 
 
@@ -235,6 +235,7 @@ def make_sampler(cfg: DictConfig):
 
 
 def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
+    """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler."""
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     return TensorDictReplayBuffer(
