@@ -230,7 +230,7 @@ class FusedSteps:
         self.target_layers = _linear_relu_layers(self.target_net)
         # a network of lanes (LaneLinear layers) trains on [lanes, rows] batches, one loss per lane
         self.lanes = any(type(m) is LaneLinear for m in net.modules())
-        if self.lanes and (self.layers is None or loss_module_reduction(bellman, sarsa) != "mean"):
+        if self.lanes and (self.layers is None or {bellman.reduction, sarsa.reduction} != {"mean"}):
             raise ValueError("FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses.")
 
     def _next_value(self, loss_module: LossModule, batch: TensorDictBase, kernels) -> torch.Tensor:
@@ -298,12 +298,6 @@ class FusedSteps:
     def _optimizer_step(self) -> None:
         if not fused_adam_step(self.optimizer, self.parameters):
             self.optimizer.step()
-
-
-def loss_module_reduction(*loss_modules: LossModule) -> str | None:
-    """The reduction the loss modules share (None where they differ)."""
-    reductions = {m.reduction for m in loss_modules}
-    return reductions.pop() if len(reductions) == 1 else None
 
 
 def _lane_means(loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
