@@ -22,6 +22,10 @@ resume: false
 # true: gradient steps run DQNLoss's / SARSALoss's operations on plain tensors
 # (bitwise the same results, several times faster on CPU); false: call the modules.
 fused: true
+# true: each fused gradient step, Adam's update included, runs as one torch.compile'd graph
+# (the same algorithm, not the same bits; ~1.8x faster per step on CPU after a ~10 s compile
+# in the first steps, less with a warm inductor cache). Needs fused=true, device=cpu, one seed.
+compile: false
 
 network:
   num_cells: [64, 64]

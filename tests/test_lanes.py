@@ -50,6 +50,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     ("seed=[]", "seed=[] is invalid"),
     ("seed=abc", "seed='abc' is invalid"),
     ("fused=false", "fused=false is invalid with lanes"),
+    ("compile=true", "compile=true is invalid with lanes"),
     ("resume=true", "resume=true is invalid with lanes"),
     ("logger=wandb", "logger=wandb is invalid with lanes"),
     ("algo.name=sarsa", "algo.name='sarsa' is invalid"),

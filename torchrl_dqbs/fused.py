@@ -30,6 +30,7 @@ from tensordict import TensorDictBase
 from torch import nn
 from torch.nn import functional as F
 from torch.optim import optimizer as optim_module
+from torch.optim.adam import adam
 from torchrl.data import OneHot
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import EGreedyModule
@@ -158,9 +159,10 @@ def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
 
 
 def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor],
-              grad: torch.Tensor) -> None:
-    """Sets every parameter's ``.grad``, by the kernels autograd runs for ``addmm``/``mm``
+              grad: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+    """Every parameter with its gradient, by the kernels autograd runs for ``addmm``/``mm``
     (``baddbmm``/``bmm`` for lanes) and ``relu``."""
+    grads = []
     for i in range(len(layers) - 1, -1, -1):
         layer = layers[i]
         if type(layer) is nn.ReLU:
@@ -169,18 +171,17 @@ def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor
         weight = kernels[i][0]
         if type(layer) is LaneLinear:
             lane_weights, lane_biases = layer.lane_tensors()
-            for parameter, lane_grad in zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind()):
-                parameter.grad = lane_grad
-            for parameter, lane_grad in zip(lane_biases, grad.sum(1).unbind()):
-                parameter.grad = lane_grad
+            grads += zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind())
+            grads += zip(lane_biases, grad.sum(1).unbind())
             if i > 0:
                 grad = grad.bmm(weight)
             continue
-        layer.weight.grad = grad.t().mm(outputs[i])
+        grads.append((layer.weight, grad.t().mm(outputs[i])))
         if layer.bias is not None:
-            layer.bias.grad = grad.sum(0)
+            grads.append((layer.bias, grad.sum(0)))
         if i > 0:
             grad = grad.mm(weight)
+    return grads
 
 
 class FusedSteps:
@@ -192,6 +193,13 @@ class FusedSteps:
         net (nn.Module): the Q-network inside both losses' ``QValueActor``,
             mapping ``"observation"`` to action values.
         optimizer: over ``net``'s parameters.
+        compile (bool): run each written-out step, Adam's update included, as one
+            ``torch.compile``d graph (inductor fuses its few dozen tiny kernels). The same
+            algorithm, not the same bits: Adam's update is ``torch.optim.adam.adam``'s
+            single-tensor one, and inductor reorders floating-point arithmetic. For an
+            ``nn.Linear``/``nn.ReLU`` network (not lanes), an ``l2``/``smooth_l1`` loss with
+            mean reduction and ``torch.optim.Adam``; each loss compiles once, on its first
+            step. Defaults to ``False``.
 
     Attributes:
         layers: ``net``'s ``Linear``/``ReLU`` layers, whose backward pass is written
@@ -199,7 +207,8 @@ class FusedSteps:
             ``optimizer.step()`` instead.
     """
 
-    def __init__(self, bellman: DQNLoss, sarsa: SARSALoss, net: nn.Module, optimizer):
+    def __init__(self, bellman: DQNLoss, sarsa: SARSALoss, net: nn.Module, optimizer,
+                 compile: bool = False):
         supported = (
             bellman.delay_value and not bellman.double_dqn and not sarsa.delay_value
             and bellman.action_space == sarsa.action_space == "one_hot"
@@ -232,72 +241,128 @@ class FusedSteps:
         self.lanes = any(type(m) is LaneLinear for m in net.modules())
         if self.lanes and (self.layers is None or {bellman.reduction, sarsa.reduction} != {"mean"}):
             raise ValueError("FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses.")
+        self.compiled = None
+        if compile:
+            if (self.layers is None or self.lanes or type(optimizer) is not torch.optim.Adam
+                    or len(optimizer.param_groups) != 1
+                    or not all(self._written_out_loss(m) for m in (bellman, sarsa))):
+                raise ValueError("FusedSteps(compile=True) covers an nn.Linear/nn.ReLU network (not "
+                                 "lanes), l2 or smooth_l1 losses with mean reduction and one Adam "
+                                 "parameter group.")
+            self.compiled = torch.compile(self._compiled_step, fullgraph=True, dynamic=False)
 
-    def _next_value(self, loss_module: LossModule, batch: TensorDictBase, kernels) -> torch.Tensor:
-        """``kernels``: the online network's kernel weights (the written-out path), else None."""
-        next_obs = batch.get(("next", "observation"))
-        manual = kernels is not None
-        with torch.no_grad():
-            if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
-                q = _forward(kernels, next_obs)[-1] if manual else self.net(next_obs)
-                key = ("next", self.sarsa.tensor_keys.action)
-                return self.sarsa._chosen_value(q, batch.get(key), key).unsqueeze(-1)
-            # max_a' Q_target(s', a') as QValueModule picks it
-            q = (_forward(_kernel_weights(self.target_layers), next_obs)[-1] if manual
-                 else self.target_net(next_obs))
-            return QValueModule._default_action_value(q, QValueModule._one_hot(q))
+    @staticmethod
+    def _written_out_loss(loss_module: LossModule) -> bool:
+        return loss_module.loss_function in _LOSS_BACKWARD and loss_module.reduction == "mean"
 
     def __call__(self, loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
         keys = loss_module.tensor_keys
-        action = batch.get(keys.action)
-        observation = batch.get("observation")
-        manual = (self.layers is not None and observation.dim() == 2 + self.lanes
-                  and loss_module.loss_function in _LOSS_BACKWARD and loss_module.reduction == "mean")
-        kernels = _kernel_weights(self.layers) if manual else None
-        with torch.set_grad_enabled(not manual):
-            outputs = _forward(kernels, observation) if manual else [self.net(observation)]
-            q = outputs[-1]
-            one_hot = action.to(q.dtype)
-            if loss_module is self.sarsa:
-                chosen = self.sarsa._chosen_value(q, action, keys.action)
-            else:
-                chosen = (q * one_hot).sum(-1)
-            target = td0_return_estimate(
-                gamma=loss_module.value_estimator.gamma,
-                next_state_value=self._next_value(loss_module, batch, kernels),
-                reward=batch.get(("next", keys.reward)),
-                terminated=batch.get(("next", keys.terminated)),
-            ).squeeze(-1)
-            if loss_module is self.sarsa:
-                target = target.detach()
-            with torch.no_grad():
-                batch.set(keys.priority, (chosen - target).pow(2).unsqueeze(-1))
-            loss = distance_loss(chosen, target, loss_module.loss_function)
-            weights = batch.get(keys.priority_weight, None)
-            if loss_module.use_prioritized_weights is False:
-                weights = None
-            loss_rows = loss
-            loss = (_lane_means(loss, weights) if self.lanes
-                    else loss_module._reduce_loss(loss, weights=weights))
-        if not manual:
-            for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
-                parameter.grad = None
-            loss.sum().backward()  # lanes: the sum of the lanes' losses
-            self.optimizer.step()
-            return loss.detach()
+        weights = batch.get(keys.priority_weight, None)
+        tensors = (
+            batch.get("observation"), batch.get(keys.action), batch.get(("next", "observation")),
+            batch.get(("next", self.sarsa.tensor_keys.action)) if loss_module is self.sarsa else None,
+            batch.get(("next", keys.reward)), batch.get(("next", keys.terminated)),
+            None if loss_module.use_prioritized_weights is False else weights,
+        )
+        if self.layers is None or tensors[0].dim() != 2 + self.lanes or not self._written_out_loss(loss_module):
+            loss, priority = self._autograd_step(loss_module, *tensors)
+        elif self.compiled is not None and len(self.optimizer.state) == len(self.parameters):
+            *state, hyper = self._adam_inputs()
+            loss, priority = self.compiled(loss_module, tensors, *state, **hyper)
+        else:  # eager, and a compiled run's first step, which makes the optimizer's state
+            loss, priority, grads = self._written_out_step(loss_module, *tensors)
+            for parameter, grad in grads:
+                parameter.grad = grad
+            if self.compiled is not None or not fused_adam_step(self.optimizer, self.parameters):
+                self.optimizer.step()
+        batch.set(keys.priority, priority)
+        return loss
+
+    def _loss(self, loss_module: LossModule, kernels, observation, action, next_observation,
+              next_action, reward, terminated, weights):
+        """The forward pass: the layers' outputs, the chosen values, their targets, the loss of
+        each row, the loss and the priorities (the squared TD errors). ``kernels``: the
+        online network's kernel weights (the written-out path), else None (the modules)."""
+        manual = kernels is not None
+        outputs = _forward(kernels, observation) if manual else [self.net(observation)]
+        q = outputs[-1]
+        if loss_module is self.sarsa:
+            chosen = self.sarsa._chosen_value(q, action, self.sarsa.tensor_keys.action)
+        else:
+            chosen = (q * action.to(q.dtype)).sum(-1)
+        with torch.no_grad():
+            if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
+                next_q = _forward(kernels, next_observation)[-1] if manual else self.net(next_observation)
+                key = ("next", self.sarsa.tensor_keys.action)
+                next_value = self.sarsa._chosen_value(next_q, next_action, key).unsqueeze(-1)
+            else:  # max_a' Q_target(s', a') as QValueModule picks it
+                next_q = (_forward(_kernel_weights(self.target_layers), next_observation)[-1]
+                          if manual else self.target_net(next_observation))
+                next_value = QValueModule._default_action_value(next_q, QValueModule._one_hot(next_q))
+        target = td0_return_estimate(gamma=loss_module.value_estimator.gamma,
+                                     next_state_value=next_value, reward=reward,
+                                     terminated=terminated).squeeze(-1)
+        if loss_module is self.sarsa:
+            target = target.detach()
+        with torch.no_grad():
+            priority = (chosen - target).pow(2).unsqueeze(-1)
+        loss_rows = distance_loss(chosen, target, loss_module.loss_function)
+        loss = (_lane_means(loss_rows, weights) if self.lanes
+                else loss_module._reduce_loss(loss_rows, weights=weights))
+        return outputs, chosen, target, loss_rows, loss, priority
+
+    def _autograd_step(self, loss_module: LossModule, *tensors) -> tuple[torch.Tensor, torch.Tensor]:
+        """Through autograd's ``backward`` and ``optimizer.step()``: any other network or loss."""
+        *_, loss, priority = self._loss(loss_module, None, *tensors)
+        for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
+            parameter.grad = None
+        loss.sum().backward()  # lanes: the sum of the lanes' losses
+        self.optimizer.step()
+        return loss.detach(), priority
+
+    @torch.no_grad()
+    def _written_out_step(self, loss_module: LossModule, *tensors):
+        """The loss, the priorities and every parameter with its gradient, by the kernels
+        autograd would run."""
+        weights, action = tensors[-1], tensors[1]
+        kernels = _kernel_weights(self.layers)
+        outputs, chosen, target, loss_rows, loss, priority = self._loss(loss_module, kernels, *tensors)
         # autograd's backward of the mean (weighted: sum(l * w) / sum(w)), the loss and the choice
         if weights is None:
             grad_rows = torch.ones_like(loss_rows).div(loss_rows.shape[-1])
         else:
             grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
-        _backward(self.layers, kernels, outputs, grad_chosen.unsqueeze(-1).expand_as(q) * one_hot)
-        self._optimizer_step()
-        return loss
+        q = outputs[-1]
+        grads = _backward(self.layers, kernels, outputs,
+                          grad_chosen.unsqueeze(-1).expand_as(q) * action.to(q.dtype))
+        return loss, priority, grads
 
-    def _optimizer_step(self) -> None:
-        if not fused_adam_step(self.optimizer, self.parameters):
-            self.optimizer.step()
+    def _compiled_step(self, loss_module: LossModule, tensors: tuple, exp_avgs: list,
+                       exp_avg_sqs: list, max_exp_avg_sqs: list, steps: list, **hyper):
+        """:meth:`_written_out_step`, then ``torch.optim.adam.adam``'s update: one graph.
+
+        The optimizer's state and settings come in as arguments, so that another instance of
+        the same shapes and settings reuses the graph rather than compiling its own.
+        """
+        loss, priority, grads = self._written_out_step(loss_module, *tensors)
+        grad_of = dict(grads)
+        with torch.no_grad():
+            adam(self.parameters, [grad_of[p] for p in self.parameters], exp_avgs, exp_avg_sqs,
+                 max_exp_avg_sqs, steps, foreach=False, fused=False, **hyper)
+        return loss, priority
+
+    def _adam_inputs(self) -> tuple[list, list, list, list, dict]:
+        """The optimizer's state tensors in parameter order, and its group's settings."""
+        group = self.optimizer.param_groups[0]
+        states = [self.optimizer.state[p] for p in self.parameters]
+        return ([state["exp_avg"] for state in states], [state["exp_avg_sq"] for state in states],
+                [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [],
+                [state["step"] for state in states],
+                {"lr": group["lr"], "beta1": group["betas"][0], "beta2": group["betas"][1],
+                 "eps": group["eps"], "weight_decay": group["weight_decay"],
+                 "amsgrad": group["amsgrad"], "maximize": group["maximize"],
+                 "decoupled_weight_decay": group["decoupled_weight_decay"]})
 
 
 def _lane_means(loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:

@@ -78,6 +78,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     if cfg.fused is not True:
         raise ConfigError("fused=false is invalid with lanes (seed=[...]): lanes train with the "
                           "fused steps only; run the seeds one by one to call the modules.")
+    if cfg.compile is not False:
+        raise ConfigError("compile=true is invalid with lanes (seed=[...]): lanes train with the "
+                          "eager fused steps, each lane bit for bit its single run; use compile=false.")
     if cfg.device != "cpu":
         raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
     if cfg.logger.backend == "wandb":

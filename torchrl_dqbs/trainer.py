@@ -76,6 +76,13 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool), "seed",
          "an int, or a list of ints to train as lanes of one process")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
+    need(isinstance(cfg.compile, bool), "compile", "true or false")
+    if cfg.compile and not cfg.fused:
+        raise ConfigError("compile=true is invalid with fused=false: it compiles the fused "
+                          "gradient steps; set fused=true or compile=false.")
+    if cfg.compile and cfg.device != "cpu":
+        raise ConfigError(f"compile=true is invalid with device={cfg.device!r}: the compiled "
+                          "step is built and tested for CPU only; use device=cpu or compile=false.")
     need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
     need(cfg.buffer.name in ("random", "prioritized"), "buffer.name", "random or prioritized")
     k = integer("backward_steps")
@@ -174,7 +181,7 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec):
     sarsa_loss.make_value_estimator(gamma=cfg.gamma)
     # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
-    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer)
+    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile)
                      if cfg.fused else loss_steps(optimizer))
     return bellman_loss, sarsa_loss, optimizer, gradient_step
 
@@ -319,6 +326,8 @@ def _fingerprint(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     for key in _RUN_ONLY_KEYS:
         config.pop(key, None)
+    if config.get("compile") is False:  # as before the key existed: older checkpoints resume
+        config.pop("compile")
     return config
 
 
