@@ -145,9 +145,9 @@ def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
     return td[:n]
 
 
-def trainer_parts(algo: str, seed: int):
-    """The trainer's parts for ``algo``, built by its make_* functions."""
-    cfg = trainer_config(algo, 1, seed)
+def trainer_parts(algo: str, seed: int, extra=()):
+    """The trainer's parts for ``algo`` (and ``extra`` overrides), built by its make_* functions."""
+    cfg = trainer_config(algo, 1, seed, extra)
     torch.manual_seed(seed)
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
@@ -202,7 +202,7 @@ def bench_iteration(seed: int, repeats: int, warmup: int, k: int = 3, rows: int 
 # -- where a frame's time goes ---------------------------------------------------------
 
 
-def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> dict:
+def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000, extra=()) -> dict:
     """Median us per steady-state frame of the trainer's loop, phase by phase.
 
     The parts are the trainer's own (make_env / make_actor / make_learner /
@@ -210,7 +210,7 @@ def frame_breakdown(algo: str, seed: int, frames: int, warmup: int = 2_000) -> d
     ``warmup`` frames of the untrained policy.
     """
     warnings.filterwarnings("ignore", message="No target network updater")
-    cfg, env, actor, rb, bellman, sarsa, step = trainer_parts(algo, seed)
+    cfg, env, actor, rb, bellman, sarsa, step = trainer_parts(algo, seed, extra)
     keys = stored_keys(bellman, sarsa)
     collector = make_collector(env, make_policy(actor, 0.1)[0])
     batches = iter(collector)

@@ -12,6 +12,7 @@ import sys
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torch._dynamo.utils import counters
 
 from tests.test_fused import batch, learner
@@ -110,3 +111,10 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
     assert all(torch.equal(resumed[key], whole[key]) for key in whole)
     with pytest.raises(ConfigError, match="compile"):  # the steps' arithmetic is part of the run
         train(config(*args[1:], "resume=true"), tmp_path / "resumed")
+
+
+def test_checkpoints_from_before_the_key_resume_as_compile_false():
+    cfg = config()
+    older = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "compile"])  # no compile key
+    assert trainer._fingerprint(older) == trainer._fingerprint(cfg)
+    assert trainer._fingerprint(config("compile=true")) != trainer._fingerprint(cfg)
