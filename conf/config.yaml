@@ -23,8 +23,9 @@ resume: false
 # (bitwise the same results, several times faster on CPU); false: call the modules.
 fused: true
 # true: each fused gradient step, Adam's update included, runs as one torch.compile'd graph
-# (the same algorithm, not the same bits; ~1.8x faster per step on CPU after a ~10 s compile
-# in the first steps, less with a warm inductor cache). Needs fused=true, device=cpu, one seed.
+# (the same algorithm, not the same bits; 1.5x cheaper per step on CPU, after a compilation of
+# ~15 s, 2-3 s from inductor's cache, in the first steps: pays off in long runs only; README).
+# Needs fused=true, device=cpu, one seed.
 compile: false
 
 network:
