@@ -49,6 +49,9 @@ def test_compiled_steps_follow_the_loss_modules(weights, loss_function):
             if kind == 2:
                 update_a.step()
                 update_b.step()
+            if i == 5:  # as a scheduler would: the new rate is an input of the same graph
+                for opt in (opt_a, opt_b):
+                    opt.param_groups[0]["lr"] = 3e-3
         # the optimizer's own state was stepped in place: its checkpoints hold the compiled run
         assert all(float(opt_b.state[p]["step"]) == 12 for p in net_b.parameters())
         # one graph per loss, compiled by the first instance only

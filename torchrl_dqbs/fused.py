@@ -198,8 +198,11 @@ class FusedSteps:
             algorithm, not the same bits: Adam's update is ``torch.optim.adam.adam``'s
             single-tensor one, and inductor reorders floating-point arithmetic. For an
             ``nn.Linear``/``nn.ReLU`` network (not lanes), an ``l2``/``smooth_l1`` loss with
-            mean reduction and ``torch.optim.Adam``; each loss compiles once, on its first
-            step. Defaults to ``False``.
+            mean reduction and ``torch.optim.Adam``. Each loss compiles on its first compiled
+            step (the very first step runs eagerly: it makes the optimizer's state); instances
+            of the same shapes and settings share the graphs. Beyond torch.compile's
+            recompile limit (8 graphs a process by default) dynamo runs the step uncompiled.
+            Defaults to ``False``.
 
     Attributes:
         layers: ``net``'s ``Linear``/``ReLU`` layers, whose backward pass is written
@@ -353,13 +356,14 @@ class FusedSteps:
         return loss, priority
 
     def _adam_inputs(self) -> tuple[list, list, list, list, dict]:
-        """The optimizer's state tensors in parameter order, and its group's settings."""
+        """The optimizer's state tensors in parameter order, and its group's settings (the
+        learning rate as a tensor: a scheduler's new value is an input, not a recompilation)."""
         group = self.optimizer.param_groups[0]
         states = [self.optimizer.state[p] for p in self.parameters]
         return ([state["exp_avg"] for state in states], [state["exp_avg_sq"] for state in states],
                 [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [],
                 [state["step"] for state in states],
-                {"lr": group["lr"], "beta1": group["betas"][0], "beta2": group["betas"][1],
+                {"lr": torch.tensor(group["lr"]), "beta1": group["betas"][0], "beta2": group["betas"][1],
                  "eps": group["eps"], "weight_decay": group["weight_decay"],
                  "amsgrad": group["amsgrad"], "maximize": group["maximize"],
                  "decoupled_weight_decay": group["decoupled_weight_decay"]})
