@@ -78,7 +78,7 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     if cfg.fused is not True:
         raise ConfigError("fused=false is invalid with lanes (seed=[...]): lanes train with the "
                           "fused steps only; run the seeds one by one to call the modules.")
-    if cfg.compile is not False:
+    if cfg.compile is True:
         raise ConfigError("compile=true is invalid with lanes (seed=[...]): lanes train with the "
                           "eager fused steps, each lane bit for bit its single run; use compile=false.")
     if cfg.device != "cpu":
