@@ -68,16 +68,19 @@ def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
         train(config("seed=[1,2]"), tmp_path)
 
 
-def test_rerun_skips_a_complete_job_and_restarts_an_incomplete_one(tmp_path):
-    cfg = config("seed=[1,2]", "resume=auto")
+def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path):
+    cfg = config("seed=[1,2,3]", "resume=auto")
     train_lanes(cfg, tmp_path)
-    rows = {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2)}
+    rows = {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2, 3)}
     assert train_lanes(cfg, tmp_path) == []  # complete: skipped, nothing rewritten
-    assert {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2)} == rows
+    assert {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2, 3)} == rows
     cut = tmp_path / "seed=2" / "eval.csv"  # as if killed after its first evaluation
     cut.write_text("".join(rows[2].splitlines(keepends=True)[:2]))
-    train_lanes(cfg, tmp_path)  # incomplete: every lane again from the start, the same rows
-    for seed in (1, 2):
+    (tmp_path / "seed=3" / "eval.csv").unlink()  # as if killed before it
+    progress = train_lanes(cfg, tmp_path)  # seeds 2 and 3 again from their start, as lanes
+    assert len(progress) == 2
+    assert (tmp_path / "seed=1" / "eval.csv").read_text() == rows[1]  # not rewritten: wall_s too
+    for seed in (2, 3):
         assert returns(tmp_path / f"seed={seed}") == [
             tuple(line.split(",")[:4]) for line in rows[seed].splitlines()[1:]]
 

@@ -234,14 +234,24 @@ def make_lanes(cfg: DictConfig, seeds: list[int]) -> Lanes:
 
 
 def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
-    """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns each lane's final counters."""
+    """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns the trained lanes' final counters.
+
+    With ``resume=auto`` the lanes whose ``eval.csv`` is complete are skipped and the others
+    train from their start: a lane is its seed's single run whichever lanes train beside it.
+    """
     run_dir = Path(run_dir)
     seeds = lane_seeds(cfg)
     lane_dirs = validate_lanes(cfg, run_dir)
     lane_cfgs = [lane_config(cfg, s) for s in seeds]
-    if cfg.resume == "auto" and all(_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)):
-        print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
-        return []
+    if cfg.resume == "auto":
+        todo = [i for i, (c, d) in enumerate(zip(lane_cfgs, lane_dirs)) if not _complete(c, d)]
+        if not todo:
+            print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
+            return []
+        if len(todo) < len(seeds):
+            print(f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
+                  f"training {[seeds[i] for i in todo]}", file=sys.stderr)
+        seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
     torch.set_num_threads(1)
     algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
 
