@@ -1,0 +1,4 @@
+- buffer.alpha=0.4
+- seed=[227,222,1003,1123]
+- +experiment=ablation_alpha
+- env=mountaincar

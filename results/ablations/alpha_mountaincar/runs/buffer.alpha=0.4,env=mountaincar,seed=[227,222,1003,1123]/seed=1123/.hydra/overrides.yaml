@@ -1,0 +1,4 @@
+- buffer.alpha=0.4
+- +experiment=ablation_alpha
+- env=mountaincar
+- seed=1123

@@ -1,0 +1,4 @@
+- buffer.beta=0.0001
+- seed=[227,222,1003,1123]
+- +experiment=ablation_beta
+- env=mountaincar

@@ -1,0 +1,4 @@
+- buffer.beta=0.0001
+- +experiment=ablation_beta
+- env=mountaincar
+- seed=227

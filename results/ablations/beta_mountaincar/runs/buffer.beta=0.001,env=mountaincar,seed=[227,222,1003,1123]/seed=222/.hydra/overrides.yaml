@@ -1,0 +1,4 @@
+- buffer.beta=0.001
+- +experiment=ablation_beta
+- env=mountaincar
+- seed=222
