@@ -283,16 +283,18 @@ class FusedSteps:
 
     def _loss(self, loss_module: LossModule, kernels, observation, action, next_observation,
               next_action, reward, terminated, weights):
-        """The forward pass: the layers' outputs, the chosen values, their targets, the loss of
-        each row, the loss and the priorities (the squared TD errors). ``kernels``: the
-        online network's kernel weights (the written-out path), else None (the modules)."""
+        """The forward pass: the layers' outputs, the action as values' dtype, the chosen values,
+        their targets, the loss of each row, the loss and the priorities (the squared TD errors).
+        ``kernels``: the online network's kernel weights (the written-out path), else None (the
+        modules)."""
         manual = kernels is not None
         outputs = _forward(kernels, observation) if manual else [self.net(observation)]
         q = outputs[-1]
+        one_hot = action.to(q.dtype)
         if loss_module is self.sarsa:
             chosen = self.sarsa._chosen_value(q, action, self.sarsa.tensor_keys.action)
         else:
-            chosen = (q * action.to(q.dtype)).sum(-1)
+            chosen = (q * one_hot).sum(-1)
         with torch.no_grad():
             if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
                 next_q = _forward(kernels, next_observation)[-1] if manual else self.net(next_observation)
@@ -312,7 +314,7 @@ class FusedSteps:
         loss_rows = distance_loss(chosen, target, loss_module.loss_function)
         loss = (_lane_means(loss_rows, weights) if self.lanes
                 else loss_module._reduce_loss(loss_rows, weights=weights))
-        return outputs, chosen, target, loss_rows, loss, priority
+        return outputs, one_hot, chosen, target, loss_rows, loss, priority
 
     def _autograd_step(self, loss_module: LossModule, *tensors) -> tuple[torch.Tensor, torch.Tensor]:
         """Through autograd's ``backward`` and ``optimizer.step()``: any other network or loss."""
@@ -327,18 +329,18 @@ class FusedSteps:
     def _written_out_step(self, loss_module: LossModule, *tensors):
         """The loss, the priorities and every parameter with its gradient, by the kernels
         autograd would run."""
-        weights, action = tensors[-1], tensors[1]
+        weights = tensors[-1]
         kernels = _kernel_weights(self.layers)
-        outputs, chosen, target, loss_rows, loss, priority = self._loss(loss_module, kernels, *tensors)
+        outputs, one_hot, chosen, target, loss_rows, loss, priority = self._loss(
+            loss_module, kernels, *tensors)
         # autograd's backward of the mean (weighted: sum(l * w) / sum(w)), the loss and the choice
         if weights is None:
             grad_rows = torch.ones_like(loss_rows).div(loss_rows.shape[-1])
         else:
             grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
-        q = outputs[-1]
         grads = _backward(self.layers, kernels, outputs,
-                          grad_chosen.unsqueeze(-1).expand_as(q) * action.to(q.dtype))
+                          grad_chosen.unsqueeze(-1).expand_as(one_hot) * one_hot)
         return loss, priority, grads
 
     def _compiled_step(self, loss_module: LossModule, tensors: tuple, exp_avgs: list,
