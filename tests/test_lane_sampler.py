@@ -82,21 +82,27 @@ def test_wrong_storage_is_refused():
 
 
 def test_dumps_loads_round_trip(tmp_path):
-    def make():
+    def make(seeds):
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(CAPACITY * LANES, ndim=2),
             sampler=LaneSampler([make_sampler("prioritized") for _ in range(LANES)],
-                                [torch.Generator().manual_seed(s) for s in range(LANES)]),
+                                [torch.Generator().manual_seed(s) for s in seeds]),
             dim_extend=0)
 
-    rb = make()
+    rb = make(range(LANES))
     for t in range(60):
         rb.extend(step(t, torch.tensor([t % 7 == 6, t % 5 == 4, False])))
     sample = rb.sample(6 * LANES)
     rb.update_priority(sample["index"].reshape(-1, 2), torch.arange(18.0))
     rb.dumps(tmp_path)
-    loaded = make()
+    loaded = make(range(100, 100 + LANES))  # other generators: the dump carries the lanes' draws
     loaded.loads(tmp_path)
-    for a, b in zip(rb.sampler.samplers, loaded.sampler.samplers):
-        b._rng.set_state(a._rng.get_state())
-    assert torch.equal(rb.sample(6 * LANES)["index"], loaded.sample(6 * LANES)["index"])
+    for _ in range(3):
+        assert torch.equal(rb.sample(6 * LANES)["index"], loaded.sample(6 * LANES)["index"])
+    state = rb.sampler.state_dict()
+    rb.sample(6 * LANES)
+    expected = rb.sample(6 * LANES)["index"]
+    loaded.sample(6 * LANES)  # drawn ahead of the state ...
+    loaded.sampler.load_state_dict(state)  # ... which carries the generators too
+    loaded.sample(6 * LANES)
+    assert torch.equal(loaded.sample(6 * LANES)["index"], expected)

@@ -961,21 +961,35 @@ class LaneSampler(Sampler):
         for sampler in self.samplers:
             sampler._empty()
 
+    # The lanes' generators are the sampler's own (the buffer's, which TorchRL saves, is
+    # not used): a checkpoint carries them, so a loaded buffer draws what the saved one would.
+    def _generator_states(self) -> list[torch.Tensor | None]:
+        return [None if g is None else g.get_state() for g in self.generators]
+
+    def _set_generator_states(self, states: list[torch.Tensor | None]) -> None:
+        for generator, state in zip(self.generators, states, strict=True):
+            if generator is not None and state is not None:
+                generator.set_state(state)
+
     def state_dict(self) -> dict[str, Any]:
-        return {"lanes": [sampler.state_dict() for sampler in self.samplers]}
+        return {"lanes": [sampler.state_dict() for sampler in self.samplers],
+                "generators": self._generator_states()}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         for sampler, state in zip(self.samplers, state_dict["lanes"], strict=True):
             sampler.load_state_dict(state)
+        self._set_generator_states(state_dict["generators"])
 
     def dumps(self, path) -> None:
         for lane, sampler in enumerate(self.samplers):
             (Path(path) / f"lane_{lane}").mkdir(parents=True, exist_ok=True)
             sampler.dumps(Path(path) / f"lane_{lane}")
+        torch.save(self._generator_states(), Path(path) / "generators.pt")
 
     def loads(self, path) -> None:
         for lane, sampler in enumerate(self.samplers):
             sampler.loads(Path(path) / f"lane_{lane}")
+        self._set_generator_states(torch.load(Path(path) / "generators.pt"))
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(lanes={self.lanes}, sampler={self.samplers[0]!r})"
