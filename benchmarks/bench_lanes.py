@@ -14,7 +14,13 @@ microseconds over ``--steps`` steps once the buffer holds ``--fill`` steps:
 Evaluation is not shared (each lane evaluates as its run does) and not counted here;
 ``benchmarks/bench_sweep.py`` times whole runs.
 
+Then what the lanes' checkpoints cost: whole ``train_lanes`` jobs of ``--checkpoint-lanes``
+lanes and ``--checkpoint-episodes`` episodes (evaluation every 5, the protocol's) as they run
+(a checkpoint after an evaluation, at most every ``CHECKPOINT_INTERVAL_S``), with a checkpoint
+at every evaluation, and with ``save_checkpoint`` a no-op; ``--rounds`` interleaved rounds.
+
     OMP_NUM_THREADS=1 python benchmarks/bench_lanes.py [--lanes 4 8 16] [--steps 1000] [--fill 2000]
+        [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2]
 """
 from __future__ import annotations
 
@@ -27,6 +33,7 @@ import logging  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import sys  # noqa: E402
+import tempfile  # noqa: E402
 import time  # noqa: E402
 import warnings  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -40,7 +47,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_train import commit  # noqa: E402
 
-from torchrl_dqbs.lanes import make_lanes  # noqa: E402
+from torchrl_dqbs import lanes as lanes_module  # noqa: E402
+from torchrl_dqbs.lanes import make_lanes, train_lanes  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.trainer import (  # noqa: E402
     make_actor, make_buffer, make_collector, make_env, make_learner, make_policy, stored_keys,
@@ -49,9 +57,10 @@ from torchrl_dqbs.trainer import (  # noqa: E402
 PARTS = ("collector step", "rb.extend", "DQBS iteration")
 
 
-def config(seed):
+def config(seed, *overrides):
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=["env=cartpole", "algo=dqbs", f"seed={seed}".replace(" ", "")])
+        return compose("config", overrides=["env=cartpole", "algo=dqbs", f"seed={seed}".replace(" ", ""),
+                                            *overrides])
 
 
 def median_us(fn, steps: int) -> float:
@@ -100,11 +109,50 @@ def lanes_run(lanes: int, steps: int, fill: int) -> dict[str, float]:
     return {part: t / lanes for part, t in out.items()}
 
 
+def checkpoint_cost(lanes: int, episodes: int, rounds: int) -> None:
+    cfg = config(list(range(1, lanes + 1)), f"episodes={episodes}", "progress=false")
+    save, interval, saves = lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S, []
+
+    def counted(*args, **kwargs):
+        saves.append(1)
+        save(*args, **kwargs)
+
+    variants = {  # name: (save_checkpoint, CHECKPOINT_INTERVAL_S)
+        f"as trained (at most every {interval:g} s)": (counted, interval),
+        "at every evaluation": (counted, 0.0),
+        "`save_checkpoint` a no-op": (lambda *a, **k: None, 0.0),
+    }
+    times, counts = {v: [] for v in variants}, {}
+    for _ in range(rounds):
+        for variant, (saver, every) in variants.items():
+            saves.clear()
+            lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S = saver, every
+            with tempfile.TemporaryDirectory() as run_dir:
+                start = time.perf_counter()
+                train_lanes(cfg, run_dir)
+                times[variant].append(time.perf_counter() - start)
+            counts[variant] = len(saves)
+    lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S = save, interval
+    base = statistics.median(times["`save_checkpoint` a no-op"])
+    print(f"\n| a lanes job of {lanes} lanes, CartPole-v0 dqbs, {episodes} episodes (evaluation every 5; "
+          f"{rounds} interleaved rounds, median) | checkpoints | wall (s) | vs no checkpoint |\n"
+          "|---|---:|---:|---:|")
+    for variant in variants:
+        wall = statistics.median(times[variant])
+        print(f"| {variant} | {counts[variant]} | {wall:.1f} | {wall / base:.3f}x |")
+    every = "at every evaluation"
+    print(f"\none checkpoint of {lanes} lanes: "
+          f"{1e3 * (statistics.median(times[every]) - base) / counts[every]:.0f} ms", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lanes", type=int, nargs="+", default=[4, 8, 16])
     parser.add_argument("--steps", type=int, default=1000, help="timed steps per part")
     parser.add_argument("--fill", type=int, default=2000, help="steps stored before timing")
+    parser.add_argument("--checkpoint-lanes", type=int, default=4)
+    parser.add_argument("--checkpoint-episodes", type=int, default=100)
+    parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -122,6 +170,7 @@ def main() -> None:
         parts = lanes_run(lanes, args.steps, args.fill)
         print(f"| {lanes} | " + " | ".join(f"{parts[p]:,.0f}" for p in PARTS)
               + f" | {sum(parts.values()):,.0f} | {total / sum(parts.values()):.2f}x |", flush=True)
+    checkpoint_cost(args.checkpoint_lanes, args.checkpoint_episodes, args.rounds)
 
 
 if __name__ == "__main__":

@@ -4,12 +4,15 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import gymnasium as gym
 import pytest
+import torch
 from omegaconf import OmegaConf
 
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
 from tests.test_trainer import config, returns
 from torchrl_dqbs import report
+from torchrl_dqbs import lanes as lanes_module
 from torchrl_dqbs.lanes import train_lanes
 from torchrl_dqbs.trainer import ConfigError, train
 
@@ -51,7 +54,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     ("seed=abc", "seed='abc' is invalid"),
     ("fused=false", "fused=false is invalid with lanes"),
     ("compile=true", "compile=true is invalid with lanes"),
-    ("resume=true", "resume=true is invalid with lanes"),
+    ("resume=true", "resume=true but .* holds no lanes checkpoint"),
     ("logger=wandb", "logger=wandb is invalid with lanes"),
     ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
 ])
@@ -83,6 +86,60 @@ def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path):
     for seed in (2, 3):
         assert returns(tmp_path / f"seed={seed}") == [
             tuple(line.split(",")[:4]) for line in rows[seed].splitlines()[1:]]
+
+
+def eval_lines(run_dir):
+    path = run_dir / "eval.csv"
+    return path.read_text().splitlines() if path.exists() else []
+
+
+def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monkeypatch):
+    args = [f"seed={SEEDS}".replace(" ", ""), *LONGER, "algo=dqbs", "buffer=prioritized"]
+    whole = train_lanes(config(*args), tmp_path / "whole")
+    assert not (tmp_path / "whole" / "checkpoint").exists()  # complete: nothing to resume
+    save, saves = lanes_module.save_checkpoint, []
+
+    def interrupt_after_fifth_checkpoint(*a, **k):
+        save(*a, **k)
+        saves.append(1)
+        if len(saves) == 5:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(lanes_module, "save_checkpoint", interrupt_after_fifth_checkpoint)
+    monkeypatch.setattr(lanes_module, "CHECKPOINT_INTERVAL_S", 0.0)  # at every evaluation
+    job = tmp_path / "resumed"
+    with pytest.raises(KeyboardInterrupt):
+        train_lanes(config(*args), job)
+    monkeypatch.setattr(lanes_module, "save_checkpoint", save)
+    state = torch.load(job / "checkpoint" / "state.pt", weights_only=False)
+    # taken at a lane's evaluation: the others were inside an episode
+    assert any(env.get_wrapper_attr("_elapsed_steps") > 0 for env in state["envs"])
+    kept = {s: eval_lines(job / f"seed={s}")[:1 + p["evaluations"]]
+            for s, p in zip(SEEDS, state["progress"])}
+    resumed = train_lanes(config(*args, "resume=true"), job)
+    for seed, p, w in zip(SEEDS, resumed, whole):
+        assert returns(job / f"seed={seed}") == returns(tmp_path / "whole" / f"seed={seed}"), seed
+        assert (p.episode, p.frames, p.iterations) == (w.episode, w.frames, w.iterations)
+        # continued, not restarted: the rows up to the checkpoint are the interrupted job's, wall_s too
+        assert eval_lines(job / f"seed={seed}")[:len(kept[seed])] == kept[seed]
+    assert not (job / "checkpoint").exists()
+
+
+class Rebuilt(gym.Env, gym.utils.EzPickle):
+    """An env that pickles as its constructor's arguments, as MuJoCo's do: its state is lost."""
+
+
+def test_an_env_that_pickles_without_its_state_gets_no_checkpoint(tmp_path, monkeypatch):
+    assert lanes_module.checkpointable(gym.make("CartPole-v1"))
+    assert not lanes_module.checkpointable(Rebuilt())
+    monkeypatch.setattr(lanes_module, "checkpointable", lambda env: False)
+    monkeypatch.setattr(lanes_module, "CHECKPOINT_INTERVAL_S", 0.0)
+    saves = []
+    monkeypatch.setattr(lanes_module, "save_checkpoint", lambda *a, **k: saves.append(1))
+    cfg = config("seed=[1,2]")
+    with pytest.warns(UserWarning, match="does not pickle with its state: these lanes keep no checkpoint"):
+        train_lanes(cfg, tmp_path)
+    assert saves == [] and all(lanes_module._complete(cfg, tmp_path / f"seed={s}") for s in (1, 2))
 
 
 def test_lanes_sweep_through_hydra(tmp_path):

@@ -18,9 +18,14 @@ evaluations, and its run directory ``<run_dir>/seed=<s>/`` with ``.hydra/config.
 ``eval.csv``, which the report reads like any run. A lane that has finished its episodes
 keeps being stepped (its results are final) until the last lane finishes.
 
-Lanes keep no checkpoint: an interrupted lanes job starts again from the beginning
-(``resume=auto`` in a sweep skips a job whose lanes are all complete); as every lane is
-deterministic, it writes the same rows again.
+A lanes job checkpoints in its own directory after a lane's evaluation, at most once every
+``CHECKPOINT_INTERVAL_S`` seconds (a checkpoint dumps the whole ``[time, lanes]`` storage,
+tens of milliseconds). Lanes end their episodes at different steps, so the checkpoint is taken
+mid-episode for most of them: it carries each lane's env whole (pickled, with the observation
+it is at), and the collector built on resume starts from those observations instead of
+resetting. ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
+uninterrupted run; without a checkpoint, ``resume=auto`` trains the incomplete lanes from their
+start and skips the complete ones.
 """
 from __future__ import annotations
 
@@ -28,7 +33,7 @@ import csv
 import sys
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
@@ -40,6 +45,7 @@ from torch import nn
 from torch.nn import functional as F
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import QValueActor
@@ -51,10 +57,14 @@ from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.trainer import (
-    ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, epsilon, evaluate,
-    make_actor, make_beta_scheduler, make_collector, make_env, make_learner, make_logger,
-    make_sampler, stored_keys, truncate_eval_csv, validate,
+    ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, checkpoint_dir, epsilon,
+    evaluate, load_checkpoint, make_actor, make_beta_scheduler, make_collector, make_env,
+    make_learner, make_logger, make_sampler, remove_checkpoint, save_checkpoint, stored_keys,
+    truncate_eval_csv, validate,
 )
+
+
+CHECKPOINT_INTERVAL_S = 30.0  # an interrupted job loses at most this much training, and a bit
 
 
 def lane_seeds(cfg: DictConfig) -> list | None:
@@ -86,29 +96,69 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     if cfg.logger.backend == "wandb":
         raise ConfigError("logger=wandb is invalid with lanes (seed=[...]): one process would hold "
                           "a wandb run per lane; use logger=csv or logger=tensorboard.")
-    if cfg.resume is True:
-        raise ConfigError("resume=true is invalid with lanes (seed=[...]): lanes keep no checkpoint; "
-                          "rerun the job (resume=auto skips it when every lane is complete).")
     dirs = [run_dir / f"seed={s}" for s in seeds]
     for seed, lane_dir in zip(seeds, dirs):
-        validate(lane_config(cfg, seed), lane_dir)
+        lane = lane_config(cfg, seed)
+        if lane.resume is True:  # the job's checkpoint, checked below, holds the lanes' state
+            lane.resume = "auto"
+        validate(lane, lane_dir)
+    if cfg.resume is True and checkpoint_dir(run_dir) is None and not all(
+            _complete(cfg, d) for d in dirs):
+        raise ConfigError(f"resume=true but {run_dir} holds no lanes checkpoint: run without "
+                          "resume=true first (resume=auto continues a job whether or not it has one).")
     return dirs
 
 
-def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[EpisodeSeeds]]:
-    """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env` does.
+class LaneEnv(gym.Wrapper):
+    """A lane's env as a checkpoint carries it mid-episode: pickled whole, with the last
+    observation it returned. After :meth:`resume` its next reset (the one the collector makes
+    when it is built) returns that observation instead of starting an episode."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation, self._resuming = None, False
+
+    def step(self, action):
+        step = self.env.step(action)
+        self.observation = step[0]
+        return step
+
+    def reset(self, *, seed=None, options=None):
+        if self._resuming:
+            self._resuming = False
+            return self.observation, {}
+        self.observation, info = self.env.reset(seed=seed, options=options)
+        return self.observation, info
+
+    def resume(self) -> LaneEnv:
+        self._resuming = True
+        return self
+
+
+def checkpointable(env: gym.Env) -> bool:
+    """Whether pickling ``env`` keeps its state: an ``EzPickle`` env (MuJoCo's, for one) is
+    rebuilt from its constructor's arguments instead."""
+    return not isinstance(env.unwrapped, gym.utils.EzPickle)
+
+
+def make_lane_env(env_id: str, seeds: list[int],
+                  restored: list[LaneEnv] | None = None) -> tuple[GymWrapper, list[LaneEnv]]:
+    """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env` does
+    (or the ``restored`` envs of a checkpoint).
 
     ``AutoresetMode.DISABLED``: TorchRL resets each lane when its episode ends, as it resets a
     single env, so each lane's transitions are its single run's.
     """
-    def lane(seed):
+    def lane(i, seed):
+        if restored is not None:
+            return restored[i]
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
-            return EpisodeSeeds(gym.make(env_id), seed)
+            return LaneEnv(EpisodeSeeds(gym.make(env_id), seed))
 
-    envs = gym.vector.SyncVectorEnv([lambda s=s: lane(s) for s in seeds],
+    envs = gym.vector.SyncVectorEnv([lambda i=i, s=s: lane(i, s) for i, s in enumerate(seeds)],
                                     autoreset_mode=gym.vector.AutoresetMode.DISABLED)
-    return GymWrapper(envs, device=None), list(envs.envs)
+    return GymWrapper(envs, device=None), envs.envs
 
 
 class LaneEGreedyPolicy(nn.Module):
@@ -195,20 +245,50 @@ class Lanes:
     """What the lanes share and what each keeps, built as each lane's single run builds its own."""
 
     env: GymWrapper                 # the lanes' envs, batched
+    lane_envs: list[LaneEnv]        # per lane: its env inside the batched one
     eval_envs: list[tuple]          # per lane: (GymWrapper, EpisodeSeeds) of make_env
     nets: list[nn.Module]           # per lane: its Q-network (its parameters train in place)
     eps: torch.Tensor               # per lane: its epsilon (the policy reads it at every step)
+    generators: list[torch.Generator]  # per lane: its exploration draws
     bellman_loss: DQNLoss
     sarsa_loss: SARSALoss
+    optimizer: torch.optim.Adam     # over every lane's parameters
     gradient_step: FusedSteps       # over the lane network: [lanes, rows] batches
     target_update: LaneHardUpdate
     rb: TensorDictReplayBuffer
+    beta: LambdaScheduler | None    # prioritized replay's importance-sampling exponent
     keys: set
     collector: Collector
 
+    def state_dict(self) -> dict:
+        """What a checkpoint carries besides the buffer (``rb.dumps``) and the job's counters."""
+        return {
+            "nets": [net.state_dict() for net in self.nets],
+            "target_params": self.bellman_loss.target_value_network_params.data.clone(),
+            "optimizer": self.optimizer.state_dict(),
+            "beta": {"_step_cnt": self.beta._step_cnt} if self.beta is not None else None,
+            "policy_generators": [g.get_state() for g in self.generators],
+            "envs": self.lane_envs,  # mid-episode: each with the observation it is at
+        }
 
-def make_lanes(cfg: DictConfig, seeds: list[int]) -> Lanes:
-    """The lanes of ``seeds``, ready to collect: every random draw so far each lane's single run's."""
+    def load_state_dict(self, state: dict, buffer: Path) -> None:
+        """Loads :meth:`state_dict` and the buffer dumped at ``buffer``; the envs are
+        :func:`make_lanes`' ``restored_envs``."""
+        for net, net_state in zip(self.nets, state["nets"], strict=True):
+            net.load_state_dict(net_state)
+        # in place: loading the loss's state dict would unshare its parameters from the nets
+        self.bellman_loss.target_value_network_params.data.update_(state["target_params"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.rb.loads(buffer)
+        if self.beta is not None:
+            self.beta.load_state_dict(state["beta"])
+        for generator, generator_state in zip(self.generators, state["policy_generators"], strict=True):
+            generator.set_state(generator_state)
+
+
+def make_lanes(cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] | None = None) -> Lanes:
+    """The lanes of ``seeds``, ready to collect: every random draw so far each lane's single run's
+    (with ``restored_envs``, the envs of a checkpoint, whose state the caller then loads)."""
     # per lane, as its single run: the network from torch.manual_seed(seed), then a generator
     # that continues the global RNG from there (its exploration draws)
     eval_envs, nets, generators = [], [], []
@@ -218,17 +298,23 @@ def make_lanes(cfg: DictConfig, seeds: list[int]) -> Lanes:
         nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
         generators.append(torch.Generator())
         generators[-1].set_state(torch.get_rng_state())
-    env, _ = make_lane_env(cfg.env.id, seeds)
+    env, lane_envs = make_lane_env(cfg.env.id, seeds, restored_envs)
     spec = eval_envs[0][0].action_spec
     lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
-    bellman_loss, sarsa_loss, _, gradient_step = make_learner(cfg, lane_actor, spec)
+    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec)
     eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
     policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
+    rb = make_lane_buffer(cfg, seeds)
+    for lane_env in restored_envs or ():
+        lane_env.resume()
     return Lanes(
-        env=env, eval_envs=eval_envs, nets=nets, eps=eps, bellman_loss=bellman_loss,
-        sarsa_loss=sarsa_loss, gradient_step=gradient_step, target_update=LaneHardUpdate(bellman_loss),
-        rb=make_lane_buffer(cfg, seeds), keys=stored_keys(bellman_loss, sarsa_loss),
-        # last: building the collector calls the policy once (each lane's first draws, as in its run)
+        env=env, lane_envs=lane_envs, eval_envs=eval_envs, nets=nets, eps=eps, generators=generators,
+        bellman_loss=bellman_loss, sarsa_loss=sarsa_loss, optimizer=optimizer,
+        gradient_step=gradient_step, target_update=LaneHardUpdate(bellman_loss),
+        rb=rb, beta=make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None,
+        keys=stored_keys(bellman_loss, sarsa_loss),
+        # last: building the collector resets the envs (a restored env resumes where it was) and
+        # calls the policy once (each lane's first draws, as in its run)
         collector=make_collector(env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])),
     )
 
@@ -236,41 +322,58 @@ def make_lanes(cfg: DictConfig, seeds: list[int]) -> Lanes:
 def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns the trained lanes' final counters.
 
-    With ``resume=auto`` the lanes whose ``eval.csv`` is complete are skipped and the others
-    train from their start: a lane is its seed's single run whichever lanes train beside it.
+    With ``resume=auto`` (or ``true``) a job continues from its checkpoint. Without one,
+    ``resume=auto`` skips the lanes whose ``eval.csv`` is complete and trains the others from
+    their start: a lane is its seed's single run whichever lanes train beside it.
     """
     run_dir = Path(run_dir)
     seeds = lane_seeds(cfg)
     lane_dirs = validate_lanes(cfg, run_dir)
     lane_cfgs = [lane_config(cfg, s) for s in seeds]
-    if cfg.resume == "auto":
+    if cfg.resume and all(_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)):
+        print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
+        return []
+    checkpoint, state = load_checkpoint(cfg, run_dir)
+    if checkpoint is not None:  # the lanes it was training
+        todo = [seeds.index(s) for s in state["seeds"]]
+    elif cfg.resume == "auto":
         todo = [i for i, (c, d) in enumerate(zip(lane_cfgs, lane_dirs)) if not _complete(c, d)]
-        if not todo:
-            print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
-            return []
-        if len(todo) < len(seeds):
-            print(f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
-                  f"training {[seeds[i] for i in todo]}", file=sys.stderr)
-        seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
+    else:
+        todo = list(range(len(seeds)))
+    if len(todo) < len(seeds):
+        print(f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
+              f"training {[seeds[i] for i in todo]}", file=sys.stderr)
+    seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
     torch.set_num_threads(1)
     algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
 
-    parts = make_lanes(cfg, seeds)
+    parts = make_lanes(cfg, seeds, state["envs"] if state else None)
     eval_envs, nets, eps = parts.eval_envs, parts.nets, parts.eps
     bellman_loss, sarsa_loss, gradient_step = parts.bellman_loss, parts.sarsa_loss, parts.gradient_step
     rb, keys, collector, target_update = parts.rb, parts.keys, parts.collector, parts.target_update
-    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
+    beta = parts.beta
+    can_checkpoint = all(checkpointable(env) for env in parts.lane_envs)
+    if not can_checkpoint:
+        warnings.warn(f"{cfg.env.id} does not pickle with its state: these lanes keep no checkpoint "
+                      "(an interrupted job trains its incomplete lanes again).", stacklevel=2)
 
     progress = [Progress() for _ in seeds]
+    running, iterations, wall_s = [True] * lanes, 0, 0.0
+    if state is not None:
+        parts.load_state_dict(state, checkpoint / "buffer")
+        progress = [Progress(**p) for p in state["progress"]]
+        running, iterations, wall_s = state["running"], state["iterations"], state["wall_s"]
+        for lane, p in enumerate(progress):
+            eps[lane] = epsilon(cfg, p.episode)
     loggers = []
-    for lane_cfg, lane_dir in zip(lane_cfgs, lane_dirs):
+    for lane_cfg, lane_dir, p in zip(lane_cfgs, lane_dirs, progress):
         _write_lane_dir(lane_cfg, lane_dir, run_dir)
-        truncate_eval_csv(lane_dir / "eval.csv", 0)  # a restarted job writes every row again
+        truncate_eval_csv(lane_dir / "eval.csv", p.episode)  # rows after the checkpoint come again
         loggers.append(make_logger(lane_cfg, lane_dir))
-    running = [True] * lanes
-    bar = _progress_bar(cfg, lanes)
-    started = time.perf_counter()
-    iterations = 0
+    bar = _progress_bar(cfg, lanes, sum(p.episode for p in progress))
+    started = time.perf_counter() - wall_s
+    last_checkpoint = time.perf_counter()
+    losses = None
     for data in collector:
         rb.extend(data.select(*keys).reshape(1, lanes))
         for lane in range(lanes):
@@ -280,10 +383,12 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
                 losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
             except FloatingPointError as err:
                 raise Diverged(f"training diverged at iteration {iterations + 1} of the lanes "
-                               f"{seeds}: {err}; try a smaller lr (lr={cfg.lr}).") from None
+                               f"{seeds}: {err}; try a smaller lr (lr={cfg.lr}). The last checkpoint "
+                               "is kept.") from None
             iterations += 1
             if beta is not None:
                 beta.step()
+        evaluated = False
         for lane in data["next", "done"].reshape(lanes).nonzero().flatten().tolist():
             if not running[lane]:
                 continue
@@ -304,24 +409,33 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
             append_eval_row(lane_dirs[lane] / "eval.csv", {
                 "episode": p.episode, "frames": p.frames, "return": new,
                 "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
-            loss = float(losses[:, lane].mean()) if iterations else float("nan")
+            loss = float(losses[:, lane].mean()) if losses is not None else float("nan")
             for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
                                 ("train/epsilon", float(eps[lane])), ("train/loss", loss),
                                 ("train/fps", p.frames * lanes / max(p.wall_s, 1e-9))):
                 loggers[lane].log_scalar(name, value, step=p.frames)
             running[lane] = p.episode < cfg.episodes
+            evaluated = True
+        if (evaluated and can_checkpoint and any(running)
+                and time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
+            save_checkpoint(run_dir, cfg, {
+                **parts.state_dict(), "seeds": seeds, "progress": [asdict(p) for p in progress],
+                "running": running, "iterations": iterations, "wall_s": time.perf_counter() - started,
+            }, rb)
+            last_checkpoint = time.perf_counter()
         if not any(running):
             break
     collector.shutdown()
     bar.close()
+    remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
     for seed, p, lane_dir in zip(seeds, progress, lane_dirs):
         print(f"done: seed={seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
               f"wall={p.wall_s:.1f}s run_dir={lane_dir}", file=sys.stderr)
     return progress
 
 
-def _progress_bar(cfg: DictConfig, lanes: int):
+def _progress_bar(cfg: DictConfig, lanes: int, done: int):
     from tqdm import tqdm
 
-    return tqdm(total=cfg.episodes * lanes, unit="ep", disable=not cfg.progress, dynamic_ncols=True,
+    return tqdm(total=cfg.episodes * lanes, initial=done, unit="ep", disable=not cfg.progress, dynamic_ncols=True,
                 desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes")

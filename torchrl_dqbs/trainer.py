@@ -118,7 +118,7 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         probe.unlink()
     except OSError as err:
         raise ConfigError(f"cannot write to the run directory {run_dir}: {err.strerror}.") from None
-    has_checkpoint = _checkpoint_dir(run_dir) is not None
+    has_checkpoint = checkpoint_dir(run_dir) is not None
     if cfg.resume is True and not has_checkpoint:
         raise ConfigError(
             f"resume=true but {run_dir} holds no checkpoint: run without resume=true "
@@ -311,7 +311,7 @@ class Progress:
     wall_s: float = 0.0
 
 
-def _checkpoint_dir(run_dir: Path) -> Path | None:
+def checkpoint_dir(run_dir: Path) -> Path | None:
     for name in (CHECKPOINT, CHECKPOINT + ".old"):  # .old: a crash between two renames
         if (run_dir / name / "state.pt").exists():
             return run_dir / name
@@ -333,7 +333,7 @@ def _fingerprint(cfg: DictConfig) -> dict:
 
 def load_checkpoint(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict] | tuple[None, None]:
     """The checkpoint to resume from, checked against ``cfg``; (None, None) to start afresh."""
-    checkpoint = _checkpoint_dir(run_dir) if cfg.resume else None
+    checkpoint = checkpoint_dir(run_dir) if cfg.resume else None
     if checkpoint is None:
         return None, None
     try:
@@ -365,18 +365,23 @@ def _flat(tree: dict, prefix: str = "") -> dict:
     return out
 
 
-def save_checkpoint(run_dir: Path, state: dict, rb: TensorDictReplayBuffer) -> None:
-    """Writes a complete checkpoint beside the old one, then swaps them."""
+def save_checkpoint(run_dir: Path, cfg: DictConfig, state: dict, rb: TensorDictReplayBuffer) -> None:
+    """Writes a complete checkpoint of ``cfg``'s run beside the old one, then swaps them."""
     tmp, final, old = (run_dir / f"{CHECKPOINT}{s}" for s in (".tmp", "", ".old"))
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
     rb.dumps(tmp / "buffer")
-    torch.save(state, tmp / "state.pt")
+    torch.save({**state, "config": _fingerprint(cfg)}, tmp / "state.pt")
     if final.exists():
         shutil.rmtree(old, ignore_errors=True)
         os.replace(final, old)
     os.replace(tmp, final)
     shutil.rmtree(old, ignore_errors=True)
+
+
+def remove_checkpoint(run_dir: Path) -> None:
+    for suffix in (".tmp", "", ".old"):
+        shutil.rmtree(run_dir / f"{CHECKPOINT}{suffix}", ignore_errors=True)
 
 
 def append_eval_row(path: Path, row: dict) -> None:
@@ -505,7 +510,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
                             ("train/epsilon", float(exploration.eps)), ("train/fps", fps),
                             ("train/loss", float(losses.mean()) if progress.iterations else math.nan)):
             logger.log_scalar(name, value, step=progress.frames)
-        save_checkpoint(run_dir, {
+        save_checkpoint(run_dir, cfg, {
             "actor": actor.state_dict(),
             "target_params": bellman_loss.target_value_network_params.data.clone(),
             "target_update": target_update.state_dict(),
@@ -513,7 +518,6 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
             "beta": {"_step_cnt": beta._step_cnt} if beta is not None else None,
             "torch_rng": torch.get_rng_state(),
             "progress": asdict(progress),
-            "config": _fingerprint(cfg),
         }, rb)
         bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(exploration.eps):.3f}", fps=f"{fps:.0f}")
         bar.update(1)
