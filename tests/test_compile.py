@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from torch._dynamo.utils import counters
 
 from tests.test_fused import batch, learner
-from tests.test_trainer import FAST, ROOT, config, returns
+from tests.test_trainer import FAST, ROOT, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import trainer
 from torchrl_dqbs.fused import FusedSteps, loss_steps
 from torchrl_dqbs.trainer import ConfigError, train, validate
@@ -95,18 +95,9 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
     assert any(not torch.equal(compiled[key], eager[key]) for key in eager)
     torch.testing.assert_close(compiled, eager, rtol=1e-3, atol=1e-4)
 
-    save, saves = trainer.save_checkpoint, []
-
-    def interrupt_after_second_checkpoint(*a, **k):
-        save(*a, **k)
-        saves.append(1)
-        if len(saves) == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(trainer, "save_checkpoint", interrupt_after_second_checkpoint)
+    interrupt_after_checkpoint(monkeypatch, trainer, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*args), tmp_path / "resumed")
-    monkeypatch.setattr(trainer, "save_checkpoint", save)
     assert len(returns(tmp_path / "resumed")) == 2
     train(config(*args, "resume=true"), tmp_path / "resumed")
     assert returns(tmp_path / "resumed") == returns(tmp_path / "a")

@@ -10,7 +10,7 @@ import torch
 from omegaconf import OmegaConf
 
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
-from tests.test_trainer import config, returns
+from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import report
 from torchrl_dqbs import lanes as lanes_module
 from torchrl_dqbs.lanes import train_lanes
@@ -97,20 +97,11 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monke
     args = [f"seed={SEEDS}".replace(" ", ""), *LONGER, "algo=dqbs", "buffer=prioritized"]
     whole = train_lanes(config(*args), tmp_path / "whole")
     assert not (tmp_path / "whole" / "checkpoint").exists()  # complete: nothing to resume
-    save, saves = lanes_module.save_checkpoint, []
-
-    def interrupt_after_fifth_checkpoint(*a, **k):
-        save(*a, **k)
-        saves.append(1)
-        if len(saves) == 5:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(lanes_module, "save_checkpoint", interrupt_after_fifth_checkpoint)
+    interrupt_after_checkpoint(monkeypatch, lanes_module, 5)
     monkeypatch.setattr(lanes_module, "CHECKPOINT_INTERVAL_S", 0.0)  # at every evaluation
     job = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), job)
-    monkeypatch.setattr(lanes_module, "save_checkpoint", save)
     state = torch.load(job / "checkpoint" / "state.pt", weights_only=False)
     # taken at a lane's evaluation: the others were inside an episode
     assert any(env.get_wrapper_attr("_elapsed_steps") > 0 for env in state["envs"])

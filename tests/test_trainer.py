@@ -48,6 +48,21 @@ def returns(run_dir: Path) -> list[tuple]:
     return [(r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)]
 
 
+def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
+    """``module.save_checkpoint`` raises KeyboardInterrupt once it has written its ``n``-th
+    checkpoint (and is itself again from then on)."""
+    save, saves = module.save_checkpoint, []
+
+    def save_then_interrupt(*args, **kwargs):
+        save(*args, **kwargs)
+        saves.append(1)
+        if len(saves) == n:
+            monkeypatch.setattr(module, "save_checkpoint", save)
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(module, "save_checkpoint", save_then_interrupt)
+
+
 # --- end to end ---------------------------------------------------------------
 
 
