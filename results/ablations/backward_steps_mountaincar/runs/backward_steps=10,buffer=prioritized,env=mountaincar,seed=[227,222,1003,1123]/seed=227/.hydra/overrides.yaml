@@ -1,0 +1,5 @@
+- buffer=prioritized
+- backward_steps=10
+- +experiment=ablation_backward_steps
+- env=mountaincar
+- seed=227

@@ -1,0 +1,5 @@
+- buffer=prioritized
+- backward_steps=5
+- +experiment=ablation_backward_steps
+- env=mountaincar
+- seed=1003

@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=prioritized
+- seed=222
+- +experiment=comparison
+- env=mountaincar

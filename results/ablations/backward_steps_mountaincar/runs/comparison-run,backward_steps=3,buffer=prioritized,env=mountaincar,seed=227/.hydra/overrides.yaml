@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=prioritized
+- seed=227
+- +experiment=comparison
+- env=mountaincar

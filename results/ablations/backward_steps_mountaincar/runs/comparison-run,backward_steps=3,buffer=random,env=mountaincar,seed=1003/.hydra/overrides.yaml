@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=random
+- seed=1003
+- +experiment=comparison
+- env=mountaincar

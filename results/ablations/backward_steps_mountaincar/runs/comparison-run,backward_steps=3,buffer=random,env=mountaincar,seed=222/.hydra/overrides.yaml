@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=random
+- seed=222
+- +experiment=comparison
+- env=mountaincar

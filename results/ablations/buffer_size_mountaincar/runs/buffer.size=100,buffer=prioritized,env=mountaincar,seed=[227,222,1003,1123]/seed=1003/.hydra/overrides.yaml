@@ -1,0 +1,5 @@
+- buffer=prioritized
+- buffer.size=100
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- seed=1003

@@ -1,0 +1,5 @@
+- buffer=random
+- buffer.size=100
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- seed=222

@@ -1,0 +1,5 @@
+- buffer=prioritized
+- buffer.size=1000
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- seed=227

@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=prioritized
+- seed=1123
+- +experiment=comparison
+- env=mountaincar
