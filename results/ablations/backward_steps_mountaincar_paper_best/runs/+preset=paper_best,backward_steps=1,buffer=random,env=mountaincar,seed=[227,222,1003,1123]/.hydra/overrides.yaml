@@ -1,0 +1,6 @@
+- buffer=random
+- backward_steps=1
+- seed=[227,222,1003,1123]
+- +experiment=ablation_backward_steps
+- env=mountaincar
+- +preset=paper_best

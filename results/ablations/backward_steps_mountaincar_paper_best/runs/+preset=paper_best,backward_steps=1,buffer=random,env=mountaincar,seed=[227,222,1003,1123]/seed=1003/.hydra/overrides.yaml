@@ -1,0 +1,6 @@
+- buffer=random
+- backward_steps=1
+- +experiment=ablation_backward_steps
+- env=mountaincar
+- +preset=paper_best
+- seed=1003
