@@ -1,0 +1,6 @@
+- buffer=random
+- buffer.size=100
+- seed=[227,222,1003,1123]
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- +preset=paper_best

@@ -1,0 +1,6 @@
+- buffer=random
+- buffer.size=100
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- +preset=paper_best
+- seed=1123

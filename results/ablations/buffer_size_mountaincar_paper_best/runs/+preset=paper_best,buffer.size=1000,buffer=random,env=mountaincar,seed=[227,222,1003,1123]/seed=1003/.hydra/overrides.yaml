@@ -1,0 +1,6 @@
+- buffer=random
+- buffer.size=1000
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- +preset=paper_best
+- seed=1003

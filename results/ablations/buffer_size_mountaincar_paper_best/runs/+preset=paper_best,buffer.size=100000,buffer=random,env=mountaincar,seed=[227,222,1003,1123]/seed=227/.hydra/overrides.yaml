@@ -1,0 +1,6 @@
+- buffer=random
+- buffer.size=100000
+- +experiment=ablation_buffer_size
+- env=mountaincar
+- +preset=paper_best
+- seed=227

@@ -1,0 +1,6 @@
+- algo=dqbs
+- buffer=random
+- seed=1003
+- +experiment=comparison
+- env=mountaincar
+- +preset=paper_best
