@@ -58,9 +58,9 @@ from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.trainer import (
     ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, checkpoint_dir, epsilon,
-    evaluate, load_checkpoint, make_actor, make_beta_scheduler, make_collector, make_env,
-    make_learner, make_logger, make_sampler, remove_checkpoint, save_checkpoint, stored_keys,
-    truncate_eval_csv, validate,
+    evaluate, learner_state, load_checkpoint, load_learner_state, make_actor, make_beta_scheduler,
+    make_collector, make_env, make_learner, make_logger, make_sampler, remove_checkpoint,
+    save_checkpoint, stored_keys, truncate_eval_csv, validate,
 )
 
 
@@ -264,9 +264,7 @@ class Lanes:
         """What a checkpoint carries besides the buffer (``rb.dumps``) and the job's counters."""
         return {
             "nets": [net.state_dict() for net in self.nets],
-            "target_params": self.bellman_loss.target_value_network_params.data.clone(),
-            "optimizer": self.optimizer.state_dict(),
-            "beta": {"_step_cnt": self.beta._step_cnt} if self.beta is not None else None,
+            **learner_state(self.bellman_loss, self.optimizer, self.beta),
             "policy_generators": [g.get_state() for g in self.generators],
             "envs": self.lane_envs,  # mid-episode: each with the observation it is at
         }
@@ -276,12 +274,8 @@ class Lanes:
         :func:`make_lanes`' ``restored_envs``."""
         for net, net_state in zip(self.nets, state["nets"], strict=True):
             net.load_state_dict(net_state)
-        # in place: loading the loss's state dict would unshare its parameters from the nets
-        self.bellman_loss.target_value_network_params.data.update_(state["target_params"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        load_learner_state(state, self.bellman_loss, self.optimizer, self.beta)
         self.rb.loads(buffer)
-        if self.beta is not None:
-            self.beta.load_state_dict(state["beta"])
         for generator, generator_state in zip(self.generators, state["policy_generators"], strict=True):
             generator.set_state(generator_state)
 

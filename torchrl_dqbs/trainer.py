@@ -379,6 +379,25 @@ def save_checkpoint(run_dir: Path, cfg: DictConfig, state: dict, rb: TensorDictR
     shutil.rmtree(old, ignore_errors=True)
 
 
+def learner_state(bellman_loss: DQNLoss, optimizer, beta: LambdaScheduler | None) -> dict:
+    """The learning state a checkpoint carries besides the networks and the buffer."""
+    return {
+        "target_params": bellman_loss.target_value_network_params.data.clone(),
+        "optimizer": optimizer.state_dict(),
+        "beta": {"_step_cnt": beta._step_cnt} if beta is not None else None,
+    }
+
+
+def load_learner_state(state: dict, bellman_loss: DQNLoss, optimizer,
+                       beta: LambdaScheduler | None) -> None:
+    """Loads :func:`learner_state`'s entries of a checkpoint's ``state``."""
+    # in place: loading the loss's state dict would unshare its parameters from the network
+    bellman_loss.target_value_network_params.data.update_(state["target_params"])
+    optimizer.load_state_dict(state["optimizer"])
+    if beta is not None:
+        beta.load_state_dict(state["beta"])
+
+
 def remove_checkpoint(run_dir: Path) -> None:
     for suffix in (".tmp", "", ".old"):
         shutil.rmtree(run_dir / f"{CHECKPOINT}{suffix}", ignore_errors=True)
@@ -452,13 +471,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         truncate_eval_csv(eval_csv, 0)  # resume=auto: rows of a run killed before its first checkpoint
     else:
         actor.load_state_dict(state["actor"])
-        # in place: loading the loss's state dict would unshare its parameters from the actor
-        bellman_loss.target_value_network_params.data.update_(state["target_params"])
+        load_learner_state(state, bellman_loss, optimizer, beta)
         target_update.load_state_dict(state["target_update"])
-        optimizer.load_state_dict(state["optimizer"])
         rb.loads(checkpoint / "buffer")
-        if beta is not None:
-            beta.load_state_dict(state["beta"])
         progress = Progress(**state["progress"])
         truncate_eval_csv(eval_csv, progress.episode)
     seeded.episode = progress.episode  # the collector's first reset starts this episode
@@ -512,10 +527,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
             logger.log_scalar(name, value, step=progress.frames)
         save_checkpoint(run_dir, cfg, {
             "actor": actor.state_dict(),
-            "target_params": bellman_loss.target_value_network_params.data.clone(),
+            **learner_state(bellman_loss, optimizer, beta),
             "target_update": target_update.state_dict(),
-            "optimizer": optimizer.state_dict(),
-            "beta": {"_step_cnt": beta._step_cnt} if beta is not None else None,
             "torch_rng": torch.get_rng_state(),
             "progress": asdict(progress),
         }, rb)
