@@ -13,8 +13,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from torchrl_dqbs.lanes import lane_seeds, train_lanes
-from torchrl_dqbs.trainer import ConfigError, Diverged, train
+from torchrl_dqbs.train.lanes import lane_seeds, train_lanes
+from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
 

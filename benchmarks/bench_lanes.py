@@ -1,7 +1,7 @@
 """Where a lane-frame's time goes: the trainer's single-run parts against its lanes' (issue 5, target 3).
 
 CartPole-v0, ``algo=dqbs``, uniform replay, the paper's settings. Per frame of one run, and per
-lane-frame of N lanes (``seed=[1..N]``, built by ``torchrl_dqbs.lanes.make_lanes``), median
+lane-frame of N lanes (``seed=[1..N]``, built by ``torchrl_dqbs.train.lanes.make_lanes``), median
 microseconds over ``--steps`` steps once the buffer holds ``--fill`` steps:
 
 - collector step: one ``Collector`` step (single: ``make_env`` / ``make_policy`` /
@@ -47,10 +47,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_train import commit  # noqa: E402
 
-from torchrl_dqbs import lanes as lanes_module  # noqa: E402
-from torchrl_dqbs.lanes import make_lanes, train_lanes  # noqa: E402
+from torchrl_dqbs.train import lanes as lanes_module  # noqa: E402
+from torchrl_dqbs.train.lanes import make_lanes, train_lanes  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
-from torchrl_dqbs.trainer import (  # noqa: E402
+from torchrl_dqbs.train.trainer import (  # noqa: E402
     make_actor, make_buffer, make_collector, make_env, make_learner, make_policy, stored_keys,
 )
 

@@ -44,8 +44,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_dqn  # noqa: E402
 from bench_train import commit  # noqa: E402
 
-from torchrl_dqbs.lanes import train_lanes  # noqa: E402
-from torchrl_dqbs.trainer import train  # noqa: E402
+from torchrl_dqbs.train.lanes import train_lanes  # noqa: E402
+from torchrl_dqbs.train.trainer import train  # noqa: E402
 
 PAPER_CODE = {"dqn": 0.50, "dqbs": 0.28}  # the paper's code's frames/s / the minimal loop's (issue 5)
 TARGET = 5.0

@@ -6,8 +6,8 @@ Adam 2e-3, gamma 0.99, epsilon 0.8 x0.95 per episode floor 0.05, target copy per
 episode, buffer 1e5, one iteration per env step); median frames/s per contender:
 
 (a) ``benchmarks/minimal_dqn.py``: raw gymnasium + eager PyTorch, no evaluation;
-(b) ``torchrl_dqbs.trainer.train`` with ``algo=dqn``;
-(c) ``torchrl_dqbs.trainer.train`` with ``algo=dqbs`` (backward_steps=3).
+(b) ``torchrl_dqbs.train.trainer.train`` with ``algo=dqn``;
+(c) ``torchrl_dqbs.train.trainer.train`` with ``algo=dqbs`` (backward_steps=3).
 
 (b) and (c) run in-process on a ``hydra.compose``d config (as ``python train.py
 env=cartpole algo=...`` would) with ``progress=false``, ``eval.interval=episodes``
@@ -72,7 +72,7 @@ import minimal_dqn  # noqa: E402
 
 import torchrl_dqbs  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
-from torchrl_dqbs.trainer import (  # noqa: E402
+from torchrl_dqbs.train.trainer import (  # noqa: E402
     evaluate, make_actor, make_buffer, make_collector, make_env, make_learner, make_policy,
     stored_keys, train,
 )

@@ -15,4 +15,4 @@ find "$sweep" -mindepth 3 -maxdepth 4 -path '*/.hydra/config.yaml' | sort | whil
     if [ -f "$job/$file" ]; then cp "$job/$file" "$out/runs/$name/"; fi
   done
 done
-"${PYTHON:-python}" -m torchrl_dqbs.report "$out/runs" --out "$out"
+"${PYTHON:-python}" -m torchrl_dqbs.train.report "$out/runs" --out "$out"

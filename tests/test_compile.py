@@ -17,9 +17,9 @@ from torch._dynamo.utils import counters
 
 from tests.test_fused import batch, learner
 from tests.test_trainer import FAST, ROOT, config, interrupt_after_checkpoint, returns
-from torchrl_dqbs import trainer
-from torchrl_dqbs.fused import FusedSteps, loss_steps
-from torchrl_dqbs.trainer import ConfigError, train, validate
+from torchrl_dqbs.train import trainer
+from torchrl_dqbs.train.fused import FusedSteps, loss_steps
+from torchrl_dqbs.train.trainer import ConfigError, train, validate
 
 
 @pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])

@@ -15,10 +15,10 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, lane_network, loss_steps
-from torchrl_dqbs.trainer import make_target_update
+from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps, lane_network, loss_steps
+from torchrl_dqbs.train.trainer import make_target_update
 from tests.test_trainer import config, returns
-from torchrl_dqbs.trainer import train
+from torchrl_dqbs.train.trainer import train
 
 
 def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach", num_cells=(16, 16)):

@@ -11,10 +11,10 @@ from omegaconf import OmegaConf
 
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
 from tests.test_trainer import config, interrupt_after_checkpoint, returns
-from torchrl_dqbs import report
-from torchrl_dqbs import lanes as lanes_module
-from torchrl_dqbs.lanes import train_lanes
-from torchrl_dqbs.trainer import ConfigError, train
+from torchrl_dqbs.train import report
+from torchrl_dqbs.train import lanes as lanes_module
+from torchrl_dqbs.train.lanes import train_lanes
+from torchrl_dqbs.train.trainer import ConfigError, train
 
 SEEDS = [227, 5, 11]
 LONGER = ["episodes=20", "eval.interval=5"]  # a few hundred iterations, a dozen target copies
@@ -67,7 +67,7 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
 
 
 def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
-    with pytest.raises(ConfigError, match="which trains lanes: call torchrl_dqbs.lanes.train_lanes"):
+    with pytest.raises(ConfigError, match="which trains lanes: call torchrl_dqbs.train.lanes.train_lanes"):
         train(config("seed=[1,2]"), tmp_path)
 
 

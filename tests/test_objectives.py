@@ -13,7 +13,7 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl.objectives.utils import ValueEstimators
 
-import torchrl_dqbs.objectives
+import torchrl_dqbs.objectives.sarsa
 from torchrl_dqbs.objectives import SARSALoss
 
 torch.set_num_threads(1)
@@ -414,7 +414,7 @@ def test_bad_constructor_arguments():
 
 def test_docstring_examples_run():
     result = doctest.testmod(
-        torchrl_dqbs.objectives,
+        torchrl_dqbs.objectives.sarsa,
         optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE,
         verbose=False,
     )

@@ -10,7 +10,7 @@ import sys
 import pytest
 
 from tests.test_trainer import ROOT, config
-from torchrl_dqbs.trainer import ConfigError, Diverged, train
+from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])

@@ -1,4 +1,4 @@
-"""torchrl_dqbs.report on synthetic run directories whose statistics are known by hand.
+"""torchrl_dqbs.train.report on synthetic run directories whose statistics are known by hand.
 
 Each run dir is written the way the trainer's contract says (``.hydra/config.yaml``,
 ``.hydra/overrides.yaml``, ``eval.csv`` with one row per 5 episodes, maybe ``FAILED``),
@@ -14,7 +14,7 @@ import pytest
 import yaml
 from omegaconf import OmegaConf
 
-from torchrl_dqbs import report
+from torchrl_dqbs.train import report
 
 SEEDS = (227, 222, 1003, 1123)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -206,13 +206,13 @@ def test_bad_input_exits_2_with_one_line(tmp_path, capsys, what):
 
 @pytest.mark.filterwarnings("ignore:.*found in sys.modules:RuntimeWarning")
 def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
-    """``python -m torchrl_dqbs.report`` (run in-process: a subprocess re-imports torch)."""
+    """``python -m torchrl_dqbs.train.report`` (run in-process: a subprocess re-imports torch)."""
     import runpy
     import sys
 
     monkeypatch.setattr(sys, "argv", ["report", str(tmp_path / "x")])
     with pytest.raises(SystemExit) as e:
-        runpy.run_module("torchrl_dqbs.report", run_name="__main__")
+        runpy.run_module("torchrl_dqbs.train.report", run_name="__main__")
     assert e.value.code == 2
     assert capsys.readouterr().err.count("\n") == 1
 

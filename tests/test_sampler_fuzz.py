@@ -56,7 +56,7 @@ class _BufferMachine(RuleBasedStateMachine):
         data=st.data(),
         lanes=st.sampled_from([1, 1, 2, 3]),
         kind=st.sampled_from(["tensor", "tensor", "memmap"]),
-        k=st.integers(1, 4),
+        k=st.integers(2, 4),  # k=1 is the stock samplers: tests/test_sampler_contract.py
         use_traj=st.booleans(),
         vector_action=st.booleans(),
         seed=st.integers(0, 2**16),

@@ -127,7 +127,7 @@ episode_lengths = st.lists(st.integers(1, 9), min_size=1, max_size=12)
     lanes=st.sampled_from([1, 1, 2, 3]),
     capacity_per_lane=st.integers(2, 40),
     chunks=st.lists(st.integers(1, 11), min_size=1, max_size=4),
-    k=st.integers(1, 5),
+    k=st.integers(2, 5),  # k=1 is the stock samplers: tests/test_sampler_contract.py
     b=st.integers(1, 6),
     kind=st.sampled_from(["tensor", "tensor", "memmap"]),
     prioritized=st.booleans(),
@@ -456,10 +456,11 @@ def test_loads_refuses_other_backward_steps(tmp_path):
 def test_doctests():
     import doctest
 
-    import torchrl_dqbs.samplers
+    from torchrl_dqbs.samplers import backward, lanes, prioritized
 
-    result = doctest.testmod(torchrl_dqbs.samplers, optionflags=doctest.ELLIPSIS)
-    assert result.attempted > 0 and result.failed == 0
+    for module in (backward, prioritized, lanes):
+        result = doctest.testmod(module, optionflags=doctest.ELLIPSIS)
+        assert result.attempted > 0 and result.failed == 0, module.__name__
 
 
 # --- the fast paths ----------------------------------------------------------

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl_dqbs import report
+from torchrl_dqbs.train import report
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["episodes=2", "eval.interval=1", "eval.episodes=1", "batch_size=12"]

@@ -22,10 +22,10 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
-from torchrl_dqbs.fused import loss_steps
+from torchrl_dqbs.train.fused import loss_steps
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl_dqbs.trainer import (
+from torchrl_dqbs.train.trainer import (
     ConfigError, evaluate, make_actor, make_env, make_target_update, train, validate,
 )
 

@@ -20,7 +20,7 @@ _HOMES = {
 
 
 def __getattr__(name):
-    # Lazy, so that `python -m torchrl_dqbs.report` does not import torch.
+    # Lazy, so that `python -m torchrl_dqbs.train.report` does not import torch.
     if name in _HOMES:
         return getattr(importlib.import_module(_HOMES[name]), name)
     raise AttributeError(f"module 'torchrl_dqbs' has no attribute {name!r}")

@@ -79,8 +79,8 @@ def dqbs_iteration(
     """Runs one iteration's gradient steps; returns their losses (detached; ``[steps, lanes]`` for lanes).
 
     ``gradient_step(loss_module, batch)`` computes the loss, steps the
-    optimizer and writes ``"td_error"`` (:func:`~torchrl_dqbs.fused.loss_steps`
-    or :class:`~torchrl_dqbs.fused.FusedSteps`).
+    optimizer and writes ``"td_error"`` (:func:`~torchrl_dqbs.train.fused.loss_steps`
+    or :class:`~torchrl_dqbs.train.fused.FusedSteps`).
     """
     losses = []
     for step, batch in enumerate(iteration_batches(rb, algo, backward_steps, batch_size)):

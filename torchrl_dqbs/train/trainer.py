@@ -31,7 +31,7 @@ from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl.record.loggers import get_logger
 
-from torchrl_dqbs.fused import FusedEGreedyPolicy, FusedSteps, loss_steps, module_free_forward
+from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps, loss_steps, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
@@ -72,7 +72,7 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
 
     if isinstance(cfg.seed, ListConfig):
         raise ConfigError(f"seed={list(cfg.seed)} is a list, which trains lanes: call "
-                          "torchrl_dqbs.lanes.train_lanes (python train.py does).")
+                          "torchrl_dqbs.train.lanes.train_lanes (python train.py does).")
     need(isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool), "seed",
          "an int, or a list of ints to train as lanes of one process")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
@@ -191,7 +191,7 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = True):
 
     ``fused``: the same actions from the same draws as TorchRL's
     ``TensorDictSequential(actor, exploration)``, without its TensorDict writes
-    (:class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`).
+    (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
     """
     exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1)
     if not fused:
@@ -273,7 +273,7 @@ def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: in
     times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
     and greedy episodes need none of it. Observations, rewards and actions still go through
     ``env``'s own conversions and ``QValueModule``'s greedy rule, and ``net`` through the functions
-    its modules call (:func:`~torchrl_dqbs.fused.module_free_forward`), so the returns
+    its modules call (:func:`~torchrl_dqbs.train.fused.module_free_forward`), so the returns
     are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
     under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
     """

@@ -8,8 +8,8 @@ compares their ``eval.csv``), but TorchRL's per-step costs are paid once for all
 - one ``ndim=2`` replay storage, ``[time, lanes]``, takes a step of every lane per ``extend``;
   a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
   sampler and generator, so a lane reads the rows its single run would;
-- one batched gradient step: :class:`~torchrl_dqbs.fused.FusedSteps` over a network of
-  :class:`~torchrl_dqbs.fused.LaneLinear` layers, which holds the lanes' own parameters.
+- one batched gradient step: :class:`~torchrl_dqbs.train.fused.FusedSteps` over a network of
+  :class:`~torchrl_dqbs.train.fused.LaneLinear` layers, which holds the lanes' own parameters.
 
 Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``),
 a generator for its exploration draws (the global RNG's state after that initialisation, so
@@ -52,11 +52,11 @@ from torchrl.modules import QValueActor
 from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from torchrl_dqbs.fused import FusedSteps, lane_network, module_free_forward
+from torchrl_dqbs.train.fused import FusedSteps, lane_network, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
-from torchrl_dqbs.trainer import (
+from torchrl_dqbs.train.trainer import (
     ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, checkpoint_dir, epsilon,
     evaluate, learner_state, load_checkpoint, load_learner_state, make_actor, make_beta_scheduler,
     make_collector, make_env, make_learner, make_logger, make_sampler, remove_checkpoint,
@@ -162,9 +162,9 @@ def make_lane_env(env_id: str, seeds: list[int],
 
 
 class LaneEGreedyPolicy(nn.Module):
-    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.fused.FusedEGreedyPolicy`.
+    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`.
 
-    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.fused.module_free_forward`,
+    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.fused.module_free_forward`,
     on one row, as its single run's policy does: the same bits), then draws the
     epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
     with ``eps[i]`` (set it in place).
@@ -203,7 +203,7 @@ def make_lane_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffe
 
 class LaneHardUpdate(HardUpdate):
     """TorchRL's ``HardUpdate`` one lane at a time: ``step(lane)`` copies that lane's parameters
-    of a :class:`~torchrl_dqbs.fused.LaneLinear` network to its target, as the lane's single run
+    of a :class:`~torchrl_dqbs.train.fused.LaneLinear` network to its target, as the lane's single run
     copies its network at each of its episode ends."""
 
     def __init__(self, loss_module):

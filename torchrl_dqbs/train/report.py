@@ -2,7 +2,7 @@
 
 Usage::
 
-    python -m torchrl_dqbs.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--group-by KEY ...]
+    python -m torchrl_dqbs.train.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--group-by KEY ...]
 
 A *run directory* is any directory holding ``.hydra/config.yaml`` (a Hydra single run,
 or one job dir ``<sweep_dir>/<job_num>/`` of a multirun; a job of ``seed=[...]`` lanes is not
@@ -761,7 +761,7 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
         "",
         f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
         f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not.",
-        f"Grouped by env x buffer x algo"
+        "Grouped by env x buffer x algo"
         + (f" x {' x '.join(f'`{k}`' for k in extra)}" if extra else "")
         + "; seeds are the replicates.",
         "",
@@ -879,7 +879,7 @@ def _slug(v: Any) -> str:
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m torchrl_dqbs.report",
+        prog="python -m torchrl_dqbs.train.report",
         description="Figures (paper's Figure 2 form, ablations) and a summary table "
                     "(final and AUC returns with 95%% bootstrap CIs) from trainer run "
                     "directories / Hydra multirun sweeps.")

@@ -1,0 +1,259 @@
+"""The samplers' contract in other pipelines: a drop-in at backward_steps=1, and never
+silently wrong chains whatever the storage, writer or data layout.
+
+TorchRL's own samplers are the oracle for ``backward_steps=1``; hand-built episodes (each
+row's observation is its step code, so a predecessor is checkable) for the chains.
+"""
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import (
+    LazyTensorStorage,
+    ListStorage,
+    PrioritizedSampler,
+    RandomSampler,
+    ReplayBuffer,
+    TensorDictMaxValueWriter,
+    TensorDictReplayBuffer,
+)
+from torchrl.envs.transforms import MultiStepTransform
+
+from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
+
+
+def episodes(lengths, *, ends=("done",)):
+    """Transitions of episodes of the given lengths; observation = 100 * episode + step."""
+    obs, nxt, action, end = [], [], [], []
+    for e, length in enumerate(lengths):
+        for s in range(length):
+            obs.append(100 * e + s)
+            nxt.append(100 * e + s + 1)
+            action.append(s % 2)
+            end.append(s == length - 1)
+    n = len(obs)
+    flag = torch.tensor(end).unsqueeze(-1)
+    data = TensorDict(
+        {
+            "observation": torch.tensor(obs, dtype=torch.float32).unsqueeze(-1),
+            "action": torch.tensor(action),
+            ("next", "observation"): torch.tensor(nxt, dtype=torch.float32).unsqueeze(-1),
+            ("next", "reward"): torch.ones(n, 1),
+        },
+        batch_size=[n],
+    )
+    for key in ends:  # e.g. ("terminated", "truncated") for data without "done"
+        data["next", key] = flag.clone() if key != "truncated" else torch.zeros_like(flag)
+    if "truncated" in ends:  # the last episode ends by truncation, the others terminate
+        data["next", "truncated"][-1] = True
+        data["next", "terminated"][-1] = False
+    return data
+
+
+def assert_true_predecessors(chain, k):
+    steps = chain.reshape(k, -1)
+    for j in range(1, k):
+        # the row of step j is followed, in its episode, by the row of step j - 1
+        restart = steps[j]["chain_restart"]
+        assert (steps[j]["next", "observation"] == steps[j - 1]["observation"])[~restart].all()
+        assert (steps[j]["next", "observation"] - steps[j]["observation"] == 1).all()
+
+
+# -- backward_steps=1 is TorchRL's sampler --------------------------------------
+
+
+@pytest.mark.parametrize("storage", ["list", "tensor"])
+def test_uniform_k1_draws_what_random_sampler_draws(storage):
+    def buffer(sampler):
+        store = ListStorage(50) if storage == "list" else LazyTensorStorage(50)
+        rb = ReplayBuffer(storage=store, sampler=sampler, batch_size=7)
+        rb.set_rng(torch.Generator().manual_seed(3))
+        rb.extend(torch.arange(40.0))  # plain tensors, no action key, no episode ends
+        return rb
+
+    ours, stock = buffer(BackwardSampler(1)), buffer(RandomSampler())
+    for _ in range(5):
+        (a, info_a), (b, info_b) = ours.sample(return_info=True), stock.sample(return_info=True)
+        assert torch.equal(a, b)
+        assert info_a.keys() == info_b.keys()
+
+
+@pytest.mark.parametrize("storage", ["list", "tensor"])
+def test_prioritized_k1_is_prioritized_sampler(storage):
+    def buffer(sampler):
+        store = ListStorage(30) if storage == "list" else LazyTensorStorage(30)
+        rb = TensorDictReplayBuffer(storage=store, sampler=sampler, batch_size=6,
+                                    generator=torch.Generator().manual_seed(5))
+        rb.extend(TensorDict({"x": torch.arange(20.0)}, batch_size=[20]))
+        return rb
+
+    ours = buffer(PrioritizedBackwardSampler(30, 0.7, 0.5, backward_steps=1, squared_td_error=False))
+    stock = buffer(PrioritizedSampler(30, 0.7, 0.5))
+    priority = torch.linspace(0.1, 3.0, 20)
+    for rb in (ours, stock):  # without a storage, as TorchRL allows for a 1-D index
+        rb.sampler.update_priority(torch.arange(20), priority)
+    for _ in range(4):
+        a, b = ours.sample(), stock.sample()
+        assert set(a.keys(True)) == set(b.keys(True))
+        assert torch.equal(a["index"], b["index"])
+        torch.testing.assert_close(a["priority_weight"], b["priority_weight"])
+        for rb, sample in ((ours, a), (stock, b)):
+            sample["td_error"] = sample["x"] / 10 + 0.01
+            rb.update_tensordict_priority(sample)
+
+
+def test_prioritized_k1_squared_convention_takes_the_root():
+    ours = PrioritizedBackwardSampler(10, 1.0, 1.0, eps=0.0, backward_steps=1)
+    stock = PrioritizedSampler(10, 1.0, 1.0, eps=0.0)
+    ours.update_priority(torch.arange(3), torch.tensor([4.0, 9.0, 16.0]))  # squared TD errors
+    stock.update_priority(torch.arange(3), torch.tensor([2.0, 3.0, 4.0]))
+    assert ours.default_priority == stock.default_priority == 4.0
+
+
+def test_chain_without_storage_is_refused():
+    sampler = PrioritizedBackwardSampler(10, 1.0, 1.0, backward_steps=2)
+    with pytest.raises(RuntimeError, match="needs the storage to find predecessors"):
+        sampler.update_priority(torch.arange(3), torch.ones(3))
+
+
+def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
+    storage = LazyTensorStorage(40)
+    storage.set(torch.arange(12), episodes([5, 7]))
+    ours = PrioritizedBackwardSampler(40, 0.5, 1.0, backward_steps=3)
+    rb = TensorDictReplayBuffer(storage=storage, sampler=ours, batch_size=9)
+    stock = PrioritizedSampler(40, 0.5, 1.0)
+    TensorDictReplayBuffer(storage=storage, sampler=stock)
+    assert ours.default_priority == stock.default_priority == 1.0
+    # every priority equal: every importance weight is 1
+    assert torch.equal(rb.sample()["priority_weight"], torch.ones(9))
+
+
+# -- never silently wrong chains -------------------------------------------------
+
+
+def test_episode_ends_without_done_come_from_terminated_or_truncated():
+    def chains(ends):
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100),
+                                    sampler=BackwardSampler(3), batch_size=30,
+                                    generator=torch.Generator().manual_seed(0))
+        rb.extend(episodes([4, 6, 3, 5], ends=ends))
+        return [rb.sample() for _ in range(5)]
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an end signal exists: no warning
+        with_done, without = chains(("done",)), chains(("terminated", "truncated"))
+    for a, b in zip(with_done, without):
+        assert torch.equal(a["index"], b["index"])
+        assert_true_predecessors(b, 3)
+
+
+def test_no_end_signal_warns_once():
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), sampler=BackwardSampler(2),
+                                batch_size=4)
+    rb.extend(episodes([10], ends=()))
+    with pytest.warns(UserWarning, match="one trajectory"):
+        rb.sample()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rb.sample()
+    # saying the data has no episode ends is not warned about
+    quiet = TensorDictReplayBuffer(storage=LazyTensorStorage(50), batch_size=4,
+                                   sampler=BackwardSampler(2, end_key=None, traj_key=None))
+    quiet.extend(episodes([10], ends=()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        quiet.sample()
+
+
+def test_end_keys_union_and_exclusive_with_end_key():
+    data = episodes([3, 4], ends=())
+    data["next", "crashed"] = torch.zeros(7, 1, dtype=torch.bool)
+    data["next", "crashed"][2] = True  # the first episode's end
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(20), batch_size=8,
+                                sampler=BackwardSampler(2, end_keys=[("next", "crashed"), ("next", "gone")]))
+    rb.extend(data)
+    for _ in range(10):
+        assert_true_predecessors(rb.sample(), 2)
+    with pytest.raises(ValueError, match="exclusive"):
+        BackwardSampler(2, end_key="x", end_keys=["y"])
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_writer_out_of_time_order_is_refused(prioritized):
+    sampler = (PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2) if prioritized
+               else BackwardSampler(2))
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(8), sampler=sampler, batch_size=4,
+                                writer=TensorDictMaxValueWriter(rank_key="score"))
+    data = episodes([6, 6])
+    data["score"] = torch.tensor([5.0, 1, 7, 3, 8, 2, 6, 4, 9, 0.5, 10, 11])
+    for row in data.split(1):  # full after 8: the writer replaces the lowest score's slot
+        rb.extend(row)
+    with pytest.raises(RuntimeError, match="writes in time order"):
+        rb.sample()
+    # no chain, no claim on the order: the stock behaviour
+    drop_in = TensorDictReplayBuffer(storage=LazyTensorStorage(8), sampler=BackwardSampler(1),
+                                     batch_size=4, writer=TensorDictMaxValueWriter(rank_key="score"))
+    for row in data.split(1):
+        drop_in.extend(row)
+    assert drop_in.sample().shape == (4,)
+
+
+def test_round_robin_wraps_are_in_order():
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(7), sampler=BackwardSampler(3),
+                                batch_size=6)
+    data = episodes([5, 9, 4, 8])
+    for chunk in data.split([1, 7, 3, 5, 10]):  # wraps inside and between writes
+        rb.extend(chunk)
+        if len(rb) >= 3:
+            assert_true_predecessors(rb.sample(), 3)
+
+
+def test_n_step_data_is_refused():
+    data = episodes([6, 6])
+    data["next", "terminated"] = data["next", "done"].clone()
+    data["next", "truncated"] = torch.zeros_like(data["next", "done"])
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(30), sampler=BackwardSampler(2),
+                                batch_size=4, transform=MultiStepTransform(n_steps=3, gamma=0.9))
+    rb.extend(data)
+    rb.extend(data)
+    with pytest.raises(ValueError, match="n-step data"):
+        rb.sample()
+
+
+def test_chain_keys_false_writes_only_the_next_action():
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(30), batch_size=6,
+                                sampler=BackwardSampler(3, chain_keys=False))
+    data = episodes([5, 5])
+    rb.extend(data)
+    sample = rb.sample()
+    added = set(sample.keys(True, True)) - set(data.keys(True, True))
+    assert added == {("next", "action"), "index"}
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
+    def buffer(stepwise):
+        sampler = (PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
+                   if prioritized else BackwardSampler(3, stepwise=stepwise))
+        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=sampler,
+                                    generator=torch.Generator().manual_seed(1))
+        rb.extend(episodes([7, 9, 5, 8]))
+        return rb
+
+    whole, stepwise = buffer(False), buffer(True)
+    for _ in range(3):
+        chain = whole.sample(15).reshape(3, 5)
+        for j in range(3):
+            step = stepwise.sample(5)
+            assert (step["backward_step"] == j).all()
+            for key in ("index", ("next", "action"), "chain_restart"):
+                assert torch.equal(step[key], chain[j][key])
+            if prioritized:
+                torch.testing.assert_close(step["priority_weight"], chain[j]["priority_weight"])
+    # a write ends the chain being handed out: the next call starts a new one
+    assert (stepwise.sample(5)["backward_step"] == 0).all()
+    stepwise.extend(episodes([3]))
+    assert (stepwise.sample(5)["backward_step"] == 0).all()

@@ -1,0 +1,4 @@
+"""Losses for DQBS, next to TorchRL's ``DQNLoss``. Imports torch, tensordict and torchrl only."""
+from torchrl_dqbs.objectives.sarsa import SARSALoss
+
+__all__ = ["SARSALoss"]

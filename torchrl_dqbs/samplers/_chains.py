@@ -1,0 +1,570 @@
+"""Backward chains over TorchRL storages (the paper's Algorithms 2-4).
+
+A *chain* is what one DQBS iteration trains on: ``backward_steps`` batches of
+``b`` rows each, step-major. Step 0 is drawn by the base rule (uniform here,
+by priority in :class:`PrioritizedBackwardSampler`); row ``c`` of step ``j``
+is the *predecessor* of row ``c`` of step ``j - 1``: the transition stored for
+the step before it in the same episode.
+
+Trajectory structure is read from the storage itself, in O(rows) per query:
+the ring-buffer slot before a transition holds its predecessor unless that
+transition is the oldest one stored (the write seam, or slot 0 of a storage
+that is not full yet), the slot before it ended an episode (``end_key``), or it
+belongs to another trajectory (``traj_key``, when the storage has it). Time is
+dimension 0; further dimensions (``ndim=2`` storages, filled with
+``[lanes, time]`` data along ``dim_extend=1`` or ``[time, lanes]`` along
+``dim_extend=0``) are independent lanes.
+
+A chain handles a few hundred positions, so its cost is per-call overhead,
+not arithmetic: positions are numpy arrays (a numpy call costs a fraction of
+a torch one), the storage must live on the CPU, and its columns are read
+through views, never copied.
+"""
+from __future__ import annotations
+
+import functools
+import itertools
+import math
+import warnings
+from collections.abc import Iterable, Iterator
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import is_tensor_collection
+from tensordict.utils import NestedKey
+from torchrl.data.replay_buffers.sample_units import Sequence
+from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+
+# Rounds of fresh draws for restart anchors before falling back to an exact draw
+# over all transitions that have a predecessor (an O(N) pass, only reached
+# when such transitions are rare).
+_RESTART_ROUNDS = 16
+
+
+DEFAULT_END_KEY = ("next", "done")
+
+
+def _last(key: NestedKey) -> str:
+    return key if isinstance(key, str) else key[-1]
+
+
+def _replace_last(key: NestedKey, name: str) -> NestedKey:
+    return name if isinstance(key, str) else (*key[:-1], name)
+
+
+def _few(values) -> str:
+    values = [int(v) for v in values]
+    return ", ".join(map(str, values[:6])) + (", ..." if len(values) > 6 else "")
+
+
+def _normalize_key(key: NestedKey | None) -> NestedKey | None:
+    # Hydra/omegaconf hands nested keys over as lists.
+    if key is None or isinstance(key, str):
+        return key
+    return tuple(key)
+
+
+@functools.lru_cache(maxsize=64)
+def _offsets(back: int, lanes: int) -> np.ndarray:
+    """Flat offsets of the ring slots ``0..back`` steps back, as a column."""
+    offsets = (np.arange(back + 1) * lanes)[:, None]
+    offsets.flags.writeable = False  # shared by every call
+    return offsets
+
+
+@functools.lru_cache(maxsize=64)
+def _step_numbers(lanes: int, steps: int, rows: int) -> np.ndarray:
+    # Copied into each sample: a user may modify a sample in place.
+    numbers = np.tile(np.arange(steps).repeat(rows), lanes)
+    numbers.flags.writeable = False
+    return numbers
+
+
+def _per_position(column: torch.Tensor, ndim: int) -> torch.Tensor:
+    """A view of ``column`` with one row per flat position: ``[positions, *features]``."""
+    if not column.is_cpu:
+        raise NotImplementedError(
+            "backward sampling reads the storage with numpy: keep the replay "
+            f"buffer's storage on the CPU (got a column on {column.device})."
+        )
+    if type(column) is not torch.Tensor:
+        # e.g. a MemoryMappedTensor: the same memory, without its per-op overhead.
+        column = column.as_subclass(torch.Tensor)
+    # ``view``, not ``reshape``: a column is never copied (it may be huge).
+    return column if ndim == 1 else column.view(-1, *column.shape[ndim:])
+
+
+def _first_element(column: torch.Tensor) -> np.ndarray:
+    """A 1-D numpy view of the first feature of each position (flags, trajectory ids)."""
+    column = column.numpy()
+    while column.ndim > 1:
+        column = column[..., 0]
+    return column
+
+
+class _Trajectories:
+    """Episode adjacency of the transitions in a storage, at one instant.
+
+    Positions are flat numpy indices, ``time * lanes + lane`` (row-major, as
+    TorchRL's priority trees number them), so the ring slot before a position
+    is ``lanes`` positions earlier, modulo the written size. Holds views of
+    the storage's columns (no copies); every query costs O(positions asked),
+    whatever the storage size.
+    """
+
+    def __init__(
+        self,
+        storage: Storage,
+        end_key_groups: tuple[tuple[NestedKey, ...], ...],
+        traj_key: NestedKey | None,
+        action_key: NestedKey | None = None,
+        newest: int | None = None,
+    ):
+        if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
+            raise RuntimeError(
+                "Cannot sample from an empty storage: extend the buffer first."
+            )
+        if not isinstance(storage, TensorStorage) or not is_tensor_collection(
+            getattr(storage, "_storage", None)
+        ):
+            raise TypeError(
+                "backward sampling needs a TensorStorage holding a TensorDict "
+                "(LazyTensorStorage or LazyMemmapStorage filled with TensorDicts) "
+                f"to read episode boundaries; got {type(storage).__name__}."
+            )
+        # storage.shape and storage._is_full each call len(storage), which goes
+        # through torch.compile's disable wrapper (several us): read the length
+        # once, and derive them as TorchRL does.
+        length = storage._len
+        data = storage._storage
+        self.ndim = storage.ndim
+        lanes = data.batch_size[1 : self.ndim]
+        self.lanes = math.prod(lanes)
+        written = -(-length // self.lanes)  # time slots
+        self.shape = (written, *lanes)  # the written part
+        self.size = written * self.lanes  # flat positions wrap modulo this
+        full = length == storage.max_size
+        if newest is None:
+            if full and storage._last_cursor_index is None:
+                raise RuntimeError(
+                    "cannot locate the write seam of this full storage: it was loaded "
+                    "without the sampler's state. Load the whole buffer (rb.loads / "
+                    "rb.load_state_dict) so the sampler knows the newest slot."
+                )
+            newest = Sequence._newest_index(storage, written)
+        oldest = (newest + 1) % written if full else 0
+        # The time slot that nothing follows: the ring slot after it is the oldest.
+        self.last = (oldest - 1) % written
+
+        def column(key):
+            value = None if key is None else data.get(key, None)
+            return None if value is None else _per_position(value, self.ndim)
+
+        if "steps_to_next_obs" in data.keys():
+            raise ValueError(
+                "the storage holds n-step data (MultiStepTransform's 'steps_to_next_obs'): "
+                "a row's ('next', ...) entries are n steps ahead, so the SARSA target of "
+                "its predecessor would bootstrap on the wrong state. Store 1-step "
+                "transitions for backward_steps > 1, or use backward_steps=1."
+            )
+        # The end flags of the first group the storage holds any of, OR-ed per query.
+        self.ends = []
+        for group in end_key_groups:
+            self.ends = [_first_element(c) for c in map(column, group) if c is not None]
+            if self.ends:
+                break
+        traj = column(traj_key)
+        self.traj = None if traj is None else _first_element(traj)
+        # No end signal at all: one trajectory, bounded by the write seam only.
+        self.unbounded = not self.ends and self.traj is None
+        self.action = column(action_key)
+        if action_key is not None and self.action is None:
+            raise KeyError(
+                f"backward sampling reads the successor's action from key "
+                f"{action_key!r}, which the storage does not hold; set action_key "
+                "to the key your data stores actions under."
+            )
+
+    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+        """The ring positions from ``pos`` back ``back`` slots, and where they end.
+
+        For flat positions ``pos`` of shape ``[..., n]``, returns ``walk``,
+        ``[..., back + 1, n]``, whose row ``r`` lies ``r`` slots before
+        ``pos``, and ``ends``, the same shape: true where the slot after a
+        position does not hold its successor (the position is the newest slot,
+        ended an episode, or the next slot holds another trajectory). So for
+        ``r >= 1``, ``ends[r]`` tells where ``walk[r]`` is *not* the
+        predecessor of ``walk[r - 1]``.
+        """
+        walk = (pos[..., None, :] - _offsets(back, self.lanes)) % self.size
+        time = walk if self.lanes == 1 else walk // self.lanes
+        ends = time == self.last  # the write seam
+        for end in self.ends:
+            np.logical_or(ends, end[walk], out=ends)
+        if self.traj is not None:
+            ids = self.traj[walk]
+            ends[..., 1:, :] |= ids[..., 1:, :] != ids[..., :-1, :]
+            ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
+        return walk, ends
+
+    def action_at(self, flat: np.ndarray) -> torch.Tensor:
+        """The actions stored at flat positions, as a new tensor."""
+        try:
+            # At a few hundred rows, numpy's gather costs half of torch's. ``take`` first
+            # copies a strided array whole (a lane's column): index that one instead.
+            column = self.action.numpy()
+            return torch.from_numpy(column.take(flat, axis=0) if column.flags.c_contiguous
+                                    else column[flat])
+        except TypeError:  # a dtype numpy lacks, e.g. bfloat16
+            return self.action.index_select(0, torch.from_numpy(flat))
+
+    def flat(self, pos: tuple[torch.Tensor, ...]) -> np.ndarray:
+        """Flat positions of coordinate tuples."""
+        coordinates = [torch.as_tensor(c).numpy() for c in pos]
+        return coordinates[0] if self.ndim == 1 else np.ravel_multi_index(coordinates, self.shape)
+
+    def coordinates(self, flat: np.ndarray) -> tuple[torch.Tensor, ...]:
+        if self.ndim == 1:
+            return (torch.from_numpy(flat),)
+        return tuple(map(torch.from_numpy, np.unravel_index(flat, self.shape)))
+
+    def storage_index(self, flat: np.ndarray):
+        """The index ``storage.get`` takes: flat for 1-D storages, coordinates else."""
+        return torch.from_numpy(flat) if self.ndim == 1 else self.coordinates(flat)
+
+
+def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
+    """Any TorchRL index form (int, flat tensor, tuple, [n, ndim]) -> coordinate tuple."""
+    if isinstance(index, tuple):
+        return tuple(torch.as_tensor(i, dtype=torch.long).reshape(-1) for i in index)
+    index = torch.as_tensor(index, dtype=torch.long)
+    if ndim > 1 and index.ndim >= 2 and index.shape[-1] == ndim:
+        return tuple(index.reshape(-1, ndim).unbind(-1))
+    return (index.reshape(-1),)
+
+
+def _lengths(ends: np.ndarray) -> dict[int, int]:
+    """The walks that break, with how many steps each lasts.
+
+    ``ends`` is :meth:`_Trajectories.walk`'s, ``[blocks, steps, n]``: walk
+    ``c`` of block ``i`` is numbered ``i * n + c``. Walks that never break
+    are left out.
+    """
+    steps, n = ends.shape[-2:]
+    lengths = {}
+    # Row-major order, so each walk's first break comes first. Row 0 would
+    # only say that a walk's start has no successor.
+    for flat in ends.ravel().nonzero()[0].tolist():
+        block, step = divmod(flat, steps * n)
+        step, column = divmod(step, n)
+        if step:
+            lengths.setdefault(block * n + column, step)
+    return lengths
+
+
+def _sample_chains(
+    lanes: list[tuple[Any, Storage, _Trajectories]], joint: _Trajectories, b: int
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """One chain of ``b`` rows a step for each lane, walked at once over ``joint``.
+
+    ``lanes`` holds ``(sampler, storage, trajectories)`` per lane: its sampler's base rule,
+    generator and restarts act on its own storage and trajectories, whose position ``p`` is
+    ``joint``'s position ``p * len(lanes) + lane`` (one lane: ``joint`` itself). Returns the
+    rows' positions in ``joint``, lane-major and step-major within a lane, and their info.
+    """
+    sampler = lanes[0][0]
+    k, n = sampler.backward_steps, len(lanes)
+    # One draw by the base rule gives step 0 of the b chains and, when there are backward
+    # steps, b spare anchors for the chains that break (about one per episode length).
+    blocks = 1 if k == 1 else 2
+    start = [s._draw_base(storage, trajectories, blocks * b) for s, storage, trajectories in lanes]
+    start = start[0][None] if n == 1 else np.stack(start)
+    anchors = start if n == 1 else start * n + np.arange(n)[:, None]
+    walk, ends = joint.walk(anchors.reshape(n * blocks, b), back=k - 1)
+    # walk[lane * blocks] holds step j of the lane's chains in row j; the rest, its spares' walks.
+    walk, ends = walk.reshape(n, blocks, k, b), ends.reshape(n, blocks, k, b)
+    rows = walk[:, 0].reshape(n, k * b)
+    restart = np.zeros((n, k * b), dtype=bool)
+    per_lane = [{} for _ in lanes]  # lane -> {its walk number: length}, as _lengths numbers them
+    for walk_number, length in _lengths(ends.reshape(n * blocks, k, b)).items():
+        i, own = divmod(walk_number, blocks * b)
+        per_lane[i][own] = length
+    for i, ((s, storage, trajectories), own) in enumerate(zip(lanes, per_lane)):
+        broken_chains = [chain for chain in own if chain < b]
+        if broken_chains:  # restarts are the lane's own, in its own positions
+            own_rows = (rows[i] - i) // n
+            s._restart(storage, trajectories, start[i], own, broken_chains, own_rows, restart[i])
+            rows[i] = own_rows * n + i
+    # Step 0's successors are only read, never trained on by a backward step.
+    successor_valid = np.ones((n, k * b), dtype=bool)
+    np.logical_not(ends[:, 0, 0], out=successor_valid[:, :b])
+    # One slot later where the successor is valid; where step 0 has none,
+    # its next action repeats its own.
+    rows, successor_valid = rows.reshape(-1), successor_valid.reshape(-1)
+    following = (rows + successor_valid * joint.lanes) % joint.size
+    info = {("next", sampler.action_key): joint.action_at(following)}
+    if sampler.chain_keys:
+        info["backward_step"] = torch.from_numpy(_step_numbers(n, k, b).copy())
+        info["successor_valid"] = torch.from_numpy(successor_valid)
+        info["chain_restart"] = torch.from_numpy(restart.reshape(-1))
+    return rows, info
+
+
+class _ChainSampling:
+    """Walks chains backwards from base anchors; the base rule is the subclass's.
+
+    With ``backward_steps=1`` there is no chain: a subclass samples, updates and writes exactly
+    as its stock TorchRL sampler (``_stock_sample``), so that it is a drop-in for it.
+    """
+
+    def _init_chain(
+        self,
+        backward_steps: int,
+        end_key: NestedKey | None,
+        end_keys: Iterable[NestedKey] | None,
+        traj_key: NestedKey | None,
+        action_key: NestedKey,
+        chain_keys: bool,
+        stepwise: bool,
+    ) -> None:
+        if isinstance(backward_steps, bool) or not isinstance(backward_steps, int):
+            raise TypeError(
+                f"backward_steps must be an int >= 1, got {backward_steps!r}."
+            )
+        if backward_steps < 1:
+            raise ValueError(
+                f"backward_steps must be >= 1 (1 is plain DQN sampling), got {backward_steps}."
+            )
+        if end_keys is not None and _normalize_key(end_key) != DEFAULT_END_KEY:
+            raise ValueError("end_key and end_keys are exclusive: pass one of them.")
+        self.backward_steps = backward_steps
+        # Time index of the newest write. TorchRL storages forget their cursor
+        # when loaded, so the sampler keeps (and saves) it to find the write seam.
+        self._newest = None
+        self.end_key = _normalize_key(end_key)
+        self.end_keys = None if end_keys is None else tuple(map(_normalize_key, end_keys))
+        self.traj_key = _normalize_key(traj_key)
+        self.action_key = _normalize_key(action_key)
+        self.chain_keys = chain_keys
+        self.stepwise = stepwise
+        self._forget_writes()
+        self._warned_unbounded = False
+
+    def _forget_writes(self) -> None:
+        # Why the writes so far are not in time order (None while they are), and the newest
+        # slots at which they wrapped to slot 0 (checked against the capacity when sampling).
+        self._unordered, self._wrap_points = None, set()
+        self._chain = None  # stepwise: the chain being handed out, and its next step
+
+    @property
+    def _chain_settings(self) -> tuple:
+        """What makes two samplers walk the same chains over the same storage."""
+        return (self.backward_steps, self._end_key_groups, self.traj_key, self.action_key,
+                self.chain_keys)
+
+    @property
+    def _end_key_groups(self) -> tuple[tuple[NestedKey, ...], ...]:
+        """Where episode ends are read: the first group the storage holds any key of."""
+        if self.end_keys is not None:  # a union, as SliceSampler's end_keys
+            return (self.end_keys,)
+        if self.end_key is None:
+            return ()
+        groups = ((self.end_key,),)
+        if _last(self.end_key) == "done":  # no "done": terminated | truncated
+            groups += (tuple(_replace_last(self.end_key, flag) for flag in ("terminated", "truncated")),)
+        return groups
+
+    def _record_write(self, index) -> None:
+        if isinstance(index, tuple):
+            time = index[0]
+        else:
+            index = torch.as_tensor(index)
+            time = index[..., 0] if index.ndim == 2 else index
+        time = torch.as_tensor(time).reshape(-1).numpy()
+        if not time.size:
+            return
+        self._chain = None  # a write may overwrite the rows of a chain being handed out
+        if self.backward_steps > 1 and self._unordered is None:
+            self._unordered = self._out_of_order(time)
+        self._newest = int(time[-1])
+
+    def _out_of_order(self, time: np.ndarray) -> str | None:
+        """Why the time slots of one write do not continue the ring in order (None if they do).
+
+        ``time`` is in write order (TorchRL's writers index time-major, a slot once per lane).
+        A round-robin writer steps one slot at a time and wraps to slot 0 after the last
+        slot; where it wrapped is checked against the storage's size when sampling.
+        """
+        if (time < 0).any():
+            return "it skipped rows (index -1)"
+        slots = time[np.r_[True, time[1:] != time[:-1]]]
+        if self._newest is not None:
+            slots = np.r_[self._newest, slots]
+        jumps = np.flatnonzero(np.diff(slots) != 1)
+        wrong = jumps[slots[jumps + 1] != 0]
+        if wrong.size:
+            return f"it wrote slot {slots[wrong[0] + 1]} after slot {slots[wrong[0]]}"
+        self._wrap_points.update(slots[jumps].tolist())
+        if len(self._wrap_points) > 1:
+            return f"it wrapped to slot 0 after slots {_few(sorted(self._wrap_points))}"
+        return None
+
+    def _check_writes(self, trajectories: _Trajectories) -> None:
+        """Refuses chains over writes that were not in time order ("slot before = step before")."""
+        last = trajectories.shape[0] - 1  # a round-robin writer wraps after the last slot only
+        if self._unordered is None and self._wrap_points - {last}:
+            self._unordered = f"it wrapped to slot 0 after slot {min(self._wrap_points - {last})}"
+        if self._unordered is not None:
+            raise RuntimeError(
+                f"{type(self).__name__} reads the ring slot before a transition as the step "
+                "before it, which needs a writer that writes in time order (TorchRL's default "
+                "RoundRobinWriter / TensorDictRoundRobinWriter). This buffer's writer does not "
+                f"({self._unordered}), e.g. a TensorDictMaxValueWriter: use a round-robin writer, "
+                "or backward_steps=1."
+            )
+        self._wrap_points.clear()
+
+    def _trajectories(self, storage: Storage, action_key=None) -> _Trajectories:
+        trajectories = _Trajectories(
+            storage, self._end_key_groups, self.traj_key, action_key, newest=self._newest
+        )
+        self._check_writes(trajectories)
+        looked_for = self._end_key_groups or self.traj_key is not None
+        if trajectories.unbounded and looked_for and not self._warned_unbounded:
+            self._warned_unbounded = True
+            keys = self.end_keys or (self.end_key,)
+            warnings.warn(
+                f"{type(self).__name__}: the storage holds none of the end keys {keys} "
+                f"(nor traj_key {self.traj_key!r}), so it is chained as one trajectory bounded "
+                "by the write seam only: chains cross episode boundaries wherever the data has "
+                "them. Pass end_key / end_keys / traj_key naming your data's episode ends, or "
+                "end_key=None and traj_key=None to say the data has none.",
+                stacklevel=3,
+            )
+        return trajectories
+
+    # -- the base rule, per subclass -------------------------------------
+    def _draw_base(
+        self, storage: Storage, trajectories: _Trajectories, n: int
+    ) -> np.ndarray:
+        """``n`` flat positions drawn by the base rule."""
+        raise NotImplementedError
+
+    def _draw_exact(
+        self, trajectories: _Trajectories, candidates: np.ndarray, n: int
+    ) -> np.ndarray:
+        """Indices into the flat positions ``candidates`` of ``n`` draws by the base rule."""
+        raise NotImplementedError
+
+    # -- the chain -------------------------------------------------------
+    def _rows_per_step(self, batch_size: int) -> int:
+        if batch_size % self.backward_steps or batch_size < self.backward_steps:
+            raise ValueError(
+                f"batch_size ({batch_size}) must be a positive multiple of "
+                f"backward_steps ({self.backward_steps}): one sample is one chain of "
+                f"backward_steps steps of batch_size // backward_steps rows each. "
+                f"Use batch_size={self.backward_steps * max(1, batch_size // self.backward_steps)}."
+            )
+        return batch_size // self.backward_steps
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
+        if self.backward_steps == 1:
+            return self._stock_sample(storage, batch_size)
+        if not self.stepwise:
+            rows, info, trajectories = self._sample_chain(storage, batch_size)
+            return trajectories.storage_index(rows), info
+        # One step a call: a new chain of batch_size rows a step, or the next step of this one.
+        if self._chain is None or self._chain[0].size != batch_size * self.backward_steps:
+            self._chain = [*self._sample_chain(storage, batch_size * self.backward_steps), 0]
+        rows, info, trajectories, step = self._chain
+        self._chain[3] = step + 1
+        if step + 1 == self.backward_steps:
+            self._chain = None
+        part = slice(step * batch_size, (step + 1) * batch_size)
+        return trajectories.storage_index(rows[part]), {key: v[part] for key, v in info.items()}
+
+    def _sample_chain(
+        self, storage: Storage, batch_size: int
+    ) -> tuple[np.ndarray, dict[str, Any], _Trajectories]:
+        """Flat positions of one chain, step-major, and its per-row info."""
+        trajectories = self._trajectories(storage, self.action_key)
+        rows, info = _sample_chains([(self, storage, trajectories)], trajectories,
+                                    self._rows_per_step(batch_size))
+        return rows, self._chain_info(storage, rows, info), trajectories
+
+    def _chain_info(self, storage: Storage, rows: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        """The sample's info: the chain's, and the subclass's per-row additions."""
+        return info
+
+    def _restart(
+        self,
+        storage: Storage,
+        trajectories: _Trajectories,
+        start: np.ndarray,
+        lengths: dict[int, int],
+        broken_chains: list[int],
+        rows: np.ndarray,
+        restart: np.ndarray,
+    ) -> None:
+        """Restarts the chains that break (in place in ``rows`` and ``restart``).
+
+        A chain whose walk breaks at step ``s`` takes the next spare anchor that
+        has a predecessor: step ``s`` becomes that predecessor and the chain goes
+        on down the anchor's walk, restarting again where that one breaks.
+        Breaks are rare, so this is plain Python on a few numbers.
+        """
+        k, lanes, size = self.backward_steps, trajectories.lanes, trajectories.size
+        b = rows.size // k
+        spares = self._spares(storage, trajectories, start, lengths, first=b)
+        for chain in broken_chains:
+            step = lengths[chain]
+            while step < k:
+                anchor, length = next(spares)
+                restart[step * b + chain] = True
+                # The anchor's steps 1.. (its predecessors) become steps step..
+                for back in range(1, min(length, k - step + 1)):
+                    rows[(step + back - 1) * b + chain] = (anchor - back * lanes) % size
+                step += length - 1
+
+    def _spares(
+        self,
+        storage: Storage,
+        trajectories: _Trajectories,
+        anchors: np.ndarray,
+        lengths: dict[int, int],
+        first: int,
+    ) -> Iterator[tuple[int, int]]:
+        """Fresh base-rule anchors that have a predecessor, with their walks' lengths.
+
+        First ``anchors[first:]`` (their walks' ``lengths`` as
+        :func:`_lengths` gives them), then fresh draws of ``first`` anchors at
+        a time; after ``_RESTART_ROUNDS`` of those, exact draws among the
+        transitions that have a predecessor.
+        """
+        k, n = self.backward_steps, first
+        for round in itertools.count(1):
+            for column in range(first, len(anchors)):
+                length = lengths.get(column, k)
+                if length > 1:
+                    yield int(anchors[column]), length
+            if round <= _RESTART_ROUNDS:
+                fresh = self._draw_base(storage, trajectories, n)
+            else:
+                fresh = self._draw_with_predecessor(trajectories, n)
+            _, ends = trajectories.walk(fresh.reshape(1, n), back=k - 1)
+            anchors, lengths, first = fresh, _lengths(ends), 0
+
+    def _draw_with_predecessor(self, trajectories: _Trajectories, n: int) -> np.ndarray:
+        """``n`` base-rule draws among the transitions that have a predecessor (O(N))."""
+        every = np.arange(trajectories.size)
+        _, ends = trajectories.walk(every, back=1)
+        candidates = every[~ends[1]]
+        if not candidates.size:
+            raise ValueError(
+                "no stored transition has a predecessor in its episode, so no backward "
+                "step can be sampled: every stored episode has length 1, or end_key "
+                f"({self.end_key!r}) / traj_key ({self.traj_key!r}) mark every "
+                "transition as a boundary. Store longer episodes or use backward_steps=1."
+            )
+        return candidates[self._draw_exact(trajectories, candidates, n)]

@@ -1,0 +1,229 @@
+"""LaneSampler: each lane of an ``ndim=2`` storage of independent runs drawn by a sampler of its own."""
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import is_tensor_collection
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
+from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+
+from torchrl_dqbs.samplers._chains import _ChainSampling, _positions, _sample_chains, _Trajectories
+from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler
+
+__all__ = ["LaneSampler"]
+
+
+class _LaneTrajectories:
+    """One lane of a ``[time, lanes]`` :class:`_Trajectories`, as the lane's own storage would see it.
+
+    Position ``p`` is the lane's time slot, ``joint``'s position ``p * lanes + lane``. It answers
+    what a base rule and a restart ask (``size``, ``lanes``, ``flat``, ``walk``) through ``joint``,
+    without reading the storage again.
+    """
+
+    def __init__(self, joint: _Trajectories, lane: int):
+        self.joint, self.lane = joint, lane
+        self.size, self.lanes = joint.size // joint.lanes, 1
+
+    @staticmethod
+    def flat(pos: tuple[torch.Tensor, ...]) -> np.ndarray:
+        return torch.as_tensor(pos[0]).numpy()
+
+    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+        walk, ends = self.joint.walk(pos * self.joint.lanes + self.lane, back)
+        return walk // self.joint.lanes, ends
+
+
+class LaneSampler(Sampler):
+    """Samples every lane of an ``ndim=2`` storage with a sampler (and generator) of its own.
+
+    The storage holds ``[time, lanes]`` data, one lane per independent run (e.g.
+    one per seed, written one step of all lanes at a time along ``dim_extend=0``).
+    Lane ``i`` is drawn by ``samplers[i]`` from its own column, with its own
+    generator, exactly as that sampler would draw from a storage holding the
+    column alone: so a run that is a lane of a shared buffer reads the same rows
+    as the run with a buffer of its own. A sample of ``batch_size`` rows holds
+    ``batch_size // lanes`` rows of each lane, lane-major, with the lane
+    samplers' per-row info concatenated in the same order. Writes, priority
+    updates (``rb.update_priority``, which reaches every kind of sampler) and
+    checkpoints are routed to each lane's sampler the same way.
+
+    Args:
+        samplers (list of Sampler): one per lane, e.g. :class:`BackwardSampler` or
+            :class:`PrioritizedBackwardSampler`, or TorchRL's ``RandomSampler``.
+        generators (list of torch.Generator, optional): one per lane; the buffer's
+            own generator is not used.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from torchrl_dqbs import BackwardSampler, LaneSampler
+        >>> rb = TensorDictReplayBuffer(
+        ...     storage=LazyTensorStorage(2 * 50, ndim=2),  # 50 steps of 2 lanes
+        ...     sampler=LaneSampler([BackwardSampler(2), BackwardSampler(2)],
+        ...                         [torch.Generator().manual_seed(s) for s in (1, 2)]),
+        ...     dim_extend=0,
+        ... )
+        >>> for t in range(10):  # one step of both lanes at a time: [1, lanes]
+        ...     _ = rb.extend(TensorDict({"action": torch.tensor([[t, 100 + t]]),
+        ...                               ("next", "done"): torch.zeros(1, 2, 1, dtype=torch.bool)},
+        ...                              batch_size=[1, 2]))
+        >>> chains = rb.sample(2 * 4).reshape(2, 2, 2)  # lanes x steps x rows
+        >>> bool((chains[1]["action"] >= 100).all())  # lane 1 reads only its own column
+        True
+    """
+
+    def __init__(self, samplers: list[Sampler], generators: list[torch.Generator] | None = None):
+        self.samplers = list(samplers)
+        if not self.samplers:
+            raise ValueError("LaneSampler needs one sampler per lane, got none.")
+        self.generators = list(generators) if generators is not None else [None] * len(self.samplers)
+        if len(self.generators) != len(self.samplers):
+            raise ValueError(f"{len(self.generators)} generators for {len(self.samplers)} lanes.")
+        for sampler, generator in zip(self.samplers, self.generators):
+            sampler._rng = generator
+        self._views, self._viewed = None, None
+        # chain samplers alike (one class, steps and keys) walk all lanes at once
+        first = self.samplers[0]
+        if any(getattr(s, "stepwise", False) for s in self.samplers):
+            raise ValueError("LaneSampler draws whole chains: pass lane samplers with stepwise=False.")
+        self._chains = isinstance(first, _ChainSampling) and first.backward_steps > 1 and all(
+            type(s) is type(first) and s._chain_settings == first._chain_settings
+            for s in self.samplers)
+
+    @property
+    def lanes(self) -> int:
+        return len(self.samplers)
+
+    @property
+    def prioritized(self) -> bool:
+        return all(isinstance(s, PrioritizedSampler) for s in self.samplers)
+
+    @property
+    def beta(self) -> float:
+        return self.samplers[0].beta
+
+    @beta.setter
+    def beta(self, value: float) -> None:  # TorchRL's schedulers set rb.sampler.beta
+        for sampler in self.samplers:
+            sampler.beta = value
+
+    def _lane_views(self, storage: Storage) -> list[TensorStorage]:
+        """Each lane's column as a storage of its own (views: nothing is copied)."""
+        data = getattr(storage, "_storage", None)
+        if storage.ndim != 2 or not is_tensor_collection(data) or data.batch_size[1] != self.lanes:
+            raise ValueError(
+                f"LaneSampler reads an ndim=2 TensorStorage of [time, {self.lanes}] "
+                f"TensorDicts (one column per lane); got ndim={storage.ndim}"
+                + (f" with batch size {tuple(data.batch_size)}." if is_tensor_collection(data) else ".")
+            )
+        if self._viewed is not data:  # first use, or a buffer loaded into new memory
+            self._views = []
+            for lane, generator in enumerate(self.generators):
+                view = TensorStorage(data[:, lane], device="auto")
+                view._rng = generator  # RandomSampler draws with the storage's generator
+                self._views.append(view)
+            self._viewed = data
+        length = storage._len_along_dim0
+        for view in self._views:
+            view._len = length
+        return self._views
+
+    def _per_lane(self, index) -> Iterator[tuple[Sampler, torch.Tensor]]:
+        time, lane = _positions(index, 2)
+        for i, sampler in enumerate(self.samplers):
+            yield sampler, time[lane == i]
+
+    def sample(self, storage: Storage, batch_size: int) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
+        if batch_size % self.lanes:
+            raise ValueError(f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes}).")
+        rows = batch_size // self.lanes
+        views = self._lane_views(storage)
+        if self._chains:
+            return self._sample_chains(storage, views, rows)
+        times, infos = [], []
+        for sampler, view in zip(self.samplers, views):
+            index, info = sampler.sample(view, rows)
+            times.append(_positions(index, 1)[0])
+            infos.append(info)
+        lane = torch.arange(self.lanes).repeat_interleave(rows)
+        info = {key: torch.cat([i[key] for i in infos]) for key in infos[0]}
+        return (torch.cat(times), lane), info
+
+    def _sample_chains(self, storage: Storage, views: list[TensorStorage], rows: int):
+        """Every lane's chain walked at once over the whole storage (one pass, not one per lane);
+        each lane's base draws and restarts are its own sampler's, on its own column."""
+        first = self.samplers[0]
+        joint = _Trajectories(storage, first._end_key_groups, first.traj_key, first.action_key,
+                              newest=first._newest)
+        for sampler in self.samplers:
+            sampler._check_writes(joint)
+        lanes = [(sampler, view, _LaneTrajectories(joint, lane))
+                 for lane, (sampler, view) in enumerate(zip(self.samplers, views))]
+        flat, info = _sample_chains(lanes, joint, first._rows_per_step(rows))
+        if isinstance(first, PrioritizedBackwardSampler):
+            own = flat.reshape(self.lanes, -1) // self.lanes  # each lane's rows in its own column
+            info["priority_weight"] = torch.cat([
+                sampler._weights(view, lane_rows) for sampler, view, lane_rows in zip(self.samplers, views, own)])
+        return joint.storage_index(flat), info
+
+    def extend(self, index) -> None:
+        for sampler, time in self._per_lane(index):
+            sampler.extend(time)
+
+    def add(self, index) -> None:
+        self.extend(index)
+
+    def mark_update(self, index, *, storage: Storage | None = None) -> None:
+        views = self._lane_views(storage)
+        for (sampler, time), view in zip(self._per_lane(index), views):
+            sampler.mark_update(time, storage=view)
+
+    def update_priority(self, index, priority, *, storage: Storage | None = None) -> None:
+        time, lane = _positions(index, 2)
+        priority = torch.as_tensor(priority).reshape(-1)
+        for i, (sampler, view) in enumerate(zip(self.samplers, self._lane_views(storage))):
+            mine = lane == i
+            sampler.update_priority(time[mine], priority[mine], storage=view)
+
+    def _empty(self) -> None:
+        for sampler in self.samplers:
+            sampler._empty()
+
+    # The lanes' generators are the sampler's own (the buffer's, which TorchRL saves, is
+    # not used): a checkpoint carries them, so a loaded buffer draws what the saved one would.
+    def _generator_states(self) -> list[torch.Tensor | None]:
+        return [None if g is None else g.get_state() for g in self.generators]
+
+    def _set_generator_states(self, states: list[torch.Tensor | None]) -> None:
+        for generator, state in zip(self.generators, states, strict=True):
+            if generator is not None and state is not None:
+                generator.set_state(state)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"lanes": [sampler.state_dict() for sampler in self.samplers],
+                "generators": self._generator_states()}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        for sampler, state in zip(self.samplers, state_dict["lanes"], strict=True):
+            sampler.load_state_dict(state)
+        self._set_generator_states(state_dict["generators"])
+
+    def dumps(self, path) -> None:
+        for lane, sampler in enumerate(self.samplers):
+            (Path(path) / f"lane_{lane}").mkdir(parents=True, exist_ok=True)
+            sampler.dumps(Path(path) / f"lane_{lane}")
+        torch.save(self._generator_states(), Path(path) / "generators.pt")
+
+    def loads(self, path) -> None:
+        for lane, sampler in enumerate(self.samplers):
+            sampler.loads(Path(path) / f"lane_{lane}")
+        self._set_generator_states(torch.load(Path(path) / "generators.pt"))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(lanes={self.lanes}, sampler={self.samplers[0]!r})"

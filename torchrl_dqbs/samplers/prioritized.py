@@ -1,0 +1,287 @@
+"""PrioritizedBackwardSampler: backward chains over a prioritized base batch (Algorithms 3-4)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict.utils import NestedKey
+from torchrl.data.replay_buffers.samplers import PrioritizedSampler
+from torchrl.data.replay_buffers.storages import Storage
+
+from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _positions
+
+__all__ = ["PrioritizedBackwardSampler"]
+
+
+class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
+    r"""Backward chains whose base batch is drawn by priority (Algorithms 3-4).
+
+    A :class:`~torchrl.data.PrioritizedSampler` (so that
+    :meth:`~torchrl.data.TensorDictReplayBuffer.update_tensordict_priority`
+    reaches it) whose :meth:`sample` returns a chain as
+    :class:`BackwardSampler` does, with step 0 and restart anchors drawn with
+    probability :math:`P(i) \propto p_i^\alpha`. Every row carries its own
+    importance weight :math:`(p_i / p_{min})^{-\beta}` in ``"priority_weight"``.
+
+    :meth:`update_priority` implements the paper's Algorithm 4: it stores the
+    new :math:`|\delta|` of every updated transition, then sets the priority of
+    each updated transition ``t`` to its :math:`|\delta|` plus the stored
+    :math:`|\delta|` of its ``backward_steps - 1`` predecessors in its episode
+    (the sub-trajectory a chain anchored at ``t`` would repair). All deltas of
+    one call are stored before the sums are formed. Newly written transitions
+    get the maximum priority seen so far and a stored delta of 0; a storage filled
+    before the sampler was attached starts at priority 1, as with
+    :class:`~torchrl.data.PrioritizedSampler`.
+
+    With ``backward_steps=1`` it is TorchRL's :class:`~torchrl.data.PrioritizedSampler`
+    (any storage and data, its keys, ``update_priority`` without a storage), but for the
+    convention below: pass ``squared_td_error=False`` for TorchRL's own behaviour.
+
+    **Convention.** Priorities are :math:`|\delta|` (plus ``eps``), as in PER and
+    the paper. TorchRL's :class:`~torchrl.objectives.DQNLoss` and
+    :class:`~torchrl_dqbs.SARSALoss` write the *squared* TD error to
+    ``"td_error"``; with ``squared_td_error=True`` (default) this sampler takes
+    the square root of what it receives, so that the stock
+    ``rb.update_tensordict_priority(sample)`` yields :math:`|\delta|`. Pass
+    ``squared_td_error=False`` when feeding :math:`|\delta|` yourself.
+
+    Args:
+        max_capacity (int): capacity of the storage, in transitions.
+        alpha (float): priority exponent.
+        beta (float): importance-sampling exponent.
+        eps (float, optional): added to priorities. Defaults to ``1e-6``.
+        backward_steps (int, optional): steps per chain. Defaults to 3.
+
+    Keyword Args:
+        end_key, end_keys, traj_key, action_key, chain_keys, stepwise: as for
+            :class:`BackwardSampler`.
+        squared_td_error (bool, optional): see *Convention*. Defaults to ``True``.
+        dtype, reduction, max_priority_within_buffer, device: as for
+            :class:`~torchrl.data.PrioritizedSampler`.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+        >>> from torchrl_dqbs import PrioritizedBackwardSampler
+        >>> rb = TensorDictReplayBuffer(
+        ...     storage=LazyTensorStorage(10),
+        ...     sampler=PrioritizedBackwardSampler(10, alpha=1.0, beta=0.5, backward_steps=2),
+        ...     batch_size=4,
+        ... )
+        >>> _ = rb.extend(TensorDict({
+        ...     "action": torch.arange(10),
+        ...     ("next", "done"): torch.zeros(10, 1, dtype=torch.bool),
+        ... }, batch_size=[10]))
+        >>> chain = rb.sample()
+        >>> chain["priority_weight"].shape
+        torch.Size([4])
+        >>> chain["td_error"] = torch.full((4,), 4.0)  # squared |delta| = 2
+        >>> rb.update_tensordict_priority(chain)
+    """
+
+    def __init__(
+        self,
+        max_capacity: int,
+        alpha: float,
+        beta: float,
+        eps: float = 1e-6,
+        backward_steps: int = 3,
+        *,
+        end_key: NestedKey | None = DEFAULT_END_KEY,
+        end_keys: list[NestedKey] | None = None,
+        traj_key: NestedKey | None = ("collector", "traj_ids"),
+        action_key: NestedKey = "action",
+        chain_keys: bool = True,
+        stepwise: bool = False,
+        squared_td_error: bool = True,
+        dtype: torch.dtype = torch.float,
+        reduction: str = "max",
+        max_priority_within_buffer: bool = False,
+        device: torch.device | str | None = None,
+    ) -> None:
+        self._init_chain(backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise)
+        if max_capacity < 1:
+            raise ValueError(f"max_capacity must be >= 1, got {max_capacity}.")
+        super().__init__(
+            max_capacity,
+            alpha,
+            beta,
+            eps=eps,
+            dtype=dtype,
+            reduction=reduction,
+            max_priority_within_buffer=max_priority_within_buffer,
+            device=device,
+        )
+        self.squared_td_error = squared_td_error
+
+    def _init(self) -> None:
+        super()._init()
+        # The paper's "delta dict": the newest |delta| of every slot.
+        self._delta = torch.zeros(self._max_capacity, dtype=torch.float64)
+
+    # -- sampling ----------------------------------------------------------
+    def _draw_base(self, storage, trajectories, n):
+        index, _ = PrioritizedSampler.sample(self, storage, n)
+        return trajectories.flat(index if isinstance(index, tuple) else (index,))
+
+    def _draw_exact(self, trajectories, candidates, n):
+        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64)
+        return torch.multinomial(weight, n, replacement=True, generator=self._rng).numpy()
+
+    def _stock_sample(self, storage, batch_size):
+        return PrioritizedSampler.sample(self, storage, batch_size)
+
+    def _chain_info(self, storage, rows, info):
+        info["priority_weight"] = self._weights(storage, rows)
+        return info
+
+    def _weights(self, storage: Storage, rows: np.ndarray) -> torch.Tensor:
+        """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
+        p_min = self._min_tree.query(0, len(storage))
+        priority = torch.as_tensor(self._sum_tree[rows])
+        return torch.pow(priority / p_min, -self._beta)
+
+    # -- priorities (Algorithm 4) -------------------------------------------
+    def _flat_valid(self, index, storage: Storage | None) -> tuple[np.ndarray, np.ndarray]:
+        """Flat positions of the valid indices, and which indices are valid (numpy: a few
+        rows per call, where a torch op costs several times a numpy one)."""
+        coordinates = [p.numpy() for p in _positions(index, 1 if storage is None else storage.ndim)]
+        valid = coordinates[0] >= 0  # MaxValueWriter marks skipped rows with -1
+        for c in coordinates[1:]:
+            valid &= c >= 0
+        coordinates = [c[valid] for c in coordinates]
+        if len(coordinates) == 1:
+            return coordinates[0], valid
+        # the numbering of TorchRL's priority trees and of _Trajectories.flat
+        return np.ravel_multi_index(coordinates, tuple(storage.shape)), valid
+
+    @torch.no_grad()
+    def update_priority(
+        self,
+        index: int | torch.Tensor,
+        priority: float | torch.Tensor,
+        *,
+        storage: Storage | None = None,
+    ) -> None:
+        """Stores the new deltas, then sets each priority to a sub-trajectory sum.
+
+        ``priority`` is the squared TD error (``squared_td_error=True``) or
+        :math:`|\\delta|`, one per index (or a scalar for all).
+        """
+        if self._initial_priorities(index, storage):
+            return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
+        if self.backward_steps == 1:  # no sub-trajectory to sum over: TorchRL's update
+            if self.squared_td_error:
+                priority = torch.as_tensor(priority, dtype=torch.float64).clamp_min(0).sqrt().float()
+            return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
+        if storage is None:
+            raise RuntimeError(
+                f"{type(self).__name__}.update_priority needs the storage to find "
+                "predecessors; call it through the replay buffer "
+                "(rb.update_priority / rb.update_tensordict_priority)."
+            )
+        flat, valid = self._flat_valid(index, storage)
+        priority = torch.as_tensor(priority, dtype=torch.float64).detach().cpu().numpy().reshape(-1)
+        if priority.size == 1:
+            priority = np.broadcast_to(priority, valid.shape)
+        if priority.size != valid.size:
+            raise ValueError(
+                f"priority has {priority.size} values for {valid.size} indices."
+            )
+        priority = priority[valid]
+        if not flat.size:
+            return
+        if not np.isfinite(priority).all():
+            raise ValueError(
+                "non-finite priority (NaN or inf TD error): the value estimates diverged."
+            )
+        delta = np.sqrt(np.maximum(priority, 0.0)) if self.squared_td_error else np.abs(priority)
+        stored = self._delta.numpy()
+        stored[flat] = delta
+        trajectories = self._trajectories(storage)
+        walk, ends = trajectories.walk(flat, back=self.backward_steps - 1)
+        # Predecessors count until the walk back first leaves the episode.
+        inside = ~np.logical_or.accumulate(ends[1:], axis=0)
+        deltas = stored[walk]
+        total = deltas[0] + np.where(inside, deltas[1:], 0.0).sum(0)
+        PrioritizedSampler.update_priority(
+            self, torch.from_numpy(flat), torch.from_numpy(total).float()
+        )
+
+    def _initial_priorities(self, index, storage: Storage | None) -> bool:
+        """Whether this is the buffer giving every transition of a storage filled before this
+        sampler was attached its default priority: nothing was written or prioritized through
+        this sampler yet. They are set as TorchRL's PrioritizedSampler sets them."""
+        return (
+            self._newest is None
+            and self._max_priority[0] is None
+            and storage is not None
+            and torch.as_tensor(index).numel() == len(storage) > 0
+        )
+
+    def add(self, index) -> None:
+        super().add(index)
+        self._record_write(index)
+
+    def extend(self, index) -> None:
+        super().extend(index)
+        self._record_write(index)
+
+    def _empty(self) -> None:
+        super()._empty()
+        self._newest = None
+        self._forget_writes()
+
+    def mark_update(self, index, *, storage: Storage | None = None) -> None:
+        if self.backward_steps == 1:
+            # TorchRL's mark_update, without this class's update_priority (which would take
+            # the default priority for a squared TD error)
+            return PrioritizedSampler.update_priority(self, index, self.default_priority, storage=storage)
+        # Newly written transitions: no known delta yet, maximum priority.
+        flat, _ = self._flat_valid(index, storage)
+        self._delta.numpy()[flat] = 0.0
+        PrioritizedSampler.update_priority(self, torch.from_numpy(flat), self.default_priority)
+
+    # -- persistence -------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state = super().state_dict()
+        state["_delta"] = self._delta.clone()
+        state["_newest"] = self._newest
+        return state
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        super().load_state_dict(state_dict)
+        self._delta = state_dict["_delta"].clone()
+        self._newest = state_dict["_newest"]
+        self._forget_writes()
+
+    def dumps(self, path) -> None:
+        super().dumps(path)
+        path = Path(path).absolute()
+        torch.save(self._delta, path / "delta.pt")
+        with open(path / "backward_metadata.json", "w") as file:
+            json.dump({"backward_steps": self.backward_steps, "_newest": self._newest}, file)
+
+    def loads(self, path) -> None:
+        super().loads(path)
+        path = Path(path).absolute()
+        with open(path / "backward_metadata.json") as file:
+            metadata = json.load(file)
+        saved = metadata["backward_steps"]
+        self._newest = metadata["_newest"]
+        if saved != self.backward_steps:
+            raise ValueError(
+                f"the saved sampler used backward_steps={saved}, this one "
+                f"{self.backward_steps}: priorities sum over backward_steps deltas."
+            )
+        self._delta = torch.load(path / "delta.pt")
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(backward_steps={self.backward_steps}, "
+            f"alpha={self._alpha}, beta={self._beta}, eps={self._eps})"
+        )
