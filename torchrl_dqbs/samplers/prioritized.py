@@ -12,6 +12,7 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
 from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _positions
+from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
 
@@ -103,6 +104,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         max_priority_within_buffer: bool = False,
         device: torch.device | str | None = None,
     ) -> None:
+        require_sum_trees(type(self).__name__)
         self._init_chain(backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise)
         if max_capacity < 1:
             raise ValueError(f"max_capacity must be >= 1, got {max_capacity}.")
