@@ -5,7 +5,7 @@
 set -euo pipefail
 run=${1:?usage: reproduce_run.sh COMMITTED_RUN_DIR}
 python=${PYTHON:-python}
-root=$(cd "$(dirname "$0")/.." && pwd)
+root=${ROOT:-$(cd "$(dirname "$0")/.." && pwd)}
 out=$(mktemp -d)
 # the sweep's own overrides, without the sweep's experiment file (it only sets the launcher)
 mapfile -t overrides < <(sed -n 's/^- //p' "$run/.hydra/overrides.yaml" | grep -v '^+experiment=')

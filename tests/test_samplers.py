@@ -238,7 +238,7 @@ def test_slot_zero_does_not_wrap_to_last_slot():
     )
     rb.extend(make_stream([6], 0, True))  # one open episode, slots 0-5
     trajectories = rb.sampler._sample_chain(rb.storage, 2)[2]
-    walk, ends = trajectories.walk(np.array([0]), back=1)
+    walk, ends = trajectories.walk(torch.tensor([0]), back=1)
     assert int(walk[1, 0]) == 5 and bool(ends[1, 0])  # slot 5 is not slot 0's predecessor
     for _ in range(50):
         chain = rb.sample().reshape(2, 1)
@@ -253,7 +253,7 @@ def test_write_seam_is_not_crossed():
     rb.extend(make_stream([7], 0, True))  # one open episode of 7 steps in 5 slots
     # slots: [5, 6, 2, 3, 4]; slot 2 (step 2) is the oldest, slot 1 (step 6) the newest
     trajectories = rb.sampler._sample_chain(rb.storage, 2)[2]
-    _, ends = trajectories.walk(np.arange(5), back=1)
+    _, ends = trajectories.walk(torch.arange(5), back=1)
     assert (~ends[1]).tolist() == [True, True, False, True, True]  # has a predecessor
     assert (~ends[0]).tolist() == [True, False, True, True, True]  # has a stored successor
 

@@ -15,10 +15,10 @@ dimension 0; further dimensions (``ndim=2`` storages, filled with
 ``[lanes, time]`` data along ``dim_extend=1`` or ``[time, lanes]`` along
 ``dim_extend=0``) are independent lanes.
 
-A chain handles a few hundred positions, so its cost is per-call overhead,
-not arithmetic: positions are numpy arrays (a numpy call costs a fraction of
-a torch one), the storage must live on the CPU, and its columns are read
-through views, never copied.
+Positions are int64 tensors on the storage's device, so a storage may live on
+any device: the index arithmetic runs where the data is, and a chain reads the
+host once (the list of the walks that break, which the restarts need). The
+storage's columns are read through views, never copied.
 """
 from __future__ import annotations
 
@@ -66,28 +66,19 @@ def _normalize_key(key: NestedKey | None) -> NestedKey | None:
 
 
 @functools.lru_cache(maxsize=64)
-def _offsets(back: int, lanes: int) -> np.ndarray:
-    """Flat offsets of the ring slots ``0..back`` steps back, as a column."""
-    offsets = (np.arange(back + 1) * lanes)[:, None]
-    offsets.flags.writeable = False  # shared by every call
-    return offsets
+def _offsets(back: int, lanes: int, device: torch.device) -> torch.Tensor:
+    """Flat offsets of the ring slots ``0..back`` steps back, as a column (shared: read only)."""
+    return (torch.arange(back + 1, device=device) * lanes)[:, None]
 
 
 @functools.lru_cache(maxsize=64)
-def _step_numbers(lanes: int, steps: int, rows: int) -> np.ndarray:
-    # Copied into each sample: a user may modify a sample in place.
-    numbers = np.tile(np.arange(steps).repeat(rows), lanes)
-    numbers.flags.writeable = False
-    return numbers
+def _step_numbers(lanes: int, steps: int, rows: int, device: torch.device) -> torch.Tensor:
+    # Cloned into each sample: a user may modify a sample in place.
+    return torch.arange(steps, device=device).repeat_interleave(rows).repeat(lanes)
 
 
 def _per_position(column: torch.Tensor, ndim: int) -> torch.Tensor:
     """A view of ``column`` with one row per flat position: ``[positions, *features]``."""
-    if not column.is_cpu:
-        raise NotImplementedError(
-            "backward sampling reads the storage with numpy: keep the replay "
-            f"buffer's storage on the CPU (got a column on {column.device})."
-        )
     if type(column) is not torch.Tensor:
         # e.g. a MemoryMappedTensor: the same memory, without its per-op overhead.
         column = column.as_subclass(torch.Tensor)
@@ -95,71 +86,28 @@ def _per_position(column: torch.Tensor, ndim: int) -> torch.Tensor:
     return column if ndim == 1 else column.view(-1, *column.shape[ndim:])
 
 
-def _first_element(column: torch.Tensor) -> np.ndarray:
-    """A 1-D numpy view of the first feature of each position (flags, trajectory ids)."""
-    column = column.numpy()
+def _first_element(column: torch.Tensor) -> torch.Tensor:
+    """A 1-D view of the first feature of each position (flags, trajectory ids)."""
     while column.ndim > 1:
         column = column[..., 0]
     return column
 
 
-class _Trajectories:
-    """Episode adjacency of the transitions in a storage, at one instant.
-
-    Positions are flat numpy indices, ``time * lanes + lane`` (row-major, as
-    TorchRL's priority trees number them), so the ring slot before a position
-    is ``lanes`` positions earlier, modulo the written size. Holds views of
-    the storage's columns (no copies); every query costs O(positions asked),
-    whatever the storage size.
-    """
+class _Columns:
+    """Views of the columns a chain reads in one storage's TensorDict (built once per storage:
+    reading them costs more than a chain's arithmetic)."""
 
     def __init__(
         self,
-        storage: Storage,
+        data,
+        ndim: int,
         end_key_groups: tuple[tuple[NestedKey, ...], ...],
         traj_key: NestedKey | None,
-        action_key: NestedKey | None = None,
-        newest: int | None = None,
+        action_key: NestedKey | None,
     ):
-        if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
-            raise RuntimeError(
-                "Cannot sample from an empty storage: extend the buffer first."
-            )
-        if not isinstance(storage, TensorStorage) or not is_tensor_collection(
-            getattr(storage, "_storage", None)
-        ):
-            raise TypeError(
-                "backward sampling needs a TensorStorage holding a TensorDict "
-                "(LazyTensorStorage or LazyMemmapStorage filled with TensorDicts) "
-                f"to read episode boundaries; got {type(storage).__name__}."
-            )
-        # storage.shape and storage._is_full each call len(storage), which goes
-        # through torch.compile's disable wrapper (several us): read the length
-        # once, and derive them as TorchRL does.
-        length = storage._len
-        data = storage._storage
-        self.ndim = storage.ndim
-        lanes = data.batch_size[1 : self.ndim]
-        self.lanes = math.prod(lanes)
-        written = -(-length // self.lanes)  # time slots
-        self.shape = (written, *lanes)  # the written part
-        self.size = written * self.lanes  # flat positions wrap modulo this
-        full = length == storage.max_size
-        if newest is None:
-            if full and storage._last_cursor_index is None:
-                raise RuntimeError(
-                    "cannot locate the write seam of this full storage: it was loaded "
-                    "without the sampler's state. Load the whole buffer (rb.loads / "
-                    "rb.load_state_dict) so the sampler knows the newest slot."
-                )
-            newest = Sequence._newest_index(storage, written)
-        oldest = (newest + 1) % written if full else 0
-        # The time slot that nothing follows: the ring slot after it is the oldest.
-        self.last = (oldest - 1) % written
-
         def column(key):
             value = None if key is None else data.get(key, None)
-            return None if value is None else _per_position(value, self.ndim)
+            return None if value is None else _per_position(value, ndim)
 
         if "steps_to_next_obs" in data.keys():
             raise ValueError(
@@ -185,8 +133,70 @@ class _Trajectories:
                 f"{action_key!r}, which the storage does not hold; set action_key "
                 "to the key your data stores actions under."
             )
+        # Where positions live: the storage's device (the columns', for a device-less one).
+        read = [*self.ends, self.traj, self.action]
+        self.device = data.device or next(
+            (c.device for c in read if c is not None), torch.device("cpu"))
 
-    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+
+class _Trajectories:
+    """Episode adjacency of the transitions in a storage, at one instant.
+
+    Positions are flat indices, ``time * lanes + lane`` (row-major, as
+    TorchRL's priority trees number them), so the ring slot before a position
+    is ``lanes`` positions earlier, modulo the written size. Holds views of
+    the storage's columns (no copies); every query costs O(positions asked),
+    whatever the storage size.
+    """
+
+    @staticmethod
+    def check_storage(storage: Storage) -> None:
+        if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
+            raise RuntimeError(
+                "Cannot sample from an empty storage: extend the buffer first."
+            )
+        if not isinstance(storage, TensorStorage) or not is_tensor_collection(
+            getattr(storage, "_storage", None)
+        ):
+            raise TypeError(
+                "backward sampling needs a TensorStorage holding a TensorDict "
+                "(LazyTensorStorage or LazyMemmapStorage filled with TensorDicts) "
+                f"to read episode boundaries; got {type(storage).__name__}."
+            )
+
+    def __init__(self, storage: Storage, columns: _Columns, newest: int | None = None):
+        # Private TorchRL members, for want of public ones: storage.shape and
+        # storage._is_full each call len(storage), which goes through torch.compile's
+        # disable wrapper (several us), so the length is read once (_len) and they are
+        # derived as TorchRL does; the TensorDict behind a TensorStorage (_storage) has no
+        # public accessor that returns views of the whole allocation; the write cursor
+        # (_last_cursor_index) and the newest slot it implies (Sequence._newest_index)
+        # are how TorchRL's own Sequence unit finds the write seam.
+        length = storage._len
+        data = storage._storage
+        self.ndim = storage.ndim
+        lanes = data.batch_size[1 : self.ndim]
+        self.lanes = math.prod(lanes)
+        written = -(-length // self.lanes)  # time slots
+        self.shape = (written, *lanes)  # the written part
+        self.size = written * self.lanes  # flat positions wrap modulo this
+        full = length == storage.max_size
+        if newest is None:
+            if full and storage._last_cursor_index is None:
+                raise RuntimeError(
+                    "cannot locate the write seam of this full storage: it was loaded "
+                    "without the sampler's state. Load the whole buffer (rb.loads / "
+                    "rb.load_state_dict) so the sampler knows the newest slot."
+                )
+            newest = Sequence._newest_index(storage, written)
+        oldest = (newest + 1) % written if full else 0
+        # The time slot that nothing follows: the ring slot after it is the oldest.
+        self.last = (oldest - 1) % written
+
+        self.ends, self.traj, self.action = columns.ends, columns.traj, columns.action
+        self.unbounded, self.device = columns.unbounded, columns.device
+
+    def walk(self, pos: torch.Tensor, back: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The ring positions from ``pos`` back ``back`` slots, and where they end.
 
         For flat positions ``pos`` of shape ``[..., n]``, returns ``walk``,
@@ -197,41 +207,37 @@ class _Trajectories:
         ``r >= 1``, ``ends[r]`` tells where ``walk[r]`` is *not* the
         predecessor of ``walk[r - 1]``.
         """
-        walk = (pos[..., None, :] - _offsets(back, self.lanes)) % self.size
+        walk = (pos.unsqueeze(-2) - _offsets(back, self.lanes, pos.device)) % self.size
         time = walk if self.lanes == 1 else walk // self.lanes
         ends = time == self.last  # the write seam
         for end in self.ends:
-            np.logical_or(ends, end[walk], out=ends)
+            flag = end[walk]
+            ends |= flag if flag.dtype == torch.bool else flag != 0
         if self.traj is not None:
             ids = self.traj[walk]
             ends[..., 1:, :] |= ids[..., 1:, :] != ids[..., :-1, :]
             ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
         return walk, ends
 
-    def action_at(self, flat: np.ndarray) -> torch.Tensor:
+    def action_at(self, flat: torch.Tensor) -> torch.Tensor:
         """The actions stored at flat positions, as a new tensor."""
-        try:
-            # At a few hundred rows, numpy's gather costs half of torch's. ``take`` first
-            # copies a strided array whole (a lane's column): index that one instead.
-            column = self.action.numpy()
-            return torch.from_numpy(column.take(flat, axis=0) if column.flags.c_contiguous
-                                    else column[flat])
-        except TypeError:  # a dtype numpy lacks, e.g. bfloat16
-            return self.action.index_select(0, torch.from_numpy(flat))
+        return self.action.index_select(0, flat)
 
-    def flat(self, pos: tuple[torch.Tensor, ...]) -> np.ndarray:
-        """Flat positions of coordinate tuples."""
-        coordinates = [torch.as_tensor(c).numpy() for c in pos]
-        return coordinates[0] if self.ndim == 1 else np.ravel_multi_index(coordinates, self.shape)
+    def flat(self, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """Flat positions of coordinate tuples, on this storage's device."""
+        return _ravel([torch.as_tensor(c, device=self.device) for c in pos], self.shape)
 
-    def coordinates(self, flat: np.ndarray) -> tuple[torch.Tensor, ...]:
-        if self.ndim == 1:
-            return (torch.from_numpy(flat),)
-        return tuple(map(torch.from_numpy, np.unravel_index(flat, self.shape)))
-
-    def storage_index(self, flat: np.ndarray):
+    def storage_index(self, flat: torch.Tensor):
         """The index ``storage.get`` takes: flat for 1-D storages, coordinates else."""
-        return torch.from_numpy(flat) if self.ndim == 1 else self.coordinates(flat)
+        return flat if self.ndim == 1 else torch.unravel_index(flat, self.shape)
+
+
+def _ravel(coordinates: list[torch.Tensor], shape: tuple[int, ...]) -> torch.Tensor:
+    """Row-major flat positions of coordinates (TorchRL's priority trees number them so)."""
+    flat = coordinates[0]
+    for c, size in zip(coordinates[1:], shape[1:]):
+        flat = flat * size + c
+    return flat
 
 
 def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
@@ -244,7 +250,7 @@ def _positions(index: Any, ndim: int) -> tuple[torch.Tensor, ...]:
     return (index.reshape(-1),)
 
 
-def _lengths(ends: np.ndarray) -> dict[int, int]:
+def _lengths(ends: torch.Tensor) -> dict[int, int]:
     """The walks that break, with how many steps each lasts.
 
     ``ends`` is :meth:`_Trajectories.walk`'s, ``[blocks, steps, n]``: walk
@@ -255,7 +261,7 @@ def _lengths(ends: np.ndarray) -> dict[int, int]:
     lengths = {}
     # Row-major order, so each walk's first break comes first. Row 0 would
     # only say that a walk's start has no successor.
-    for flat in ends.ravel().nonzero()[0].tolist():
+    for flat in ends.reshape(-1).nonzero().squeeze(-1).tolist():  # the chain's one host read
         block, step = divmod(flat, steps * n)
         step, column = divmod(step, n)
         if step:
@@ -265,7 +271,7 @@ def _lengths(ends: np.ndarray) -> dict[int, int]:
 
 def _sample_chains(
     lanes: list[tuple[Any, Storage, _Trajectories]], joint: _Trajectories, b: int
-) -> tuple[np.ndarray, dict[str, Any]]:
+) -> tuple[torch.Tensor, dict[str, Any]]:
     """One chain of ``b`` rows a step for each lane, walked at once over ``joint``.
 
     ``lanes`` holds ``(sampler, storage, trajectories)`` per lane: its sampler's base rule,
@@ -279,35 +285,37 @@ def _sample_chains(
     # steps, b spare anchors for the chains that break (about one per episode length).
     blocks = 1 if k == 1 else 2
     start = [s._draw_base(storage, trajectories, blocks * b) for s, storage, trajectories in lanes]
-    start = start[0][None] if n == 1 else np.stack(start)
-    anchors = start if n == 1 else start * n + np.arange(n)[:, None]
+    start = start[0][None] if n == 1 else torch.stack(start)
+    anchors = start if n == 1 else start * n + torch.arange(n, device=start.device)[:, None]
     walk, ends = joint.walk(anchors.reshape(n * blocks, b), back=k - 1)
     # walk[lane * blocks] holds step j of the lane's chains in row j; the rest, its spares' walks.
     walk, ends = walk.reshape(n, blocks, k, b), ends.reshape(n, blocks, k, b)
     rows = walk[:, 0].reshape(n, k * b)
-    restart = np.zeros((n, k * b), dtype=bool)
+    restart = torch.zeros((n, k * b), dtype=torch.bool, device=rows.device)
     per_lane = [{} for _ in lanes]  # lane -> {its walk number: length}, as _lengths numbers them
     for walk_number, length in _lengths(ends.reshape(n * blocks, k, b)).items():
         i, own = divmod(walk_number, blocks * b)
         per_lane[i][own] = length
     for i, ((s, storage, trajectories), own) in enumerate(zip(lanes, per_lane)):
         broken_chains = [chain for chain in own if chain < b]
-        if broken_chains:  # restarts are the lane's own, in its own positions
+        if broken_chains and n == 1:
+            s._restart(storage, trajectories, start[0], own, broken_chains, rows[0], restart[0])
+        elif broken_chains:  # restarts are the lane's own, in its own positions
             own_rows = (rows[i] - i) // n
             s._restart(storage, trajectories, start[i], own, broken_chains, own_rows, restart[i])
             rows[i] = own_rows * n + i
     # Step 0's successors are only read, never trained on by a backward step.
-    successor_valid = np.ones((n, k * b), dtype=bool)
-    np.logical_not(ends[:, 0, 0], out=successor_valid[:, :b])
+    successor_valid = torch.ones((n, k * b), dtype=torch.bool, device=rows.device)
+    successor_valid[:, :b] = ~ends[:, 0, 0]
     # One slot later where the successor is valid; where step 0 has none,
     # its next action repeats its own.
     rows, successor_valid = rows.reshape(-1), successor_valid.reshape(-1)
     following = (rows + successor_valid * joint.lanes) % joint.size
     info = {("next", sampler.action_key): joint.action_at(following)}
     if sampler.chain_keys:
-        info["backward_step"] = torch.from_numpy(_step_numbers(n, k, b).copy())
-        info["successor_valid"] = torch.from_numpy(successor_valid)
-        info["chain_restart"] = torch.from_numpy(restart.reshape(-1))
+        info["backward_step"] = _step_numbers(n, k, b, rows.device).clone()
+        info["successor_valid"] = successor_valid
+        info["chain_restart"] = restart.reshape(-1)
     return rows, info
 
 
@@ -356,6 +364,7 @@ class _ChainSampling:
         # slots at which they wrapped to slot 0 (checked against the capacity when sampling).
         self._unordered, self._wrap_points = None, set()
         self._chain = None  # stepwise: the chain being handed out, and its next step
+        self._columns_cache = {}  # action key -> (the storage's TensorDict, its _Columns)
 
     @property
     def _chain_settings(self) -> tuple:
@@ -381,7 +390,7 @@ class _ChainSampling:
         else:
             index = torch.as_tensor(index)
             time = index[..., 0] if index.ndim == 2 else index
-        time = torch.as_tensor(time).reshape(-1).numpy()
+        time = torch.as_tensor(time).reshape(-1).cpu().numpy()  # a writer's index: host side
         if not time.size:
             return
         self._chain = None  # a write may overwrite the rows of a chain being handed out
@@ -425,10 +434,18 @@ class _ChainSampling:
             )
         self._wrap_points.clear()
 
+    def _columns(self, storage: Storage, action_key: NestedKey | None) -> _Columns:
+        """The storage's columns, read again only when its TensorDict is another (a load)."""
+        _Trajectories.check_storage(storage)
+        data = storage._storage
+        cached = self._columns_cache.get(action_key)
+        if cached is None or cached[0] is not data:
+            columns = _Columns(data, storage.ndim, self._end_key_groups, self.traj_key, action_key)
+            self._columns_cache[action_key] = cached = (data, columns)
+        return cached[1]
+
     def _trajectories(self, storage: Storage, action_key=None) -> _Trajectories:
-        trajectories = _Trajectories(
-            storage, self._end_key_groups, self.traj_key, action_key, newest=self._newest
-        )
+        trajectories = _Trajectories(storage, self._columns(storage, action_key), newest=self._newest)
         self._check_writes(trajectories)
         looked_for = self._end_key_groups or self.traj_key is not None
         if trajectories.unbounded and looked_for and not self._warned_unbounded:
@@ -447,13 +464,13 @@ class _ChainSampling:
     # -- the base rule, per subclass -------------------------------------
     def _draw_base(
         self, storage: Storage, trajectories: _Trajectories, n: int
-    ) -> np.ndarray:
+    ) -> torch.Tensor:
         """``n`` flat positions drawn by the base rule."""
         raise NotImplementedError
 
     def _draw_exact(
-        self, trajectories: _Trajectories, candidates: np.ndarray, n: int
-    ) -> np.ndarray:
+        self, trajectories: _Trajectories, candidates: torch.Tensor, n: int
+    ) -> torch.Tensor:
         """Indices into the flat positions ``candidates`` of ``n`` draws by the base rule."""
         raise NotImplementedError
 
@@ -475,7 +492,7 @@ class _ChainSampling:
             rows, info, trajectories = self._sample_chain(storage, batch_size)
             return trajectories.storage_index(rows), info
         # One step a call: a new chain of batch_size rows a step, or the next step of this one.
-        if self._chain is None or self._chain[0].size != batch_size * self.backward_steps:
+        if self._chain is None or self._chain[0].numel() != batch_size * self.backward_steps:
             self._chain = [*self._sample_chain(storage, batch_size * self.backward_steps), 0]
         rows, info, trajectories, step = self._chain
         self._chain[3] = step + 1
@@ -486,14 +503,14 @@ class _ChainSampling:
 
     def _sample_chain(
         self, storage: Storage, batch_size: int
-    ) -> tuple[np.ndarray, dict[str, Any], _Trajectories]:
+    ) -> tuple[torch.Tensor, dict[str, Any], _Trajectories]:
         """Flat positions of one chain, step-major, and its per-row info."""
         trajectories = self._trajectories(storage, self.action_key)
         rows, info = _sample_chains([(self, storage, trajectories)], trajectories,
                                     self._rows_per_step(batch_size))
         return rows, self._chain_info(storage, rows, info), trajectories
 
-    def _chain_info(self, storage: Storage, rows: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+    def _chain_info(self, storage: Storage, rows: torch.Tensor, info: dict[str, Any]) -> dict[str, Any]:
         """The sample's info: the chain's, and the subclass's per-row additions."""
         return info
 
@@ -501,37 +518,46 @@ class _ChainSampling:
         self,
         storage: Storage,
         trajectories: _Trajectories,
-        start: np.ndarray,
+        start: torch.Tensor,
         lengths: dict[int, int],
         broken_chains: list[int],
-        rows: np.ndarray,
-        restart: np.ndarray,
+        rows: torch.Tensor,
+        restart: torch.Tensor,
     ) -> None:
         """Restarts the chains that break (in place in ``rows`` and ``restart``).
 
         A chain whose walk breaks at step ``s`` takes the next spare anchor that
         has a predecessor: step ``s`` becomes that predecessor and the chain goes
         on down the anchor's walk, restarting again where that one breaks.
-        Breaks are rare, so this is plain Python on a few numbers.
+        Breaks are rare, so this is plain Python on a few numbers, written in one go.
         """
         k, lanes, size = self.backward_steps, trajectories.lanes, trajectories.size
-        b = rows.size // k
+        b = rows.numel() // k
         spares = self._spares(storage, trajectories, start, lengths, first=b)
+        restarted, moved, positions = [], [], []
         for chain in broken_chains:
             step = lengths[chain]
             while step < k:
                 anchor, length = next(spares)
-                restart[step * b + chain] = True
+                restarted.append(step * b + chain)
                 # The anchor's steps 1.. (its predecessors) become steps step..
                 for back in range(1, min(length, k - step + 1)):
-                    rows[(step + back - 1) * b + chain] = (anchor - back * lanes) % size
+                    moved.append((step + back - 1) * b + chain)
+                    positions.append((anchor - back * lanes) % size)
                 step += length - 1
+        if rows.is_cpu:  # a numpy write through the same memory costs a fraction of torch's
+            restart.numpy()[restarted] = True
+            rows.numpy()[moved] = positions
+        else:
+            restart[torch.tensor(restarted, dtype=torch.long, device=restart.device)] = True
+            rows[torch.tensor(moved, dtype=torch.long, device=rows.device)] = torch.tensor(
+                positions, dtype=torch.long, device=rows.device)
 
     def _spares(
         self,
         storage: Storage,
         trajectories: _Trajectories,
-        anchors: np.ndarray,
+        anchors: torch.Tensor,
         lengths: dict[int, int],
         first: int,
     ) -> Iterator[tuple[int, int]]:
@@ -544,10 +570,10 @@ class _ChainSampling:
         """
         k, n = self.backward_steps, first
         for round in itertools.count(1):
-            for column in range(first, len(anchors)):
+            for column, anchor in enumerate(anchors[first:].tolist(), first):
                 length = lengths.get(column, k)
                 if length > 1:
-                    yield int(anchors[column]), length
+                    yield anchor, length
             if round <= _RESTART_ROUNDS:
                 fresh = self._draw_base(storage, trajectories, n)
             else:
@@ -555,12 +581,12 @@ class _ChainSampling:
             _, ends = trajectories.walk(fresh.reshape(1, n), back=k - 1)
             anchors, lengths, first = fresh, _lengths(ends), 0
 
-    def _draw_with_predecessor(self, trajectories: _Trajectories, n: int) -> np.ndarray:
+    def _draw_with_predecessor(self, trajectories: _Trajectories, n: int) -> torch.Tensor:
         """``n`` base-rule draws among the transitions that have a predecessor (O(N))."""
-        every = np.arange(trajectories.size)
+        every = torch.arange(trajectories.size, device=trajectories.device)
         _, ends = trajectories.walk(every, back=1)
         candidates = every[~ends[1]]
-        if not candidates.size:
+        if not candidates.numel():
             raise ValueError(
                 "no stored transition has a predecessor in its episode, so no backward "
                 "step can be sampled: every stored episode has length 1, or end_key "

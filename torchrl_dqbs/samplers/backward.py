@@ -117,12 +117,19 @@ class BackwardSampler(_ChainSampling, Sampler):
     def _stock_sample(self, storage, batch_size):
         return self._uniform.sample(storage, batch_size)
 
+    def _uniform_draw(self, high: int, n: int, device: torch.device) -> torch.Tensor:
+        # On the generator's device (the global CPU one without a generator), moved to the data.
+        # _rng: the generator the buffer hands its sampler (Sampler has no public accessor).
+        drawn = torch.randint(high, (n,), generator=self._rng,
+                              device=self._rng.device if self._rng is not None else None)
+        return drawn.to(device)
+
     def _draw_base(self, storage, trajectories, n):
         # Uniform over every written position, lanes included.
-        return torch.randint(trajectories.size, (n,), generator=self._rng).numpy()
+        return self._uniform_draw(trajectories.size, n, trajectories.device)
 
     def _draw_exact(self, trajectories, candidates, n):
-        return torch.randint(candidates.size, (n,), generator=self._rng).numpy()
+        return self._uniform_draw(candidates.numel(), n, candidates.device)
 
     def add(self, index) -> None:
         self._record_write(index)

@@ -5,7 +5,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict import is_tensor_collection
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
@@ -27,13 +26,13 @@ class _LaneTrajectories:
 
     def __init__(self, joint: _Trajectories, lane: int):
         self.joint, self.lane = joint, lane
-        self.size, self.lanes = joint.size // joint.lanes, 1
+        self.size, self.lanes, self.device = joint.size // joint.lanes, 1, joint.device
 
     @staticmethod
-    def flat(pos: tuple[torch.Tensor, ...]) -> np.ndarray:
-        return torch.as_tensor(pos[0]).numpy()
+    def flat(pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        return torch.as_tensor(pos[0])
 
-    def walk(self, pos: np.ndarray, back: int) -> tuple[np.ndarray, np.ndarray]:
+    def walk(self, pos: torch.Tensor, back: int) -> tuple[torch.Tensor, torch.Tensor]:
         walk, ends = self.joint.walk(pos * self.joint.lanes + self.lane, back)
         return walk // self.joint.lanes, ends
 
@@ -86,7 +85,7 @@ class LaneSampler(Sampler):
         if len(self.generators) != len(self.samplers):
             raise ValueError(f"{len(self.generators)} generators for {len(self.samplers)} lanes.")
         for sampler, generator in zip(self.samplers, self.generators):
-            sampler._rng = generator
+            sampler._rng = generator  # where a buffer's set_rng puts it: there is no public setter
         self._views, self._viewed = None, None
         # chain samplers alike (one class, steps and keys) walk all lanes at once
         first = self.samplers[0]
@@ -129,6 +128,8 @@ class LaneSampler(Sampler):
                 view._rng = generator  # RandomSampler draws with the storage's generator
                 self._views.append(view)
             self._viewed = data
+        # Private: a view storage's length is its own counter, which nothing public sets;
+        # _len_along_dim0 is the joint storage's time length without len()'s overhead.
         length = storage._len_along_dim0
         for view in self._views:
             view._len = length
@@ -159,8 +160,7 @@ class LaneSampler(Sampler):
         """Every lane's chain walked at once over the whole storage (one pass, not one per lane);
         each lane's base draws and restarts are its own sampler's, on its own column."""
         first = self.samplers[0]
-        joint = _Trajectories(storage, first._end_key_groups, first.traj_key, first.action_key,
-                              newest=first._newest)
+        joint = _Trajectories(storage, first._columns(storage, first.action_key), newest=first._newest)
         for sampler in self.samplers:
             sampler._check_writes(joint)
         lanes = [(sampler, view, _LaneTrajectories(joint, lane))

@@ -5,16 +5,21 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
-from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _positions
+from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _positions, _ravel
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
+
+# Private members of TorchRL's PrioritizedSampler read here, for want of a public way:
+# _sum_tree / _min_tree (a transition's priority and the minimum, for the weights of rows
+# drawn by the chain rather than by PrioritizedSampler.sample), _max_priority (whether any
+# priority was set yet: default_priority reads 1.0 either way), _rng (the generator the
+# buffer hands its sampler), _eps (in repr).
 
 
 class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
@@ -123,7 +128,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     def _init(self) -> None:
         super()._init()
         # The paper's "delta dict": the newest |delta| of every slot.
-        self._delta = torch.zeros(self._max_capacity, dtype=torch.float64)
+        self._delta = torch.zeros(self.max_size, dtype=torch.float64)
 
     # -- sampling ----------------------------------------------------------
     def _draw_base(self, storage, trajectories, n):
@@ -131,8 +136,11 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         return trajectories.flat(index if isinstance(index, tuple) else (index,))
 
     def _draw_exact(self, trajectories, candidates, n):
-        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64)
-        return torch.multinomial(weight, n, replacement=True, generator=self._rng).numpy()
+        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64).reshape(-1)
+        if self._rng is not None:
+            weight = weight.to(self._rng.device)
+        drawn = torch.multinomial(weight, n, replacement=True, generator=self._rng)
+        return drawn.to(candidates.device)
 
     def _stock_sample(self, storage, batch_size):
         return PrioritizedSampler.sample(self, storage, batch_size)
@@ -141,25 +149,37 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         info["priority_weight"] = self._weights(storage, rows)
         return info
 
-    def _weights(self, storage: Storage, rows: np.ndarray) -> torch.Tensor:
+    def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
         """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
-        p_min = self._min_tree.query(0, len(storage))
-        priority = torch.as_tensor(self._sum_tree[rows])
-        return torch.pow(priority / p_min, -self._beta)
+        if self.device.type == "cuda":  # a CUDA tree is queried with tensors, as TorchRL does
+            p_min = self._min_tree.query(torch.zeros((), dtype=torch.long, device=self.device),
+                                         torch.full((), len(storage), device=self.device))
+        else:
+            p_min = self._min_tree.query(0, len(storage))
+        priority = torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
+        return torch.pow(priority / p_min, -self.beta)
 
     # -- priorities (Algorithm 4) -------------------------------------------
-    def _flat_valid(self, index, storage: Storage | None) -> tuple[np.ndarray, np.ndarray]:
-        """Flat positions of the valid indices, and which indices are valid (numpy: a few
-        rows per call, where a torch op costs several times a numpy one)."""
-        coordinates = [p.numpy() for p in _positions(index, 1 if storage is None else storage.ndim)]
+    def _flat_valid(self, index, storage: Storage | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat positions (on the trees' device) of the valid indices, and which are valid."""
+        if storage is None and (isinstance(index, tuple) or torch.as_tensor(index).ndim > 1):
+            raise RuntimeError(
+                f"{type(self).__name__}.update_priority needs the storage to number a "
+                "multi-dimensional index: pass storage=, or call it through the replay buffer."
+            )
+        coordinates = [c.to(self.device) for c in _positions(index, 1 if storage is None else storage.ndim)]
         valid = coordinates[0] >= 0  # MaxValueWriter marks skipped rows with -1
         for c in coordinates[1:]:
             valid &= c >= 0
         coordinates = [c[valid] for c in coordinates]
-        if len(coordinates) == 1:
-            return coordinates[0], valid
         # the numbering of TorchRL's priority trees and of _Trajectories.flat
-        return np.ravel_multi_index(coordinates, tuple(storage.shape)), valid
+        flat = coordinates[0] if len(coordinates) == 1 else _ravel(coordinates, tuple(storage.shape))
+        return flat, valid
+
+    def _stored_deltas(self, device: torch.device) -> torch.Tensor:
+        if self._delta.device != device:  # the trees moved to the storage's device
+            self._delta = self._delta.to(device)
+        return self._delta
 
     @torch.no_grad()
     def update_priority(
@@ -172,47 +192,50 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         """Stores the new deltas, then sets each priority to a sub-trajectory sum.
 
         ``priority`` is the squared TD error (``squared_td_error=True``) or
-        :math:`|\\delta|`, one per index (or a scalar for all).
+        :math:`|\\delta|`, one per index (or a scalar for all). With ``backward_steps=1``
+        and ``squared_td_error=False`` this is TorchRL's update.
         """
-        if self._initial_priorities(index, storage):
+        if self._initial_priorities(index, storage) or (
+            self.backward_steps == 1 and not self.squared_td_error
+        ):
             return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
-        if self.backward_steps == 1:  # no sub-trajectory to sum over: TorchRL's update
-            if self.squared_td_error:
-                priority = torch.as_tensor(priority, dtype=torch.float64).clamp_min(0).sqrt().float()
-            return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
-        if storage is None:
+        if storage is None and self.backward_steps > 1:
             raise RuntimeError(
                 f"{type(self).__name__}.update_priority needs the storage to find "
                 "predecessors; call it through the replay buffer "
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
         flat, valid = self._flat_valid(index, storage)
-        priority = torch.as_tensor(priority, dtype=torch.float64).detach().cpu().numpy().reshape(-1)
-        if priority.size == 1:
-            priority = np.broadcast_to(priority, valid.shape)
-        if priority.size != valid.size:
+        priority = torch.as_tensor(priority, dtype=torch.float64, device=flat.device).detach().reshape(-1)
+        if priority.numel() == 1:
+            priority = priority.expand(valid.shape)
+        if priority.numel() != valid.numel():
             raise ValueError(
-                f"priority has {priority.size} values for {valid.size} indices."
+                f"priority has {priority.numel()} values for {valid.numel()} indices."
             )
         priority = priority[valid]
-        if not flat.size:
+        if not flat.numel():
             return
-        if not np.isfinite(priority).all():
+        if not torch.isfinite(priority).all():
             raise ValueError(
                 "non-finite priority (NaN or inf TD error): the value estimates diverged."
             )
-        delta = np.sqrt(np.maximum(priority, 0.0)) if self.squared_td_error else np.abs(priority)
-        stored = self._delta.numpy()
-        stored[flat] = delta
-        trajectories = self._trajectories(storage)
-        walk, ends = trajectories.walk(flat, back=self.backward_steps - 1)
-        # Predecessors count until the walk back first leaves the episode.
-        inside = ~np.logical_or.accumulate(ends[1:], axis=0)
+        delta = priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
+        stored = self._stored_deltas(flat.device)
+        stored[flat] = delta  # a row sampled twice keeps its last delta
+        walk, ends = self._trajectories(storage).walk(flat, back=self.backward_steps - 1) \
+            if self.backward_steps > 1 else (flat[None], None)
         deltas = stored[walk]
-        total = deltas[0] + np.where(inside, deltas[1:], 0.0).sum(0)
-        PrioritizedSampler.update_priority(
-            self, torch.from_numpy(flat), torch.from_numpy(total).float()
-        )
+        total = deltas[0]
+        if self.backward_steps > 1:
+            # Predecessors count until the walk back first leaves the episode; summed in
+            # order, one step back at a time.
+            inside = torch.cumsum(ends[1:], 0) == 0
+            behind = torch.where(inside[0], deltas[1], 0.0)
+            for back in range(2, self.backward_steps):
+                behind = behind + torch.where(inside[back - 1], deltas[back], 0.0)
+            total = total + behind
+        PrioritizedSampler.update_priority(self, flat, total.float())
 
     def _initial_priorities(self, index, storage: Storage | None) -> bool:
         """Whether this is the buffer giving every transition of a storage filled before this
@@ -245,8 +268,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             return PrioritizedSampler.update_priority(self, index, self.default_priority, storage=storage)
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
-        self._delta.numpy()[flat] = 0.0
-        PrioritizedSampler.update_priority(self, torch.from_numpy(flat), self.default_priority)
+        self._stored_deltas(flat.device)[flat] = 0.0
+        PrioritizedSampler.update_priority(self, flat, self.default_priority)
 
     # -- persistence -------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
@@ -285,5 +308,5 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(backward_steps={self.backward_steps}, "
-            f"alpha={self._alpha}, beta={self._beta}, eps={self._eps})"
+            f"alpha={self.alpha}, beta={self.beta}, eps={self._eps})"
         )
