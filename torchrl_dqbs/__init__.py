@@ -7,12 +7,17 @@
 - :class:`LaneSampler`: each lane of an ``ndim=2`` storage of independent runs drawn by
   its own sampler and generator, as from a storage of its own.
 - :class:`SARSALoss`: the backward steps' loss, next to TorchRL's ``DQNLoss``.
+- :class:`DQBSLoss`: ``DQNLoss`` that takes the SARSA loss on backward steps, for
+  one-step-a-call sampling (``stepwise=True``): DQBS in a DQN script.
+
+Hydra configs for TorchRL's ConfigStore: ``import torchrl_dqbs.configs`` (needs hydra).
 """
 import importlib
 
-__all__ = ["BackwardSampler", "LaneSampler", "PrioritizedBackwardSampler", "SARSALoss"]
+__all__ = ["BackwardSampler", "DQBSLoss", "LaneSampler", "PrioritizedBackwardSampler", "SARSALoss"]
 _HOMES = {
     "BackwardSampler": "torchrl_dqbs.samplers",
+    "DQBSLoss": "torchrl_dqbs.objectives",
     "LaneSampler": "torchrl_dqbs.samplers",
     "PrioritizedBackwardSampler": "torchrl_dqbs.samplers",
     "SARSALoss": "torchrl_dqbs.objectives",

@@ -6,10 +6,9 @@ from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
-from tensordict.nn import dispatch, TensorDictModule
+from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torch import nn
-
 from torchrl.data.tensor_specs import TensorSpec
 from torchrl.data.utils import _find_action_space
 from torchrl.envs.utils import step_mdp
@@ -18,13 +17,13 @@ from torchrl.modules.tensordict_module.common import ensure_tensordict_compatibl
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import (
     _GAMMA_LMBDA_DEPREC_ERROR,
+    ValueEstimators,
     dispatch_value_estimator,
     distance_loss,
-    ValueEstimators,
 )
 from torchrl.objectives.value import ValueEstimatorBase
 
-__all__ = ["SARSALoss"]
+__all__ = ["SARSALoss", "sarsa_loss"]
 
 _LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 _REDUCTIONS = ("none", "mean", "sum")
@@ -312,44 +311,6 @@ class SARSALoss(LossModule):
             **hyperparams,
         )
 
-    def _chosen_value(
-        self, action_value: torch.Tensor, action: torch.Tensor, key: NestedKey
-    ) -> torch.Tensor:
-        """Q(s, a) of shape ``action_value.shape[:-1]``."""
-        n_act = action_value.shape[-1]
-        batch = action_value.shape[:-1]
-        if self.action_space == "categorical":
-            if action.shape == batch:
-                action = action.unsqueeze(-1)
-            if action.shape != (*batch, 1):
-                raise ValueError(
-                    f"SARSALoss: {_key_str(key)} has shape {tuple(action.shape)}; a "
-                    f"categorical action must have shape {tuple(batch)} or "
-                    f"{(*batch, 1)} to match the action values {tuple(action_value.shape)}."
-                )
-            if action.dtype.is_floating_point or action.dtype == torch.bool:
-                raise ValueError(
-                    f"SARSALoss: {_key_str(key)} has dtype {action.dtype}; a categorical "
-                    "action must hold integer indices (is the action space one-hot?)."
-                )
-            return torch.gather(action_value, -1, index=action.long()).squeeze(-1)
-        if action.shape != action_value.shape:
-            raise ValueError(
-                f"SARSALoss: {_key_str(key)} has shape {tuple(action.shape)}; a one-hot "
-                f"action must have the shape of the action values {tuple(action_value.shape)} "
-                f"({n_act} actions)."
-            )
-        return (action_value * action.to(action_value.dtype)).sum(-1)
-
-    def _check_next_entry(self, tensordict: TensorDictBase, name: str, shape) -> None:
-        key = ("next", getattr(self.tensor_keys, name))
-        value = tensordict.get(key, default=None)
-        if value is not None and value.shape != shape:
-            raise ValueError(
-                f"SARSALoss: {_key_str(key)} has shape {tuple(value.shape)}, expected "
-                f"{tuple(shape)} (one entry per sample, trailing dimension of 1)."
-            )
-
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the SARSA loss given a tensordict sampled from the replay buffer.
@@ -366,87 +327,136 @@ class SARSALoss(LossModule):
         Returns:
             a tensordict with the ``"loss"`` entry.
         """
-        action_key = self.tensor_keys.action
-        next_action_key = ("next", action_key)
-        action = tensordict.get(action_key, default=None)
-        if action is None:
-            raise KeyError(
-                f"SARSALoss: the input tensordict has no {_key_str(action_key)} entry "
-                "(the action taken)."
-            )
-        next_action = tensordict.get(next_action_key, default=None)
-        if next_action is None:
-            raise KeyError(
-                f"SARSALoss: the input tensordict has no {_key_str(next_action_key)} "
-                "entry, the action taken at the next step that the SARSA target "
-                "bootstraps on. BackwardSampler / PrioritizedBackwardSampler provide "
-                "it; sample with one of them, or set it yourself."
-            )
-        if next_action.shape != action.shape:
-            raise ValueError(
-                f"SARSALoss: {_key_str(next_action_key)} has shape "
-                f"{tuple(next_action.shape)} but {_key_str(action_key)} has shape "
-                f"{tuple(action.shape)}; they must match."
-            )
+        return sarsa_loss(self, tensordict, self.target_value_network_params)
 
-        # The actor overwrites "action" with its greedy choice, hence the copy
-        # and reading both actions from the original tensordict.
-        td_copy = tensordict.clone(False)
-        with self.value_network_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
-            self.value_network(td_copy)
-        pred_val = td_copy.get(self.tensor_keys.action_value)
-        pred_val_index = self._chosen_value(pred_val, action, action_key)
 
-        target_shape = (*pred_val_index.shape, 1)
-        for name in ("reward", "done", "terminated"):
-            self._check_next_entry(tensordict, name, target_shape)
-
-        next_td = step_mdp(tensordict, keep_other=False)
-        with torch.no_grad(), self.target_value_network_params.to_module(
-            self.value_network, preserve_module_state=False
-        ):
-            self.value_network(next_td)
-            next_pred_val = next_td.get(self.tensor_keys.action_value)
-            next_value = self._chosen_value(
-                next_pred_val, next_action, next_action_key
-            ).unsqueeze(-1)
-        # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
-        target_value = self.value_estimator.value_estimate(
-            td_copy, next_value=next_value
-        ).squeeze(-1)
-        target_value = target_value.detach()
-
-        with torch.no_grad():
-            priority_tensor = (pred_val_index - target_value).pow(2).unsqueeze(-1)
-        if tensordict.device is not None:
-            priority_tensor = priority_tensor.to(tensordict.device)
-        tensordict.set(self.tensor_keys.priority, priority_tensor, inplace=True)
-
-        loss = distance_loss(pred_val_index, target_value, self.loss_function)
-        weights = None
-        if (
-            self.use_prioritized_weights in (True, "auto")
-            and self.tensor_keys.priority_weight in tensordict.keys(True)
-        ):
-            weights = tensordict.get(self.tensor_keys.priority_weight)
-            # Accept [*batch, 1] weights as well as the samplers' [*batch].
-            if weights.shape == (*loss.shape, 1):
-                weights = weights.squeeze(-1)
-            if weights.shape != loss.shape:
-                raise ValueError(
-                    f"SARSALoss: {_key_str(self.tensor_keys.priority_weight)} has shape "
-                    f"{tuple(weights.shape)}, expected {tuple(loss.shape)}."
-                )
-            weights = weights.to(loss.dtype)
-        loss = self._reduce_loss(loss, tensordict=tensordict, weights=weights)
-        td_out = TensorDict(loss=loss)
-
-        self._clear_weakrefs(
-            tensordict,
-            td_out,
-            "value_network_params",
-            "target_value_network_params",
+def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: TensorDictBase) -> TensorDict:
+    """The SARSA loss of a batch, for :class:`SARSALoss` and the backward steps of
+    :class:`~torchrl_dqbs.DQBSLoss`: ``loss`` carries the keys, value network, estimator,
+    loss function and reduction (as ``DQNLoss`` names them), ``next_params`` the parameters
+    Q(s', a') is read with (online or target; no gradient flows through them).
+    """
+    name = type(loss).__name__
+    action_key = loss.tensor_keys.action
+    next_action_key = ("next", action_key)
+    action = tensordict.get(action_key, default=None)
+    if action is None:
+        raise KeyError(
+            f"{name}: the input tensordict has no {_key_str(action_key)} entry "
+            "(the action taken)."
         )
-        return td_out
+    next_action = tensordict.get(next_action_key, default=None)
+    if next_action is None:
+        raise KeyError(
+            f"{name}: the input tensordict has no {_key_str(next_action_key)} "
+            "entry, the action taken at the next step that the SARSA target "
+            "bootstraps on. BackwardSampler / PrioritizedBackwardSampler provide "
+            "it; sample with one of them, or set it yourself."
+        )
+    if next_action.shape != action.shape:
+        raise ValueError(
+            f"{name}: {_key_str(next_action_key)} has shape "
+            f"{tuple(next_action.shape)} but {_key_str(action_key)} has shape "
+            f"{tuple(action.shape)}; they must match."
+        )
+
+    # The actor overwrites "action" with its greedy choice, hence the copy
+    # and reading both actions from the original tensordict.
+    td_copy = tensordict.clone(False)
+    with loss.value_network_params.to_module(
+        loss.value_network, preserve_module_state=False
+    ):
+        loss.value_network(td_copy)
+    pred_val = td_copy.get(loss.tensor_keys.action_value)
+    pred_val_index = _chosen_value(loss, pred_val, action, action_key)
+
+    target_shape = (*pred_val_index.shape, 1)
+    for entry in ("reward", "done", "terminated"):
+        _check_next_entry(loss, tensordict, entry, target_shape)
+
+    next_td = step_mdp(tensordict, keep_other=False)
+    with torch.no_grad(), next_params.to_module(
+        loss.value_network, preserve_module_state=False
+    ):
+        loss.value_network(next_td)
+        next_pred_val = next_td.get(loss.tensor_keys.action_value)
+        next_value = _chosen_value(
+            loss, next_pred_val, next_action, next_action_key
+        ).unsqueeze(-1)
+    # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
+    target_value = loss.value_estimator.value_estimate(
+        td_copy, next_value=next_value
+    ).squeeze(-1)
+    target_value = target_value.detach()
+
+    with torch.no_grad():
+        priority_tensor = (pred_val_index - target_value).pow(2).unsqueeze(-1)
+    if tensordict.device is not None:
+        priority_tensor = priority_tensor.to(tensordict.device)
+    tensordict.set(loss.tensor_keys.priority, priority_tensor, inplace=True)
+
+    value = distance_loss(pred_val_index, target_value, loss.loss_function)
+    weights = None
+    if (
+        loss.use_prioritized_weights in (True, "auto")
+        and loss.tensor_keys.priority_weight in tensordict.keys(True)
+    ):
+        weights = tensordict.get(loss.tensor_keys.priority_weight)
+        # Accept [*batch, 1] weights as well as the samplers' [*batch].
+        if weights.shape == (*value.shape, 1):
+            weights = weights.squeeze(-1)
+        if weights.shape != value.shape:
+            raise ValueError(
+                f"{name}: {_key_str(loss.tensor_keys.priority_weight)} has shape "
+                f"{tuple(weights.shape)}, expected {tuple(value.shape)}."
+            )
+        weights = weights.to(value.dtype)
+    td_out = TensorDict(loss=loss._reduce_loss(value, tensordict=tensordict, weights=weights))
+
+    loss._clear_weakrefs(
+        tensordict,
+        td_out,
+        "value_network_params",
+        "target_value_network_params",
+    )
+    return td_out
+
+
+def _chosen_value(loss: LossModule, action_value: torch.Tensor, action: torch.Tensor,
+                  key: NestedKey) -> torch.Tensor:
+    """Q(s, a) of shape ``action_value.shape[:-1]``."""
+    name = type(loss).__name__
+    n_act = action_value.shape[-1]
+    batch = action_value.shape[:-1]
+    if loss.action_space == "categorical":
+        if action.shape == batch:
+            action = action.unsqueeze(-1)
+        if action.shape != (*batch, 1):
+            raise ValueError(
+                f"{name}: {_key_str(key)} has shape {tuple(action.shape)}; a "
+                f"categorical action must have shape {tuple(batch)} or "
+                f"{(*batch, 1)} to match the action values {tuple(action_value.shape)}."
+            )
+        if action.dtype.is_floating_point or action.dtype == torch.bool:
+            raise ValueError(
+                f"{name}: {_key_str(key)} has dtype {action.dtype}; a categorical "
+                "action must hold integer indices (is the action space one-hot?)."
+            )
+        return torch.gather(action_value, -1, index=action.long()).squeeze(-1)
+    if action.shape != action_value.shape:
+        raise ValueError(
+            f"{name}: {_key_str(key)} has shape {tuple(action.shape)}; a one-hot "
+            f"action must have the shape of the action values {tuple(action_value.shape)} "
+            f"({n_act} actions)."
+        )
+    return (action_value * action.to(action_value.dtype)).sum(-1)
+
+
+def _check_next_entry(loss: LossModule, tensordict: TensorDictBase, entry: str, shape) -> None:
+    key = ("next", getattr(loss.tensor_keys, entry))
+    value = tensordict.get(key, default=None)
+    if value is not None and value.shape != shape:
+        raise ValueError(
+            f"{type(loss).__name__}: {_key_str(key)} has shape {tuple(value.shape)}, expected "
+            f"{tuple(shape)} (one entry per sample, trailing dimension of 1)."
+        )

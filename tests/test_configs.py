@@ -1,0 +1,208 @@
+"""Our configs in TorchRL's ConfigStore: a TorchRL DQN trainer config, made DQBS by two defaults."""
+from __future__ import annotations
+
+import doctest
+import sys
+import warnings
+
+import pytest
+
+pytest.importorskip("hydra")
+pytest.importorskip("gymnasium")
+
+import hydra
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.config_store import ConfigStore
+from torchrl.data import OneHot
+from torchrl.modules import MLP, QValueActor
+from torchrl.trainers.algorithms.dqn import DQNTrainer
+
+from torchrl_dqbs import (
+    BackwardSampler,
+    DQBSLoss,
+    PrioritizedBackwardSampler,
+    SARSALoss,
+    configs,
+)
+
+K = 3
+
+# A CartPole DQN trainer in TorchRL's config style; the two DQBS lines are marked.
+CONFIG = """
+defaults:
+  - env@env: gym
+  - network@network: mlp
+  - model@qvalue_model: qvalue
+  - collector@collector: sync
+  - replay_buffer@replay_buffer: tensordict
+  - storage@replay_buffer.storage: lazy_tensor
+  - sampler@replay_buffer.sampler: backward        # DQBS (TorchRL: random)
+  - loss@loss: dqbs                                # DQBS (TorchRL: dqn)
+  - optimizer@optimizer: adam
+  - target_net_updater@target_net_updater: hard
+  - trainer@trainer: dqn
+  - _self_
+
+env:
+  env_name: CartPole-v1
+  _partial_: true
+
+network:
+  in_features: 4
+  out_features: 2
+  num_cells: [32]
+
+qvalue_model:
+  in_keys: [observation]
+  action_space: one-hot
+  network: ${network}
+
+collector:
+  create_env_fn: ${env}
+  total_frames: 300
+  frames_per_batch: 50
+  _partial_: true
+
+replay_buffer:
+  storage:
+    max_size: 1000
+  sampler:
+    backward_steps: 3
+    stepwise: true
+  batch_size: 16
+
+loss:
+  value_network: ${qvalue_model}
+  delay_value: true
+  action_space: one-hot
+  gamma: 0.99
+
+target_net_updater:
+  value_network_update_interval: 10
+
+optimizer:
+  lr: 1e-3
+
+trainer:
+  collector: ${collector}
+  optimizer: ${optimizer}
+  replay_buffer: ${replay_buffer}
+  target_net_updater: ${target_net_updater}
+  loss_module: ${loss}
+  value_network: ${qvalue_model}
+  logger: null
+  save_trainer_file: null
+  total_frames: ${collector.total_frames}
+  optim_steps_per_batch: 6    # a multiple of backward_steps: whole DQBS iterations
+  progress_bar: false
+  enable_logging: false
+  seed: 0
+"""
+
+
+@pytest.fixture
+def config_dir(tmp_path):
+    (tmp_path / "dqbs.yaml").write_text(CONFIG)
+    return str(tmp_path)
+
+
+def compose_config(config_dir, overrides=()):
+    with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
+        return compose(config_name="dqbs", overrides=list(overrides))
+
+
+def test_registered_in_torchrl_groups():
+    repo = ConfigStore.instance().repo
+    for group, name, node in [
+        ("sampler", "backward", configs.BackwardSamplerConfig),
+        ("sampler", "prioritized_backward", configs.PrioritizedBackwardSamplerConfig),
+        ("loss", "dqbs", configs.DQBSLossConfig),
+        ("loss", "sarsa", configs.SARSALossConfig),
+    ]:
+        assert f"{name}.yaml" in repo[group]
+        assert repo[group][f"{name}.yaml"].node._metadata.object_type is node
+    # next to TorchRL's own
+    assert "random.yaml" in repo["sampler"] and "dqn.yaml" in repo["loss"]
+
+
+def test_importing_the_library_does_not_import_the_configs():
+    import subprocess
+
+    code = ("import sys, torchrl_dqbs; torchrl_dqbs.DQBSLoss; "
+            "assert 'torchrl_dqbs.configs' not in sys.modules and 'hydra' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_sampler_and_loss_configs_instantiate():
+    sampler = hydra.utils.instantiate(configs.BackwardSamplerConfig(backward_steps=4, stepwise=True))
+    assert isinstance(sampler, BackwardSampler) and sampler.backward_steps == 4 and sampler.stepwise
+    assert sampler.end_key == ("next", "done") and sampler.traj_key == ("collector", "traj_ids")
+    prioritized = hydra.utils.instantiate(configs.PrioritizedBackwardSamplerConfig(
+        max_capacity=100, alpha=0.6, beta=0.4, backward_steps=2, stepwise=True))
+    assert isinstance(prioritized, PrioritizedBackwardSampler) and prioritized.squared_td_error
+
+    spec = OneHot(2)
+    actor = QValueActor(MLP(in_features=4, out_features=2, num_cells=[8]),
+                        in_keys=["observation"], spec=spec)
+    dqbs = hydra.utils.instantiate(configs.DQBSLossConfig(
+        value_network=actor, action_space="one-hot", gamma=0.5, backward_step_key="step"))
+    assert isinstance(dqbs, DQBSLoss) and dqbs.delay_value
+    assert dqbs.tensor_keys.backward_step == "step" and dqbs.value_estimator.gamma == 0.5
+    sarsa = hydra.utils.instantiate(configs.SARSALossConfig(
+        value_network=actor, action_space="one-hot", gamma=0.5, reward_key=["next_r"]))
+    assert isinstance(sarsa, SARSALoss) and not sarsa.delay_value
+    assert sarsa.tensor_keys.reward == "next_r"
+
+
+def test_prioritized_backward_sampler_needs_its_capacity(config_dir):
+    cfg = compose_config(config_dir, ["sampler@replay_buffer.sampler=prioritized_backward"])
+    with pytest.raises(Exception, match="max_capacity"):
+        hydra.utils.instantiate(cfg.replay_buffer.sampler)
+
+
+@pytest.mark.parametrize("sampler", ["backward", "prioritized_backward"])
+def test_torchrl_dqn_trainer_trains_dqbs(config_dir, sampler, monkeypatch):
+    overrides = []
+    if sampler == "prioritized_backward":
+        overrides = [
+            "sampler@replay_buffer.sampler=prioritized_backward",
+            "+replay_buffer.sampler.max_capacity=${replay_buffer.storage.max_size}",
+            "+replay_buffer.sampler.alpha=0.6",
+            "+replay_buffer.sampler.beta=0.4",
+        ]
+    cfg = compose_config(config_dir, overrides)
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # DQNTrainer's "experimental" notice
+        trainer = hydra.utils.instantiate(cfg.trainer)
+    assert isinstance(trainer, DQNTrainer)
+    assert type(trainer.loss_module) is DQBSLoss
+    assert type(trainer.replay_buffer.sampler) is (
+        PrioritizedBackwardSampler if sampler == "prioritized_backward" else BackwardSampler)
+
+    # What each update trained on, and which branch of our loss it took.
+    steps, sarsa_calls = [], []
+    trainer.register_op("process_optim_batch", lambda batch: steps.append(batch["backward_step"].unique().tolist()))
+    sarsa_forward = DQBSLoss._sarsa_forward
+    monkeypatch.setattr(DQBSLoss, "_sarsa_forward",
+                        lambda self, td: sarsa_calls.append(1) or sarsa_forward(self, td))
+    updates = []
+    if sampler == "prioritized_backward":
+        update_priority = trainer.replay_buffer.sampler.update_priority
+        monkeypatch.setattr(trainer.replay_buffer.sampler, "update_priority",
+                            lambda *a, **kw: updates.append(1) or update_priority(*a, **kw))
+    params = [p.detach().clone() for p in trainer.loss_module.value_network_params.values(True, True)]
+    trainer.train()
+
+    n_updates = 300 // 50 * 6
+    assert steps == [[j % K] for j in range(n_updates)]  # 0, 1, 2, 0, 1, 2, ...
+    assert len(sarsa_calls) == n_updates * (K - 1) // K
+    assert not torch.equal(params[0], next(iter(trainer.loss_module.value_network_params.values(True, True))))
+    if sampler == "prioritized_backward":
+        assert len(updates) == n_updates  # the trainer's post_loss priority update reached it
+
+
+def test_docstring_examples_run():
+    result = doctest.testmod(configs)
+    assert result.attempted > 0 and result.failed == 0
