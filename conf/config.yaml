@@ -1,5 +1,5 @@
 # python train.py env=acrobot algo=dqbs backward_steps=5
-# Defaults reproduce the paper's code (its run.py); see DESIGN.md section 6.
+# Defaults reproduce the paper's code (its run.py); see docs/design.md.
 defaults:
   - env: cartpole
   - algo: dqbs

@@ -196,7 +196,7 @@ def test_fifo_storage_keeps_newest():
     assert stored == {(0, 4), (1, 0), (1, 1), (1, 2)} | {(100, s) for s in range(4)}
 
 
-# --- the paper code's mistakes (DESIGN section 7), each pinned -----------
+# --- the paper code's mistakes (docs/design.md, where we differ), each pinned -----------
 
 
 def _two_episode_buffer(sampler, capacity=20):

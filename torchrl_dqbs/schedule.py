@@ -1,6 +1,6 @@
 """One DQBS iteration (the paper's Algorithm 1): a Bellman step, then backward steps.
 
-The four algorithms of DESIGN.md section 3 differ only in which batches an
+The four algorithms (docs/design.md) differ only in which batches an
 iteration trains on and which loss each batch gets:
 
 =================  ==========================  ==========================================
