@@ -11,6 +11,9 @@
   one-step-a-call sampling (``stepwise=True``): DQBS in a DQN script.
 
 Hydra configs for TorchRL's ConfigStore: ``import torchrl_dqbs.configs`` (needs hydra).
+
+The library: imports torch, tensordict, torchrl and numpy only, lazily; the application
+(``torchrl_dqbs.train``) and ``torchrl_dqbs.configs`` (Hydra) load only when imported.
 """
 import importlib
 

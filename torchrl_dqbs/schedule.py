@@ -12,6 +12,8 @@ backward_dqn       one chain: B1, then the     Bellman
                    predecessors of each step
 dqbs               the same chain              Bellman for j = 0, SARSA for j >= 1
 =================  ==========================  ==========================================
+
+Library module: imports torch, tensordict, torchrl and numpy only.
 """
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""DQBSLoss: TorchRL's ``DQNLoss`` that switches to a SARSA target on backward steps."""
+"""DQBSLoss: TorchRL's ``DQNLoss`` that switches to a SARSA target on backward steps.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
+"""
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,4 +1,7 @@
-"""SARSA loss for the backward steps of DQBS, shaped like TorchRL's ``DQNLoss``."""
+"""SARSA loss for the backward steps of DQBS, shaped like TorchRL's ``DQNLoss``.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
+"""
 from __future__ import annotations
 
 import warnings

@@ -19,6 +19,8 @@ Positions are int64 tensors on the storage's device, so a storage may live on
 any device: the index arithmetic runs where the data is, and a chain reads the
 host once (the list of the walks that break, which the restarts need). The
 storage's columns are read through views, never copied.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
 """
 from __future__ import annotations
 

@@ -10,6 +10,8 @@ then raises ``RuntimeError: SumSegmentTreeFp32 is not available. See warning abo
 with no warning above it. :func:`require_sum_trees` turns that into one error that
 names the fix. Everything else in this package (``BackwardSampler``, ``SARSALoss``)
 uses no compiled code and works without the extension.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
 """
 from __future__ import annotations
 

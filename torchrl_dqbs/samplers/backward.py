@@ -1,4 +1,7 @@
-"""BackwardSampler: backward chains over a uniform base batch."""
+"""BackwardSampler: backward chains over a uniform base batch.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
+"""
 from __future__ import annotations
 
 import json

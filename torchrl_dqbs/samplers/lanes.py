@@ -1,4 +1,7 @@
-"""LaneSampler: each lane of an ``ndim=2`` storage of independent runs drawn by a sampler of its own."""
+"""LaneSampler: each lane of an ``ndim=2`` storage of independent runs drawn by a sampler of its own.
+
+Library module: imports torch, tensordict, torchrl and numpy only.
+"""
 from __future__ import annotations
 
 from collections.abc import Iterator

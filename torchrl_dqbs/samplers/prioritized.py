@@ -1,4 +1,7 @@
-"""PrioritizedBackwardSampler: backward chains over a prioritized base batch (Algorithms 3-4)."""
+"""PrioritizedBackwardSampler: backward chains over a prioritized base batch (Algorithms 3-4).
+
+Library module: imports torch, tensordict, torchrl and numpy only.
+"""
 from __future__ import annotations
 
 import json
