@@ -55,12 +55,11 @@ from torchrl.objectives import DQNLoss, HardUpdate
 from torchrl_dqbs.train.fused import FusedSteps, lane_network, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
-from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.train.trainer import (
-    ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, checkpoint_dir, epsilon,
-    evaluate, learner_state, load_checkpoint, load_learner_state, make_actor, make_beta_scheduler,
-    make_collector, make_env, make_learner, make_logger, make_sampler, remove_checkpoint,
-    save_checkpoint, stored_keys, truncate_eval_csv, validate,
+    ConfigError, EpisodeSeeds, Job, Progress, Run, checkpoint_dir, epsilon, learner_state,
+    load_checkpoint, load_learner_state, make_actor, make_beta_scheduler, make_collector, make_env,
+    make_learner, make_logger, make_sampler, remove_checkpoint, save_checkpoint, stored_keys,
+    train_loop, truncate_eval_csv, validate,
 )
 
 
@@ -339,13 +338,9 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
               f"training {[seeds[i] for i in todo]}", file=sys.stderr)
     seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
     torch.set_num_threads(1)
-    algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
+    lanes = len(seeds)
 
     parts = make_lanes(cfg, seeds, state["envs"] if state else None)
-    eval_envs, nets, eps = parts.eval_envs, parts.nets, parts.eps
-    bellman_loss, sarsa_loss, gradient_step = parts.bellman_loss, parts.sarsa_loss, parts.gradient_step
-    rb, keys, collector, target_update = parts.rb, parts.keys, parts.collector, parts.target_update
-    beta = parts.beta
     can_checkpoint = all(checkpointable(env) for env in parts.lane_envs)
     if not can_checkpoint:
         warnings.warn(f"{cfg.env.id} does not pickle with its state: these lanes keep no checkpoint "
@@ -358,78 +353,35 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
         progress = [Progress(**p) for p in state["progress"]]
         running, iterations, wall_s = state["running"], state["iterations"], state["wall_s"]
         for lane, p in enumerate(progress):
-            eps[lane] = epsilon(cfg, p.episode)
-    loggers = []
-    for lane_cfg, lane_dir, p in zip(lane_cfgs, lane_dirs, progress):
+            parts.eps[lane] = epsilon(cfg, p.episode)
+    runs = []
+    for seed, lane_cfg, lane_dir, p, (eval_env, eval_seeded), net, on in zip(
+            seeds, lane_cfgs, lane_dirs, progress, parts.eval_envs, parts.nets, running):
         _write_lane_dir(lane_cfg, lane_dir, run_dir)
         truncate_eval_csv(lane_dir / "eval.csv", p.episode)  # rows after the checkpoint come again
-        loggers.append(make_logger(lane_cfg, lane_dir))
-    bar = _progress_bar(cfg, lanes, sum(p.episode for p in progress))
-    started = time.perf_counter() - wall_s
+        runs.append(Run(seed, lane_dir, p, eval_env, eval_seeded, net, make_logger(lane_cfg, lane_dir),
+                        running=on))
     last_checkpoint = time.perf_counter()
-    losses = None
-    for data in collector:
-        rb.extend(data.select(*keys).reshape(1, lanes))
-        for lane in range(lanes):
-            progress[lane].frames += running[lane]
-        if len(rb) >= batch_size * lanes:
-            try:
-                losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
-            except FloatingPointError as err:
-                raise Diverged(f"training diverged at iteration {iterations + 1} of the lanes "
-                               f"{seeds}: {err}; try a smaller lr (lr={cfg.lr}). The last checkpoint "
-                               "is kept.") from None
-            iterations += 1
-            if beta is not None:
-                beta.step()
-        evaluated = False
-        for lane in data["next", "done"].reshape(lanes).nonzero().flatten().tolist():
-            if not running[lane]:
-                continue
-            p = progress[lane]
-            p.iterations = iterations
-            p.episode += 1
-            target_update.step(lane)
-            eps[lane] = epsilon(cfg, p.episode)
-            bar.update(1)
-            if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
-                continue
-            eval_env, eval_seeded = eval_envs[lane]
-            new = evaluate(eval_env, eval_seeded, nets[lane], cfg.eval.episodes, cfg.eval.gamma,
-                           p.evaluations * cfg.eval.episodes)
-            p.evaluations += 1
-            p.return_smoothed = new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
-            p.wall_s = time.perf_counter() - started
-            append_eval_row(lane_dirs[lane] / "eval.csv", {
-                "episode": p.episode, "frames": p.frames, "return": new,
-                "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
-            loss = float(losses[:, lane].mean()) if losses is not None else float("nan")
-            for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
-                                ("train/epsilon", float(eps[lane])), ("train/loss", loss),
-                                ("train/fps", p.frames * lanes / max(p.wall_s, 1e-9))):
-                loggers[lane].log_scalar(name, value, step=p.frames)
-            running[lane] = p.episode < cfg.episodes
-            evaluated = True
-        if (evaluated and can_checkpoint and any(running)
+
+    def save(job: Job) -> None:  # after a lane's evaluation, at most every CHECKPOINT_INTERVAL_S
+        nonlocal last_checkpoint
+        if (can_checkpoint and any(r.running for r in runs)
                 and time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
             save_checkpoint(run_dir, cfg, {
                 **parts.state_dict(), "seeds": seeds, "progress": [asdict(p) for p in progress],
-                "running": running, "iterations": iterations, "wall_s": time.perf_counter() - started,
-            }, rb)
+                "running": [r.running for r in runs], "iterations": job.iterations, "wall_s": job.wall_s,
+            }, parts.rb)
             last_checkpoint = time.perf_counter()
-        if not any(running):
-            break
-    collector.shutdown()
-    bar.close()
+
+    keys = parts.keys
+    train_loop(Job(
+        cfg=cfg, runs=runs, collector=parts.collector,
+        store=lambda data: parts.rb.extend(data.select(*keys).reshape(1, lanes)),
+        rb=parts.rb, bellman_loss=parts.bellman_loss, sarsa_loss=parts.sarsa_loss,
+        gradient_step=parts.gradient_step, beta=parts.beta, eps=parts.eps,
+        copy_target=parts.target_update.step, checkpoint=save,
+        describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes",
+        iterations=iterations, wall_s=wall_s,
+    ))
     remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
-    for seed, p, lane_dir in zip(seeds, progress, lane_dirs):
-        print(f"done: seed={seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
-              f"wall={p.wall_s:.1f}s run_dir={lane_dir}", file=sys.stderr)
     return progress
-
-
-def _progress_bar(cfg: DictConfig, lanes: int, done: int):
-    from tqdm import tqdm
-
-    return tqdm(total=cfg.episodes * lanes, initial=done, unit="ep", disable=not cfg.progress, dynamic_ncols=True,
-                desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes")

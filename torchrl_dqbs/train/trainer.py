@@ -14,12 +14,15 @@ import shutil
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
@@ -444,15 +447,125 @@ def make_logger(cfg: DictConfig, run_dir: Path):
 # -- training ------------------------------------------------------------------
 
 
+@dataclass
+class Run:
+    """One seed's run inside a :class:`Job`: what its episode ends read and write."""
+
+    seed: int
+    run_dir: Path
+    progress: Progress
+    eval_env: GymWrapper
+    eval_seeded: EpisodeSeeds
+    net: nn.Module           # its Q-network (evaluated greedily)
+    logger: Any
+    running: bool = True     # False once it has finished its episodes (its results are final)
+
+
+@dataclass
+class Job:
+    """What :func:`train_loop` steps: one run (:func:`train`) or several seeds as lanes
+    (:func:`~torchrl_dqbs.train.lanes.train_lanes`). Lane ``i`` of a step is ``runs[i]``."""
+
+    cfg: DictConfig
+    runs: list[Run]
+    collector: Collector
+    store: Callable[[TensorDictBase], None]   # one step of every lane into the buffer
+    rb: TensorDictReplayBuffer
+    bellman_loss: LossModule
+    sarsa_loss: LossModule
+    gradient_step: Callable
+    beta: LambdaScheduler | None
+    eps: torch.Tensor                         # [lanes], in place: the exploration policy reads it
+    copy_target: Callable[[int], None]        # the target copy at an episode end of lane i
+    checkpoint: Callable[[Job], None]         # after a step with an evaluation: writes one, or not
+    describe: str                             # the progress bar's label
+    iterations: int = 0
+    wall_s: float = 0.0                       # training time so far, checkpoints included
+
+
+def train_loop(job: Job) -> None:
+    """The paper's Algorithm 1 for every lane of ``job``: one env step of each through the
+    collector, stored; one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`, every
+    lane's batches at once); and at a lane's episode end its target copy, its epsilon decay, and
+    every ``eval.interval`` episodes its evaluation, its ``eval.csv`` row, its scalars and the
+    job's checkpoint (``job.checkpoint`` decides whether to write one).
+    """
+    cfg, runs = job.cfg, job.runs
+    lanes, batch_size = len(runs), cfg.batch_size
+    bar = _progress_bar(cfg, job.describe, lanes, sum(r.progress.episode for r in runs))
+    started = time.perf_counter() - job.wall_s
+    frames_at_start = sum(r.progress.frames for r in runs)
+    losses = None
+    for data in job.collector if any(r.running for r in runs) else ():
+        job.store(data)
+        for run in runs:
+            run.progress.frames += run.running
+        if len(job.rb) >= batch_size * lanes:
+            try:
+                losses = dqbs_iteration(job.rb, cfg.algo.name, cfg.backward_steps, batch_size,
+                                        job.bellman_loss, job.sarsa_loss, job.gradient_step)
+            except FloatingPointError as err:
+                p = runs[0].progress
+                where = (f"episode {p.episode + 1}, frame {p.frames}" if lanes == 1
+                         else f"lanes {[r.seed for r in runs]}")
+                raise Diverged(
+                    f"training diverged at iteration {job.iterations + 1} ({where}): {err}; try a "
+                    f"smaller lr (lr={cfg.lr}). The last checkpoint is kept."
+                ) from None
+            job.iterations += 1
+            if job.beta is not None:
+                job.beta.step()
+        evaluated = False
+        for lane in data["next", "done"].reshape(-1).nonzero().flatten().tolist():
+            run = runs[lane]
+            if not run.running:
+                continue
+            p = run.progress
+            p.iterations = job.iterations
+            p.episode += 1
+            job.copy_target(lane)
+            job.eps[lane] = epsilon(cfg, p.episode)
+            bar.update(1)
+            if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
+                continue
+            new = evaluate(run.eval_env, run.eval_seeded, run.net, cfg.eval.episodes, cfg.eval.gamma,
+                           p.evaluations * cfg.eval.episodes)
+            p.evaluations += 1
+            p.return_smoothed = new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+            p.wall_s = time.perf_counter() - started
+            append_eval_row(run.run_dir / "eval.csv", {
+                "episode": p.episode, "frames": p.frames, "return": new,
+                "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
+            fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
+            loss = float(losses.reshape(len(losses), -1)[:, lane].mean()) if losses is not None else math.nan
+            for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
+                                ("train/epsilon", float(job.eps[lane])), ("train/fps", fps),
+                                ("train/loss", loss)):
+                run.logger.log_scalar(name, value, step=p.frames)
+            run.running = p.episode < cfg.episodes
+            evaluated = True
+            bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(job.eps[lane]):.3f}", fps=f"{fps:.0f}")
+        if evaluated:
+            job.wall_s = time.perf_counter() - started
+            job.checkpoint(job)
+        if not any(r.running for r in runs):
+            break
+    job.collector.shutdown()
+    bar.close()
+    for run in runs:
+        p = run.progress
+        print(f"done: seed={run.seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
+              f"wall={p.wall_s:.1f}s run_dir={run.run_dir}", file=sys.stderr)
+
+
 def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
-    """Trains one configuration in ``run_dir``; returns the final counters."""
+    """Trains one configuration in ``run_dir`` (:func:`train_loop` with one lane); returns the
+    final counters."""
     run_dir = Path(run_dir)
     validate(cfg, run_dir)
     checkpoint, state = load_checkpoint(cfg, run_dir)
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
     torch.manual_seed(cfg.seed)
-    algo, k = cfg.algo.name, cfg.backward_steps
-    batch_size = cfg.batch_size
 
     env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
     eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
@@ -483,48 +596,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
 
-    bar = _progress_bar(cfg, progress)
-    started = time.perf_counter() - progress.wall_s
-    frames_at_start = progress.frames
-    for data in collector if progress.episode < cfg.episodes else ():
-        rb.extend(data.select(*keys))
-        progress.frames += data.numel()
-        if len(rb) >= batch_size:
-            try:
-                losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss,
-                                        gradient_step)
-            except FloatingPointError as err:
-                raise Diverged(
-                    f"training diverged at iteration {progress.iterations + 1} (episode "
-                    f"{progress.episode + 1}, frame {progress.frames}): {err}; try a smaller lr "
-                    f"(lr={cfg.lr}). The last checkpoint is kept."
-                ) from None
-            progress.iterations += 1
-            if beta is not None:
-                beta.step()
-        if not data["next", "done"].any():
-            continue
-        # end of an episode: target copy, epsilon decay
-        progress.episode += 1
-        target_update.step()
-        exploration.eps.fill_(epsilon(cfg, progress.episode))
-        if progress.episode % cfg.eval.interval and progress.episode < cfg.episodes:
-            bar.update(1)
-            continue
-        new = evaluate(eval_env, eval_seeded, net, cfg.eval.episodes, cfg.eval.gamma,
-                       progress.evaluations * cfg.eval.episodes)
-        progress.evaluations += 1
-        old = progress.return_smoothed
-        progress.return_smoothed = new if old is None else 0.3 * new + 0.7 * old
-        progress.wall_s = time.perf_counter() - started
-        append_eval_row(eval_csv, {"episode": progress.episode, "frames": progress.frames,
-                                   "return": new, "return_smoothed": progress.return_smoothed,
-                                   "wall_s": round(progress.wall_s, 3)})
-        fps = (progress.frames - frames_at_start) / max(progress.wall_s, 1e-9)
-        for name, value in (("eval/return", new), ("eval/return_smoothed", progress.return_smoothed),
-                            ("train/epsilon", float(exploration.eps)), ("train/fps", fps),
-                            ("train/loss", float(losses.mean()) if progress.iterations else math.nan)):
-            logger.log_scalar(name, value, step=progress.frames)
+    def save(job: Job) -> None:  # at every evaluation
         save_checkpoint(run_dir, cfg, {
             "actor": actor.state_dict(),
             **learner_state(bellman_loss, optimizer, beta),
@@ -532,23 +604,21 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
             "torch_rng": torch.get_rng_state(),
             "progress": asdict(progress),
         }, rb)
-        bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(exploration.eps):.3f}", fps=f"{fps:.0f}")
-        bar.update(1)
-        if progress.episode >= cfg.episodes:
-            break
-    collector.shutdown()
-    bar.close()
-    print(
-        f"done: return_smoothed={progress.return_smoothed:.2f} frames={progress.frames} "
-        f"wall={progress.wall_s:.1f}s run_dir={run_dir}",
-        file=sys.stderr,
-    )
+
+    run = Run(cfg.seed, run_dir, progress, eval_env, eval_seeded, net, logger,
+              running=progress.episode < cfg.episodes)
+    train_loop(Job(
+        cfg=cfg, runs=[run], collector=collector, store=lambda data: rb.extend(data.select(*keys)),
+        rb=rb, bellman_loss=bellman_loss, sarsa_loss=sarsa_loss, gradient_step=gradient_step,
+        beta=beta, eps=exploration.eps.view(1), copy_target=lambda lane: target_update.step(),
+        checkpoint=save, describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} seed {cfg.seed}",
+        iterations=progress.iterations, wall_s=progress.wall_s,
+    ))
     return progress
 
 
-def _progress_bar(cfg: DictConfig, progress: Progress):
+def _progress_bar(cfg: DictConfig, describe: str, lanes: int, done: int):
     from tqdm import tqdm
 
-    return tqdm(total=cfg.episodes, initial=progress.episode, unit="ep", disable=not cfg.progress,
-                desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} seed {cfg.seed}",
-                dynamic_ncols=True)
+    return tqdm(total=cfg.episodes * lanes, initial=done, unit="ep", disable=not cfg.progress,
+                desc=describe, dynamic_ncols=True)
