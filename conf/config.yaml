@@ -19,13 +19,16 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
-# true: gradient steps run DQNLoss's / SARSALoss's operations on plain tensors
-# (bitwise the same results, several times faster on CPU); false: call the modules.
-fused: true
-# true: each fused gradient step, Adam's update included, runs as one torch.compile'd graph
-# (the same algorithm, not the same bits; 1.5x cheaper per step on CPU, after a compilation of
-# ~15 s, 2-3 s from inductor's cache, in the first steps: pays off in long runs only; README).
-# Needs fused=true, device=cpu, one seed.
+# false (the default): gradient steps call DQNLoss / SARSALoss, loss.backward() and
+# Adam(fused=True).step(), and the collector's policy is TorchRL's QValueActor + EGreedyModule
+# (lanes: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).
+# true (opt-in): train/fused.py's written-out steps on private PyTorch/TorchRL members, the
+# same bits (tests), faster on CPU (docs/benchmarks.md); a checkpoint resumes under either.
+fused: false
+# true: each gradient step, Adam's update included, is train/fused.py's written-out step compiled
+# as one torch.compile'd graph (the same algorithm, not the same bits; 1.5x cheaper per step on
+# CPU, after a compilation of ~15 s, 2-3 s from inductor's cache, in the first steps: pays off in
+# long runs only; docs/training.md). Opt-in, device=cpu, one seed; whatever fused says.
 compile: false
 
 network:

@@ -18,7 +18,8 @@ from torch._dynamo.utils import counters
 from tests.test_fused import batch, learner
 from tests.test_trainer import FAST, ROOT, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import trainer
-from torchrl_dqbs.train.fused import FusedSteps, loss_steps
+from torchrl_dqbs.train.fused import FusedSteps
+from torchrl_dqbs.train.steps import loss_steps
 from torchrl_dqbs.train.trainer import ConfigError, train, validate
 
 
@@ -70,11 +71,22 @@ def test_compile_refuses_what_it_does_not_cover():
 
 @pytest.mark.parametrize("overrides, message", [
     (["compile=yes"], "compile='yes' is invalid: true or false"),
-    (["compile=true", "fused=false"], "compile=true is invalid with fused=false"),
+    (["compile=true", "device=cuda"], "compile=true is invalid with device='cuda'|device='cuda' is invalid"),
 ])
 def test_compile_bad_config(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
         validate(config(*overrides), tmp_path)
+
+
+def test_compile_alone_selects_the_compiled_fused_step(tmp_path):
+    """compile=true works without fused=true (fused=false is the default): it compiles
+    train/fused.py's written-out step; the policy stays TorchRL's."""
+    cfg = config("compile=true")
+    validate(cfg, tmp_path)
+    env, _ = trainer.make_env(cfg.env.id, 0, "cpu")
+    actor = trainer.make_actor(env, [8])
+    *_, step = trainer.make_learner(cfg, actor, env.action_spec)
+    assert isinstance(step, FusedSteps) and step.compiled is not None
 
 
 def actor_state(run_dir):

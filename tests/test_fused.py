@@ -15,9 +15,11 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps, lane_network, loss_steps
+from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps
+from torchrl_dqbs.train.steps import lane_network, loss_steps
 from torchrl_dqbs.train.trainer import make_target_update
-from tests.test_trainer import config, returns
+from tests.test_trainer import config, interrupt_after_checkpoint, returns
+from torchrl_dqbs.train import trainer
 from torchrl_dqbs.train.trainer import train
 
 
@@ -180,3 +182,15 @@ def test_fused_policy_refuses_what_it_does_not_cover():
     net = MLP(in_features=4, out_features=3, num_cells=[16])
     with pytest.raises(ValueError, match="one-hot action spec"):
         FusedEGreedyPolicy(net, EGreedyModule(Categorical(3), eps_init=0.5, eps_end=0.5))
+
+
+def test_a_fused_checkpoint_resumes_on_the_default_path(tmp_path, monkeypatch):
+    """A checkpoint written with fused=true (the default before the public path) resumes under
+    the default and ends as an uninterrupted default run: the same bits either way."""
+    args = ["algo=dqbs", "buffer=prioritized", "episodes=6"]
+    train(config(*args), tmp_path / "whole")
+    interrupt_after_checkpoint(monkeypatch, trainer, 2)
+    with pytest.raises(KeyboardInterrupt):
+        train(config(*args, "fused=true"), tmp_path / "resumed")
+    train(config(*args, "resume=true"), tmp_path / "resumed")
+    assert returns(tmp_path / "resumed") == returns(tmp_path / "whole")

@@ -1,6 +1,7 @@
 """Lanes (``seed=[...]``): each lane is the single run of its seed, eval.csv for eval.csv."""
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 
@@ -8,12 +9,18 @@ import gymnasium as gym
 import pytest
 import torch
 from omegaconf import OmegaConf
+from torchrl.data import OneHot
+from torchrl.modules import QValueActor
+from torchrl.objectives import DQNLoss
 
+from tests.test_fused import batch, learner
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
+from torchrl_dqbs import SARSALoss
 from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train import lanes as lanes_module
-from torchrl_dqbs.train.lanes import train_lanes
+from torchrl_dqbs.train.lanes import LaneHardUpdate, train_lanes
+from torchrl_dqbs.train.steps import lane_loss_steps, lane_network, loss_steps
 from torchrl_dqbs.train.trainer import ConfigError, train
 
 SEEDS = [227, 5, 11]
@@ -38,6 +45,52 @@ def test_each_lane_is_its_single_run(overrides, tmp_path):
     assert len({p.frames for p in lanes}) > 1
 
 
+@pytest.mark.parametrize("buffer", ["random", "prioritized"])
+def test_lanes_on_the_fused_path_equal_the_default_path(buffer, tmp_path):
+    """fused=true (train/fused.py's written-out steps) and the default (the loss modules,
+    loss.backward(), optimizer.step()) train the same lanes, bit for bit."""
+    args = [f"seed={SEEDS}".replace(" ", ""), *LONGER, "algo=dqbs", f"buffer={buffer}"]
+    train_lanes(config(*args), tmp_path / "default")
+    train_lanes(config(*args, "fused=true"), tmp_path / "fused")
+    for seed in SEEDS:
+        assert returns(tmp_path / "default" / f"seed={seed}") == returns(tmp_path / "fused" / f"seed={seed}")
+
+
+@pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
+@pytest.mark.parametrize("weights", [False, True])
+def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_function):
+    """The default lanes step (the loss modules with reduction="none" on [lanes, rows], each
+    lane's mean, loss.backward(), Adam(fused=True).step()): every lane's loss, td_error and
+    parameters are bitwise those of its own network's loss_steps on its rows alone."""
+    seeds = [0, 1, 2]
+    singles = [learner(seed, loss_function=loss_function, adam="fused") for seed in seeds]
+    single_steps = [loss_steps(opt) for _, _, _, opt, _ in singles]
+    lane_nets = [copy.deepcopy(net) for net, *_ in singles]
+    lanes = lane_network(lane_nets)
+    spec = OneHot(3)
+    actor = QValueActor(lanes, in_keys=["observation"], spec=spec)
+    bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function,
+                      reduction="none")
+    sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function, reduction="none")
+    for loss in (bellman, sarsa):
+        loss.make_value_estimator(gamma=0.9)
+    lane_update = LaneHardUpdate(bellman)
+    lane_step = lane_loss_steps(torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True))
+    for i in range(12):
+        kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
+        data = [batch(21, 100 * i + lane, weights) for lane in range(len(seeds))]
+        stacked = torch.stack([d.clone() for d in data])  # [lanes, rows]
+        lane_loss = lane_step(sarsa if kind else bellman, stacked)
+        for lane, ((net, b, s, _, update), step) in enumerate(zip(singles, single_steps)):
+            assert torch.equal(step(s if kind else b, data[lane]), lane_loss[lane]), (i, lane)
+            assert torch.equal(data[lane]["td_error"], stacked[lane]["td_error"]), (i, lane)
+            for p_single, p_lane in zip(net.parameters(), lane_nets[lane].parameters(), strict=True):
+                assert torch.equal(p_single, p_lane), (i, lane)
+            if kind == 2:  # an episode end of every lane: the target copies
+                update.step()
+                lane_update.step(lane)
+
+
 def test_lane_directories_are_runs_for_the_report(tmp_path):
     train_lanes(config("seed=[1,2]"), tmp_path)
     for seed in (1, 2):
@@ -52,7 +105,6 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     ("seed=[1,1]", "seed=[1, 1] is invalid: an int, or a list of distinct ints"),
     ("seed=[]", "seed=[] is invalid"),
     ("seed=abc", "seed='abc' is invalid"),
-    ("fused=false", "fused=false is invalid with lanes"),
     ("compile=true", "compile=true is invalid with lanes"),
     ("resume=true", "resume=true but .* holds no lanes checkpoint"),
     ("logger=wandb", "logger=wandb is invalid with lanes"),

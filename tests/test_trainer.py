@@ -22,7 +22,7 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
-from torchrl_dqbs.train.fused import loss_steps
+from torchrl_dqbs.train.steps import loss_steps
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl_dqbs.train.trainer import (

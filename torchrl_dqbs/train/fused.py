@@ -1,4 +1,8 @@
-"""The trainer's gradient steps and exploration policy, with and without the TensorDict plumbing.
+"""The opt-in fast path (``fused=true``, ``compile=true``): gradient steps and an exploration
+policy without the TensorDict plumbing, on private PyTorch and TorchRL members.
+
+The default path is :mod:`torchrl_dqbs.train.steps` (the loss modules, ``loss.backward()``,
+``optimizer.step()``); this module is the only one that calls what follows.
 
 A tiny Q-network on CPU spends most of a ``DQNLoss`` call in TensorDict
 bookkeeping (cloning, swapping parameters in and out of the module, the
@@ -28,7 +32,6 @@ import weakref
 import torch
 from tensordict import TensorDictBase
 from torch import nn
-from torch.nn import functional as F
 from torch.optim import optimizer as optim_module
 from torch.optim.adam import adam
 from torchrl.data import OneHot
@@ -40,19 +43,9 @@ from torchrl.objectives.utils import distance_loss
 from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_dqbs.objectives import SARSALoss
-
-
-def loss_steps(optimizer: torch.optim.Optimizer):
-    """Gradient steps through the loss modules themselves (the reference path)."""
-
-    def step(loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
-        loss = loss_module(batch)["loss"]
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        return loss.detach()
-
-    return step
+from torchrl_dqbs.train.steps import (  # noqa: F401 (loss_steps, lane_network: as before)
+    LaneLinear, lane_network, linear_relu_layers as _linear_relu_layers, loss_steps, module_free_forward,
+)
 
 
 # Backward kernels of the losses distance_loss builds (reduction "none"), as autograd calls them.
@@ -62,59 +55,6 @@ _LOSS_BACKWARD = {
 }
 
 
-class LaneLinear(nn.Module):
-    """The ``nn.Linear`` layers of several networks (one per lane) as one layer: ``[lanes, rows, in]``
-    -> ``[lanes, rows, out]``.
-
-    It holds the lanes' own parameters (shared, not copied), so each lane's network stays a
-    working module of its own and each parameter a standalone tensor: an optimizer over them
-    steps every lane exactly as it would step that lane's network alone (fused Adam's
-    kernels round an element by its place in its tensor, so stacked parameters would not).
-    The forward stacks them for the batched kernels (``baddbmm``, ``bmm``), which give each
-    lane the bits its own ``addmm``/``mm`` would (``tests/test_fused.py``).
-    """
-
-    def __init__(self, linears: list[nn.Linear]):
-        super().__init__()
-        self.weights = nn.ParameterList([m.weight for m in linears])
-        self.biases = nn.ParameterList([m.bias for m in linears])
-
-    def lane_tensors(self) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-        """The lanes' weights and biases, as registered now (a target network's are bound in by
-        ``to_module``); iterating a ParameterList costs several times more."""
-        return list(self.weights._parameters.values()), list(self.biases._parameters.values())
-
-    def stacked(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Weights ``[lanes, out, in]`` and biases ``[lanes, out]``."""
-        weights, biases = self.lane_tensors()
-        return torch.stack(weights), torch.stack(biases)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return _forward([self.stacked()], x)[-1]
-
-
-def lane_network(nets: list[nn.Module]) -> nn.Sequential:
-    """Plain ``Linear``/``ReLU`` stacks of one architecture as one network of lanes, sharing their
-    parameters: training it trains them."""
-    layers = [_linear_relu_layers(net) for net in nets]
-    if any(lane is None or len(lane) != len(layers[0]) for lane in layers) or any(
-            m.bias is None for lane in layers for m in lane if type(m) is nn.Linear):
-        raise ValueError("lanes need nets of nn.Linear (with bias) and nn.ReLU layers, one architecture.")
-    return nn.Sequential(*(LaneLinear(list(stage)) if type(stage[0]) is nn.Linear else nn.ReLU()
-                           for stage in zip(*layers)))
-
-
-def _linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
-    """``net``'s layers when it is a plain stack of ``nn.Linear`` (or ``LaneLinear``) and
-    ``nn.ReLU`` (else None)."""
-    if not isinstance(net, nn.Sequential) or getattr(net, "_reshape_out", False):  # MLP may reshape
-        return None
-    layers = list(net)
-    if not layers or any(type(m) not in (nn.Linear, LaneLinear, nn.ReLU) for m in layers):
-        return None
-    return layers
-
-
 def _kernel_weights(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.Tensor | None] | None]:
     """Each layer's weight and bias as its kernels take them (a LaneLinear's stacked), None for ReLU.
 
@@ -122,23 +62,6 @@ def _kernel_weights(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.T
     """
     return [None if type(layer) is nn.ReLU else layer.stacked() if type(layer) is LaneLinear
             else (layer.weight, layer.bias) for layer in layers]
-
-
-def module_free_forward(net: nn.Module):
-    """``net``'s forward by the functions its ``Linear``/``ReLU`` modules call (``F.linear``,
-    ``torch.relu``), without the module calls: the same kernels on the same tensors, so the same
-    bits, at a fraction of the cost for one row. ``net`` itself for any other network."""
-    layers = _linear_relu_layers(net)
-    if layers is None or any(type(m) is LaneLinear for m in layers):
-        return net
-    kernels = _kernel_weights(layers)  # the parameters themselves: they train in place
-
-    def forward(x: torch.Tensor) -> torch.Tensor:
-        for layer in kernels:
-            x = torch.relu(x) if layer is None else F.linear(x, *layer)
-        return x
-
-    return forward
 
 
 def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:

@@ -8,8 +8,11 @@ compares their ``eval.csv``), but TorchRL's per-step costs are paid once for all
 - one ``ndim=2`` replay storage, ``[time, lanes]``, takes a step of every lane per ``extend``;
   a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
   sampler and generator, so a lane reads the rows its single run would;
-- one batched gradient step: :class:`~torchrl_dqbs.train.fused.FusedSteps` over a network of
-  :class:`~torchrl_dqbs.train.fused.LaneLinear` layers, which holds the lanes' own parameters.
+- one batched gradient step over a network of :class:`~torchrl_dqbs.train.steps.LaneLinear`
+  layers, which holds the lanes' own parameters: by default the loss modules on ``[lanes, rows]``
+  batches, each lane's mean, ``loss.backward()`` and ``optimizer.step()``
+  (:func:`~torchrl_dqbs.train.steps.lane_loss_steps`); with ``fused=true``
+  :class:`~torchrl_dqbs.train.fused.FusedSteps`. Both give each lane its single run's bits.
 
 Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``),
 a generator for its exploration draws (the global RNG's state after that initialisation, so
@@ -30,6 +33,7 @@ start and skips the complete ones.
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 import sys
 import time
 import warnings
@@ -49,12 +53,11 @@ from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import QValueActor
-from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from torchrl_dqbs.train.fused import FusedSteps, lane_network, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
+from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
     ConfigError, EpisodeSeeds, Job, Progress, Run, checkpoint_dir, epsilon, learner_state,
     load_checkpoint, load_learner_state, make_actor, make_beta_scheduler, make_collector, make_env,
@@ -84,12 +87,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     if not seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds) \
             or len(set(seeds)) != len(seeds):
         raise ConfigError(f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each).")
-    if cfg.fused is not True:
-        raise ConfigError("fused=false is invalid with lanes (seed=[...]): lanes train with the "
-                          "fused steps only; run the seeds one by one to call the modules.")
     if cfg.compile is True:
-        raise ConfigError("compile=true is invalid with lanes (seed=[...]): lanes train with the "
-                          "eager fused steps, each lane bit for bit its single run; use compile=false.")
+        raise ConfigError("compile=true is invalid with lanes (seed=[...]): a lane must be bit for "
+                          "bit its single run, and a compiled step rounds differently; use compile=false.")
     if cfg.device != "cpu":
         raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
     if cfg.logger.backend == "wandb":
@@ -161,9 +161,9 @@ def make_lane_env(env_id: str, seeds: list[int],
 
 
 class LaneEGreedyPolicy(nn.Module):
-    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`.
+    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's ``TensorDictSequential(QValueActor, EGreedyModule)``.
 
-    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.fused.module_free_forward`,
+    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.steps.module_free_forward`,
     on one row, as its single run's policy does: the same bits), then draws the
     epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
     with ``eps[i]`` (set it in place).
@@ -180,7 +180,7 @@ class LaneEGreedyPolicy(nn.Module):
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         actions = []
         for q, eps, generator, x in zip(self.q, self.eps, self.generators, observation):
-            action = QValueModule._one_hot(q(x))
+            action = greedy_one_hot(q(x))
             if explore:
                 coin = torch.rand((), generator=generator) < eps
                 random = F.one_hot(torch.randint(self.actions, (), generator=generator),
@@ -202,7 +202,7 @@ def make_lane_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffe
 
 class LaneHardUpdate(HardUpdate):
     """TorchRL's ``HardUpdate`` one lane at a time: ``step(lane)`` copies that lane's parameters
-    of a :class:`~torchrl_dqbs.train.fused.LaneLinear` network to its target, as the lane's single run
+    of a :class:`~torchrl_dqbs.train.steps.LaneLinear` network to its target, as the lane's single run
     copies its network at each of its episode ends."""
 
     def __init__(self, loss_module):
@@ -252,7 +252,7 @@ class Lanes:
     bellman_loss: DQNLoss
     sarsa_loss: SARSALoss
     optimizer: torch.optim.Adam     # over every lane's parameters
-    gradient_step: FusedSteps       # over the lane network: [lanes, rows] batches
+    gradient_step: Callable         # over the lane network: [lanes, rows] batches
     target_update: LaneHardUpdate
     rb: TensorDictReplayBuffer
     beta: LambdaScheduler | None    # prioritized replay's importance-sampling exponent
@@ -294,7 +294,7 @@ def make_lanes(cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] |
     env, lane_envs = make_lane_env(cfg.env.id, seeds, restored_envs)
     spec = eval_envs[0][0].action_spec
     lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
-    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec)
+    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec, lanes=True)
     eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
     policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
     rb = make_lane_buffer(cfg, seeds)

@@ -30,14 +30,13 @@ from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffe
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.modules import MLP, EGreedyModule, QValueActor
-from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl.record.loggers import get_logger
 
-from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps, loss_steps, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
+from torchrl_dqbs.train.steps import greedy_one_hot, lane_loss_steps, loss_steps, module_free_forward
 
 EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
 CHECKPOINT = "checkpoint"
@@ -80,9 +79,6 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
          "an int, or a list of ints to train as lanes of one process")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
     need(isinstance(cfg.compile, bool), "compile", "true or false")
-    if cfg.compile and not cfg.fused:
-        raise ConfigError("compile=true is invalid with fused=false: it compiles the fused "
-                          "gradient steps; set fused=true or compile=false.")
     if cfg.compile and cfg.device != "cpu":
         raise ConfigError(f"compile=true is invalid with device={cfg.device!r}: the compiled "
                           "step is built and tested for CPU only; use device=cpu or compile=false.")
@@ -176,29 +172,44 @@ def make_actor(env: GymWrapper, num_cells) -> QValueActor:
     return QValueActor(net, in_keys=["observation"], spec=env.action_spec)
 
 
-def make_learner(cfg: DictConfig, actor: QValueActor, action_spec):
-    """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step."""
-    bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec)
+def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool = False):
+    """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step.
+
+    By default the step calls the loss modules, ``loss.backward()`` and ``optimizer.step()``
+    (:mod:`~torchrl_dqbs.train.steps`; for ``lanes``, an actor over a
+    :func:`~torchrl_dqbs.train.steps.lane_network`, the losses reduce nothing and each lane's
+    mean is taken there). ``fused=true`` or ``compile=true``: the opt-in written-out steps of
+    :mod:`~torchrl_dqbs.train.fused` (the same bits as the default eagerly; compiled, to rounding).
+    """
+    written_out = cfg.fused or cfg.compile
+    reduction = "none" if lanes and not written_out else "mean"
+    bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec, reduction=reduction)
     bellman_loss.make_value_estimator(gamma=cfg.gamma)
-    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec)
+    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec, reduction=reduction)
     sarsa_loss.make_value_estimator(gamma=cfg.gamma)
     # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
-    gradient_step = (FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile)
-                     if cfg.fused else loss_steps(optimizer))
+    if written_out:
+        from torchrl_dqbs.train.fused import FusedSteps  # the opt-in private path
+
+        gradient_step = FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile)
+    else:
+        gradient_step = lane_loss_steps(optimizer) if lanes else loss_steps(optimizer)
     return bellman_loss, sarsa_loss, optimizer, gradient_step
 
 
-def make_policy(actor: QValueActor, eps: float, fused: bool = True):
-    """The exploration policy, and its ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
+def make_policy(actor: QValueActor, eps: float, fused: bool = False):
+    """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
+    ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
 
-    ``fused``: the same actions from the same draws as TorchRL's
-    ``TensorDictSequential(actor, exploration)``, without its TensorDict writes
+    ``fused`` (opt-in): the same actions from the same draws without its TensorDict writes
     (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
     """
     exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1)
     if not fused:
         return TensorDictSequential(actor, exploration), exploration
+    from torchrl_dqbs.train.fused import FusedEGreedyPolicy  # the opt-in private path
+
     policy = FusedEGreedyPolicy(actor[0].module, exploration)
     return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
 
@@ -276,7 +287,7 @@ def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: in
     times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
     and greedy episodes need none of it. Observations, rewards and actions still go through
     ``env``'s own conversions and ``QValueModule``'s greedy rule, and ``net`` through the functions
-    its modules call (:func:`~torchrl_dqbs.train.fused.module_free_forward`), so the returns
+    its modules call (:func:`~torchrl_dqbs.train.steps.module_free_forward`), so the returns
     are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
     under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
     """
@@ -288,7 +299,7 @@ def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: in
         rewards = []
         for _ in range(100_000):
             q = q_values(env.read_obs(observation)["observation"])
-            action = action_spec.to_numpy(QValueModule._one_hot(q), safe=False)
+            action = action_spec.to_numpy(greedy_one_hot(q), safe=False)
             observation, reward, terminated, truncated, _ = seeded.step(action)
             rewards.append(env.read_reward(reward))
             if terminated or truncated:
