@@ -17,7 +17,7 @@ time (the largest ``wall_s`` of its ``eval.csv`` files), and whether every ``eva
 the first contender's in every column but ``wall_s``.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/main] [--episodes 50]
-        [--rounds 2] [--algos dqn dqbs] [--lanes 4 16]
+        [--rounds 2] [--algos dqn dqbs] [--lanes 4 16] [--rotate 0]
 """
 from __future__ import annotations
 
@@ -76,6 +76,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--algos", nargs="+", default=["dqn", "dqbs"])
     parser.add_argument("--lanes", type=int, nargs="+", default=[4, 16])
+    parser.add_argument("--rotate", type=int, default=0, help="start the contenders' rotation here")
     args = parser.parse_args()
     contenders = ([("before", args.before.resolve(), [])] if args.before else []) + [
         ("public", ROOT, ["fused=false"]), ("fused", ROOT, ["fused=true"])]
@@ -94,7 +95,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_paths-") as tmp:
         for r in range(args.rounds):
             for job, overrides in jobs:
-                order = contenders[r % len(contenders):] + contenders[:r % len(contenders)]
+                k = (r + args.rotate) % len(contenders)
+                order = contenders[k:] + contenders[:k]
                 results = {}
                 for name, tree, extra in order:
                     wall, loop, found = run(tree, [*overrides, *extra], Path(tmp) / f"{r}-{job}-{name}".replace(" ", "_"))
