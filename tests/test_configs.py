@@ -23,7 +23,6 @@ from torchrl_dqbs import (
     DQBSLoss,
     PrioritizedBackwardSampler,
     SARSALoss,
-    configs,
 )
 
 K = 3
@@ -101,6 +100,30 @@ trainer:
 """
 
 
+@pytest.fixture(scope="module", autouse=True)
+def configs():
+    """Registers TorchRL's configs and ours for this module only: TorchRL's groups (env,
+    logger, ...) would clash with the trainer's own conf/ in the other tests' compositions."""
+    def leaves(tree, path=()):
+        for name, node in tree.items():
+            yield from leaves(node, (*path, name)) if isinstance(node, dict) else [(*path, name)]
+
+    repo = ConfigStore.instance().repo
+    before = set(leaves(repo))
+    import torchrl_dqbs.configs
+
+    added = set(leaves(repo)) - before
+    yield torchrl_dqbs.configs
+    for *groups, name in added:
+        tree = repo
+        for group in groups:
+            tree = tree[group]
+        del tree[name]
+    for group in {path[0] for path in added if len(path) > 1}:
+        if not repo[group]:
+            del repo[group]
+
+
 @pytest.fixture
 def config_dir(tmp_path):
     (tmp_path / "dqbs.yaml").write_text(CONFIG)
@@ -112,7 +135,7 @@ def compose_config(config_dir, overrides=()):
         return compose(config_name="dqbs", overrides=list(overrides))
 
 
-def test_registered_in_torchrl_groups():
+def test_registered_in_torchrl_groups(configs):
     repo = ConfigStore.instance().repo
     for group, name, node in [
         ("sampler", "backward", configs.BackwardSamplerConfig),
@@ -134,7 +157,7 @@ def test_importing_the_library_does_not_import_the_configs():
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
-def test_sampler_and_loss_configs_instantiate():
+def test_sampler_and_loss_configs_instantiate(configs):
     sampler = hydra.utils.instantiate(configs.BackwardSamplerConfig(backward_steps=4, stepwise=True))
     assert isinstance(sampler, BackwardSampler) and sampler.backward_steps == 4 and sampler.stepwise
     assert sampler.end_key == ("next", "done") and sampler.traj_key == ("collector", "traj_ids")
@@ -203,6 +226,6 @@ def test_torchrl_dqn_trainer_trains_dqbs(config_dir, sampler, monkeypatch):
         assert len(updates) == n_updates  # the trainer's post_loss priority update reached it
 
 
-def test_docstring_examples_run():
+def test_docstring_examples_run(configs):
     result = doctest.testmod(configs)
     assert result.attempted > 0 and result.failed == 0
