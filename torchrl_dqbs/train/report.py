@@ -3,6 +3,7 @@
 Usage::
 
     python -m torchrl_dqbs.train.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--group-by KEY ...]
+        [--reps N] [--best ENV=VALUE ...]
 
 A *run directory* is any directory holding ``.hydra/config.yaml`` (a Hydra single run,
 or one job dir ``<sweep_dir>/<job_num>/`` of a multirun; a job of ``seed=[...]`` lanes is not
@@ -34,10 +35,29 @@ Outputs (in ``--out``, default ``<first dir>/report``):
 - ``versus.csv``: DQBS against DQN per env x buffer (final and AUC): both means, the
   difference with its 95% bootstrap CI, the probability of improvement (written when a
   sweep has both algorithms and no swept key);
-- ``runs.csv``: one row per discovered run (status, reason, final, AUC).
+- ``runs.csv``: one row per discovered run (status, reason, final, AUC);
+- the statistics of Agarwal et al., "Deep RL at the Edge of the Statistical Precipice"
+  (NeurIPS 2021), through rliable (:mod:`torchrl_dqbs.train.stats`; ``--reps`` bootstrap
+  resamples, default 2000, seeded):
+
+  - ``cell_stats.csv`` and a ``summary.md`` section: per group and metric (final, AUC) the
+    mean and the IQM (interquartile mean) over seeds with 95% percentile bootstrap CIs;
+  - ``improvement.csv`` and a ``summary.md`` section: per env x buffer the probability of
+    improvement P(DQBS > Y) + 0.5 P(tie) over seed pairs, Y each other algorithm and each
+    other swept setting, with its 95% bootstrap CI;
+  - ``aggregate.md``, ``aggregate.csv``, ``aggregate_improvement.csv``,
+    ``normalization.csv``: across envs, on scores normalized between a uniformly random
+    policy's measured return (0) and the best reachable return (1; exact for CartPole,
+    the best final return in the data for Acrobot and MountainCar unless ``--best``):
+    mean, IQM and optimality gap with 95% stratified bootstrap CIs (seeds resampled within
+    each env), and the probability of improvement averaged over envs;
+  - ``performance_profile.png``: the fraction of runs whose normalized score exceeds tau,
+    per buffer and metric, with 95% stratified bootstrap bands.
 
 Notebook use: :func:`load_runs`, :func:`summarize`, :func:`versus`, :func:`plot_comparison`,
-:func:`plot_ablation`, :func:`incomplete_runs`, :func:`run_table`, :func:`main`.
+:func:`plot_ablation`, :func:`incomplete_runs`, :func:`run_table`, :func:`cell_statistics`,
+:func:`improvement`, :func:`normalization`, :func:`normalized_runs`, :func:`aggregate`,
+:func:`aggregate_improvement`, :func:`plot_performance_profile`, :func:`main`.
 The plotting functions build :class:`matplotlib.figure.Figure` objects directly (no
 pyplot, no global backend switch; PNGs are rendered by Agg).
 """
@@ -49,7 +69,7 @@ import inspect
 import math
 import os
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -59,14 +79,21 @@ import pandas as pd
 __all__ = [
     "ABLATION_KEYS",
     "PAPER_FIGURE2_FINAL",
+    "aggregate",
+    "aggregate_improvement",
     "bootstrap_ci",
+    "cell_statistics",
     "difference_ci",
     "discover_runs",
+    "improvement",
     "incomplete_runs",
     "load_runs",
     "main",
+    "normalization",
+    "normalized_runs",
     "plot_ablation",
     "plot_comparison",
+    "plot_performance_profile",
     "run_table",
     "summarize",
     "swept_keys",
@@ -576,6 +603,246 @@ def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame() if swept_keys(df) else versus(df)
 
 
+# --------------------------------------------------------------------------- rliable statistics
+# Agarwal et al. 2021 (torchrl_dqbs.train.stats): mean and IQM with stratified bootstrap CIs,
+# probability of improvement, normalized aggregates across envs, performance profiles.
+
+#: Bootstrap resamples of the rliable statistics (rliable's own default is 50000 for
+#: aggregates and 2000 for profiles; ``--reps`` sets it).
+DEFAULT_REPS = 2000
+METRICS: tuple[str, ...] = ("final", "auc")
+
+
+def _require_rliable() -> None:
+    try:
+        import rliable.library
+        import rliable.metrics  # noqa: F401
+    except ImportError as e:
+        raise ReportError(f"the report's statistics need rliable ({e}): "
+                          "pip install -e '.[report]' -c constraints.txt") from None
+
+
+def _complete_runs(df: pd.DataFrame, extra: Sequence[str]) -> pd.DataFrame:
+    runs = run_table(df)
+    runs = runs[(runs["status"] == "complete") & runs["env"].notna() & runs["algo"].notna()
+                & runs["buffer"].notna()].copy()
+    keys = [*CELL_KEYS, *extra]
+    runs["_gkey"] = [tuple(_hashable(r[k]) for k in keys) for _, r in runs.iterrows()]
+    return runs
+
+
+def _setting(gkey: tuple, extra: Sequence[str]) -> str:
+    return " ".join(f"{k}={_fmt_value(v)}" for k, v in zip(extra, gkey[len(CELL_KEYS):]))
+
+
+def cell_statistics(df: pd.DataFrame, group_by: Sequence[str] | None = None,
+                    reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Per group (env, buffer, algo, the swept keys) and metric (final, auc): n_seeds, mean
+    and IQM of the complete seeds with their 95% percentile bootstrap CIs over seeds
+    (:func:`torchrl_dqbs.train.stats.interval_estimates`, rliable; one task, so the
+    stratified bootstrap is the plain one; NaN for one seed)."""
+    from torchrl_dqbs.train import stats
+
+    extra = _resolve_group_by(df, group_by)
+    runs = _complete_runs(df, extra)
+    rows = []
+    for gkey in sorted(runs["_gkey"].unique(), key=lambda r: _group_sort_key(r, extra)):
+        members = runs[runs["_gkey"] == gkey]
+        for metric in METRICS:
+            est = stats.interval_estimates(members[metric].to_numpy(float), reps=reps)
+            row = dict(zip([*CELL_KEYS, *extra], gkey))
+            row.update(metric=metric, n_seeds=len(members))
+            for name, (p, lo, hi) in est.items():
+                row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = p, lo, hi
+            rows.append(row)
+    cols = [*CELL_KEYS, *extra, "metric", "n_seeds", "mean", "mean_ci_low", "mean_ci_high",
+            "iqm", "iqm_ci_low", "iqm_ci_high"]
+    out = pd.DataFrame(rows, columns=cols)
+    out.attrs["group_by"] = extra
+    return out
+
+
+def _improvement_pairs(gkeys: Sequence[tuple], extra: Sequence[str], algo: str) -> list:
+    """(A, B) pairs of one cell's groups: A is ``algo`` (at any setting), B any other group;
+    two settings of ``algo`` are paired once, in sort order."""
+    order = sorted(gkeys, key=lambda r: _group_sort_key(r, extra))
+    pairs = []
+    for i, a in enumerate(order):
+        if a[2] != algo:
+            continue
+        for j, b in enumerate(order):
+            if b == a or (b[2] == algo and j < i):
+                continue
+            pairs.append((a, b))
+    return pairs
+
+
+def improvement(df: pd.DataFrame, group_by: Sequence[str] | None = None, algo: str = "dqbs",
+                reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Probability of improvement per env x buffer and metric: P(a seed of ``algo`` (at each
+    swept setting) ends above a seed of each other group of the cell) + 0.5 P(tie), over
+    all seed pairs, with its 95% bootstrap CI (each side's seeds resampled independently;
+    :func:`torchrl_dqbs.train.stats.probability_of_improvement_ci`, rliable; NaN unless
+    both sides have 2 seeds)."""
+    from torchrl_dqbs.train import stats
+
+    extra = _resolve_group_by(df, group_by)
+    runs = _complete_runs(df, extra)
+    rows = []
+    cells = sorted({g[:2] for g in runs["_gkey"]},
+                   key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)))
+    for env, buf in cells:
+        here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
+        for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
+            xa, xb = here[here["_gkey"] == a], here[here["_gkey"] == b]
+            for metric in METRICS:
+                p, lo, hi = stats.probability_of_improvement_ci(
+                    xa[metric].to_numpy(float), xb[metric].to_numpy(float), reps=reps)
+                rows.append({"env": env, "buffer": buf, "metric": metric, "algo": a[2],
+                             "algo_setting": _setting(a, extra), "baseline": b[2],
+                             "baseline_setting": _setting(b, extra), "n_algo": len(xa),
+                             "n_baseline": len(xb), "p_improvement": p, "ci_low": lo,
+                             "ci_high": hi})
+    return pd.DataFrame(rows, columns=["env", "buffer", "metric", "algo", "algo_setting",
+                                       "baseline", "baseline_setting", "n_algo", "n_baseline",
+                                       "p_improvement", "ci_low", "ci_high"])
+
+
+def normalization(df: pd.DataFrame, best: Mapping[str, float] | None = None) -> pd.DataFrame:
+    """Per env of the complete runs: the random policy's return (measured,
+    :data:`torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`), the best reachable return and
+    where it comes from: ``best`` (e.g. a literature value given with ``--best``), else the
+    exact value where known (:data:`~torchrl_dqbs.train.stats.BEST_RETURN`, CartPole), else
+    the best final return observed over all complete runs of that env in these data.
+    ``usable`` is False where the env has no random-policy value or best <= random."""
+    from torchrl_dqbs.train import stats
+
+    best = dict(best or {})
+    runs = _complete_runs(df, [])
+    rows = []
+    for env in sorted(runs["env"].unique(), key=lambda e: _order(e, _ENV_ORDER)):
+        finals = runs.loc[runs["env"] == env, "final"].to_numpy(float)
+        rnd = stats.RANDOM_POLICY_RETURN.get(env)
+        if env in best:
+            b, src = float(best[env]), "given (--best)"
+        elif stats.BEST_RETURN.get(env) is not None:
+            b, src = float(stats.BEST_RETURN[env]), "exact: 200 steps of +1 at gamma 0.999"
+        else:
+            b, src = float(np.max(finals)), (f"best final return observed over the {finals.size} "
+                                             "complete run(s) of this env in these data")
+        rows.append({"env": env, "random": rnd[0] if rnd else math.nan,
+                     "random_ci_low": rnd[1] if rnd else math.nan,
+                     "random_ci_high": rnd[2] if rnd else math.nan,
+                     "random_episodes": rnd[3] if rnd else 0, "best": b, "best_source": src,
+                     "usable": bool(rnd) and b > rnd[0]})
+    return pd.DataFrame(rows, columns=["env", "random", "random_ci_low", "random_ci_high",
+                                       "random_episodes", "best", "best_source", "usable"])
+
+
+def normalized_runs(df: pd.DataFrame, group_by: Sequence[str] | None = None,
+                    best: Mapping[str, float] | None = None) -> pd.DataFrame:
+    """The complete runs of the usable envs (:func:`normalization`) with ``final_norm`` and
+    ``auc_norm``: (return - random) / (best - random)."""
+    from torchrl_dqbs.train import stats
+
+    extra = _resolve_group_by(df, group_by)
+    runs = _complete_runs(df, extra)
+    norm = normalization(df, best).set_index("env")
+    runs = runs[runs["env"].map(lambda e: bool(norm.loc[e, "usable"]) if e in norm.index
+                                else False)].copy()
+    for metric in METRICS:
+        runs[f"{metric}_norm"] = [
+            float(stats.normalize(v, norm.loc[e, "random"], norm.loc[e, "best"]))
+            for e, v in zip(runs["env"], runs[metric])]
+    runs.attrs["group_by"] = extra
+    return runs
+
+
+def _score_matrix(members: pd.DataFrame, column: str, envs: Sequence[Any]) -> tuple[np.ndarray, int, list[int]]:
+    """(runs, envs) matrix of ``column``; each env keeps its first n seeds (sorted), n the
+    smallest seed count among ``envs`` (rliable's bootstrap needs a rectangle)."""
+    per_env = [members[members["env"] == e].sort_values("seed", key=lambda s: s.map(_value_key))
+               for e in envs]
+    counts = [len(p) for p in per_env]
+    n = min(counts)
+    return np.column_stack([p[column].to_numpy(float)[:n] for p in per_env]), n, counts
+
+
+def _profile_key(gkey: tuple) -> tuple:
+    """Across envs a group is (buffer, algo, *swept values)."""
+    return gkey[1:]
+
+
+def aggregate(df: pd.DataFrame, group_by: Sequence[str] | None = None,
+              best: Mapping[str, float] | None = None, reps: int = DEFAULT_REPS) -> pd.DataFrame:
+    """Across envs, per buffer x algo (x swept keys) and metric, on normalized scores
+    (:func:`normalized_runs`): mean, IQM and optimality gap (mean shortfall below 1) of
+    all runs of all envs, with 95% stratified bootstrap CIs (runs resampled within each env;
+    rliable). ``n_runs`` seeds per env enter (``n_runs_available`` lists each env's count:
+    where they differ each env keeps its first ``n_runs`` seeds in sorted order)."""
+    from torchrl_dqbs.train import stats
+
+    runs = normalized_runs(df, group_by, best)
+    extra = runs.attrs["group_by"]
+    funcs = {"mean": stats.mean, "iqm": stats.iqm, "optimality_gap": stats.optimality_gap}
+    keys = ["buffer", "algo", *extra]
+    rows = []
+    groups = sorted({_profile_key(g) for g in runs["_gkey"]},
+                    key=lambda r: _group_sort_key((None, *r), extra))
+    for pkey in groups:
+        members = runs[runs["_gkey"].map(_profile_key) == pkey]
+        envs = sorted(members["env"].unique(), key=lambda e: _order(e, _ENV_ORDER))
+        for metric in METRICS:
+            m, n, counts = _score_matrix(members, f"{metric}_norm", envs)
+            est = stats.interval_estimates(m, funcs, reps=reps)
+            row = dict(zip(keys, pkey))
+            row.update(metric=metric, envs=" ".join(map(str, envs)), n_envs=len(envs),
+                       n_runs=n, n_runs_available=" ".join(map(str, counts)))
+            for name, (p, lo, hi) in est.items():
+                row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = p, lo, hi
+            rows.append(row)
+    cols = [*keys, "metric", "envs", "n_envs", "n_runs", "n_runs_available"]
+    cols += [f"{k}{s}" for k in funcs for s in ("", "_ci_low", "_ci_high")]
+    out = pd.DataFrame(rows, columns=cols)
+    out.attrs["group_by"] = extra
+    return out
+
+
+def aggregate_improvement(df: pd.DataFrame, group_by: Sequence[str] | None = None,
+                          algo: str = "dqbs", reps: int = DEFAULT_REPS,
+                          best: Mapping[str, float] | None = None) -> pd.DataFrame:
+    """Across envs, per buffer and metric: P(``algo`` > each other group) averaged over the
+    envs both ran (rliable's average probability of improvement), with its 95% stratified
+    independent bootstrap CI. Scale-free: the same on raw and normalized returns."""
+    from torchrl_dqbs.train import stats
+
+    runs = normalized_runs(df, group_by, best)
+    extra = runs.attrs["group_by"]
+    rows = []
+    for buf in sorted(runs["buffer"].unique(), key=lambda b: _order(b, _BUFFER_ORDER)):
+        here = runs[runs["buffer"] == buf]
+        pseudo = sorted({(None, *_profile_key(g)) for g in here["_gkey"]},
+                        key=lambda r: _group_sort_key(r, extra))
+        for a, b in _improvement_pairs(pseudo, extra, algo):
+            xa = here[here["_gkey"].map(_profile_key) == a[1:]]
+            xb = here[here["_gkey"].map(_profile_key) == b[1:]]
+            envs = sorted(set(xa["env"]) & set(xb["env"]), key=lambda e: _order(e, _ENV_ORDER))
+            if not envs:
+                continue
+            for metric in METRICS:
+                ma, na, _ = _score_matrix(xa, f"{metric}_norm", envs)
+                mb, nb, _ = _score_matrix(xb, f"{metric}_norm", envs)
+                p, lo, hi = stats.probability_of_improvement_ci(ma, mb, reps=reps)
+                rows.append({"buffer": buf, "metric": metric, "algo": a[2],
+                             "algo_setting": _setting(a, extra), "baseline": b[2],
+                             "baseline_setting": _setting(b, extra),
+                             "envs": " ".join(map(str, envs)), "n_algo": na, "n_baseline": nb,
+                             "p_improvement": p, "ci_low": lo, "ci_high": hi})
+    return pd.DataFrame(rows, columns=["buffer", "metric", "algo", "algo_setting", "baseline",
+                                       "baseline_setting", "envs", "n_algo", "n_baseline",
+                                       "p_improvement", "ci_low", "ci_high"])
+
+
 def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
     """The runs that are not complete: run_dir, status, reason and their keys."""
     runs = run_table(df)
@@ -732,6 +999,64 @@ def plot_ablation(df: pd.DataFrame, env: Any, buffer: Any, keys: Sequence[str],
     return fig
 
 
+def plot_performance_profile(df: pd.DataFrame, path: str | os.PathLike | None = None,
+                             group_by: Sequence[str] | None = None,
+                             best: Mapping[str, float] | None = None,
+                             reps: int = DEFAULT_REPS):
+    """Performance profiles (Agarwal et al. 2021): per buffer (columns) and metric (rows:
+    final, AUC) the fraction of runs, over all usable envs, whose normalized score
+    (:func:`normalized_runs`) is above tau, one line per algo (x swept setting) with its 95%
+    stratified bootstrap band (rliable's ``create_performance_profile``)."""
+    from matplotlib.figure import Figure
+
+    from torchrl_dqbs.train import stats
+
+    runs = normalized_runs(df, group_by, best)
+    extra = runs.attrs["group_by"]
+    if runs.empty:
+        raise ReportError("no complete run of an env with a normalization to profile")
+    bufs = sorted(runs["buffer"].unique(), key=lambda b: _order(b, _BUFFER_ORDER))
+    scores = runs[[f"{m}_norm" for m in METRICS]].to_numpy(float)
+    lo = min(0.0, math.floor(np.nanmin(scores) * 20) / 20)
+    hi = max(1.0, math.ceil(np.nanmax(scores) * 20) / 20)
+    taus = np.linspace(lo, hi, 101)
+    envs = sorted(runs["env"].unique(), key=lambda e: _order(e, _ENV_ORDER))
+    fig = Figure(figsize=(5.2 * len(bufs), 3.8 * len(METRICS)), layout="constrained")
+    axes = fig.subplots(len(METRICS), len(bufs), squeeze=False)
+    pseudo = sorted({(None, *_profile_key(g)) for g in runs["_gkey"]},
+                    key=lambda r: _group_sort_key(r, extra))
+    colors = _colors(pseudo, extra)
+    for c, buf in enumerate(bufs):
+        here = runs[runs["buffer"] == buf]
+        for r, metric in enumerate(METRICS):
+            ax = axes[r][c]
+            for g in pseudo:
+                members = here[here["_gkey"].map(_profile_key) == g[1:]]
+                if members.empty:
+                    continue
+                mine = sorted(members["env"].unique(), key=lambda e: _order(e, _ENV_ORDER))
+                m, _n, _ = _score_matrix(members, f"{metric}_norm", mine)
+                prof, ci = stats.performance_profile({"g": m}, taus, reps=reps)
+                label = _line_label(g, extra, m.size)
+                if mine != envs:
+                    label += f" [{', '.join(env_label(e) for e in mine)}]"
+                ax.plot(taus, prof["g"], color=colors[g], lw=1.6, label=label)
+                if np.isfinite(ci["g"]).all():
+                    ax.fill_between(taus, ci["g"][0], ci["g"][1], color=colors[g], alpha=0.15,
+                                    lw=0)
+            ax.set_title(f"{buf} replay: {'final' if metric == 'final' else 'AUC'}")
+            ax.set_xlabel("normalized score tau (0 = random policy, 1 = best)")
+            ax.set_ylabel("fraction of runs with score > tau")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(True, alpha=0.3)
+            ax.legend(fontsize="small", loc="best")
+    fig.suptitle("performance profiles over " + ", ".join(env_label(e) for e in envs)
+                 + " (n = runs; band: 95% stratified bootstrap CI)")
+    if path is not None:
+        fig.savefig(path, dpi=110)
+    return fig
+
+
 # --------------------------------------------------------------------------- output
 
 def _fmt(x: Any, nd: int = 1) -> str:
@@ -751,28 +1076,31 @@ def _md_escape(s: Any) -> str:
 
 
 def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str],
-                     vs: pd.DataFrame | None = None) -> str:
-    """``summary.md``; ``vs`` is :func:`versus`'s table (computed here when not given)."""
+                     vs: pd.DataFrame | None = None, cell_table: pd.DataFrame | None = None,
+                     poi_table: pd.DataFrame | None = None) -> str:
+    """``summary.md``; ``vs``, ``cell_table`` and ``poi_table`` are :func:`versus`'s,
+    :func:`cell_statistics`'s and :func:`improvement`'s tables (computed here when not
+    given)."""
     extra = summary.attrs.get("group_by", [])
     runs = run_table(df)
     n_complete = int((runs["status"] == "complete").sum())
     lines = [
         "# DQBS report",
         "",
-        f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
-        f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not.",
+        (f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
+        f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not."),
         "Grouped by env x buffer x algo"
         + (f" x {' x '.join(f'`{k}`' for k in extra)}" if extra else "")
         + "; seeds are the replicates.",
         "",
-        "Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
+        ("Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
         "AUC = mean of `return_smoothed` over the evaluations (normalized area under the "
         "smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean "
         "(scipy, fixed seed; `-` with one seed, and crude with few). "
         "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
         "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
         "the paper's 200 episodes, 400 on MountainCar, and `-` in a cell that an ablation "
-        "splits: Figure 2 is not the paper's ablation figures).",
+        "splits: Figure 2 is not the paper's ablation figures)."),
         "",
     ]
     head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "final 95% CI",
@@ -792,11 +1120,11 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
         vs = _versus_table(df)
     if not vs.empty:
         lines += ["", "## DQBS against DQN", "",
-                  "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
+                  ("Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
                   "(each algorithm's seeds resampled independently; crude with 4 seeds) and the "
                   "probability of improvement P(DQBS seed > DQN seed) over all seed pairs "
                   "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every DQN seed, "
-                  "0.5 = no difference).", "",
+                  "0.5 = no difference)."), "",
                   "| env | buffer | metric | DQBS | DQN | DQBS - DQN | 95% CI | P(improvement) |",
                   "|---|---|---|---|---|---|---|---|"]
         for _, r in vs.iterrows():
@@ -806,6 +1134,11 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
                      f"{r['difference']:+.1f}", _fmt_ci(r["ci_low"], r["ci_high"]),
                      f"{r['p_improvement']:.2f}"]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+    if cell_table is None:
+        cell_table = cell_statistics(df, extra)
+    if poi_table is None:
+        poi_table = improvement(df, extra)
+    lines += _cells_markdown(cell_table, extra) + _improvement_markdown(poi_table, extra)
     lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
     bad = incomplete_runs(df)
     if bad.empty:
@@ -825,6 +1158,162 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
     return "\n".join(lines) + "\n"
 
 
+def _ci(r: Any, name: str) -> str:
+    return _fmt_ci(r[f"{name}_ci_low"], r[f"{name}_ci_high"])
+
+
+def _cells_markdown(cells: pd.DataFrame, extra: Sequence[str]) -> list[str]:
+    if cells.empty:
+        return []
+    lines = ["", "## Mean and IQM per cell", "",
+             ("Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds "
+             "(rliable's stratified bootstrap with one task, i.e. the plain bootstrap; "
+             f"{_reps_note(cells)}; `-` with one seed). IQM = interquartile mean, "
+             "`scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. "
+             "The mean's CI here is rliable's (other resamples than the first table's scipy "
+             "CI, so its ends can differ slightly)."), ""]
+    head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "95% CI", "final IQM",
+            "95% CI", "AUC mean", "95% CI", "AUC IQM", "95% CI"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    keys = [*CELL_KEYS, *extra]
+    for gkey, part in cells.groupby(keys, sort=False, dropna=False):
+        f = part[part["metric"] == "final"].iloc[0]
+        a = part[part["metric"] == "auc"].iloc[0]
+        row = [env_label(f["env"]), f["buffer"], algo_label(f["algo"]),
+               *(_fmt_value(f[k]) for k in extra), str(f["n_seeds"]),
+               _fmt(f["mean"]), _ci(f, "mean"), _fmt(f["iqm"]), _ci(f, "iqm"),
+               _fmt(a["mean"]), _ci(a, "mean"), _fmt(a["iqm"]), _ci(a, "iqm")]
+        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+    return lines
+
+
+def _reps_note(frame: pd.DataFrame) -> str:
+    reps = frame.attrs.get("reps")
+    return f"{reps} resamples, seeded" if reps else "seeded"
+
+
+def _pair_label(algo: Any, setting: str) -> str:
+    return algo_label(algo) + (f" {setting}" if setting else "")
+
+
+def _fmt_p_ci(lo: float, hi: float) -> str:
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "-"
+    return f"[{lo:.2f}, {hi:.2f}]"
+
+
+def _improvement_markdown(poi: pd.DataFrame, extra: Sequence[str]) -> list[str]:
+    if poi.empty:
+        return []
+    lines = ["", "## Probability of improvement", "",
+             ("P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all "
+             "seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, "
+             "0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds "
+             f"resampled independently, rliable; {_reps_note(poi)}; `-` unless both have 2 seeds; "
+             "with 4 seeds a side the CI is wide)."), "",
+             "| env | buffer | X | Y | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
+             "|---|---|---|---|---|---|---|---|"]
+    for _, part in poi.groupby(["env", "buffer", "algo", "algo_setting", "baseline",
+                                "baseline_setting"], sort=False, dropna=False):
+        f = part[part["metric"] == "final"].iloc[0]
+        a = part[part["metric"] == "auc"].iloc[0]
+        row = [env_label(f["env"]), f["buffer"],
+               f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
+               f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
+               f"{f['p_improvement']:.2f}", _fmt_p_ci(f["ci_low"], f["ci_high"]),
+               f"{a['p_improvement']:.2f}", _fmt_p_ci(a["ci_low"], a["ci_high"])]
+        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+    return lines
+
+
+def aggregate_markdown(agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFrame,
+                       dirs: Sequence[str]) -> str:
+    """``aggregate.md``: the normalization constants, the across-env aggregates
+    (:func:`aggregate`) and the average probability of improvement
+    (:func:`aggregate_improvement`)."""
+    from torchrl_dqbs.train import stats
+
+    extra = agg.attrs.get("group_by", [])
+    lines = [
+        "# DQBS report: aggregates across envs",
+        "",
+        (f"Sources: {', '.join(f'`{d}`' for d in dirs)}. Statistics of Agarwal et al., "
+        "\"Deep Reinforcement Learning at the Edge of the Statistical Precipice\" (NeurIPS "
+        "2021), computed with rliable."),
+        "",
+        "## Normalization",
+        "",
+        ("Each run's final and AUC return (as in `summary.md`) is scaled to "
+        "(return - random) / (best - random): 0 = a uniformly random policy, 1 = the best "
+        "reachable return. The random policy's return is MEASURED with the trainer's "
+        "evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: "
+        "25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation "
+        "episodes, returns discounted by 0.999; `torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`, "
+        "mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 "
+        f"((1 - 0.999^200) / (1 - 0.999) = {stats.CARTPOLE_BEST:.2f}); for Acrobot-v1 and "
+        "MountainCar-v0 it is not known exactly, and is the best final return observed over "
+        "all complete runs of that env in these data (unless given with `--best ENV=VALUE`): "
+        "the normalized scores there are relative to the best run in this report, so they "
+        "change with the data it reads, and that run scores exactly 1."),
+        "",
+        "| env | random policy return (95% CI, episodes) | best return | source of the best |",
+        "|---|---|---|---|",
+    ]
+    for _, r in norm.iterrows():
+        rnd = ("not measured" if not np.isfinite(r["random"]) else
+               f"{r['random']:.2f} [{r['random_ci_low']:.2f}, {r['random_ci_high']:.2f}], "
+               f"n={r['random_episodes']}")
+        src = r["best_source"] + ("" if r["usable"] else "; NOT USABLE, env left out")
+        lines.append("| " + " | ".join(_md_escape(c) for c in
+                                         [env_label(r["env"]), rnd, f"{r['best']:.2f}", src]) + " |")
+    lines += ["", "## Aggregate normalized scores", "",
+              ("Over all runs of all envs a group ran: mean, IQM (25% trimmed mean over runs x envs) "
+              "and optimality gap (mean of max(0, 1 - score)), each with its 95% percentile "
+              "stratified bootstrap CI (seeds resampled within each env; "
+              f"{_reps_note(agg)}). Runs per env: where envs have different seed counts, each "
+              "keeps its first n seeds (sorted). Groups that ran different envs are not "
+              "comparable."), ""]
+    head = ["buffer", "algo", *extra, "metric", "envs", "runs per env", "mean", "95% CI", "IQM",
+            "95% CI", "optimality gap", "95% CI"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+    for _, r in agg.iterrows():
+        nr = str(r["n_runs"]) if len(set(str(r["n_runs_available"]).split())) == 1 else (
+            f"{r['n_runs']} (of {r['n_runs_available']})")
+        row = [r["buffer"], algo_label(r["algo"]), *(_fmt_value(r[k]) for k in extra),
+               "final" if r["metric"] == "final" else "AUC",
+               ", ".join(env_label(e) for e in str(r["envs"]).split()), nr,
+               _fmt(r["mean"], 3), _fmt_p_ci3(r, "mean"), _fmt(r["iqm"], 3), _fmt_p_ci3(r, "iqm"),
+               _fmt(r["optimality_gap"], 3), _fmt_p_ci3(r, "optimality_gap")]
+        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+    if not agg_poi.empty:
+        lines += ["", "## Average probability of improvement across envs", "",
+                  ("P(X > Y) per env (seed pairs, ties half), averaged over the envs both ran, "
+                  "with its 95% stratified independent bootstrap CI (rliable; "
+                  f"{_reps_note(agg_poi)})."), "",
+                  "| buffer | X | Y | envs | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for _, part in agg_poi.groupby(["buffer", "algo", "algo_setting", "baseline",
+                                        "baseline_setting"], sort=False, dropna=False):
+            f = part[part["metric"] == "final"].iloc[0]
+            a = part[part["metric"] == "auc"].iloc[0]
+            row = [f["buffer"], f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
+                   f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
+                   ", ".join(env_label(e) for e in str(f["envs"]).split()),
+                   f"{f['p_improvement']:.2f}", _fmt_p_ci(f["ci_low"], f["ci_high"]),
+                   f"{a['p_improvement']:.2f}", _fmt_p_ci(a["ci_low"], a["ci_high"])]
+            lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+    lines += ["", ("Figure: `performance_profile.png`, the fraction of runs whose normalized "
+              "score exceeds tau, per buffer and metric, with 95% stratified bootstrap bands.")]
+    return "\n".join(lines) + "\n"
+
+
+def _fmt_p_ci3(r: Any, name: str) -> str:
+    lo, hi = r[f"{name}_ci_low"], r[f"{name}_ci_high"]
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return "-"
+    return f"[{lo:.3f}, {hi:.3f}]"
+
+
 def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
     out = frame.copy()
     stat = [c for c in out.columns
@@ -834,9 +1323,13 @@ def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | None = None,
-                 group_by: Sequence[str] | None = None) -> dict[str, Path]:
-    """Load, summarize, plot and write everything; returns the written paths by name."""
+                 group_by: Sequence[str] | None = None, reps: int = DEFAULT_REPS,
+                 best: Mapping[str, float] | None = None) -> dict[str, Path]:
+    """Load, summarize, plot and write everything; returns the written paths by name.
+    ``reps``: bootstrap resamples of the rliable statistics; ``best``: env -> best reachable
+    return, replacing the default (:func:`normalization`)."""
     dirs = [str(d) for d in dirs]
+    _require_rliable()
     df = load_runs(dirs, keys=[k for k in (group_by or []) if k not in CELL_KEYS])
     summary = summarize(df, group_by)
     extra = summary.attrs["group_by"]
@@ -854,8 +1347,35 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
         vs.round({c: 2 for c in ("algo_mean", "baseline_mean", "difference", "ci_low",
                                  "ci_high", "p_improvement")}).to_csv(written["versus.csv"],
                                                                       index=False)
+    cells = cell_statistics(df, extra, reps=reps)
+    poi = improvement(df, extra, reps=reps)
+    for frame in (cells, poi):
+        frame.attrs["reps"] = reps
+    written["cell_stats.csv"] = out / "cell_stats.csv"
+    _round(cells).to_csv(written["cell_stats.csv"], index=False)
+    if not poi.empty:
+        written["improvement.csv"] = out / "improvement.csv"
+        _round(poi).to_csv(written["improvement.csv"], index=False)
     written["summary.md"] = out / "summary.md"
-    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs))
+    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs, cells, poi))
+
+    norm = normalization(df, best)
+    if norm["usable"].any():
+        agg = aggregate(df, extra, best, reps=reps)
+        agg_poi = aggregate_improvement(df, extra, reps=reps, best=best)
+        for frame in (agg, agg_poi):
+            frame.attrs["reps"] = reps
+        written["normalization.csv"] = out / "normalization.csv"
+        _round(norm, 3).to_csv(written["normalization.csv"], index=False)
+        written["aggregate.csv"] = out / "aggregate.csv"
+        _round(agg, 4).to_csv(written["aggregate.csv"], index=False)
+        if not agg_poi.empty:
+            written["aggregate_improvement.csv"] = out / "aggregate_improvement.csv"
+            _round(agg_poi).to_csv(written["aggregate_improvement.csv"], index=False)
+        written["aggregate.md"] = out / "aggregate.md"
+        written["aggregate.md"].write_text(aggregate_markdown(agg, agg_poi, norm, dirs))
+        written["performance_profile.png"] = out / "performance_profile.png"
+        plot_performance_profile(df, written["performance_profile.png"], extra, best, reps)
 
     envs, bufs = _cells(df)
     if envs:
@@ -871,6 +1391,27 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
                     written[name] = out / name
                     plot_ablation(df, env, buf, extra, written[name])
     return written
+
+
+def _round(frame: pd.DataFrame, nd: int = 4) -> pd.DataFrame:
+    out = frame.copy()
+    floats = [c for c in out.columns if pd.api.types.is_float_dtype(out[c])
+              and c not in ("buffer.alpha", "buffer.beta", "lr")]
+    out[floats] = out[floats].round(nd)
+    return out
+
+
+def _parse_best(items: Sequence[str] | None) -> dict[str, float]:
+    out = {}
+    for item in items or []:
+        env, sep, value = item.partition("=")
+        try:
+            out[env.strip()] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not env.strip():
+            raise ReportError(f"--best takes ENV=VALUE (e.g. acrobot=-60), not {item!r}")
+    return out
 
 
 def _slug(v: Any) -> str:
@@ -890,6 +1431,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--group-by", nargs="*", default=None, metavar="KEY",
                    help="dotted config keys to group by besides env, buffer, algo, "
                         "replacing the detected swept keys (none given: those three only)")
+    p.add_argument("--reps", type=int, default=DEFAULT_REPS,
+                   help="bootstrap resamples of the rliable statistics (mean / IQM CIs, "
+                        f"probability of improvement, aggregates, profiles; default {DEFAULT_REPS})")
+    p.add_argument("--best", nargs="*", default=None, metavar="ENV=VALUE",
+                   help="best reachable return of an env for the normalized scores (e.g. a "
+                        "literature value), replacing the default: exact for cartpole, the "
+                        "best final return in the data for acrobot and mountaincar")
     return p
 
 
@@ -900,7 +1448,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SystemExit as e:  # argparse has printed its message already
         return int(e.code) if isinstance(e.code, int) else 2
     try:
-        written = write_report(args.dirs, args.out, args.group_by)
+        if args.reps < 1:
+            raise ReportError(f"--reps must be >= 1, not {args.reps}")
+        written = write_report(args.dirs, args.out, args.group_by, reps=args.reps,
+                               best=_parse_best(args.best))
     except ReportError as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2
