@@ -11,8 +11,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
-from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
-from torchrl_dqbs import LaneSampler
+from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
 
 LANES, CAPACITY = 3, 40
 

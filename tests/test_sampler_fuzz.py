@@ -128,7 +128,7 @@ class _BufferMachine(RuleBasedStateMachine):
         return [self.next_episode, 0]
 
     def stored(self) -> set[tuple[int, int]]:
-        return {self.slots[t][l] for t in range(self.written) for l in range(self.lanes)}
+        return {self.slots[t][lane] for t in range(self.written) for lane in range(self.lanes)}
 
     def can_chain(self, stored) -> bool:
         return self.k == 1 or any((e, s - 1) in stored for e, s in stored)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import pickle
 import tempfile
 
-import numpy as np
 import pytest
 import torch
 from hypothesis import HealthCheck, given, settings

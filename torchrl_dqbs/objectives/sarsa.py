@@ -241,11 +241,12 @@ class SARSALoss(LossModule):
                     raise ValueError(
                         "The action space could not be retrieved from the value_network. "
                         "Pass action_space='one-hot' or 'categorical' to SARSALoss."
-                    )
+                    ) from None
         if action_space is None:
             warnings.warn(
                 "action_space was not specified. SARSALoss will default to 'one-hot'. "
-                "Pass action_space='one-hot' or 'categorical' to silence this warning."
+                "Pass action_space='one-hot' or 'categorical' to silence this warning.",
+                stacklevel=2,
             )
             action_space = "one-hot"
         self.action_space = _find_action_space(action_space)

@@ -873,7 +873,7 @@ def _group_curves(df: pd.DataFrame, keys: Sequence[str]):
     """(group key tuple, episodes, mean, std, n) per group of complete runs, sorted."""
     d = _in_budget(df)
     groups: dict[tuple, pd.DataFrame] = {}
-    for run_dir, part in d.groupby("run_dir", sort=False):
+    for _, part in d.groupby("run_dir", sort=False):
         first = part.iloc[0]
         groups.setdefault(tuple(_hashable(first[k]) for k in keys), []).append(part)
     out = []
@@ -1176,7 +1176,7 @@ def _cells_markdown(cells: pd.DataFrame, extra: Sequence[str]) -> list[str]:
             "95% CI", "AUC mean", "95% CI", "AUC IQM", "95% CI"]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     keys = [*CELL_KEYS, *extra]
-    for gkey, part in cells.groupby(keys, sort=False, dropna=False):
+    for _, part in cells.groupby(keys, sort=False, dropna=False):
         f = part[part["metric"] == "final"].iloc[0]
         a = part[part["metric"] == "auc"].iloc[0]
         row = [env_label(f["env"]), f["buffer"], algo_label(f["algo"]),
