@@ -221,6 +221,10 @@ class _Trajectories:
             ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
         return walk, ends
 
+    def before(self, anchors: list[int], backs: list[int]) -> list[int]:
+        """The positions ``backs`` steps before ``anchors`` (walks known not to break there)."""
+        return [(a - back * self.lanes) % self.size for a, back in zip(anchors, backs)]
+
     def action_at(self, flat: torch.Tensor) -> torch.Tensor:
         """The actions stored at flat positions, as a new tensor."""
         return self.action.index_select(0, flat)
@@ -533,10 +537,10 @@ class _ChainSampling:
         on down the anchor's walk, restarting again where that one breaks.
         Breaks are rare, so this is plain Python on a few numbers, written in one go.
         """
-        k, lanes, size = self.backward_steps, trajectories.lanes, trajectories.size
+        k = self.backward_steps
         b = rows.numel() // k
         spares = self._spares(storage, trajectories, start, lengths, first=b)
-        restarted, moved, positions = [], [], []
+        restarted, moved, anchors, backs = [], [], [], []
         for chain in broken_chains:
             step = lengths[chain]
             while step < k:
@@ -545,8 +549,10 @@ class _ChainSampling:
                 # The anchor's steps 1.. (its predecessors) become steps step..
                 for back in range(1, min(length, k - step + 1)):
                     moved.append((step + back - 1) * b + chain)
-                    positions.append((anchor - back * lanes) % size)
+                    anchors.append(anchor)
+                    backs.append(back)
                 step += length - 1
+        positions = trajectories.before(anchors, backs)
         if rows.is_cpu:  # a numpy write through the same memory costs a fraction of torch's
             restart.numpy()[restarted] = True
             rows.numpy()[moved] = positions

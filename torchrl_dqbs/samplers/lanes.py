@@ -35,6 +35,8 @@ class _LaneTrajectories:
     def flat(pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
         return torch.as_tensor(pos[0])
 
+    before = _Trajectories.before  # the lane's own ring: lanes = 1, size = its time slots
+
     def walk(self, pos: torch.Tensor, back: int) -> tuple[torch.Tensor, torch.Tensor]:
         walk, ends = self.joint.walk(pos * self.joint.lanes + self.lane, back)
         return walk // self.joint.lanes, ends

@@ -1,0 +1,10 @@
+# The paper code's prioritized buffer rule, REPRODUCED to measure its effect; not a
+# recommendation (use buffer=prioritized, standard PER). Once full, a new transition
+# overwrites the LOWEST-priority one instead of the oldest (it is dropped when no stored
+# priority is below its own); predecessors for backward chains follow per-transition
+# pointers. See torchrl_dqbs/train/paper_buffer.py. Single runs only (not seed=[...]).
+name: paper_prioritized
+size: 100000
+alpha: 0.5      # priority exponent (> 0: eviction reads p ** alpha from the sum tree)
+beta: 0.01      # annealing rate: importance-sampling exponent = 1 - exp(-beta * iterations)
+eps: 1e-6       # added to |delta|
