@@ -8,8 +8,11 @@ compares their ``eval.csv``), but TorchRL's per-step costs are paid once for all
 - one ``ndim=2`` replay storage, ``[time, lanes]``, takes a step of every lane per ``extend``;
   a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
   sampler and generator, so a lane reads the rows its single run would;
-- one batched gradient step: :class:`~torchrl_dqbs.train.fused.FusedSteps` over a network of
-  :class:`~torchrl_dqbs.train.fused.LaneLinear` layers, which holds the lanes' own parameters.
+- one batched gradient step over a network of :class:`~torchrl_dqbs.train.steps.LaneLinear`
+  layers, which holds the lanes' own parameters: by default the loss modules on ``[lanes, rows]``
+  batches, each lane's mean, ``loss.backward()`` and ``optimizer.step()``
+  (:func:`~torchrl_dqbs.train.steps.lane_loss_steps`); with ``fused=true``
+  :class:`~torchrl_dqbs.train.fused.FusedSteps`. Both give each lane its single run's bits.
 
 Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``),
 a generator for its exploration draws (the global RNG's state after that initialisation, so
@@ -30,6 +33,7 @@ start and skips the complete ones.
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 import sys
 import time
 import warnings
@@ -49,18 +53,16 @@ from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import QValueActor
-from torchrl.modules.tensordict_module.actors import QValueModule
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from torchrl_dqbs.train.fused import FusedSteps, lane_network, module_free_forward
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
-from torchrl_dqbs.schedule import dqbs_iteration
+from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
-    ConfigError, Diverged, EpisodeSeeds, Progress, append_eval_row, checkpoint_dir, epsilon,
-    evaluate, learner_state, load_checkpoint, load_learner_state, make_actor, make_beta_scheduler,
-    make_collector, make_env, make_learner, make_logger, make_sampler, remove_checkpoint,
-    save_checkpoint, stored_keys, truncate_eval_csv, validate,
+    ConfigError, EpisodeSeeds, Job, Progress, Run, checkpoint_dir, epsilon, learner_state,
+    load_checkpoint, load_learner_state, make_actor, make_beta_scheduler, make_collector, make_env,
+    make_learner, make_logger, make_sampler, remove_checkpoint, save_checkpoint, stored_keys,
+    train_loop, truncate_eval_csv, validate,
 )
 
 
@@ -85,12 +87,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     if not seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds) \
             or len(set(seeds)) != len(seeds):
         raise ConfigError(f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each).")
-    if cfg.fused is not True:
-        raise ConfigError("fused=false is invalid with lanes (seed=[...]): lanes train with the "
-                          "fused steps only; run the seeds one by one to call the modules.")
     if cfg.compile is True:
-        raise ConfigError("compile=true is invalid with lanes (seed=[...]): lanes train with the "
-                          "eager fused steps, each lane bit for bit its single run; use compile=false.")
+        raise ConfigError("compile=true is invalid with lanes (seed=[...]): a lane must be bit for "
+                          "bit its single run, and a compiled step rounds differently; use compile=false.")
     if cfg.device != "cpu":
         raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
     if cfg.logger.backend == "wandb":
@@ -162,9 +161,9 @@ def make_lane_env(env_id: str, seeds: list[int],
 
 
 class LaneEGreedyPolicy(nn.Module):
-    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's :class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`.
+    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's ``TensorDictSequential(QValueActor, EGreedyModule)``.
 
-    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.fused.module_free_forward`,
+    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.steps.module_free_forward`,
     on one row, as its single run's policy does: the same bits), then draws the
     epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
     with ``eps[i]`` (set it in place).
@@ -181,7 +180,7 @@ class LaneEGreedyPolicy(nn.Module):
         explore = exploration_type() in (ExplorationType.RANDOM, None)
         actions = []
         for q, eps, generator, x in zip(self.q, self.eps, self.generators, observation):
-            action = QValueModule._one_hot(q(x))
+            action = greedy_one_hot(q(x))
             if explore:
                 coin = torch.rand((), generator=generator) < eps
                 random = F.one_hot(torch.randint(self.actions, (), generator=generator),
@@ -203,7 +202,7 @@ def make_lane_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffe
 
 class LaneHardUpdate(HardUpdate):
     """TorchRL's ``HardUpdate`` one lane at a time: ``step(lane)`` copies that lane's parameters
-    of a :class:`~torchrl_dqbs.train.fused.LaneLinear` network to its target, as the lane's single run
+    of a :class:`~torchrl_dqbs.train.steps.LaneLinear` network to its target, as the lane's single run
     copies its network at each of its episode ends."""
 
     def __init__(self, loss_module):
@@ -253,7 +252,7 @@ class Lanes:
     bellman_loss: DQNLoss
     sarsa_loss: SARSALoss
     optimizer: torch.optim.Adam     # over every lane's parameters
-    gradient_step: FusedSteps       # over the lane network: [lanes, rows] batches
+    gradient_step: Callable         # over the lane network: [lanes, rows] batches
     target_update: LaneHardUpdate
     rb: TensorDictReplayBuffer
     beta: LambdaScheduler | None    # prioritized replay's importance-sampling exponent
@@ -295,7 +294,7 @@ def make_lanes(cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] |
     env, lane_envs = make_lane_env(cfg.env.id, seeds, restored_envs)
     spec = eval_envs[0][0].action_spec
     lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
-    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec)
+    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec, lanes=True)
     eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
     policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
     rb = make_lane_buffer(cfg, seeds)
@@ -339,13 +338,9 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
               f"training {[seeds[i] for i in todo]}", file=sys.stderr)
     seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
     torch.set_num_threads(1)
-    algo, k, batch_size, lanes = cfg.algo.name, cfg.backward_steps, cfg.batch_size, len(seeds)
+    lanes = len(seeds)
 
     parts = make_lanes(cfg, seeds, state["envs"] if state else None)
-    eval_envs, nets, eps = parts.eval_envs, parts.nets, parts.eps
-    bellman_loss, sarsa_loss, gradient_step = parts.bellman_loss, parts.sarsa_loss, parts.gradient_step
-    rb, keys, collector, target_update = parts.rb, parts.keys, parts.collector, parts.target_update
-    beta = parts.beta
     can_checkpoint = all(checkpointable(env) for env in parts.lane_envs)
     if not can_checkpoint:
         warnings.warn(f"{cfg.env.id} does not pickle with its state: these lanes keep no checkpoint "
@@ -358,78 +353,35 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
         progress = [Progress(**p) for p in state["progress"]]
         running, iterations, wall_s = state["running"], state["iterations"], state["wall_s"]
         for lane, p in enumerate(progress):
-            eps[lane] = epsilon(cfg, p.episode)
-    loggers = []
-    for lane_cfg, lane_dir, p in zip(lane_cfgs, lane_dirs, progress):
+            parts.eps[lane] = epsilon(cfg, p.episode)
+    runs = []
+    for seed, lane_cfg, lane_dir, p, (eval_env, eval_seeded), net, on in zip(
+            seeds, lane_cfgs, lane_dirs, progress, parts.eval_envs, parts.nets, running):
         _write_lane_dir(lane_cfg, lane_dir, run_dir)
         truncate_eval_csv(lane_dir / "eval.csv", p.episode)  # rows after the checkpoint come again
-        loggers.append(make_logger(lane_cfg, lane_dir))
-    bar = _progress_bar(cfg, lanes, sum(p.episode for p in progress))
-    started = time.perf_counter() - wall_s
+        runs.append(Run(seed, lane_dir, p, eval_env, eval_seeded, net, make_logger(lane_cfg, lane_dir),
+                        running=on))
     last_checkpoint = time.perf_counter()
-    losses = None
-    for data in collector:
-        rb.extend(data.select(*keys).reshape(1, lanes))
-        for lane in range(lanes):
-            progress[lane].frames += running[lane]
-        if len(rb) >= batch_size * lanes:
-            try:
-                losses = dqbs_iteration(rb, algo, k, batch_size, bellman_loss, sarsa_loss, gradient_step)
-            except FloatingPointError as err:
-                raise Diverged(f"training diverged at iteration {iterations + 1} of the lanes "
-                               f"{seeds}: {err}; try a smaller lr (lr={cfg.lr}). The last checkpoint "
-                               "is kept.") from None
-            iterations += 1
-            if beta is not None:
-                beta.step()
-        evaluated = False
-        for lane in data["next", "done"].reshape(lanes).nonzero().flatten().tolist():
-            if not running[lane]:
-                continue
-            p = progress[lane]
-            p.iterations = iterations
-            p.episode += 1
-            target_update.step(lane)
-            eps[lane] = epsilon(cfg, p.episode)
-            bar.update(1)
-            if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
-                continue
-            eval_env, eval_seeded = eval_envs[lane]
-            new = evaluate(eval_env, eval_seeded, nets[lane], cfg.eval.episodes, cfg.eval.gamma,
-                           p.evaluations * cfg.eval.episodes)
-            p.evaluations += 1
-            p.return_smoothed = new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
-            p.wall_s = time.perf_counter() - started
-            append_eval_row(lane_dirs[lane] / "eval.csv", {
-                "episode": p.episode, "frames": p.frames, "return": new,
-                "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
-            loss = float(losses[:, lane].mean()) if losses is not None else float("nan")
-            for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
-                                ("train/epsilon", float(eps[lane])), ("train/loss", loss),
-                                ("train/fps", p.frames * lanes / max(p.wall_s, 1e-9))):
-                loggers[lane].log_scalar(name, value, step=p.frames)
-            running[lane] = p.episode < cfg.episodes
-            evaluated = True
-        if (evaluated and can_checkpoint and any(running)
+
+    def save(job: Job) -> None:  # after a lane's evaluation, at most every CHECKPOINT_INTERVAL_S
+        nonlocal last_checkpoint
+        if (can_checkpoint and any(r.running for r in runs)
                 and time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
             save_checkpoint(run_dir, cfg, {
                 **parts.state_dict(), "seeds": seeds, "progress": [asdict(p) for p in progress],
-                "running": running, "iterations": iterations, "wall_s": time.perf_counter() - started,
-            }, rb)
+                "running": [r.running for r in runs], "iterations": job.iterations, "wall_s": job.wall_s,
+            }, parts.rb)
             last_checkpoint = time.perf_counter()
-        if not any(running):
-            break
-    collector.shutdown()
-    bar.close()
+
+    keys = parts.keys
+    train_loop(Job(
+        cfg=cfg, runs=runs, collector=parts.collector,
+        store=lambda data: parts.rb.extend(data.select(*keys).reshape(1, lanes)),
+        rb=parts.rb, bellman_loss=parts.bellman_loss, sarsa_loss=parts.sarsa_loss,
+        gradient_step=parts.gradient_step, beta=parts.beta, eps=parts.eps,
+        copy_target=parts.target_update.step, checkpoint=save,
+        describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes",
+        iterations=iterations, wall_s=wall_s,
+    ))
     remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
-    for seed, p, lane_dir in zip(seeds, progress, lane_dirs):
-        print(f"done: seed={seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
-              f"wall={p.wall_s:.1f}s run_dir={lane_dir}", file=sys.stderr)
     return progress
-
-
-def _progress_bar(cfg: DictConfig, lanes: int, done: int):
-    from tqdm import tqdm
-
-    return tqdm(total=cfg.episodes * lanes, initial=done, unit="ep", disable=not cfg.progress, dynamic_ncols=True,
-                desc=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes")
