@@ -108,6 +108,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     ("compile=true", "compile=true is invalid with lanes"),
     ("resume=true", "resume=true but .* holds no lanes checkpoint"),
     ("logger=wandb", "logger=wandb is invalid with lanes"),
+    ("buffer=paper_prioritized", "buffer=paper_prioritized is invalid with lanes"),
     ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
 ])
 def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):

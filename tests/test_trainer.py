@@ -66,7 +66,7 @@ def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
 # --- end to end ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("buffer", ["random", "prioritized"])
+@pytest.mark.parametrize("buffer", ["random", "prioritized", "paper_prioritized"])
 @pytest.mark.parametrize("algo", ALGOS)
 def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
     progress = train(config(f"algo={algo}", f"buffer={buffer}"), tmp_path)
@@ -78,6 +78,15 @@ def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
     assert float(rows[1]["return_smoothed"]) == pytest.approx(0.3 * second + 0.7 * first)
     assert (tmp_path / "checkpoint" / "state.pt").exists()
     assert (tmp_path / "train").is_dir()  # the TorchRL logger's output
+
+
+def test_paper_prioritized_evicts_and_is_deterministic(tmp_path):
+    """The paper code's buffer rule, with a buffer small enough to evict from."""
+    cfg = config("buffer=paper_prioritized", "buffer.size=40", "episodes=6")
+    train(cfg, tmp_path / "a")
+    train(cfg, tmp_path / "b")
+    assert returns(tmp_path / "a") == returns(tmp_path / "b")
+    assert int(eval_rows(tmp_path / "a")[-1]["frames"]) > 40  # the buffer filled and evicted
 
 
 def test_same_seed_same_eval_csv(tmp_path):

@@ -92,6 +92,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
                           "bit its single run, and a compiled step rounds differently; use compile=false.")
     if cfg.device != "cpu":
         raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
+    if cfg.buffer.name == "paper_prioritized":
+        raise ConfigError("buffer=paper_prioritized is invalid with lanes (seed=[...]): its writer "
+                          "evicts within one run's 1-D storage; run the seeds one by one.")
     if cfg.logger.backend == "wandb":
         raise ConfigError("logger=wandb is invalid with lanes (seed=[...]): one process would hold "
                           "a wandb run per lane; use logger=csv or logger=tensorboard.")

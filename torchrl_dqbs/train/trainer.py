@@ -35,12 +35,17 @@ from torchrl.record.loggers import get_logger
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.train.paper_buffer import LowestPriorityWriter, PaperPrioritizedSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
 from torchrl_dqbs.train.steps import greedy_one_hot, lane_loss_steps, loss_steps, module_free_forward
 
 EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
 CHECKPOINT = "checkpoint"
 
+
+# Buffers with priorities (alpha, beta, eps; an annealed beta). paper_prioritized reproduces
+# the paper code's buffer rule (lowest-priority eviction), not a recommendation.
+PRIORITIZED_BUFFERS = ("prioritized", "paper_prioritized")
 
 class ConfigError(ValueError):
     """A user's configuration mistake: reported as one line, before any work."""
@@ -83,7 +88,8 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         raise ConfigError(f"compile=true is invalid with device={cfg.device!r}: the compiled "
                           "step is built and tested for CPU only; use device=cpu or compile=false.")
     need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
-    need(cfg.buffer.name in ("random", "prioritized"), "buffer.name", "random or prioritized")
+    need(cfg.buffer.name in ("random", *PRIORITIZED_BUFFERS), "buffer.name",
+         "random, prioritized or paper_prioritized")
     k = integer("backward_steps")
     need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
     need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
@@ -97,8 +103,10 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(0 <= number("exploration.eps_end") <= number("exploration.eps_init") <= 1,
          "exploration.eps_init", "need 0 <= exploration.eps_end <= exploration.eps_init <= 1")
     need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
-    if cfg.buffer.name == "prioritized":
+    if cfg.buffer.name in PRIORITIZED_BUFFERS:
         need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
+        need(cfg.buffer.name != "paper_prioritized" or number("buffer.alpha") > 0, "buffer.alpha",
+             "it must be > 0 with buffer=paper_prioritized (its eviction reads p ** alpha)")
         need(number("buffer.beta") >= 0, "buffer.beta", "it must be >= 0")
         need(number("buffer.eps") > 0, "buffer.eps", "it must be > 0")
     need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
@@ -246,6 +254,12 @@ def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
 def make_sampler(cfg: DictConfig):
     """Uniform or prioritized; chains for the backward algorithms."""
     chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
+    if cfg.buffer.name == "paper_prioritized":
+        # The paper code's buffer rule, reproduced to measure it (paper_buffer.py); chains walk
+        # its predecessor pointers. Not a recommendation: "prioritized" is standard PER.
+        return PaperPrioritizedSampler(
+            cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
+        )
     if cfg.buffer.name == "prioritized":
         # Priorities are |delta|; with chain_steps=1 Algorithm 4 is plain PER.
         # beta starts at 1 so that the scheduler's factor is the exponent itself.
@@ -256,12 +270,16 @@ def make_sampler(cfg: DictConfig):
 
 
 def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
-    """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler."""
+    """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler
+    (``buffer=paper_prioritized``: once full, the lowest-priority transition is overwritten)."""
+    sampler = make_sampler(cfg)
+    writer = LowestPriorityWriter(sampler) if cfg.buffer.name == "paper_prioritized" else None
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.buffer.size, device="auto"),
-        sampler=make_sampler(cfg),
+        sampler=sampler,
+        writer=writer,
         generator=generator,
     )
 
@@ -587,7 +605,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     target_update = make_target_update(bellman_loss)
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
     keys = stored_keys(bellman_loss, sarsa_loss)
-    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None
+    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name in PRIORITIZED_BUFFERS else None
 
     progress = Progress()
     eval_csv = run_dir / "eval.csv"
