@@ -5,6 +5,7 @@ Several seeds as lanes of one process: python train.py 'seed=[227,222,1003,1123]
 Sweeps: python train.py -m +experiment=comparison env=cartpole
 See README.md for the config groups and keys, and conf/ for the defaults.
 """
+
 import sys
 from pathlib import Path
 
@@ -41,8 +42,10 @@ def main(cfg: DictConfig) -> float:
     except BaseException as err:
         message = str(err)
         if isinstance(err, OSError):  # e.g. a full disk: the last complete checkpoint is intact
-            message = (f"could not write {err.filename or run_dir}: {err.strerror or err}; the "
-                       "last complete checkpoint is kept, resume=true continues from it")
+            message = (
+                f"could not write {err.filename or run_dir}: {err.strerror or err}; the "
+                "last complete checkpoint is kept, resume=true continues from it"
+            )
         try:
             failed.write_text(f"{type(err).__name__}: {message}\n")
         except OSError:

@@ -7,6 +7,7 @@ SARSA steps on the predecessors of its batch), so ``--num-updates`` is a multipl
 
     python examples/dqn_recipe_dqbs.py --frames 1000 --frames-per-batch 100
 """
+
 import argparse
 
 import torch
@@ -44,20 +45,30 @@ def make_env():
 # Model, exploration and loss
 test_env = make_env()
 n_obs = test_env.observation_spec["observation"].shape[-1]
-model = QValueActor(MLP(in_features=n_obs, out_features=2, num_cells=[120, 84], device=device),
-                    in_keys=["observation"], spec=test_env.action_spec.to(device))
-greedy_module = EGreedyModule(model.spec, annealing_num_steps=args.frames // 2,
-                              eps_init=1.0, eps_end=0.05, device=device)
+model = QValueActor(
+    MLP(in_features=n_obs, out_features=2, num_cells=[120, 84], device=device),
+    in_keys=["observation"],
+    spec=test_env.action_spec.to(device),
+)
+greedy_module = EGreedyModule(
+    model.spec, annealing_num_steps=args.frames // 2, eps_init=1.0, eps_end=0.05, device=device
+)
 loss_module = DQBSLoss(model, loss_function="l2", delay_value=True)  # DQBS
 loss_module.make_value_estimator(gamma=0.99)
 target_net_updater = HardUpdate(loss_module, value_network_update_interval=args.hard_update_freq)
 optimizer = torch.optim.Adam(loss_module.parameters(), lr=2.5e-4)
 
 # Collector and replay buffer (the storage may live on the training device)
-collector = Collector(make_env, TensorDictSequential(model, greedy_module),
-                      frames_per_batch=args.frames_per_batch, total_frames=args.frames,
-                      device="cpu", storing_device="cpu", init_random_frames=init_random_frames,
-                      auto_register_policy_transforms=False)
+collector = Collector(
+    make_env,
+    TensorDictSequential(model, greedy_module),
+    frames_per_batch=args.frames_per_batch,
+    total_frames=args.frames,
+    device="cpu",
+    storing_device="cpu",
+    init_random_frames=init_random_frames,
+    auto_register_policy_transforms=False,
+)
 replay_buffer = TensorDictReplayBuffer(
     storage=LazyTensorStorage(max_size=10_000, device=device),
     sampler=BackwardSampler(args.backward_steps, stepwise=True),  # DQBS
@@ -91,5 +102,7 @@ collector.shutdown()
 
 with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
     test_reward = test_env.rollout(500, model)["next", "reward"].sum().item()
-print(f"{collected_frames} frames, {len(q_losses)} updates, q_loss {torch.stack(q_losses[-10:]).mean():.3f}, "
-      f"train episodes {len(episode_rewards)}, test reward {test_reward:.0f}")
+print(
+    f"{collected_frames} frames, {len(q_losses)} updates, q_loss {torch.stack(q_losses[-10:]).mean():.3f}, "
+    f"train episodes {len(episode_rewards)}, test reward {test_reward:.0f}"
+)

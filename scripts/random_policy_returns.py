@@ -7,6 +7,7 @@ with the numbers this prints (torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN).
     python scripts/random_policy_returns.py                 # 25 episodes x 4 seeds per env
     python scripts/random_policy_returns.py --env cartpole --episodes 50 --seeds 227
 """
+
 from __future__ import annotations
 
 import argparse
@@ -19,27 +20,46 @@ from torchrl_dqbs.train.stats import ENV_IDS, EVAL_GAMMA, random_policy_returns
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", nargs="*", default=list(ENV_IDS), choices=list(ENV_IDS),
-                   help="trainer env names (default: all)")
+    p.add_argument(
+        "--env",
+        nargs="*",
+        default=list(ENV_IDS),
+        choices=list(ENV_IDS),
+        help="trainer env names (default: all)",
+    )
     p.add_argument("--episodes", type=int, default=25, help="episodes per seed (default 25)")
-    p.add_argument("--seeds", type=int, nargs="+", default=[227, 222, 1003, 1123],
-                   help="run seeds whose evaluation episodes are replayed (default: the paper's)")
+    p.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        default=[227, 222, 1003, 1123],
+        help="run seeds whose evaluation episodes are replayed (default: the paper's)",
+    )
     p.add_argument("--gamma", type=float, default=EVAL_GAMMA)
     args = p.parse_args(argv)
     from scipy import stats
 
     for env in args.env:
-        r = np.concatenate([random_policy_returns(ENV_IDS[env], args.episodes, s, args.gamma)
-                            for s in args.seeds])
+        r = np.concatenate(
+            [random_policy_returns(ENV_IDS[env], args.episodes, s, args.gamma) for s in args.seeds]
+        )
         if np.all(r == r[0]):
             lo = hi = float(r[0])
         else:
-            ci = stats.bootstrap((r,), np.mean, confidence_level=0.95, method="percentile",
-                                 n_resamples=9999, rng=np.random.default_rng(0)).confidence_interval
+            ci = stats.bootstrap(
+                (r,),
+                np.mean,
+                confidence_level=0.95,
+                method="percentile",
+                n_resamples=9999,
+                rng=np.random.default_rng(0),
+            ).confidence_interval
             lo, hi = float(ci.low), float(ci.high)
-        print(f"{ENV_IDS[env]:<16} mean {r.mean():.3f}  95% CI [{lo:.3f}, {hi:.3f}]  "
-              f"std {r.std(ddof=1):.2f}  min {r.min():.2f}  max {r.max():.2f}  n {r.size}",
-              flush=True)
+        print(
+            f"{ENV_IDS[env]:<16} mean {r.mean():.3f}  95% CI [{lo:.3f}, {hi:.3f}]  "
+            f"std {r.std(ddof=1):.2f}  min {r.min():.2f}  max {r.max():.2f}  n {r.size}",
+            flush=True,
+        )
     return 0
 
 

@@ -6,6 +6,7 @@ the sweep's seed-runs per hour over its jobs' summed wall time and over its whol
 
     python scripts/sweep_throughput.py /root/dqbs-sweeps/comparison_16_seeds/cartpole
 """
+
 import sys
 from pathlib import Path
 
@@ -35,9 +36,11 @@ def main(sweep: Path) -> None:
         starts.append(start)
         ends.append(end)
     span = max(ends) - min(starts)
-    print(f"{total_runs} seed-runs: {3600 * total_runs / total_wall:.0f} per hour of job time "
-          f"({total_wall / 60:.0f} min), {3600 * total_runs / span:.0f} per hour over the sweep's "
-          f"span ({span / 60:.0f} min)")
+    print(
+        f"{total_runs} seed-runs: {3600 * total_runs / total_wall:.0f} per hour of job time "
+        f"({total_wall / 60:.0f} min), {3600 * total_runs / span:.0f} per hour over the sweep's "
+        f"span ({span / 60:.0f} min)"
+    )
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ Not the same bits as the eager steps (inductor reorders arithmetic), so the orac
 modules' own forward, autograd's backward and ``Adam.step()``, to rounding; a compiled run is
 deterministic and resumes as it would have gone on.
 """
+
 from __future__ import annotations
 
 import os
@@ -29,8 +30,12 @@ def test_compiled_steps_follow_the_loss_modules(weights, loss_function):
     torch._dynamo.reset()
     counters.clear()
     for seed in (0, 1):  # the second instance reuses the first one's graphs, on its own tensors
-        net_a, bellman_a, sarsa_a, opt_a, update_a = learner(seed, loss_function=loss_function, adam="fused")
-        net_b, bellman_b, sarsa_b, opt_b, update_b = learner(seed, loss_function=loss_function, adam="fused")
+        net_a, bellman_a, sarsa_a, opt_a, update_a = learner(
+            seed, loss_function=loss_function, adam="fused"
+        )
+        net_b, bellman_b, sarsa_b, opt_b, update_b = learner(
+            seed, loss_function=loss_function, adam="fused"
+        )
         reference = loss_steps(opt_a)
         compiled = FusedSteps(bellman_b, sarsa_b, net_b, opt_b, compile=True)
         for i in range(12):
@@ -46,7 +51,7 @@ def test_compiled_steps_follow_the_loss_modules(weights, loss_function):
                 for key, value in opt_a.state[p_a].items():
                     torch.testing.assert_close(opt_b.state[p_b][key], value, rtol=1e-5, atol=1e-7)
                     opt_b.state[p_b][key].copy_(value)  # each step from the same state: rounding
-                p_b.data.copy_(p_a)                     # differences do not compound through Adam
+                p_b.data.copy_(p_a)  # differences do not compound through Adam
             if kind == 2:
                 update_a.step()
                 update_b.step()
@@ -69,10 +74,16 @@ def test_compile_refuses_what_it_does_not_cover():
         FusedSteps(tanh_bellman, tanh_sarsa, tanh_net, tanh_opt, compile=True)
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["compile=yes"], "compile='yes' is invalid: true or false"),
-    (["compile=true", "device=cuda"], "compile=true is invalid with device='cuda'|device='cuda' is invalid"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["compile=yes"], "compile='yes' is invalid: true or false"),
+        (
+            ["compile=true", "device=cuda"],
+            "compile=true is invalid with device='cuda'|device='cuda' is invalid",
+        ),
+    ],
+)
 def test_compile_bad_config(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
         validate(config(*overrides), tmp_path)
@@ -97,10 +108,16 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
     args = ["compile=true", "algo=dqbs", "buffer=prioritized", "episodes=6"]
     train(config(*args), tmp_path / "a")
     # another process: its own compilation (or inductor's cache) gives the same run
-    subprocess.run([sys.executable, str(ROOT / "train.py"), *FAST, *args, f"hydra.run.dir={tmp_path / 'b'}"],
-                   check=True, capture_output=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    subprocess.run(
+        [sys.executable, str(ROOT / "train.py"), *FAST, *args, f"hydra.run.dir={tmp_path / 'b'}"],
+        check=True,
+        capture_output=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert returns(tmp_path / "a") == returns(tmp_path / "b")
-    assert all(torch.equal(a, b) for a, b in zip(*(actor_state(tmp_path / r).values() for r in "ab")))
+    assert all(
+        torch.equal(a, b) for a, b in zip(*(actor_state(tmp_path / r).values() for r in "ab"))
+    )
     train(config(*args[1:]), tmp_path / "eager")
     # the compiled steps did run: the same run to rounding, not bit for bit
     compiled, eager = (actor_state(tmp_path / run) for run in ("a", "eager"))

@@ -1,4 +1,5 @@
 """Our configs in TorchRL's ConfigStore: a TorchRL DQN trainer config, made DQBS by two defaults."""
+
 from __future__ import annotations
 
 import doctest
@@ -104,6 +105,7 @@ trainer:
 def configs():
     """Registers TorchRL's configs and ours for this module only: TorchRL's groups (env,
     logger, ...) would clash with the trainer's own conf/ in the other tests' compositions."""
+
     def leaves(tree, path=()):
         for name, node in tree.items():
             yield from leaves(node, (*path, name)) if isinstance(node, dict) else [(*path, name)]
@@ -152,28 +154,42 @@ def test_registered_in_torchrl_groups(configs):
 def test_importing_the_library_does_not_import_the_configs():
     import subprocess
 
-    code = ("import sys, torchrl_dqbs; torchrl_dqbs.DQBSLoss; "
-            "assert 'torchrl_dqbs.configs' not in sys.modules and 'hydra' not in sys.modules")
+    code = (
+        "import sys, torchrl_dqbs; torchrl_dqbs.DQBSLoss; "
+        "assert 'torchrl_dqbs.configs' not in sys.modules and 'hydra' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_sampler_and_loss_configs_instantiate(configs):
-    sampler = hydra.utils.instantiate(configs.BackwardSamplerConfig(backward_steps=4, stepwise=True))
+    sampler = hydra.utils.instantiate(
+        configs.BackwardSamplerConfig(backward_steps=4, stepwise=True)
+    )
     assert isinstance(sampler, BackwardSampler) and sampler.backward_steps == 4 and sampler.stepwise
     assert sampler.end_key == ("next", "done") and sampler.traj_key == ("collector", "traj_ids")
-    prioritized = hydra.utils.instantiate(configs.PrioritizedBackwardSamplerConfig(
-        max_capacity=100, alpha=0.6, beta=0.4, backward_steps=2, stepwise=True))
+    prioritized = hydra.utils.instantiate(
+        configs.PrioritizedBackwardSamplerConfig(
+            max_capacity=100, alpha=0.6, beta=0.4, backward_steps=2, stepwise=True
+        )
+    )
     assert isinstance(prioritized, PrioritizedBackwardSampler) and prioritized.squared_td_error
 
     spec = OneHot(2)
-    actor = QValueActor(MLP(in_features=4, out_features=2, num_cells=[8]),
-                        in_keys=["observation"], spec=spec)
-    dqbs = hydra.utils.instantiate(configs.DQBSLossConfig(
-        value_network=actor, action_space="one-hot", gamma=0.5, backward_step_key="step"))
+    actor = QValueActor(
+        MLP(in_features=4, out_features=2, num_cells=[8]), in_keys=["observation"], spec=spec
+    )
+    dqbs = hydra.utils.instantiate(
+        configs.DQBSLossConfig(
+            value_network=actor, action_space="one-hot", gamma=0.5, backward_step_key="step"
+        )
+    )
     assert isinstance(dqbs, DQBSLoss) and dqbs.delay_value
     assert dqbs.tensor_keys.backward_step == "step" and dqbs.value_estimator.gamma == 0.5
-    sarsa = hydra.utils.instantiate(configs.SARSALossConfig(
-        value_network=actor, action_space="one-hot", gamma=0.5, reward_key=["next_r"]))
+    sarsa = hydra.utils.instantiate(
+        configs.SARSALossConfig(
+            value_network=actor, action_space="one-hot", gamma=0.5, reward_key=["next_r"]
+        )
+    )
     assert isinstance(sarsa, SARSALoss) and not sarsa.delay_value
     assert sarsa.tensor_keys.reward == "next_r"
 
@@ -202,26 +218,39 @@ def test_torchrl_dqn_trainer_trains_dqbs(config_dir, sampler, monkeypatch):
     assert isinstance(trainer, DQNTrainer)
     assert type(trainer.loss_module) is DQBSLoss
     assert type(trainer.replay_buffer.sampler) is (
-        PrioritizedBackwardSampler if sampler == "prioritized_backward" else BackwardSampler)
+        PrioritizedBackwardSampler if sampler == "prioritized_backward" else BackwardSampler
+    )
 
     # What each update trained on, and which branch of our loss it took.
     steps, sarsa_calls = [], []
-    trainer.register_op("process_optim_batch", lambda batch: steps.append(batch["backward_step"].unique().tolist()))
+    trainer.register_op(
+        "process_optim_batch", lambda batch: steps.append(batch["backward_step"].unique().tolist())
+    )
     sarsa_forward = DQBSLoss._sarsa_forward
-    monkeypatch.setattr(DQBSLoss, "_sarsa_forward",
-                        lambda self, td: sarsa_calls.append(1) or sarsa_forward(self, td))
+    monkeypatch.setattr(
+        DQBSLoss,
+        "_sarsa_forward",
+        lambda self, td: sarsa_calls.append(1) or sarsa_forward(self, td),
+    )
     updates = []
     if sampler == "prioritized_backward":
         update_priority = trainer.replay_buffer.sampler.update_priority
-        monkeypatch.setattr(trainer.replay_buffer.sampler, "update_priority",
-                            lambda *a, **kw: updates.append(1) or update_priority(*a, **kw))
-    params = [p.detach().clone() for p in trainer.loss_module.value_network_params.values(True, True)]
+        monkeypatch.setattr(
+            trainer.replay_buffer.sampler,
+            "update_priority",
+            lambda *a, **kw: updates.append(1) or update_priority(*a, **kw),
+        )
+    params = [
+        p.detach().clone() for p in trainer.loss_module.value_network_params.values(True, True)
+    ]
     trainer.train()
 
     n_updates = 300 // 50 * 6
     assert steps == [[j % K] for j in range(n_updates)]  # 0, 1, 2, 0, 1, 2, ...
     assert len(sarsa_calls) == n_updates * (K - 1) // K
-    assert not torch.equal(params[0], next(iter(trainer.loss_module.value_network_params.values(True, True))))
+    assert not torch.equal(
+        params[0], next(iter(trainer.loss_module.value_network_params.values(True, True)))
+    )
     if sampler == "prioritized_backward":
         assert len(updates) == n_updates  # the trainer's post_loss priority update reached it
 

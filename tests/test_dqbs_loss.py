@@ -1,4 +1,5 @@
 """DQBSLoss against its oracles: DQNLoss on Bellman batches, SARSALoss on backward ones."""
+
 from __future__ import annotations
 
 import doctest
@@ -31,15 +32,18 @@ def make_actor(space):
 def make_batch(spec, n=12, step=None, weights=False, seed=0):
     g = torch.Generator().manual_seed(seed)
     terminated = torch.rand(n, 1, generator=g) < 0.3
-    td = TensorDict({
-        "observation": torch.randn(n, N_OBS, generator=g),
-        "action": spec.rand((n,)),
-        ("next", "observation"): torch.randn(n, N_OBS, generator=g),
-        ("next", "action"): spec.rand((n,)),
-        ("next", "reward"): torch.randn(n, 1, generator=g),
-        ("next", "terminated"): terminated,
-        ("next", "done"): terminated | (torch.rand(n, 1, generator=g) < 0.2),
-    }, [n])
+    td = TensorDict(
+        {
+            "observation": torch.randn(n, N_OBS, generator=g),
+            "action": spec.rand((n,)),
+            ("next", "observation"): torch.randn(n, N_OBS, generator=g),
+            ("next", "action"): spec.rand((n,)),
+            ("next", "reward"): torch.randn(n, 1, generator=g),
+            ("next", "terminated"): terminated,
+            ("next", "done"): terminated | (torch.rand(n, 1, generator=g) < 0.2),
+        },
+        [n],
+    )
     if step is not None:
         td["backward_step"] = torch.as_tensor(step).expand(n).clone()
     if weights:
@@ -93,13 +97,21 @@ def test_bellman_batch_is_dqn_loss(space, step, double_dqn, weights):
 @pytest.mark.parametrize("reduction", ["mean", "sum", "none"])
 @pytest.mark.parametrize("weights", [False, True])
 @pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
-def test_backward_batch_is_sarsa_loss_from_the_online_network(space, reduction, weights, loss_function):
+def test_backward_batch_is_sarsa_loss_from_the_online_network(
+    space, reduction, weights, loss_function
+):
     torch.manual_seed(0)
     actor, spec = make_actor(space)
-    ours = DQBSLoss(actor, delay_value=True, action_space=spec, reduction=reduction,
-                    loss_function=loss_function)
-    oracle = SARSALoss(actor, delay_value=False, action_space=spec, reduction=reduction,
-                       loss_function=loss_function)
+    ours = DQBSLoss(
+        actor, delay_value=True, action_space=spec, reduction=reduction, loss_function=loss_function
+    )
+    oracle = SARSALoss(
+        actor,
+        delay_value=False,
+        action_space=spec,
+        reduction=reduction,
+        loss_function=loss_function,
+    )
     for loss in (ours, oracle):
         loss.make_value_estimator(gamma=GAMMA)
     perturb(actor)  # ours has a stale target network: the SARSA step must not use it
@@ -147,7 +159,9 @@ def test_set_keys_backward_step():
     actor, spec = make_actor("one-hot")
     loss = DQBSLoss(actor, action_space=spec)
     loss.set_keys(backward_step="step_in_chain")
-    batch = make_batch(spec, step=torch.tensor([0, 1] * 6)).rename_key_("backward_step", "step_in_chain")
+    batch = make_batch(spec, step=torch.tensor([0, 1] * 6)).rename_key_(
+        "backward_step", "step_in_chain"
+    )
     with pytest.raises(ValueError, match="step_in_chain"):
         loss(batch)
 
@@ -189,8 +203,11 @@ def test_stepwise_sampler_drives_the_loss(prioritized):
     for loss in (ours, bellman, sarsa):
         loss.make_value_estimator(gamma=GAMMA)
     perturb(actor)
-    sampler = (PrioritizedBackwardSampler(n, 0.6, 0.4, backward_steps=k, stepwise=True)
-               if prioritized else BackwardSampler(k, stepwise=True))
+    sampler = (
+        PrioritizedBackwardSampler(n, 0.6, 0.4, backward_steps=k, stepwise=True)
+        if prioritized
+        else BackwardSampler(k, stepwise=True)
+    )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=sampler, batch_size=6)
     data = make_batch(spec, n=n).exclude(("next", "action"))
     data["next", "done"][[9, 24, 39]] = True

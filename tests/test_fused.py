@@ -1,5 +1,6 @@
 """FusedSteps runs exactly the loss modules' arithmetic: bitwise-equal losses, td_error, weights;
 FusedEGreedyPolicy picks exactly the actions of QValueActor + EGreedyModule."""
+
 from __future__ import annotations
 
 import copy
@@ -14,13 +15,12 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
+from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import SARSALoss
+from torchrl_dqbs.train import trainer
 from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps
 from torchrl_dqbs.train.steps import lane_network, loss_steps
-from torchrl_dqbs.train.trainer import make_target_update
-from tests.test_trainer import config, interrupt_after_checkpoint, returns
-from torchrl_dqbs.train import trainer
-from torchrl_dqbs.train.trainer import train
+from torchrl_dqbs.train.trainer import make_target_update, train
 
 
 def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach", num_cells=(16, 16)):
@@ -41,15 +41,18 @@ def batch(b, seed, weights):
     action = nn.functional.one_hot(torch.randint(3, (b,), generator=g), 3)
     next_action = nn.functional.one_hot(torch.randint(3, (b,), generator=g), 3)
     terminated = torch.rand(b, 1, generator=g) < 0.3
-    data = TensorDict({
-        "observation": torch.randn(b, 4, generator=g),
-        "action": action,
-        ("next", "observation"): torch.randn(b, 4, generator=g),
-        ("next", "action"): next_action,
-        ("next", "reward"): torch.randn(b, 1, generator=g),
-        ("next", "terminated"): terminated,
-        ("next", "done"): terminated | (torch.rand(b, 1, generator=g) < 0.2),
-    }, batch_size=[b])
+    data = TensorDict(
+        {
+            "observation": torch.randn(b, 4, generator=g),
+            "action": action,
+            ("next", "observation"): torch.randn(b, 4, generator=g),
+            ("next", "action"): next_action,
+            ("next", "reward"): torch.randn(b, 1, generator=g),
+            ("next", "terminated"): terminated,
+            ("next", "done"): terminated | (torch.rand(b, 1, generator=g) < 0.2),
+        },
+        batch_size=[b],
+    )
     if weights:
         data["priority_weight"] = torch.rand(b, generator=g)
     return data
@@ -58,15 +61,26 @@ def batch(b, seed, weights):
 # ReLU with l2 or smooth_l1 (and a net of one Linear layer): the written-out backward pass
 # (with fused Adam: the direct kernel call); Tanh: autograd's. Each against the loss modules'
 # forward + backward + optimizer.step().
-@pytest.mark.parametrize("activation,loss_function,num_cells", [
-    (nn.ReLU, "l2", (16, 16)), (nn.ReLU, "smooth_l1", (16, 16)), (nn.ReLU, "l2", ()),
-    (nn.Tanh, "l2", (16, 16))])
+@pytest.mark.parametrize(
+    "activation,loss_function,num_cells",
+    [
+        (nn.ReLU, "l2", (16, 16)),
+        (nn.ReLU, "smooth_l1", (16, 16)),
+        (nn.ReLU, "l2", ()),
+        (nn.Tanh, "l2", (16, 16)),
+    ],
+)
 @pytest.mark.parametrize("adam", ["foreach", "fused"])
 @pytest.mark.parametrize("weights", [False, True])
-def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, loss_function,
-                                                     num_cells):
-    net_a, bellman_a, sarsa_a, opt_a, update_a = learner(0, activation, loss_function, adam, num_cells)
-    net_b, bellman_b, sarsa_b, opt_b, update_b = learner(0, activation, loss_function, adam, num_cells)
+def test_fused_steps_equal_loss_module_steps_bitwise(
+    weights, adam, activation, loss_function, num_cells
+):
+    net_a, bellman_a, sarsa_a, opt_a, update_a = learner(
+        0, activation, loss_function, adam, num_cells
+    )
+    net_b, bellman_b, sarsa_b, opt_b, update_b = learner(
+        0, activation, loss_function, adam, num_cells
+    )
     reference, fused = loss_steps(opt_a), FusedSteps(bellman_b, sarsa_b, net_b, opt_b)
     assert (fused.layers is not None) == (activation is nn.ReLU)
     optimizer_steps = []
@@ -89,8 +103,7 @@ def test_fused_steps_equal_loss_module_steps_bitwise(weights, adam, activation, 
     # fused Adam on the written-out path: optimizer.step() only makes the state, at step 1
     direct = adam == "fused" and activation is nn.ReLU
     assert len(optimizer_steps) == (1 if direct else 12)
-    target = bellman_b.target_value_network_params.data.flatten_keys()
-    for (name, p), key in zip(fused.target_net.named_parameters(), sorted(target.keys())):
+    for name, p in fused.target_net.named_parameters():
         assert torch.equal(p, dict(net_b.named_parameters())[name])
 
 
@@ -110,7 +123,9 @@ def test_lanes_step_as_their_single_runs_bitwise(weights, loss_function):
     sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function)
     for loss in (bellman, sarsa):
         loss.make_value_estimator(gamma=0.9)
-    lane_steps = FusedSteps(bellman, sarsa, lanes, torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True))
+    lane_steps = FusedSteps(
+        bellman, sarsa, lanes, torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True)
+    )
     assert lane_steps.lanes and lane_steps.layers is not None
     # the lanes' networks are the lane network's parameters, not copies
     assert {id(p) for n in lane_nets for p in n.parameters()} == {id(p) for p in lanes.parameters()}
@@ -122,7 +137,9 @@ def test_lanes_step_as_their_single_runs_bitwise(weights, loss_function):
         for lane, ((net, b, s, *_), step) in enumerate(zip(singles, steps)):
             assert torch.equal(step(s if kind else b, data[lane]), lane_loss[lane]), (i, lane)
             assert torch.equal(data[lane]["td_error"], stacked[lane]["td_error"]), (i, lane)
-            for p_single, p_lane in zip(net.parameters(), lane_nets[lane].parameters(), strict=True):
+            for p_single, p_lane in zip(
+                net.parameters(), lane_nets[lane].parameters(), strict=True
+            ):
                 assert torch.equal(p_single, p_lane), (i, lane)
 
 
@@ -138,7 +155,9 @@ def test_fused_adam_kernel_call_leaves_hooked_optimizers_to_their_step():
 
 def test_fused_refuses_what_it_does_not_cover():
     net, bellman, sarsa, optimizer, _ = learner()
-    double = DQNLoss(bellman.value_network, delay_value=True, double_dqn=True, action_space="one-hot")
+    double = DQNLoss(
+        bellman.value_network, delay_value=True, double_dqn=True, action_space="one-hot"
+    )
     with pytest.raises(ValueError, match="FusedSteps covers"):
         FusedSteps(double, sarsa, net, optimizer)
 
@@ -151,7 +170,9 @@ def test_trainer_update_fused_equals_modules(buffer, tmp_path):
 
 
 @pytest.mark.parametrize("batch_shape", [(), (5,)])
-@pytest.mark.parametrize("exploration_type", [ExplorationType.RANDOM, ExplorationType.DETERMINISTIC])
+@pytest.mark.parametrize(
+    "exploration_type", [ExplorationType.RANDOM, ExplorationType.DETERMINISTIC]
+)
 def test_fused_policy_picks_the_actions_of_qvalue_actor_and_egreedy(batch_shape, exploration_type):
     spec = OneHot(3)
     net = MLP(in_features=4, out_features=3, num_cells=[16], activation_class=nn.ReLU)
@@ -172,8 +193,14 @@ def test_fused_policy_picks_the_actions_of_qvalue_actor_and_egreedy(batch_shape,
                 actions.append(policy(td)["action"])
             assert actions[0].dtype == actions[1].dtype
             assert torch.equal(actions[0], actions[1]), step
-            explored += int((actions[0] != QValueActor(net, spec=spec)(
-                TensorDict({"observation": observation}, batch_size=batch_shape))["action"]).any())
+            explored += int(
+                (
+                    actions[0]
+                    != QValueActor(net, spec=spec)(
+                        TensorDict({"observation": observation}, batch_size=batch_shape)
+                    )["action"]
+                ).any()
+            )
     # the exploration branch was taken (or, deterministic, never)
     assert (explored > 20) == (exploration_type is ExplorationType.RANDOM)
 

@@ -4,6 +4,7 @@ The oracle is the run's own buffer: one TensorDictReplayBuffer per lane, holding
 that lane's column alone, with the same sampler kind and the same seed. Both get
 the same writes and the same priority updates; every sample must agree exactly.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -26,11 +27,14 @@ def make_sampler(kind: str):
 
 def step(t: int, done: torch.Tensor) -> TensorDict:
     """Step t of every lane: action codes lane and time, so rows can be told apart."""
-    return TensorDict({
-        "action": (torch.arange(LANES) * 10_000 + t).unsqueeze(0),
-        "observation": torch.randn(1, LANES, 2),
-        ("next", "done"): done.view(1, LANES, 1),
-    }, batch_size=[1, LANES])
+    return TensorDict(
+        {
+            "action": (torch.arange(LANES) * 10_000 + t).unsqueeze(0),
+            "observation": torch.randn(1, LANES, 2),
+            ("next", "done"): done.view(1, LANES, 1),
+        },
+        batch_size=[1, LANES],
+    )
 
 
 @pytest.mark.parametrize("kind", ["random", "backward", "prioritized"])
@@ -38,19 +42,26 @@ def test_each_lane_samples_as_its_own_buffer(kind):
     seeds = [7, 11, 13]
     shared = TensorDictReplayBuffer(
         storage=LazyTensorStorage(CAPACITY * LANES, ndim=2),
-        sampler=LaneSampler([make_sampler(kind) for _ in seeds],
-                            [torch.Generator().manual_seed(s) for s in seeds]),
+        sampler=LaneSampler(
+            [make_sampler(kind) for _ in seeds], [torch.Generator().manual_seed(s) for s in seeds]
+        ),
         dim_extend=0,
     )
-    own = [TensorDictReplayBuffer(storage=LazyTensorStorage(CAPACITY), sampler=make_sampler(kind),
-                                  generator=torch.Generator().manual_seed(s)) for s in seeds]
+    own = [
+        TensorDictReplayBuffer(
+            storage=LazyTensorStorage(CAPACITY),
+            sampler=make_sampler(kind),
+            generator=torch.Generator().manual_seed(s),
+        )
+        for s in seeds
+    ]
     episodes = torch.Generator().manual_seed(0)
     rows = 4 if kind == "random" else 6  # a chain: 3 steps of 2 rows
     for t in range(130):  # past the capacity: the ring wraps three times
         data = step(t, torch.rand(LANES, generator=episodes) < 0.15)
         shared.extend(data)
         for lane, rb in enumerate(own):
-            rb.extend(data[0, lane:lane + 1])
+            rb.extend(data[0, lane : lane + 1])
         if t < 10:
             continue
         sample = shared.sample(rows * LANES).reshape(LANES, rows)
@@ -65,7 +76,9 @@ def test_each_lane_samples_as_its_own_buffer(kind):
                 td_error = (got["action"] % 97).float()
                 rb.update_priority(expected["index"], td_error)
         if kind == "prioritized":
-            shared.update_priority(sample["index"].reshape(-1, 2), (sample["action"] % 97).float().reshape(-1))
+            shared.update_priority(
+                sample["index"].reshape(-1, 2), (sample["action"] % 97).float().reshape(-1)
+            )
 
 
 def test_beta_reaches_every_lane():
@@ -75,7 +88,9 @@ def test_beta_reaches_every_lane():
 
 
 def test_wrong_storage_is_refused():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=LaneSampler([RandomSampler()] * 2))
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(10), sampler=LaneSampler([RandomSampler()] * 2)
+    )
     with pytest.raises(ValueError, match="ndim=2 TensorStorage of \\[time, 2\\]"):
         rb.extend(TensorDict({"action": torch.arange(4)}, [4]))
 
@@ -84,9 +99,12 @@ def test_dumps_loads_round_trip(tmp_path):
     def make(seeds):
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(CAPACITY * LANES, ndim=2),
-            sampler=LaneSampler([make_sampler("prioritized") for _ in range(LANES)],
-                                [torch.Generator().manual_seed(s) for s in seeds]),
-            dim_extend=0)
+            sampler=LaneSampler(
+                [make_sampler("prioritized") for _ in range(LANES)],
+                [torch.Generator().manual_seed(s) for s in seeds],
+            ),
+            dim_extend=0,
+        )
 
     rb = make(range(LANES))
     for t in range(60):

@@ -1,4 +1,5 @@
 """Lanes (``seed=[...]``): each lane is the single run of its seed, eval.csv for eval.csv."""
+
 from __future__ import annotations
 
 import copy
@@ -15,10 +16,10 @@ from torchrl.objectives import DQNLoss
 
 from tests.test_fused import batch, learner
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
-from torchrl_dqbs import SARSALoss
 from tests.test_trainer import config, interrupt_after_checkpoint, returns
-from torchrl_dqbs.train import report
+from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import lanes as lanes_module
+from torchrl_dqbs.train import report
 from torchrl_dqbs.train.lanes import LaneHardUpdate, train_lanes
 from torchrl_dqbs.train.steps import lane_loss_steps, lane_network, loss_steps
 from torchrl_dqbs.train.trainer import ConfigError, train
@@ -27,20 +28,30 @@ SEEDS = [227, 5, 11]
 LONGER = ["episodes=20", "eval.interval=5"]  # a few hundred iterations, a dozen target copies
 
 
-@pytest.mark.parametrize("overrides", [
-    ("algo=dqbs", "buffer=random"),
-    ("algo=dqbs", "buffer=prioritized", "buffer.size=150"),  # the ring wraps
-    ("algo=dqn", "buffer=random", "buffer.size=150"),
-    ("algo=multibatch_dqn", "buffer=prioritized"),
-    ("algo=backward_dqn", "buffer=random", "backward_steps=4"),
-])
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("algo=dqbs", "buffer=random"),
+        ("algo=dqbs", "buffer=prioritized", "buffer.size=150"),  # the ring wraps
+        ("algo=dqn", "buffer=random", "buffer.size=150"),
+        ("algo=multibatch_dqn", "buffer=prioritized"),
+        ("algo=backward_dqn", "buffer=random", "backward_steps=4"),
+    ],
+)
 def test_each_lane_is_its_single_run(overrides, tmp_path):
-    lanes = train_lanes(config(f"seed={SEEDS}".replace(" ", ""), *LONGER, *overrides), tmp_path / "lanes")
+    lanes = train_lanes(
+        config(f"seed={SEEDS}".replace(" ", ""), *LONGER, *overrides), tmp_path / "lanes"
+    )
     for seed, progress in zip(SEEDS, lanes):
         single = train(config(f"seed={seed}", *LONGER, *overrides), tmp_path / f"single-{seed}")
-        assert returns(tmp_path / "lanes" / f"seed={seed}") == returns(tmp_path / f"single-{seed}"), seed
+        assert returns(tmp_path / "lanes" / f"seed={seed}") == returns(
+            tmp_path / f"single-{seed}"
+        ), seed
         assert (progress.episode, progress.frames, progress.iterations) == (
-            single.episode, single.frames, single.iterations)
+            single.episode,
+            single.frames,
+            single.iterations,
+        )
     # episodes end at different frames: the lanes really ran apart
     assert len({p.frames for p in lanes}) > 1
 
@@ -53,7 +64,9 @@ def test_lanes_on_the_fused_path_equal_the_default_path(buffer, tmp_path):
     train_lanes(config(*args), tmp_path / "default")
     train_lanes(config(*args, "fused=true"), tmp_path / "fused")
     for seed in SEEDS:
-        assert returns(tmp_path / "default" / f"seed={seed}") == returns(tmp_path / "fused" / f"seed={seed}")
+        assert returns(tmp_path / "default" / f"seed={seed}") == returns(
+            tmp_path / "fused" / f"seed={seed}"
+        )
 
 
 @pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
@@ -69,8 +82,9 @@ def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_funct
     lanes = lane_network(lane_nets)
     spec = OneHot(3)
     actor = QValueActor(lanes, in_keys=["observation"], spec=spec)
-    bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function,
-                      reduction="none")
+    bellman = DQNLoss(
+        actor, delay_value=True, action_space=spec, loss_function=loss_function, reduction="none"
+    )
     sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function, reduction="none")
     for loss in (bellman, sarsa):
         loss.make_value_estimator(gamma=0.9)
@@ -84,7 +98,9 @@ def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_funct
         for lane, ((net, b, s, _, update), step) in enumerate(zip(singles, single_steps)):
             assert torch.equal(step(s if kind else b, data[lane]), lane_loss[lane]), (i, lane)
             assert torch.equal(data[lane]["td_error"], stacked[lane]["td_error"]), (i, lane)
-            for p_single, p_lane in zip(net.parameters(), lane_nets[lane].parameters(), strict=True):
+            for p_single, p_lane in zip(
+                net.parameters(), lane_nets[lane].parameters(), strict=True
+            ):
                 assert torch.equal(p_single, p_lane), (i, lane)
             if kind == 2:  # an episode end of every lane: the target copies
                 update.step()
@@ -101,16 +117,19 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     assert set(runs["status"]) == {"complete"}
 
 
-@pytest.mark.parametrize("override,message", [
-    ("seed=[1,1]", "seed=[1, 1] is invalid: an int, or a list of distinct ints"),
-    ("seed=[]", "seed=[] is invalid"),
-    ("seed=abc", "seed='abc' is invalid"),
-    ("compile=true", "compile=true is invalid with lanes"),
-    ("resume=true", "resume=true but .* holds no lanes checkpoint"),
-    ("logger=wandb", "logger=wandb is invalid with lanes"),
-    ("buffer=paper_prioritized", "buffer=paper_prioritized is invalid with lanes"),
-    ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
-])
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("seed=[1,1]", "seed=[1, 1] is invalid: an int, or a list of distinct ints"),
+        ("seed=[]", "seed=[] is invalid"),
+        ("seed=abc", "seed='abc' is invalid"),
+        ("compile=true", "compile=true is invalid with lanes"),
+        ("resume=true", "resume=true but .* holds no lanes checkpoint"),
+        ("logger=wandb", "logger=wandb is invalid with lanes"),
+        ("buffer=paper_prioritized", "buffer=paper_prioritized is invalid with lanes"),
+        ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
+    ],
+)
 def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
     lanes = [] if override.startswith("seed=") else ["seed=[1,2]"]
     with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
@@ -120,7 +139,9 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
 
 
 def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
-    with pytest.raises(ConfigError, match="which trains lanes: call torchrl_dqbs.train.lanes.train_lanes"):
+    with pytest.raises(
+        ConfigError, match="which trains lanes: call torchrl_dqbs.train.lanes.train_lanes"
+    ):
         train(config("seed=[1,2]"), tmp_path)
 
 
@@ -138,7 +159,8 @@ def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path):
     assert (tmp_path / "seed=1" / "eval.csv").read_text() == rows[1]  # not rewritten: wall_s too
     for seed in (2, 3):
         assert returns(tmp_path / f"seed={seed}") == [
-            tuple(line.split(",")[:4]) for line in rows[seed].splitlines()[1:]]
+            tuple(line.split(",")[:4]) for line in rows[seed].splitlines()[1:]
+        ]
 
 
 def eval_lines(run_dir):
@@ -158,14 +180,16 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monke
     state = torch.load(job / "checkpoint" / "state.pt", weights_only=False)
     # taken at a lane's evaluation: the others were inside an episode
     assert any(env.get_wrapper_attr("_elapsed_steps") > 0 for env in state["envs"])
-    kept = {s: eval_lines(job / f"seed={s}")[:1 + p["evaluations"]]
-            for s, p in zip(SEEDS, state["progress"])}
+    kept = {
+        s: eval_lines(job / f"seed={s}")[: 1 + p["evaluations"]]
+        for s, p in zip(SEEDS, state["progress"])
+    }
     resumed = train_lanes(config(*args, "resume=true"), job)
     for seed, p, w in zip(SEEDS, resumed, whole):
         assert returns(job / f"seed={seed}") == returns(tmp_path / "whole" / f"seed={seed}"), seed
         assert (p.episode, p.frames, p.iterations) == (w.episode, w.frames, w.iterations)
         # continued, not restarted: the rows up to the checkpoint are the interrupted job's, wall_s too
-        assert eval_lines(job / f"seed={seed}")[:len(kept[seed])] == kept[seed]
+        assert eval_lines(job / f"seed={seed}")[: len(kept[seed])] == kept[seed]
     assert not (job / "checkpoint").exists()
 
 
@@ -181,15 +205,26 @@ def test_an_env_that_pickles_without_its_state_gets_no_checkpoint(tmp_path, monk
     saves = []
     monkeypatch.setattr(lanes_module, "save_checkpoint", lambda *a, **k: saves.append(1))
     cfg = config("seed=[1,2]")
-    with pytest.warns(UserWarning, match="does not pickle with its state: these lanes keep no checkpoint"):
+    with pytest.warns(
+        UserWarning, match="does not pickle with its state: these lanes keep no checkpoint"
+    ):
         train_lanes(cfg, tmp_path)
     assert saves == [] and all(lanes_module._complete(cfg, tmp_path / f"seed={s}") for s in (1, 2))
 
 
 def test_lanes_sweep_through_hydra(tmp_path):
-    command = [sys.executable, str(ROOT / "train.py"), "-m", "+experiment=comparison", "buffer=random",
-               "algo=dqn,dqbs", "seed=[1,2]", "hydra.launcher.n_jobs=2",
-               f"hydra.sweep.dir={tmp_path / 's'}", *TINY]
+    command = [
+        sys.executable,
+        str(ROOT / "train.py"),
+        "-m",
+        "+experiment=comparison",
+        "buffer=random",
+        "algo=dqn,dqbs",
+        "seed=[1,2]",
+        "hydra.launcher.n_jobs=2",
+        f"hydra.sweep.dir={tmp_path / 's'}",
+        *TINY,
+    ]
     result = subprocess.run(command, capture_output=True, text=True, env=ENV)
     assert result.returncode == 0, result.stderr[-3000:]
     assert len(job_dirs(tmp_path / "s")) == 2  # one job per algo, each with both seeds
@@ -206,7 +241,10 @@ def test_report_lists_a_failed_lanes_job_as_failed(tmp_path):
         OmegaConf.save(cfg, job / ".hydra" / "config.yaml")
     (tmp_path / "bad" / "FAILED").write_text("Diverged: training diverged\n")
     runs = report.load_runs([tmp_path]).drop_duplicates("run_dir").set_index("run_dir")
-    assert set(runs.index) == {str(tmp_path / "good" / "seed=1"), str(tmp_path / "good" / "seed=2"),
-                               str(tmp_path / "bad")}
+    assert set(runs.index) == {
+        str(tmp_path / "good" / "seed=1"),
+        str(tmp_path / "good" / "seed=2"),
+        str(tmp_path / "bad"),
+    }
     assert runs.loc[str(tmp_path / "bad"), "status"] == "failed"
     assert runs.loc[str(tmp_path / "bad"), "seed"] == "[1, 2]"

@@ -4,6 +4,7 @@
 (hydra, omegaconf, gymnasium, pandas, scipy, matplotlib, tqdm, pyyaml); the samplers,
 the loss and the schedule must neither need nor import them.
 """
+
 from __future__ import annotations
 
 import os
@@ -21,10 +22,28 @@ from torchrl_dqbs.samplers._extension import require_sum_trees, sum_trees_availa
 
 # Top-level modules of the ``train`` and ``report`` extras (``gym``: the legacy name,
 # which torchrl probes for).
-BLOCKED = ("hydra", "omegaconf", "gymnasium", "gym", "pandas", "scipy", "matplotlib", "tqdm", "yaml")
+BLOCKED = (
+    "hydra",
+    "omegaconf",
+    "gymnasium",
+    "gym",
+    "pandas",
+    "scipy",
+    "matplotlib",
+    "tqdm",
+    "yaml",
+)
 # Their distributions, for importlib.metadata.
 BLOCKED_DISTS = (
-    "hydra-core", "omegaconf", "gymnasium", "gym", "pandas", "scipy", "matplotlib", "tqdm", "pyyaml",
+    "hydra-core",
+    "omegaconf",
+    "gymnasium",
+    "gym",
+    "pandas",
+    "scipy",
+    "matplotlib",
+    "tqdm",
+    "pyyaml",
 )
 
 LEAN_SCRIPT = textwrap.dedent(
@@ -150,7 +169,11 @@ def test_library_needs_no_application_packages():
     env = dict(os.environ, OMP_NUM_THREADS="1")
     result = subprocess.run(
         [sys.executable, "-c", LEAN_SCRIPT],
-        check=False, capture_output=True, text=True, env=env, timeout=600,
+        check=False,
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=600,
     )
     assert result.returncode == 0, result.stdout + result.stderr
     assert "lean ok" in result.stdout
@@ -180,7 +203,9 @@ def test_require_sum_trees_names_the_fix(monkeypatch):
 def test_require_sum_trees_unknown_torchrl_version(monkeypatch):
     monkeypatch.setattr(torchrl_prioritized, "SumSegmentTreeFp32", None)
     monkeypatch.setattr(torchrl, "__version__", "0.15.0")
-    with pytest.raises(ImportError, match=r"torchrl 0\.15\.0 was built against .*2\.14\.1 for torchrl 0\.14\.1"):
+    with pytest.raises(
+        ImportError, match=r"torchrl 0\.15\.0 was built against .*2\.14\.1 for torchrl 0\.14\.1"
+    ):
         require_sum_trees("PrioritizedBackwardSampler")
 
 

@@ -1,4 +1,5 @@
 """Tests for torchrl_dqbs.objectives.SARSALoss against hand computations."""
+
 from __future__ import annotations
 
 import doctest
@@ -187,9 +188,7 @@ def test_delay_value_false_uses_online_params():
     data = make_data()
     loss_mod(data)
     q_sa, target, _ = hand_terms(W1, B1)  # target from the new online weights
-    torch.testing.assert_close(
-        data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1)
-    )
+    torch.testing.assert_close(data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1))
 
 
 def test_delay_value_true_uses_target_params_and_hard_update():
@@ -204,9 +203,7 @@ def test_delay_value_true_uses_target_params_and_hard_update():
         loss_mod(data)
     # Prediction from the new online weights, target from the cloned old ones.
     q_sa, target, _ = hand_terms(W1, B1, w_target=W0, b_target=B0)
-    torch.testing.assert_close(
-        data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1)
-    )
+    torch.testing.assert_close(data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1))
     _, online_target, _ = hand_terms(W1, B1)
     assert not torch.allclose(target, online_target)
 
@@ -238,9 +235,7 @@ def test_td_error_is_squared_td_error_per_row(loss_function):
     q_sa, target, _ = hand_terms()
     assert data["td_error"].shape == (3, 1)
     assert not data["td_error"].requires_grad
-    torch.testing.assert_close(
-        data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1)
-    )
+    torch.testing.assert_close(data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1))
 
 
 def _smooth_l1(x):
@@ -256,9 +251,7 @@ def _smooth_l1(x):
     ],
 )
 @pytest.mark.parametrize("reduction", ["none", "mean", "sum"])
-def test_loss_functions_and_reductions_match_hand_values(
-    loss_function, per_row, reduction
-):
+def test_loss_functions_and_reductions_match_hand_values(loss_function, per_row, reduction):
     loss_mod = make_loss(loss_function=loss_function, reduction=reduction)
     q_sa, target, _ = hand_terms()
     delta = (q_sa - target).detach()
@@ -320,9 +313,7 @@ def test_gamma_from_value_estimator():
     data = make_data()
     loss_mod(data)
     q_sa, target, _ = hand_terms(gamma=0.5)
-    torch.testing.assert_close(
-        data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1)
-    )
+    torch.testing.assert_close(data["td_error"], ((q_sa - target) ** 2).detach().unsqueeze(-1))
     default = SARSALoss(QValueActor(make_linear(), in_keys=["observation"], spec=OneHot(N_ACT)))
     assert default.value_estimator.__class__.__name__ == "TD0Estimator"
     with pytest.raises(TypeError, match="make_value_estimator"):
@@ -335,8 +326,15 @@ def test_keys_and_set_keys():
     loss_mod = make_loss()
     assert loss_mod.out_keys == ["loss"]
     assert loss_mod.tensor_keys.priority == "td_error"
-    for key in ["action", ("next", "action"), "observation", ("next", "observation"),
-                ("next", "reward"), ("next", "done"), ("next", "terminated")]:
+    for key in [
+        "action",
+        ("next", "action"),
+        "observation",
+        ("next", "observation"),
+        ("next", "reward"),
+        ("next", "done"),
+        ("next", "terminated"),
+    ]:
         assert key in loss_mod.in_keys
     assert len(loss_mod.in_keys) == len(set(loss_mod.in_keys))
 

@@ -2,6 +2,7 @@
 predecessor pointers, checked on hand-made priorities and on episodes whose observations
 code their step (observation = 100 * episode + step, next observation = observation + 1).
 """
+
 from __future__ import annotations
 
 import pytest
@@ -20,9 +21,12 @@ from torchrl_dqbs.train.paper_buffer import (
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
     sampler = PaperPrioritizedSampler(size, alpha, 1.0, 1e-6, backward_steps, **kwargs)
-    return TensorDictReplayBuffer(storage=LazyTensorStorage(size), sampler=sampler,
-                                  writer=LowestPriorityWriter(sampler),
-                                  generator=torch.Generator().manual_seed(seed))
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(size),
+        sampler=sampler,
+        writer=LowestPriorityWriter(sampler),
+        generator=torch.Generator().manual_seed(seed),
+    )
 
 
 def observations(rb, slots):
@@ -107,7 +111,7 @@ def test_chains_walk_true_predecessors_through_evictions(k):
     data = episodes(lengths * 4)
     restarts = 0
     for start in range(0, data.shape[0], 7):  # writes of 7 rows, then sampling and updates
-        rb.extend(data[start:start + 7])
+        rb.extend(data[start : start + 7])
         if len(rb) < 4 * k:
             continue
         for _ in range(3):
@@ -141,7 +145,9 @@ def test_a_pointer_into_an_overwritten_slot_is_not_followed():
     from_step_2 = chain[0]["observation"].reshape(-1) == 2
     assert from_step_2.sum() > 50
     assert chain[1]["chain_restart"][from_step_2].all()
-    assert (chain[1]["observation"].reshape(-1) != 700).all()  # 700 starts an episode: never a predecessor
+    assert (
+        chain[1]["observation"].reshape(-1) != 700
+    ).all()  # 700 starts an episode: never a predecessor
     assert_true_predecessors(chain.reshape(-1), 2)
 
 
@@ -199,8 +205,10 @@ def test_k1_draws_by_priority():
 def test_k1_draws_as_torchrl_before_the_buffer_is_full():
     ours = paper_buffer(64, 1, seed=3)
     standard = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(64), sampler=PrioritizedBackwardSampler(64, 1.0, 1.0, 1e-6, 1),
-        generator=torch.Generator().manual_seed(3))
+        storage=LazyTensorStorage(64),
+        sampler=PrioritizedBackwardSampler(64, 1.0, 1.0, 1e-6, 1),
+        generator=torch.Generator().manual_seed(3),
+    )
     for rb in (ours, standard):
         rb.extend(episodes([10, 20]))
         set_priorities(rb, torch.arange(30) % 7 + 0.5)
@@ -232,11 +240,14 @@ def test_refusals():
         PaperPrioritizedSampler(8, 0.0, 1.0)
     sampler = PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2)
     with pytest.raises(ValueError, match="1-D storage"):
-        TensorDictReplayBuffer(storage=LazyTensorStorage(8, ndim=2), sampler=sampler,
-                               writer=LowestPriorityWriter(sampler)).extend(
-            TensorDict({"action": torch.zeros(2, 4)}, batch_size=[2, 4]))
-    without_writer = TensorDictReplayBuffer(storage=LazyTensorStorage(8),
-                                            sampler=PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2))
+        TensorDictReplayBuffer(
+            storage=LazyTensorStorage(8, ndim=2),
+            sampler=sampler,
+            writer=LowestPriorityWriter(sampler),
+        ).extend(TensorDict({"action": torch.zeros(2, 4)}, batch_size=[2, 4]))
+    without_writer = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(8), sampler=PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2)
+    )
     without_writer.extend(episodes([8]))
     with pytest.raises(RuntimeError, match="LowestPriorityWriter"):
         without_writer.sample(4)

@@ -1,4 +1,5 @@
 """Divergence (lr=1e20: with Adam, lr=1e3 stays finite, its steps are bounded by lr), corrupt or foreign checkpoints, unwritable directories: one clear line each."""
+
 from __future__ import annotations
 
 import csv
@@ -15,7 +16,9 @@ from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
 def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path):
-    with pytest.raises(Diverged, match=r"training diverged at iteration \d+ \(episode \d+, frame \d+\)"):
+    with pytest.raises(
+        Diverged, match=r"training diverged at iteration \d+ \(episode \d+, frame \d+\)"
+    ):
         train(config("lr=1e20", "episodes=30", f"buffer={buffer}"), tmp_path)
     if (tmp_path / "eval.csv").exists():
         with open(tmp_path / "eval.csv", newline="") as file:
@@ -25,9 +28,17 @@ def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path):
 
 def test_divergence_cli_exit_code_and_one_line(tmp_path):
     result = subprocess.run(
-        [sys.executable, str(ROOT / "train.py"), "lr=1e20", "episodes=30", "progress=false",
-         f"hydra.run.dir={tmp_path}"],
-        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        [
+            sys.executable,
+            str(ROOT / "train.py"),
+            "lr=1e20",
+            "episodes=30",
+            "progress=false",
+            f"hydra.run.dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
     assert result.returncode == 3
     assert "error: training diverged" in result.stderr and "Traceback" not in result.stderr

@@ -4,6 +4,7 @@ Each run dir is written the way the trainer's contract says (``.hydra/config.yam
 ``.hydra/overrides.yaml``, ``eval.csv`` with one row per 5 episodes, maybe ``FAILED``),
 so the expected means, AUCs and listings are computed here independently of the report.
 """
+
 from __future__ import annotations
 
 import math
@@ -20,17 +21,33 @@ SEEDS = (227, 222, 1003, 1123)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
-def make_run(job: Path, *, env="cartpole", algo="dqbs", buffer="random", seed=227,
-             episodes=20, smoothed=None, backward_steps=3, lr=2e-3, size=100000,
-             eval_csv=True, failed=None, overrides=()) -> Path:
+def make_run(
+    job: Path,
+    *,
+    env="cartpole",
+    algo="dqbs",
+    buffer="random",
+    seed=227,
+    episodes=20,
+    smoothed=None,
+    backward_steps=3,
+    lr=2e-3,
+    size=100000,
+    eval_csv=True,
+    failed=None,
+    overrides=(),
+) -> Path:
     """A run dir; ``smoothed`` is the return_smoothed column (one value per 5 episodes)."""
     (job / ".hydra").mkdir(parents=True)
     cfg = {  # shaped like conf/config.yaml: episodes interpolated, alpha/beta PER only
         "env": {"name": env, "episodes": episodes},
         "algo": {"name": algo},
         "buffer": {"name": buffer, "size": size},
-        "seed": seed, "episodes": "${env.episodes}", "backward_steps": backward_steps,
-        "lr": lr, "gamma": 0.99,
+        "seed": seed,
+        "episodes": "${env.episodes}",
+        "backward_steps": backward_steps,
+        "lr": lr,
+        "gamma": 0.99,
     }
     if buffer == "prioritized":
         cfg["buffer"].update(alpha=0.5, beta=0.01)
@@ -61,22 +78,39 @@ def comparison_sweep(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("sweep")
     job = 0
     for seed, final in zip(SEEDS, (10, 20, 30, 40)):
-        make_run(root / str(job), algo="dqbs", seed=seed, episodes=200,
-                 smoothed=curve(final, 40))
+        make_run(root / str(job), algo="dqbs", seed=seed, episodes=200, smoothed=curve(final, 40))
         job += 1
     make_run(root / str(job), algo="dqn", seed=227, episodes=200, smoothed=curve(50, 40))
     job += 1
-    make_run(root / str(job), algo="dqbs", seed=9, episodes=200,
-             smoothed=[1000.0, 1000.0])  # short
+    make_run(root / str(job), algo="dqbs", seed=9, episodes=200, smoothed=[1000.0, 1000.0])  # short
     job += 1
-    make_run(root / str(job), algo="dqbs", seed=10, episodes=200, eval_csv=False,
-             failed="RuntimeError: CUDA out of memory\nTraceback ...")
+    make_run(
+        root / str(job),
+        algo="dqbs",
+        seed=10,
+        episodes=200,
+        eval_csv=False,
+        failed="RuntimeError: CUDA out of memory\nTraceback ...",
+    )
     job += 1
-    make_run(root / str(job), env="acrobot", algo="dqbs", lr=5e-4, seed=227,
-             smoothed=[-500.0, -400.0, -300.0, -200.0])
+    make_run(
+        root / str(job),
+        env="acrobot",
+        algo="dqbs",
+        lr=5e-4,
+        seed=227,
+        smoothed=[-500.0, -400.0, -300.0, -200.0],
+    )
     job += 1
-    make_run(root / str(job), env="acrobot", algo="dqbs", buffer="prioritized", lr=1e-4,
-             seed=227, smoothed=[-500.0, -400.0, -300.0, -100.0])
+    make_run(
+        root / str(job),
+        env="acrobot",
+        algo="dqbs",
+        buffer="prioritized",
+        lr=1e-4,
+        seed=227,
+        smoothed=[-500.0, -400.0, -300.0, -100.0],
+    )
     return root
 
 
@@ -161,8 +195,14 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     job = 0
     for k in (1, 3, 5):
         for seed in SEEDS[:2]:
-            make_run(root / str(job), backward_steps=k, seed=seed, episodes=200,
-                     smoothed=curve(10.0 * k + seed % 2, 40), overrides=[f"backward_steps={k}"])
+            make_run(
+                root / str(job),
+                backward_steps=k,
+                seed=seed,
+                episodes=200,
+                smoothed=curve(10.0 * k + seed % 2, 40),
+                overrides=[f"backward_steps={k}"],
+            )
             job += 1
     df = report.load_runs(root)
     assert report.swept_keys(df) == ["backward_steps"]
@@ -240,7 +280,10 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     assert vs.iloc[1]["difference"] == pytest.approx(5.0)
     written = report.write_report([tmp_path], tmp_path / "out")
     md = written["summary.md"].read_text()
-    assert "## DQBS against DQN" in md and "| CartPole-v0 | random | final | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
+    assert (
+        "## DQBS against DQN" in md
+        and "| CartPole-v0 | random | final | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
+    )
     assert len(written["versus.csv"].read_text().splitlines()) == 3
 
 

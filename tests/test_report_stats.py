@@ -1,5 +1,6 @@
 """torchrl_dqbs.train.stats (Agarwal et al. 2021's statistics through rliable) and the report
 tables and figure built with them, against numbers computed by hand on tiny made-up data."""
+
 from __future__ import annotations
 
 import math
@@ -20,6 +21,7 @@ REPS = 500  # enough for the checks below, cheap on 2 cores
 
 # --------------------------------------------------------------------------- estimators
 
+
 def test_iqm_of_eight_known_numbers():
     """8 values, sorted -50, 1, 2, 3, 4, 5, 100, 1000: the lowest 2 and the highest 2 are
     cut, the IQM is the mean of 2, 3, 4, 5 = 3.5 (the mean, 133.125, follows the outliers)."""
@@ -37,7 +39,8 @@ def test_iqm_and_optimality_gap_equal_rliable():
         m = rng.normal(size=shape).round(1)  # rounded: ties too
         assert stats.iqm(m) == pytest.approx(float(metrics.aggregate_iqm(m)), abs=1e-12)
         assert stats.optimality_gap(m) == pytest.approx(
-            float(metrics.aggregate_optimality_gap(m)), abs=1e-12)
+            float(metrics.aggregate_optimality_gap(m)), abs=1e-12
+        )
         assert stats.mean(m) == pytest.approx(float(metrics.aggregate_mean(m)), abs=1e-12)
     # optimality gap by hand: shortfalls below 1 of 0.5, 1.2, 0.9, -0.1 are 0.5, 0, 0.1, 1.1
     assert stats.optimality_gap([0.5, 1.2, 0.9, -0.1]) == pytest.approx(1.7 / 4)
@@ -61,7 +64,8 @@ def test_probability_of_improvement_by_hand():
         a = rng.integers(0, 4, (nx, tasks)).astype(float)
         b = rng.integers(0, 4, (ny, tasks)).astype(float)
         assert stats.probability_of_improvement(a, b) == pytest.approx(
-            float(metrics.probability_of_improvement(a, b)), abs=1e-12)
+            float(metrics.probability_of_improvement(a, b)), abs=1e-12
+        )
 
 
 def test_probability_of_improvement_ci():
@@ -130,7 +134,8 @@ def test_normalization_arithmetic():
     assert stats.discounted_constant_return(5, 2.0, 1.0) == 10.0
     # (R - random) / (best - random): random 20, best 180 -> 100 is 0.5, 20 is 0, 180 is 1
     assert stats.normalize([20.0, 100.0, 180.0, 0.0], 20.0, 180.0) == pytest.approx(
-        [0.0, 0.5, 1.0, -0.125])
+        [0.0, 0.5, 1.0, -0.125]
+    )
     # negative returns (Acrobot-like): random -400, best -100; -250 is halfway
     assert stats.normalize(-250.0, -400.0, -100.0) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="not above"):
@@ -138,7 +143,8 @@ def test_normalization_arithmetic():
     # the measured constants: MountainCar's random return is exact, the others sit inside
     # their CI and below the best reachable
     assert stats.RANDOM_POLICY_RETURN["mountaincar"][0] == pytest.approx(
-        -stats.discounted_constant_return(200))
+        -stats.discounted_constant_return(200)
+    )
     for env, (m, lo, hi, n) in stats.RANDOM_POLICY_RETURN.items():
         assert lo <= m <= hi and n == 100, env
     assert stats.RANDOM_POLICY_RETURN["cartpole"][0] < stats.CARTPOLE_BEST
@@ -174,6 +180,7 @@ def test_random_policy_returns_follow_the_eval_protocol():
 
 # --------------------------------------------------------------------------- the report
 
+
 @pytest.fixture(scope="module")
 def two_env_sweep(tmp_path_factory):
     """CartPole and Acrobot, DQBS and DQN with random replay, 4 seeds each, and DQBS with
@@ -181,9 +188,12 @@ def two_env_sweep(tmp_path_factory):
     181; DQN 150, 160, 170, 176; Acrobot: DQBS -100, -110, -120, -130; DQN -120, -200, -300,
     -400 (its best, -100, is the Acrobot normalization's best)."""
     root = tmp_path_factory.mktemp("two_env")
-    finals = {("cartpole", "dqbs"): (170, 175, 180, 181), ("cartpole", "dqn"): (150, 160, 170, 176),
-              ("acrobot", "dqbs"): (-100, -110, -120, -130),
-              ("acrobot", "dqn"): (-120, -200, -300, -400)}
+    finals = {
+        ("cartpole", "dqbs"): (170, 175, 180, 181),
+        ("cartpole", "dqn"): (150, 160, 170, 176),
+        ("acrobot", "dqbs"): (-100, -110, -120, -130),
+        ("acrobot", "dqn"): (-120, -200, -300, -400),
+    }
     job = 0
     for (env, algo), fs in finals.items():
         for seed, f in zip(SEEDS, fs):
@@ -199,8 +209,12 @@ def test_cell_statistics_and_improvement_tables(two_env_sweep):
     root, _finals = two_env_sweep
     df = report.load_runs(root)
     cells = report.cell_statistics(df, reps=REPS)
-    row = cells[(cells.env == "cartpole") & (cells.algo == "dqn") & (cells.metric == "final")
-                & (cells.buffer == "random")].iloc[0]
+    row = cells[
+        (cells.env == "cartpole")
+        & (cells.algo == "dqn")
+        & (cells.metric == "final")
+        & (cells.buffer == "random")
+    ].iloc[0]
     assert row.n_seeds == 4 and row["mean"] == pytest.approx(164.0)
     assert row["iqm"] == pytest.approx((160 + 170) / 2)
     assert row.iqm_ci_low <= row["iqm"] <= row.iqm_ci_high
@@ -226,13 +240,23 @@ def test_normalized_aggregates(two_env_sweep):
     assert norm.loc["cartpole", "best"] == pytest.approx(stats.CARTPOLE_BEST)
     assert norm.loc["acrobot", "best"] == -100.0  # the best final in the data
     assert "observed" in norm.loc["acrobot", "best_source"]
-    assert report.normalization(df, {"acrobot": -60.0}).set_index("env").loc["acrobot", "best"] == -60
+    assert (
+        report.normalization(df, {"acrobot": -60.0}).set_index("env").loc["acrobot", "best"] == -60
+    )
     runs = report.normalized_runs(df)
     r_cp, r_ac = stats.RANDOM_POLICY_RETURN["cartpole"][0], stats.RANDOM_POLICY_RETURN["acrobot"][0]
-    hand = {("cartpole", a): [(f - r_cp) / (stats.CARTPOLE_BEST - r_cp) for f in fs]
-            for (e, a), fs in finals.items() if e == "cartpole"}
-    hand.update({("acrobot", a): [(f - r_ac) / (-100 - r_ac) for f in fs]
-                 for (e, a), fs in finals.items() if e == "acrobot"})
+    hand = {
+        ("cartpole", a): [(f - r_cp) / (stats.CARTPOLE_BEST - r_cp) for f in fs]
+        for (e, a), fs in finals.items()
+        if e == "cartpole"
+    }
+    hand.update(
+        {
+            ("acrobot", a): [(f - r_ac) / (-100 - r_ac) for f in fs]
+            for (e, a), fs in finals.items()
+            if e == "acrobot"
+        }
+    )
     got = runs[runs.buffer == "random"].groupby(["env", "algo"])["final_norm"].apply(sorted)
     for key, vals in hand.items():
         assert got[key] == pytest.approx(sorted(vals))
@@ -256,9 +280,20 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
     root, _ = two_env_sweep
     out = tmp_path / "out"
     assert report.main([str(root), "--out", str(out), "--reps", str(REPS)]) == 0
-    for name in ("summary.md", "summary.csv", "versus.csv", "runs.csv", "comparison.png",
-                 "cell_stats.csv", "improvement.csv", "aggregate.md", "aggregate.csv",
-                 "aggregate_improvement.csv", "normalization.csv", "performance_profile.png"):
+    for name in (
+        "summary.md",
+        "summary.csv",
+        "versus.csv",
+        "runs.csv",
+        "comparison.png",
+        "cell_stats.csv",
+        "improvement.csv",
+        "aggregate.md",
+        "aggregate.csv",
+        "aggregate_improvement.csv",
+        "normalization.csv",
+        "performance_profile.png",
+    ):
         assert (out / name).is_file(), name
     png = out / "performance_profile.png"
     assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 1000
@@ -274,15 +309,27 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
     assert "| random | DQN | final | CartPole-v0, Acrobot-v1 | 4 |" in agg
     assert "| prioritized | DQBS | final | CartPole-v0 | 3 |" in agg
     csv = pd.read_csv(out / "cell_stats.csv")
-    assert list(csv.columns[-6:]) == ["mean", "mean_ci_low", "mean_ci_high", "iqm",
-                                      "iqm_ci_low", "iqm_ci_high"]
+    assert list(csv.columns[-6:]) == [
+        "mean",
+        "mean_ci_low",
+        "mean_ci_high",
+        "iqm",
+        "iqm_ci_low",
+        "iqm_ci_high",
+    ]
     assert len(csv) == 5 * 2  # 5 groups x (final, AUC)
     assert len(pd.read_csv(out / "improvement.csv")) == 2 * 2  # 2 cells x 2 metrics
     # --best replaces the data's best; a bad --best is one line, exit 2
-    assert report.main([str(root), "--out", str(tmp_path / "o2"), "--reps", "50",
-                        "--best", "acrobot=-60"]) == 0
-    assert "| Acrobot-v1 | -392.49 [-393.47, -391.20], n=100 | -60.00 | given (--best) |" in (
-        tmp_path / "o2" / "aggregate.md").read_text()
+    assert (
+        report.main(
+            [str(root), "--out", str(tmp_path / "o2"), "--reps", "50", "--best", "acrobot=-60"]
+        )
+        == 0
+    )
+    assert (
+        "| Acrobot-v1 | -392.49 [-393.47, -391.20], n=100 | -60.00 | given (--best) |"
+        in (tmp_path / "o2" / "aggregate.md").read_text()
+    )
     assert report.main([str(root), "--out", str(tmp_path / "o3"), "--best", "acrobot"]) == 2
 
 
@@ -292,25 +339,39 @@ def test_ablation_improvement_pairs_settings_once(tmp_path):
     job = 0
     for k in (1, 3, 5):
         for seed in SEEDS[:2]:
-            make_run(tmp_path / "runs" / str(job), backward_steps=k, seed=seed,
-                     smoothed=curve(10.0 * k + seed % 2))
+            make_run(
+                tmp_path / "runs" / str(job),
+                backward_steps=k,
+                seed=seed,
+                smoothed=curve(10.0 * k + seed % 2),
+            )
             job += 1
     for seed in SEEDS[:2]:
-        make_run(tmp_path / "runs" / str(job), algo="dqn", backward_steps=3, seed=seed,
-                 smoothed=curve(25.0 + seed % 2))
+        make_run(
+            tmp_path / "runs" / str(job),
+            algo="dqn",
+            backward_steps=3,
+            seed=seed,
+            smoothed=curve(25.0 + seed % 2),
+        )
         job += 1
     df = report.load_runs(tmp_path / "runs")
     poi = report.improvement(df, reps=50)
     fin = poi[poi.metric == "final"]
     pairs = list(zip(fin.algo_setting, fin.baseline, fin.baseline_setting))
-    assert pairs == [("backward_steps=1", "dqn", "backward_steps=3"),
-                     ("backward_steps=1", "dqbs", "backward_steps=3"),
-                     ("backward_steps=1", "dqbs", "backward_steps=5"),
-                     ("backward_steps=3", "dqn", "backward_steps=3"),
-                     ("backward_steps=3", "dqbs", "backward_steps=5"),
-                     ("backward_steps=5", "dqn", "backward_steps=3")]
+    assert pairs == [
+        ("backward_steps=1", "dqn", "backward_steps=3"),
+        ("backward_steps=1", "dqbs", "backward_steps=3"),
+        ("backward_steps=1", "dqbs", "backward_steps=5"),
+        ("backward_steps=3", "dqn", "backward_steps=3"),
+        ("backward_steps=3", "dqbs", "backward_steps=5"),
+        ("backward_steps=5", "dqn", "backward_steps=3"),
+    ]
     assert fin.p_improvement.tolist() == [0.0, 0.0, 0.0, 1.0, 0.0, 1.0]
     written = report.write_report([tmp_path / "runs"], tmp_path / "out", reps=50)
     assert "performance_profile.png" in written
     md = written["summary.md"].read_text()
-    assert "| CartPole-v0 | random | DQBS backward_steps=5 (n=2) | DQN backward_steps=3 (n=2) | 1.00 |" in md
+    assert (
+        "| CartPole-v0 | random | DQBS backward_steps=5 (n=2) | DQN backward_steps=3 (n=2) | 1.00 |"
+        in md
+    )

@@ -4,6 +4,7 @@ silently wrong chains whatever the storage, writer or data layout.
 TorchRL's own samplers are the oracle for ``backward_steps=1``; hand-built episodes (each
 row's observation is its step code, so a predecessor is checkable) for the chains.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -85,12 +86,15 @@ def test_uniform_k1_draws_what_random_sampler_draws(storage):
 def test_prioritized_k1_is_prioritized_sampler(storage):
     def buffer(sampler):
         store = ListStorage(30) if storage == "list" else LazyTensorStorage(30)
-        rb = TensorDictReplayBuffer(storage=store, sampler=sampler, batch_size=6,
-                                    generator=torch.Generator().manual_seed(5))
+        rb = TensorDictReplayBuffer(
+            storage=store, sampler=sampler, batch_size=6, generator=torch.Generator().manual_seed(5)
+        )
         rb.extend(TensorDict({"x": torch.arange(20.0)}, batch_size=[20]))
         return rb
 
-    ours = buffer(PrioritizedBackwardSampler(30, 0.7, 0.5, backward_steps=1, squared_td_error=False))
+    ours = buffer(
+        PrioritizedBackwardSampler(30, 0.7, 0.5, backward_steps=1, squared_td_error=False)
+    )
     stock = buffer(PrioritizedSampler(30, 0.7, 0.5))
     priority = torch.linspace(0.1, 3.0, 20)
     for rb in (ours, stock):  # without a storage, as TorchRL allows for a 1-D index
@@ -136,9 +140,12 @@ def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
 
 def test_episode_ends_without_done_come_from_terminated_or_truncated():
     def chains(ends):
-        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100),
-                                    sampler=BackwardSampler(3), batch_size=30,
-                                    generator=torch.Generator().manual_seed(0))
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(100),
+            sampler=BackwardSampler(3),
+            batch_size=30,
+            generator=torch.Generator().manual_seed(0),
+        )
         rb.extend(episodes([4, 6, 3, 5], ends=ends))
         return [rb.sample() for _ in range(5)]
 
@@ -151,8 +158,9 @@ def test_episode_ends_without_done_come_from_terminated_or_truncated():
 
 
 def test_no_end_signal_warns_once():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50), sampler=BackwardSampler(2),
-                                batch_size=4)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(50), sampler=BackwardSampler(2), batch_size=4
+    )
     rb.extend(episodes([10], ends=()))
     with pytest.warns(UserWarning, match="one trajectory"):
         rb.sample()
@@ -160,8 +168,11 @@ def test_no_end_signal_warns_once():
         warnings.simplefilter("error")
         rb.sample()
     # saying the data has no episode ends is not warned about
-    quiet = TensorDictReplayBuffer(storage=LazyTensorStorage(50), batch_size=4,
-                                   sampler=BackwardSampler(2, end_key=None, traj_key=None))
+    quiet = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(50),
+        batch_size=4,
+        sampler=BackwardSampler(2, end_key=None, traj_key=None),
+    )
     quiet.extend(episodes([10], ends=()))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -172,8 +183,11 @@ def test_end_keys_union_and_exclusive_with_end_key():
     data = episodes([3, 4], ends=())
     data["next", "crashed"] = torch.zeros(7, 1, dtype=torch.bool)
     data["next", "crashed"][2] = True  # the first episode's end
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(20), batch_size=8,
-                                sampler=BackwardSampler(2, end_keys=[("next", "crashed"), ("next", "gone")]))
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(20),
+        batch_size=8,
+        sampler=BackwardSampler(2, end_keys=[("next", "crashed"), ("next", "gone")]),
+    )
     rb.extend(data)
     for _ in range(10):
         assert_true_predecessors(rb.sample(), 2)
@@ -183,10 +197,17 @@ def test_end_keys_union_and_exclusive_with_end_key():
 
 @pytest.mark.parametrize("prioritized", [False, True])
 def test_writer_out_of_time_order_is_refused(prioritized):
-    sampler = (PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2) if prioritized
-               else BackwardSampler(2))
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(8), sampler=sampler, batch_size=4,
-                                writer=TensorDictMaxValueWriter(rank_key="score"))
+    sampler = (
+        PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2)
+        if prioritized
+        else BackwardSampler(2)
+    )
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(8),
+        sampler=sampler,
+        batch_size=4,
+        writer=TensorDictMaxValueWriter(rank_key="score"),
+    )
     data = episodes([6, 6])
     data["score"] = torch.tensor([5.0, 1, 7, 3, 8, 2, 6, 4, 9, 0.5, 10, 11])
     for row in data.split(1):  # full after 8: the writer replaces the lowest score's slot
@@ -194,16 +215,21 @@ def test_writer_out_of_time_order_is_refused(prioritized):
     with pytest.raises(RuntimeError, match="writes in time order"):
         rb.sample()
     # no chain, no claim on the order: the stock behaviour
-    drop_in = TensorDictReplayBuffer(storage=LazyTensorStorage(8), sampler=BackwardSampler(1),
-                                     batch_size=4, writer=TensorDictMaxValueWriter(rank_key="score"))
+    drop_in = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(8),
+        sampler=BackwardSampler(1),
+        batch_size=4,
+        writer=TensorDictMaxValueWriter(rank_key="score"),
+    )
     for row in data.split(1):
         drop_in.extend(row)
     assert drop_in.sample().shape == (4,)
 
 
 def test_round_robin_wraps_are_in_order():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(7), sampler=BackwardSampler(3),
-                                batch_size=6)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(7), sampler=BackwardSampler(3), batch_size=6
+    )
     data = episodes([5, 9, 4, 8])
     for chunk in data.split([1, 7, 3, 5, 10]):  # wraps inside and between writes
         rb.extend(chunk)
@@ -215,8 +241,12 @@ def test_n_step_data_is_refused():
     data = episodes([6, 6])
     data["next", "terminated"] = data["next", "done"].clone()
     data["next", "truncated"] = torch.zeros_like(data["next", "done"])
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(30), sampler=BackwardSampler(2),
-                                batch_size=4, transform=MultiStepTransform(n_steps=3, gamma=0.9))
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(30),
+        sampler=BackwardSampler(2),
+        batch_size=4,
+        transform=MultiStepTransform(n_steps=3, gamma=0.9),
+    )
     rb.extend(data)
     rb.extend(data)
     with pytest.raises(ValueError, match="n-step data"):
@@ -224,8 +254,9 @@ def test_n_step_data_is_refused():
 
 
 def test_chain_keys_false_writes_only_the_next_action():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(30), batch_size=6,
-                                sampler=BackwardSampler(3, chain_keys=False))
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(30), batch_size=6, sampler=BackwardSampler(3, chain_keys=False)
+    )
     data = episodes([5, 5])
     rb.extend(data)
     sample = rb.sample()
@@ -236,10 +267,16 @@ def test_chain_keys_false_writes_only_the_next_action():
 @pytest.mark.parametrize("prioritized", [False, True])
 def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
     def buffer(stepwise):
-        sampler = (PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
-                   if prioritized else BackwardSampler(3, stepwise=stepwise))
-        rb = TensorDictReplayBuffer(storage=LazyTensorStorage(60), sampler=sampler,
-                                    generator=torch.Generator().manual_seed(1))
+        sampler = (
+            PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
+            if prioritized
+            else BackwardSampler(3, stepwise=stepwise)
+        )
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(60),
+            sampler=sampler,
+            generator=torch.Generator().manual_seed(1),
+        )
         rb.extend(episodes([7, 9, 5, 8]))
         return rb
 

@@ -3,6 +3,7 @@ and a storage there gives the chains (and priorities) a CPU storage gives.
 
 The CUDA cases run where a CUDA device is present and are skipped elsewhere.
 """
+
 from __future__ import annotations
 
 import pytest
@@ -14,16 +15,24 @@ from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
 
 DEVICES = [
     "cpu",
-    pytest.param("cuda", marks=pytest.mark.skipif(not torch.cuda.is_available(),
-                                                  reason="no CUDA device here")),
+    pytest.param(
+        "cuda",
+        marks=pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device here"),
+    ),
 ]
 
 
 def buffer(device, prioritized, stepwise=False):
-    sampler = (PrioritizedBackwardSampler(50, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
-               if prioritized else BackwardSampler(3, stepwise=stepwise))
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(50, device=device), sampler=sampler,
-                                generator=torch.Generator().manual_seed(7))
+    sampler = (
+        PrioritizedBackwardSampler(50, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
+        if prioritized
+        else BackwardSampler(3, stepwise=stepwise)
+    )
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(50, device=device),
+        sampler=sampler,
+        generator=torch.Generator().manual_seed(7),
+    )
     data = episodes([9, 4, 12, 7, 15, 6])  # 53 transitions: the ring wraps
     for chunk in data.split(10):
         rb.extend(chunk)

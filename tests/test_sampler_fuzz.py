@@ -17,6 +17,7 @@ record as the sum of its and its ``k - 1`` stored predecessors' deltas, and the
 maximum priority that new records get; the sum tree must hold
 ``(priority + eps) ** alpha`` for every written slot, after every step.
 """
+
 from __future__ import annotations
 
 import math
@@ -106,8 +107,12 @@ class _BufferMachine(RuleBasedStateMachine):
         traj_key = ("collector", "traj_ids") if self.use_traj or self.default_traj_key else None
         if self.PRIORITIZED:
             sampler = PrioritizedBackwardSampler(
-                capacity, alpha=self.alpha, beta=self.beta, eps=EPS,
-                backward_steps=self.k, traj_key=traj_key,
+                capacity,
+                alpha=self.alpha,
+                beta=self.beta,
+                eps=EPS,
+                backward_steps=self.k,
+                traj_key=traj_key,
             )
         else:
             sampler = BackwardSampler(self.k, traj_key=traj_key)
@@ -222,8 +227,10 @@ class _BufferMachine(RuleBasedStateMachine):
                 for r in range(k * b)
             ]
             torch.testing.assert_close(
-                weight.double(), torch.tensor(expected, dtype=torch.double),
-                rtol=1e-3, atol=1e-6,
+                weight.double(),
+                torch.tensor(expected, dtype=torch.double),
+                rtol=1e-3,
+                atol=1e-6,
             )
 
     # -- rules ---------------------------------------------------------------
@@ -286,7 +293,11 @@ class _BufferMachine(RuleBasedStateMachine):
         with pytest.raises(ValueError, match="must be a positive multiple"):
             self.rb.sample(self.k * (b - 1) + r)
 
-    @rule(b=st.integers(1, 5), seed=st.integers(0, 2**16), via=st.sampled_from(["dumps", "state_dict"]))
+    @rule(
+        b=st.integers(1, 5),
+        seed=st.integers(0, 2**16),
+        via=st.sampled_from(["dumps", "state_dict"]),
+    )
     def dumps_loads(self, b, seed, via):
         loaded = self._make_rb()
         if via == "state_dict":
@@ -379,7 +390,8 @@ class PrioritizedMachine(_BufferMachine):
         values = data.draw(
             st.lists(
                 st.one_of(st.sampled_from([0.0, 1e4]), st.floats(0.0, 100.0, allow_nan=False)),
-                min_size=len(distinct), max_size=len(distinct),
+                min_size=len(distinct),
+                max_size=len(distinct),
             ),
             label="td_error",
         )
@@ -413,7 +425,9 @@ _SETTINGS = dict(
 TestUniformBackwardSampler = UniformMachine.TestCase
 TestUniformBackwardSampler.settings = settings(max_examples=60, stateful_step_count=35, **_SETTINGS)
 TestPrioritizedBackwardSampler = PrioritizedMachine.TestCase
-TestPrioritizedBackwardSampler.settings = settings(max_examples=60, stateful_step_count=35, **_SETTINGS)
+TestPrioritizedBackwardSampler.settings = settings(
+    max_examples=60, stateful_step_count=35, **_SETTINGS
+)
 
 
 # --- deterministic regressions ------------------------------------------------
@@ -487,7 +501,11 @@ def test_uniform_restart_when_predecessors_are_rare():
 @pytest.mark.parametrize("prioritized", [False, True])
 def test_sampling_a_never_written_buffer_says_empty(prioritized):
     """As TorchRL's own samplers do: RuntimeError('Cannot sample from an empty storage')."""
-    sampler = PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=2) if prioritized else BackwardSampler(2)
+    sampler = (
+        PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=2)
+        if prioritized
+        else BackwardSampler(2)
+    )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=sampler)
     with pytest.raises(RuntimeError, match="empty"):
         rb.sample(2)

@@ -6,6 +6,7 @@ the predecessor of (e, s) is (e, s - 1), and it exists iff that record is
 still stored. The samplers only see ``("next", "done")`` (and trajectory ids
 where given), so the two are independent.
 """
+
 from __future__ import annotations
 
 import pickle
@@ -135,7 +136,16 @@ episode_lengths = st.lists(st.integers(1, 9), min_size=1, max_size=12)
     time_major=st.booleans(),
 )
 def test_chains_match_oracle(
-    data, lanes, capacity_per_lane, chunks, k, b, kind, prioritized, use_traj_key, last_open,
+    data,
+    lanes,
+    capacity_per_lane,
+    chunks,
+    k,
+    b,
+    kind,
+    prioritized,
+    use_traj_key,
+    last_open,
     time_major,
 ):
     streams = []
@@ -261,9 +271,7 @@ def test_write_seam_is_not_crossed():
 
 
 def _algorithm4_buffer(k):
-    sampler = PrioritizedBackwardSampler(
-        10, alpha=0.5, beta=1.0, eps=1e-6, backward_steps=k
-    )
+    sampler = PrioritizedBackwardSampler(10, alpha=0.5, beta=1.0, eps=1e-6, backward_steps=k)
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=sampler, batch_size=k)
     rb.extend(make_stream([3, 4], 0, False))  # episode 0: slots 0-2; episode 1: slots 3-6
     return rb, sampler
@@ -350,9 +358,13 @@ def test_bad_backward_steps():
 
 
 def test_batch_size_not_divisible():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=BackwardSampler(3), batch_size=7)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(10), sampler=BackwardSampler(3), batch_size=7
+    )
     rb.extend(make_stream([5], 0, False))
-    with pytest.raises(ValueError, match=r"batch_size \(7\) must be a positive multiple of backward_steps \(3\)"):
+    with pytest.raises(
+        ValueError, match=r"batch_size \(7\) must be a positive multiple of backward_steps \(3\)"
+    ):
         rb.sample()
 
 
@@ -367,7 +379,9 @@ def test_empty_buffer(prioritized):
 
 
 def test_no_predecessor_anywhere():
-    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=BackwardSampler(2), batch_size=2)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(10), sampler=BackwardSampler(2), batch_size=2
+    )
     rb.extend(make_stream([1, 1, 1], 0, False))
     with pytest.raises(ValueError, match="no stored transition has a predecessor"):
         rb.sample()

@@ -1,4 +1,5 @@
 """Hydra multirun sweeps through the joblib and submitit launchers, resumed and reported."""
+
 from __future__ import annotations
 
 import os
@@ -16,8 +17,17 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
 def sweep_command(sweep_dir: Path, *overrides: str, launcher=("hydra.launcher.n_jobs=2",)):
-    return [sys.executable, str(ROOT / "train.py"), "-m", "+experiment=comparison",
-            "buffer=random", *launcher, f"hydra.sweep.dir={sweep_dir}", *TINY, *overrides]
+    return [
+        sys.executable,
+        str(ROOT / "train.py"),
+        "-m",
+        "+experiment=comparison",
+        "buffer=random",
+        *launcher,
+        f"hydra.sweep.dir={sweep_dir}",
+        *TINY,
+        *overrides,
+    ]
 
 
 def sweep(sweep_dir: Path, *overrides: str, **kwargs) -> subprocess.CompletedProcess:
@@ -65,12 +75,20 @@ def test_interrupted_sweep_continues_from_checkpoints(tmp_path):
     whole = sweep(tmp_path / "whole", *longer)
     assert whole.returncode == 0, whole.stderr[-3000:]
 
-    process = subprocess.Popen(sweep_command(tmp_path / "cut", *longer), env=ENV, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.DEVNULL, start_new_session=True)
+    process = subprocess.Popen(
+        sweep_command(tmp_path / "cut", *longer),
+        env=ENV,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and process.poll() is None:
-        rows = [len((job / "eval.csv").read_text().splitlines())
-                for job in job_dirs(tmp_path / "cut") if (job / "eval.csv").exists()]
+        rows = [
+            len((job / "eval.csv").read_text().splitlines())
+            for job in job_dirs(tmp_path / "cut")
+            if (job / "eval.csv").exists()
+        ]
         if rows and max(rows) >= 2:  # a header and one row: mid-run
             break
         time.sleep(0.02)
@@ -86,8 +104,12 @@ def test_interrupted_sweep_continues_from_checkpoints(tmp_path):
 
 
 def test_submitit_local_launcher_runs_the_same_sweep(tmp_path):
-    result = sweep(tmp_path / "s", "algo=dqn,dqbs", "seed=1",
-                   launcher=("hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"))
+    result = sweep(
+        tmp_path / "s",
+        "algo=dqn,dqbs",
+        "seed=1",
+        launcher=("hydra/launcher=submitit_local", "hydra.launcher.timeout_min=10"),
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     jobs = job_dirs(tmp_path / "s")
     assert len(jobs) == 2 and all((job / "eval.csv").exists() for job in jobs)

@@ -1,4 +1,5 @@
 """The trainer end to end, the DQBS schedule on a chain MDP, determinism, resume, bad input."""
+
 from __future__ import annotations
 
 import csv
@@ -18,15 +19,20 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
-from torchrl_dqbs.train.steps import loss_steps
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
-from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl_dqbs.train.steps import loss_steps
 from torchrl_dqbs.train.trainer import (
-    ConfigError, evaluate, make_actor, make_env, make_target_update, train, validate,
+    ConfigError,
+    evaluate,
+    make_actor,
+    make_env,
+    train,
+    validate,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +51,9 @@ def eval_rows(run_dir: Path) -> list[dict]:
 
 def returns(run_dir: Path) -> list[tuple]:
     """eval.csv without its wall-clock column."""
-    return [(r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)]
+    return [
+        (r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)
+    ]
 
 
 def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
@@ -112,7 +120,11 @@ def test_evaluate_equals_torchrl_greedy_rollout(env_id):
             for _ in range(2):
                 reward = env.rollout(100_000, actor, break_when_any_done=True)["next", "reward"]
                 reward = reward.reshape(-1).double()
-                oracle.append(float((reward * 0.999 ** torch.arange(reward.numel(), dtype=torch.float64)).sum()))
+                oracle.append(
+                    float(
+                        (reward * 0.999 ** torch.arange(reward.numel(), dtype=torch.float64)).sum()
+                    )
+                )
         rng = torch.get_rng_state()
         assert evaluate(env, seeded, net, 2, 0.999, first_episode=4) == sum(oracle) / 2
         assert torch.equal(torch.get_rng_state(), rng)  # evaluation leaves training's RNG alone
@@ -122,7 +134,9 @@ def test_evaluate_equals_torchrl_greedy_rollout(env_id):
 def test_backward_steps_1_is_dqn(tmp_path):
     for buffer in ("random", "prioritized"):
         train(config("algo=dqn", f"buffer={buffer}"), tmp_path / f"dqn-{buffer}")
-        train(config("algo=dqbs", "backward_steps=1", f"buffer={buffer}"), tmp_path / f"dqbs-{buffer}")
+        train(
+            config("algo=dqbs", "backward_steps=1", f"buffer={buffer}"), tmp_path / f"dqbs-{buffer}"
+        )
         assert returns(tmp_path / f"dqn-{buffer}") == returns(tmp_path / f"dqbs-{buffer}")
 
 
@@ -137,8 +151,9 @@ def test_killed_at_random_points_and_resumed_equals_uninterrupted(tmp_path):
     kills, deadline = 0, time.monotonic() + 150
     while kills < 4 and time.monotonic() < deadline:
         resume = ["resume=auto"] if kills else []
-        process = subprocess.Popen([*command, *resume], env=env, stdout=subprocess.DEVNULL,
-                                   stderr=subprocess.DEVNULL)
+        process = subprocess.Popen(
+            [*command, *resume], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
         try:
             process.wait(timeout=rng.uniform(1.0, 4.0))  # imports take about a second
             break  # finished before the kill
@@ -264,9 +279,14 @@ def test_invalid_setting_names_its_key(override, key, tmp_path):
         validate(config(override), tmp_path)
 
 
-@pytest.mark.parametrize("override, key", [("buffer.alpha=-0.1", "buffer.alpha"),
-                                           ("buffer.beta=-1", "buffer.beta"),
-                                           ("buffer.eps=0", "buffer.eps")])
+@pytest.mark.parametrize(
+    "override, key",
+    [
+        ("buffer.alpha=-0.1", "buffer.alpha"),
+        ("buffer.beta=-1", "buffer.beta"),
+        ("buffer.eps=0", "buffer.eps"),
+    ],
+)
 def test_invalid_prioritized_setting(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
         validate(config("buffer=prioritized", override), tmp_path)
@@ -287,12 +307,17 @@ def test_existing_run_is_not_overwritten(tmp_path):
 
 @pytest.mark.parametrize(
     "override, message",
-    [("backward_steps=0", "error: backward_steps=0 is invalid"), ("buffer=nonsense", "Could not find 'buffer/nonsense'")],
+    [
+        ("backward_steps=0", "error: backward_steps=0 is invalid"),
+        ("buffer=nonsense", "Could not find 'buffer/nonsense'"),
+    ],
 )
 def test_cli_bad_input_is_one_line_without_traceback(override, message, tmp_path):
     result = subprocess.run(
         [sys.executable, str(ROOT / "train.py"), override, f"hydra.run.dir={tmp_path}"],
-        capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
     assert result.returncode != 0
     assert message in result.stderr
@@ -314,11 +339,23 @@ def test_wandb_logger_runs_offline(tmp_path):
     "env, buffer, expected",
     [
         ("cartpole", "random", {"lr": 5e-3, "backward_steps": 3, "buffer.size": 100_000}),
-        ("cartpole", "prioritized", {"lr": 5e-3, "backward_steps": 5, "buffer.alpha": 0.4, "buffer.beta": 1e-4}),
+        (
+            "cartpole",
+            "prioritized",
+            {"lr": 5e-3, "backward_steps": 5, "buffer.alpha": 0.4, "buffer.beta": 1e-4},
+        ),
         ("acrobot", "random", {"lr": 5e-4, "buffer.size": 1000}),
-        ("acrobot", "prioritized", {"lr": 1e-4, "buffer.size": 1000, "buffer.alpha": 0.4, "buffer.beta": 1e-4}),
+        (
+            "acrobot",
+            "prioritized",
+            {"lr": 1e-4, "buffer.size": 1000, "buffer.alpha": 0.4, "buffer.beta": 1e-4},
+        ),
         ("mountaincar", "random", {"lr": 5e-4, "buffer.size": 10_000, "episodes": 400}),
-        ("mountaincar", "prioritized", {"lr": 1e-4, "buffer.size": 10_000, "buffer.alpha": 0.2, "buffer.beta": 1e-2}),
+        (
+            "mountaincar",
+            "prioritized",
+            {"lr": 1e-4, "buffer.size": 10_000, "buffer.alpha": 0.2, "buffer.beta": 1e-2},
+        ),
     ],
 )
 def test_paper_best_preset(env, buffer, expected):

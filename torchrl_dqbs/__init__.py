@@ -15,6 +15,7 @@ Hydra configs for TorchRL's ConfigStore: ``import torchrl_dqbs.configs`` (needs 
 The library: imports torch, tensordict, torchrl and numpy only, lazily; the application
 (``torchrl_dqbs.train``) and ``torchrl_dqbs.configs`` (Hydra) load only when imported.
 """
+
 import importlib
 
 __all__ = ["BackwardSampler", "DQBSLoss", "LaneSampler", "PrioritizedBackwardSampler", "SARSALoss"]

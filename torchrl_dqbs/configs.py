@@ -29,6 +29,7 @@ Examples:
     >>> sampler
     BackwardSampler(backward_steps=3, end_key=('next', 'done'), traj_key=('collector', 'traj_ids'))
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

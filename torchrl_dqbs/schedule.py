@@ -15,6 +15,7 @@ dqbs               the same chain              Bellman for j = 0, SARSA for j >=
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
@@ -65,7 +66,9 @@ def update_priorities(rb: ReplayBuffer, batch: TensorDictBase) -> None:
     """Algorithm 4 after a step: the batch's ``"td_error"`` to the sampler (a no-op for uniform replay)."""
     if not isinstance(rb.sampler, LaneSampler):
         rb.update_tensordict_priority(batch)
-    elif rb.sampler.prioritized:  # TorchRL's update_tensordict_priority skips non-PrioritizedSamplers
+    elif (
+        rb.sampler.prioritized
+    ):  # TorchRL's update_tensordict_priority skips non-PrioritizedSamplers
         rb.update_priority(batch["index"].reshape(-1, 2), batch["td_error"].reshape(-1))
 
 

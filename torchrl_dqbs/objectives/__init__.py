@@ -1,4 +1,5 @@
 """Losses for DQBS, next to TorchRL's ``DQNLoss``. Imports torch, tensordict and torchrl only."""
+
 from torchrl_dqbs.objectives.dqbs import DQBSLoss
 from torchrl_dqbs.objectives.sarsa import SARSALoss
 

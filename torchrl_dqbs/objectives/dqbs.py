@@ -2,6 +2,7 @@
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

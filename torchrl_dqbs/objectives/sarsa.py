@@ -2,6 +2,7 @@
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -315,8 +316,9 @@ class SARSALoss(LossModule):
             **hyperparams,
         )
 
-    def _chosen_value(self, action_value: torch.Tensor, action: torch.Tensor,
-                      key: NestedKey) -> torch.Tensor:
+    def _chosen_value(
+        self, action_value: torch.Tensor, action: torch.Tensor, key: NestedKey
+    ) -> torch.Tensor:
         """Q(s, a) of shape ``action_value.shape[:-1]`` (the trainer's fused steps read it)."""
         return _chosen_value(self, action_value, action, key)
 
@@ -339,7 +341,9 @@ class SARSALoss(LossModule):
         return sarsa_loss(self, tensordict, self.target_value_network_params)
 
 
-def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: TensorDictBase) -> TensorDict:
+def sarsa_loss(
+    loss: LossModule, tensordict: TensorDictBase, next_params: TensorDictBase
+) -> TensorDict:
     """The SARSA loss of a batch, for :class:`SARSALoss` and the backward steps of
     :class:`~torchrl_dqbs.DQBSLoss`: ``loss`` carries the keys, value network, estimator,
     loss function and reduction (as ``DQNLoss`` names them), ``next_params`` the parameters
@@ -351,8 +355,7 @@ def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: Tensor
     action = tensordict.get(action_key, default=None)
     if action is None:
         raise KeyError(
-            f"{name}: the input tensordict has no {_key_str(action_key)} entry "
-            "(the action taken)."
+            f"{name}: the input tensordict has no {_key_str(action_key)} entry (the action taken)."
         )
     next_action = tensordict.get(next_action_key, default=None)
     if next_action is None:
@@ -372,9 +375,7 @@ def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: Tensor
     # The actor overwrites "action" with its greedy choice, hence the copy
     # and reading both actions from the original tensordict.
     td_copy = tensordict.clone(False)
-    with loss.value_network_params.to_module(
-        loss.value_network, preserve_module_state=False
-    ):
+    with loss.value_network_params.to_module(loss.value_network, preserve_module_state=False):
         loss.value_network(td_copy)
     pred_val = td_copy.get(loss.tensor_keys.action_value)
     pred_val_index = _chosen_value(loss, pred_val, action, action_key)
@@ -384,18 +385,12 @@ def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: Tensor
         _check_next_entry(loss, tensordict, entry, target_shape)
 
     next_td = step_mdp(tensordict, keep_other=False)
-    with torch.no_grad(), next_params.to_module(
-        loss.value_network, preserve_module_state=False
-    ):
+    with torch.no_grad(), next_params.to_module(loss.value_network, preserve_module_state=False):
         loss.value_network(next_td)
         next_pred_val = next_td.get(loss.tensor_keys.action_value)
-        next_value = _chosen_value(
-            loss, next_pred_val, next_action, next_action_key
-        ).unsqueeze(-1)
+        next_value = _chosen_value(loss, next_pred_val, next_action, next_action_key).unsqueeze(-1)
     # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
-    target_value = loss.value_estimator.value_estimate(
-        td_copy, next_value=next_value
-    ).squeeze(-1)
+    target_value = loss.value_estimator.value_estimate(td_copy, next_value=next_value).squeeze(-1)
     target_value = target_value.detach()
 
     with torch.no_grad():
@@ -406,10 +401,10 @@ def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: Tensor
 
     value = distance_loss(pred_val_index, target_value, loss.loss_function)
     weights = None
-    if (
-        loss.use_prioritized_weights in (True, "auto")
-        and loss.tensor_keys.priority_weight in tensordict.keys(True)
-    ):
+    if loss.use_prioritized_weights in (
+        True,
+        "auto",
+    ) and loss.tensor_keys.priority_weight in tensordict.keys(True):
         weights = tensordict.get(loss.tensor_keys.priority_weight)
         # Accept [*batch, 1] weights as well as the samplers' [*batch].
         if weights.shape == (*value.shape, 1):
@@ -431,8 +426,9 @@ def sarsa_loss(loss: LossModule, tensordict: TensorDictBase, next_params: Tensor
     return td_out
 
 
-def _chosen_value(loss: LossModule, action_value: torch.Tensor, action: torch.Tensor,
-                  key: NestedKey) -> torch.Tensor:
+def _chosen_value(
+    loss: LossModule, action_value: torch.Tensor, action: torch.Tensor, key: NestedKey
+) -> torch.Tensor:
     """Q(s, a) of shape ``action_value.shape[:-1]``."""
     name = type(loss).__name__
     n_act = action_value.shape[-1]

@@ -3,6 +3,7 @@
 One public sampler family per module, as in ``torchrl.data.replay_buffers.samplers``;
 ``_chains`` is the chain engine they share. Imports torch, tensordict and torchrl only.
 """
+
 from torchrl_dqbs.samplers.backward import BackwardSampler
 from torchrl_dqbs.samplers.lanes import LaneSampler
 from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler

@@ -22,6 +22,7 @@ storage's columns are read through views, never copied.
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 import functools
@@ -138,7 +139,8 @@ class _Columns:
         # Where positions live: the storage's device (the columns', for a device-less one).
         read = [*self.ends, self.traj, self.action]
         self.device = data.device or next(
-            (c.device for c in read if c is not None), torch.device("cpu"))
+            (c.device for c in read if c is not None), torch.device("cpu")
+        )
 
 
 class _Trajectories:
@@ -154,9 +156,7 @@ class _Trajectories:
     @staticmethod
     def check_storage(storage: Storage) -> None:
         if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
-            raise RuntimeError(
-                "Cannot sample from an empty storage: extend the buffer first."
-            )
+            raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
         if not isinstance(storage, TensorStorage) or not is_tensor_collection(
             getattr(storage, "_storage", None)
         ):
@@ -343,9 +343,7 @@ class _ChainSampling:
         stepwise: bool,
     ) -> None:
         if isinstance(backward_steps, bool) or not isinstance(backward_steps, int):
-            raise TypeError(
-                f"backward_steps must be an int >= 1, got {backward_steps!r}."
-            )
+            raise TypeError(f"backward_steps must be an int >= 1, got {backward_steps!r}.")
         if backward_steps < 1:
             raise ValueError(
                 f"backward_steps must be >= 1 (1 is plain DQN sampling), got {backward_steps}."
@@ -375,8 +373,13 @@ class _ChainSampling:
     @property
     def _chain_settings(self) -> tuple:
         """What makes two samplers walk the same chains over the same storage."""
-        return (self.backward_steps, self._end_key_groups, self.traj_key, self.action_key,
-                self.chain_keys)
+        return (
+            self.backward_steps,
+            self._end_key_groups,
+            self.traj_key,
+            self.action_key,
+            self.chain_keys,
+        )
 
     @property
     def _end_key_groups(self) -> tuple[tuple[NestedKey, ...], ...]:
@@ -387,7 +390,9 @@ class _ChainSampling:
             return ()
         groups = ((self.end_key,),)
         if _last(self.end_key) == "done":  # no "done": terminated | truncated
-            groups += (tuple(_replace_last(self.end_key, flag) for flag in ("terminated", "truncated")),)
+            groups += (
+                tuple(_replace_last(self.end_key, flag) for flag in ("terminated", "truncated")),
+            )
         return groups
 
     def _record_write(self, index) -> None:
@@ -451,7 +456,9 @@ class _ChainSampling:
         return cached[1]
 
     def _trajectories(self, storage: Storage, action_key=None) -> _Trajectories:
-        trajectories = _Trajectories(storage, self._columns(storage, action_key), newest=self._newest)
+        trajectories = _Trajectories(
+            storage, self._columns(storage, action_key), newest=self._newest
+        )
         self._check_writes(trajectories)
         looked_for = self._end_key_groups or self.traj_key is not None
         if trajectories.unbounded and looked_for and not self._warned_unbounded:
@@ -468,9 +475,7 @@ class _ChainSampling:
         return trajectories
 
     # -- the base rule, per subclass -------------------------------------
-    def _draw_base(
-        self, storage: Storage, trajectories: _Trajectories, n: int
-    ) -> torch.Tensor:
+    def _draw_base(self, storage: Storage, trajectories: _Trajectories, n: int) -> torch.Tensor:
         """``n`` flat positions drawn by the base rule."""
         raise NotImplementedError
 
@@ -512,11 +517,14 @@ class _ChainSampling:
     ) -> tuple[torch.Tensor, dict[str, Any], _Trajectories]:
         """Flat positions of one chain, step-major, and its per-row info."""
         trajectories = self._trajectories(storage, self.action_key)
-        rows, info = _sample_chains([(self, storage, trajectories)], trajectories,
-                                    self._rows_per_step(batch_size))
+        rows, info = _sample_chains(
+            [(self, storage, trajectories)], trajectories, self._rows_per_step(batch_size)
+        )
         return rows, self._chain_info(storage, rows, info), trajectories
 
-    def _chain_info(self, storage: Storage, rows: torch.Tensor, info: dict[str, Any]) -> dict[str, Any]:
+    def _chain_info(
+        self, storage: Storage, rows: torch.Tensor, info: dict[str, Any]
+    ) -> dict[str, Any]:
         """The sample's info: the chain's, and the subclass's per-row additions."""
         return info
 
@@ -559,7 +567,8 @@ class _ChainSampling:
         else:
             restart[torch.tensor(restarted, dtype=torch.long, device=restart.device)] = True
             rows[torch.tensor(moved, dtype=torch.long, device=rows.device)] = torch.tensor(
-                positions, dtype=torch.long, device=rows.device)
+                positions, dtype=torch.long, device=rows.device
+            )
 
     def _spares(
         self,

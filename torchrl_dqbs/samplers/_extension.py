@@ -13,6 +13,7 @@ uses no compiled code and works without the extension.
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 import importlib

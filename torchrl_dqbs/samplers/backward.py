@@ -2,6 +2,7 @@
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 import json
@@ -114,7 +115,9 @@ class BackwardSampler(_ChainSampling, Sampler):
         chain_keys: bool = True,
         stepwise: bool = False,
     ) -> None:
-        self._init_chain(backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise)
+        self._init_chain(
+            backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise
+        )
         self._uniform = RandomSampler()
 
     def _stock_sample(self, storage, batch_size):
@@ -123,8 +126,12 @@ class BackwardSampler(_ChainSampling, Sampler):
     def _uniform_draw(self, high: int, n: int, device: torch.device) -> torch.Tensor:
         # On the generator's device (the global CPU one without a generator), moved to the data.
         # _rng: the generator the buffer hands its sampler (Sampler has no public accessor).
-        drawn = torch.randint(high, (n,), generator=self._rng,
-                              device=self._rng.device if self._rng is not None else None)
+        drawn = torch.randint(
+            high,
+            (n,),
+            generator=self._rng,
+            device=self._rng.device if self._rng is not None else None,
+        )
         return drawn.to(device)
 
     def _draw_base(self, storage, trajectories, n):

@@ -2,6 +2,7 @@
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 from collections.abc import Iterator
@@ -86,7 +87,9 @@ class LaneSampler(Sampler):
         self.samplers = list(samplers)
         if not self.samplers:
             raise ValueError("LaneSampler needs one sampler per lane, got none.")
-        self.generators = list(generators) if generators is not None else [None] * len(self.samplers)
+        self.generators = (
+            list(generators) if generators is not None else [None] * len(self.samplers)
+        )
         if len(self.generators) != len(self.samplers):
             raise ValueError(f"{len(self.generators)} generators for {len(self.samplers)} lanes.")
         for sampler, generator in zip(self.samplers, self.generators):
@@ -95,10 +98,17 @@ class LaneSampler(Sampler):
         # chain samplers alike (one class, steps and keys) walk all lanes at once
         first = self.samplers[0]
         if any(getattr(s, "stepwise", False) for s in self.samplers):
-            raise ValueError("LaneSampler draws whole chains: pass lane samplers with stepwise=False.")
-        self._chains = isinstance(first, _ChainSampling) and first.backward_steps > 1 and all(
-            type(s) is type(first) and s._chain_settings == first._chain_settings
-            for s in self.samplers)
+            raise ValueError(
+                "LaneSampler draws whole chains: pass lane samplers with stepwise=False."
+            )
+        self._chains = (
+            isinstance(first, _ChainSampling)
+            and first.backward_steps > 1
+            and all(
+                type(s) is type(first) and s._chain_settings == first._chain_settings
+                for s in self.samplers
+            )
+        )
 
     @property
     def lanes(self) -> int:
@@ -124,7 +134,11 @@ class LaneSampler(Sampler):
             raise ValueError(
                 f"LaneSampler reads an ndim=2 TensorStorage of [time, {self.lanes}] "
                 f"TensorDicts (one column per lane); got ndim={storage.ndim}"
-                + (f" with batch size {tuple(data.batch_size)}." if is_tensor_collection(data) else ".")
+                + (
+                    f" with batch size {tuple(data.batch_size)}."
+                    if is_tensor_collection(data)
+                    else "."
+                )
             )
         if self._viewed is not data:  # first use, or a buffer loaded into new memory
             self._views = []
@@ -145,9 +159,13 @@ class LaneSampler(Sampler):
         for i, sampler in enumerate(self.samplers):
             yield sampler, time[lane == i]
 
-    def sample(self, storage: Storage, batch_size: int) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
+    def sample(
+        self, storage: Storage, batch_size: int
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
         if batch_size % self.lanes:
-            raise ValueError(f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes}).")
+            raise ValueError(
+                f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes})."
+            )
         rows = batch_size // self.lanes
         views = self._lane_views(storage)
         if self._chains:
@@ -165,16 +183,24 @@ class LaneSampler(Sampler):
         """Every lane's chain walked at once over the whole storage (one pass, not one per lane);
         each lane's base draws and restarts are its own sampler's, on its own column."""
         first = self.samplers[0]
-        joint = _Trajectories(storage, first._columns(storage, first.action_key), newest=first._newest)
+        joint = _Trajectories(
+            storage, first._columns(storage, first.action_key), newest=first._newest
+        )
         for sampler in self.samplers:
             sampler._check_writes(joint)
-        lanes = [(sampler, view, _LaneTrajectories(joint, lane))
-                 for lane, (sampler, view) in enumerate(zip(self.samplers, views))]
+        lanes = [
+            (sampler, view, _LaneTrajectories(joint, lane))
+            for lane, (sampler, view) in enumerate(zip(self.samplers, views))
+        ]
         flat, info = _sample_chains(lanes, joint, first._rows_per_step(rows))
         if isinstance(first, PrioritizedBackwardSampler):
             own = flat.reshape(self.lanes, -1) // self.lanes  # each lane's rows in its own column
-            info["priority_weight"] = torch.cat([
-                sampler._weights(view, lane_rows) for sampler, view, lane_rows in zip(self.samplers, views, own)])
+            info["priority_weight"] = torch.cat(
+                [
+                    sampler._weights(view, lane_rows)
+                    for sampler, view, lane_rows in zip(self.samplers, views, own)
+                ]
+            )
         return joint.storage_index(flat), info
 
     def extend(self, index) -> None:
@@ -211,8 +237,10 @@ class LaneSampler(Sampler):
                 generator.set_state(state)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"lanes": [sampler.state_dict() for sampler in self.samplers],
-                "generators": self._generator_states()}
+        return {
+            "lanes": [sampler.state_dict() for sampler in self.samplers],
+            "generators": self._generator_states(),
+        }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         for sampler, state in zip(self.samplers, state_dict["lanes"], strict=True):

@@ -2,6 +2,7 @@
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
+
 from __future__ import annotations
 
 import json
@@ -113,7 +114,9 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         device: torch.device | str | None = None,
     ) -> None:
         require_sum_trees(type(self).__name__)
-        self._init_chain(backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise)
+        self._init_chain(
+            backward_steps, end_key, end_keys, traj_key, action_key, chain_keys, stepwise
+        )
         if max_capacity < 1:
             raise ValueError(f"max_capacity must be >= 1, got {max_capacity}.")
         super().__init__(
@@ -155,11 +158,15 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
         """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
         if self.device.type == "cuda":  # a CUDA tree is queried with tensors, as TorchRL does
-            p_min = self._min_tree.query(torch.zeros((), dtype=torch.long, device=self.device),
-                                         torch.full((), len(storage), device=self.device))
+            p_min = self._min_tree.query(
+                torch.zeros((), dtype=torch.long, device=self.device),
+                torch.full((), len(storage), device=self.device),
+            )
         else:
             p_min = self._min_tree.query(0, len(storage))
-        priority = torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
+        priority = torch.as_tensor(
+            self._sum_tree[rows.to(self.device)], device=self.device
+        ).reshape(-1)
         return torch.pow(priority / p_min, -self.beta)
 
     # -- priorities (Algorithm 4) -------------------------------------------
@@ -170,13 +177,17 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 f"{type(self).__name__}.update_priority needs the storage to number a "
                 "multi-dimensional index: pass storage=, or call it through the replay buffer."
             )
-        coordinates = [c.to(self.device) for c in _positions(index, 1 if storage is None else storage.ndim)]
+        coordinates = [
+            c.to(self.device) for c in _positions(index, 1 if storage is None else storage.ndim)
+        ]
         valid = coordinates[0] >= 0  # MaxValueWriter marks skipped rows with -1
         for c in coordinates[1:]:
             valid &= c >= 0
         coordinates = [c[valid] for c in coordinates]
         # the numbering of TorchRL's priority trees and of _Trajectories.flat
-        flat = coordinates[0] if len(coordinates) == 1 else _ravel(coordinates, tuple(storage.shape))
+        flat = (
+            coordinates[0] if len(coordinates) == 1 else _ravel(coordinates, tuple(storage.shape))
+        )
         return flat, valid
 
     def _stored_deltas(self, device: torch.device) -> torch.Tensor:
@@ -209,13 +220,13 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
         flat, valid = self._flat_valid(index, storage)
-        priority = torch.as_tensor(priority, dtype=torch.float64, device=flat.device).detach().reshape(-1)
+        priority = (
+            torch.as_tensor(priority, dtype=torch.float64, device=flat.device).detach().reshape(-1)
+        )
         if priority.numel() == 1:
             priority = priority.expand(valid.shape)
         if priority.numel() != valid.numel():
-            raise ValueError(
-                f"priority has {priority.numel()} values for {valid.numel()} indices."
-            )
+            raise ValueError(f"priority has {priority.numel()} values for {valid.numel()} indices.")
         priority = priority[valid]
         if not flat.numel():
             return
@@ -226,8 +237,11 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         delta = priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
         stored = self._stored_deltas(flat.device)
         stored[flat] = delta  # a row sampled twice keeps its last delta
-        walk, ends = self._trajectories(storage).walk(flat, back=self.backward_steps - 1) \
-            if self.backward_steps > 1 else (flat[None], None)
+        walk, ends = (
+            self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
+            if self.backward_steps > 1
+            else (flat[None], None)
+        )
         deltas = stored[walk]
         total = deltas[0]
         if self.backward_steps > 1:
@@ -268,7 +282,9 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         if self.backward_steps == 1:
             # TorchRL's mark_update, without this class's update_priority (which would take
             # the default priority for a squared TD error)
-            return PrioritizedSampler.update_priority(self, index, self.default_priority, storage=storage)
+            return PrioritizedSampler.update_priority(
+                self, index, self.default_priority, storage=storage
+            )
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
         self._stored_deltas(flat.device)[flat] = 0.0

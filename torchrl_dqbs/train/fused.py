@@ -22,6 +22,7 @@ kernel the optimizer would call: autograd's graph bookkeeping and
 ``TensorDictSequential(QValueActor, EGreedyModule)``: the same actions from the
 same random draws.
 """
+
 from __future__ import annotations
 
 import copy
@@ -44,9 +45,12 @@ from torchrl.objectives.value.functional import td0_return_estimate
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.train.steps import (  # noqa: F401 (loss_steps, lane_network: as before)
-    LaneLinear, lane_network, linear_relu_layers as _linear_relu_layers, loss_steps, module_free_forward,
+    LaneLinear,
+    lane_network,
+    loss_steps,
+    module_free_forward,
 )
-
+from torchrl_dqbs.train.steps import linear_relu_layers as _linear_relu_layers
 
 # Backward kernels of the losses distance_loss builds (reduction "none"), as autograd calls them.
 _LOSS_BACKWARD = {
@@ -55,13 +59,21 @@ _LOSS_BACKWARD = {
 }
 
 
-def _kernel_weights(layers: list[nn.Module]) -> list[tuple[torch.Tensor, torch.Tensor | None] | None]:
+def _kernel_weights(
+    layers: list[nn.Module],
+) -> list[tuple[torch.Tensor, torch.Tensor | None] | None]:
     """Each layer's weight and bias as its kernels take them (a LaneLinear's stacked), None for ReLU.
 
     Read once per gradient step: the forward passes and the backward pass all use them.
     """
-    return [None if type(layer) is nn.ReLU else layer.stacked() if type(layer) is LaneLinear
-            else (layer.weight, layer.bias) for layer in layers]
+    return [
+        None
+        if type(layer) is nn.ReLU
+        else layer.stacked()
+        if type(layer) is LaneLinear
+        else (layer.weight, layer.bias)
+        for layer in layers
+    ]
 
 
 def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
@@ -81,8 +93,9 @@ def _forward(kernels: list, x: torch.Tensor) -> list[torch.Tensor]:
     return outputs
 
 
-def _backward(layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor],
-              grad: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+def _backward(
+    layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor], grad: torch.Tensor
+) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Every parameter with its gradient, by the kernels autograd runs for ``addmm``/``mm``
     (``baddbmm``/``bmm`` for lanes) and ``relu``."""
     grads = []
@@ -133,10 +146,13 @@ class FusedSteps:
             ``optimizer.step()`` instead.
     """
 
-    def __init__(self, bellman: DQNLoss, sarsa: SARSALoss, net: nn.Module, optimizer,
-                 compile: bool = False):
+    def __init__(
+        self, bellman: DQNLoss, sarsa: SARSALoss, net: nn.Module, optimizer, compile: bool = False
+    ):
         supported = (
-            bellman.delay_value and not bellman.double_dqn and not sarsa.delay_value
+            bellman.delay_value
+            and not bellman.double_dqn
+            and not sarsa.delay_value
             and bellman.action_space == sarsa.action_space == "one_hot"
             and list(bellman.value_network.in_keys) == ["observation"]
         )
@@ -166,15 +182,23 @@ class FusedSteps:
         # a network of lanes (LaneLinear layers) trains on [lanes, rows] batches, one loss per lane
         self.lanes = any(type(m) is LaneLinear for m in net.modules())
         if self.lanes and (self.layers is None or {bellman.reduction, sarsa.reduction} != {"mean"}):
-            raise ValueError("FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses.")
+            raise ValueError(
+                "FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses."
+            )
         self.compiled = None
         if compile:
-            if (self.layers is None or self.lanes or type(optimizer) is not torch.optim.Adam
-                    or len(optimizer.param_groups) != 1
-                    or not all(self._written_out_loss(m) for m in (bellman, sarsa))):
-                raise ValueError("FusedSteps(compile=True) covers an nn.Linear/nn.ReLU network (not "
-                                 "lanes), l2 or smooth_l1 losses with mean reduction and one Adam "
-                                 "parameter group.")
+            if (
+                self.layers is None
+                or self.lanes
+                or type(optimizer) is not torch.optim.Adam
+                or len(optimizer.param_groups) != 1
+                or not all(self._written_out_loss(m) for m in (bellman, sarsa))
+            ):
+                raise ValueError(
+                    "FusedSteps(compile=True) covers an nn.Linear/nn.ReLU network (not "
+                    "lanes), l2 or smooth_l1 losses with mean reduction and one Adam "
+                    "parameter group."
+                )
             self.compiled = torch.compile(self._compiled_step, fullgraph=True, dynamic=False)
 
     @staticmethod
@@ -185,12 +209,21 @@ class FusedSteps:
         keys = loss_module.tensor_keys
         weights = batch.get(keys.priority_weight, None)
         tensors = (
-            batch.get("observation"), batch.get(keys.action), batch.get(("next", "observation")),
-            batch.get(("next", self.sarsa.tensor_keys.action)) if loss_module is self.sarsa else None,
-            batch.get(("next", keys.reward)), batch.get(("next", keys.terminated)),
+            batch.get("observation"),
+            batch.get(keys.action),
+            batch.get(("next", "observation")),
+            batch.get(("next", self.sarsa.tensor_keys.action))
+            if loss_module is self.sarsa
+            else None,
+            batch.get(("next", keys.reward)),
+            batch.get(("next", keys.terminated)),
             None if loss_module.use_prioritized_weights is False else weights,
         )
-        if self.layers is None or tensors[0].dim() != 2 + self.lanes or not self._written_out_loss(loss_module):
+        if (
+            self.layers is None
+            or tensors[0].dim() != 2 + self.lanes
+            or not self._written_out_loss(loss_module)
+        ):
             loss, priority = self._autograd_step(loss_module, *tensors)
         elif self.compiled is not None and len(self.optimizer.state) == len(self.parameters):
             *state, hyper = self._adam_inputs()
@@ -204,8 +237,18 @@ class FusedSteps:
         batch.set(keys.priority, priority)
         return loss
 
-    def _loss(self, loss_module: LossModule, kernels, observation, action, next_observation,
-              next_action, reward, terminated, weights):
+    def _loss(
+        self,
+        loss_module: LossModule,
+        kernels,
+        observation,
+        action,
+        next_observation,
+        next_action,
+        reward,
+        terminated,
+        weights,
+    ):
         """The forward pass: the layers' outputs, the action as values' dtype, the chosen values,
         their targets, the loss of each row, the loss and the priorities (the squared TD errors).
         ``kernels``: the online network's kernel weights (the written-out path), else None (the
@@ -220,26 +263,43 @@ class FusedSteps:
             chosen = (q * one_hot).sum(-1)
         with torch.no_grad():
             if loss_module is self.sarsa:  # Q(s', a') with the online network, detached
-                next_q = _forward(kernels, next_observation)[-1] if manual else self.net(next_observation)
+                next_q = (
+                    _forward(kernels, next_observation)[-1]
+                    if manual
+                    else self.net(next_observation)
+                )
                 key = ("next", self.sarsa.tensor_keys.action)
                 next_value = self.sarsa._chosen_value(next_q, next_action, key).unsqueeze(-1)
             else:  # max_a' Q_target(s', a') as QValueModule picks it
-                next_q = (_forward(_kernel_weights(self.target_layers), next_observation)[-1]
-                          if manual else self.target_net(next_observation))
-                next_value = QValueModule._default_action_value(next_q, QValueModule._one_hot(next_q))
-        target = td0_return_estimate(gamma=loss_module.value_estimator.gamma,
-                                     next_state_value=next_value, reward=reward,
-                                     terminated=terminated).squeeze(-1)
+                next_q = (
+                    _forward(_kernel_weights(self.target_layers), next_observation)[-1]
+                    if manual
+                    else self.target_net(next_observation)
+                )
+                next_value = QValueModule._default_action_value(
+                    next_q, QValueModule._one_hot(next_q)
+                )
+        target = td0_return_estimate(
+            gamma=loss_module.value_estimator.gamma,
+            next_state_value=next_value,
+            reward=reward,
+            terminated=terminated,
+        ).squeeze(-1)
         if loss_module is self.sarsa:
             target = target.detach()
         with torch.no_grad():
             priority = (chosen - target).pow(2).unsqueeze(-1)
         loss_rows = distance_loss(chosen, target, loss_module.loss_function)
-        loss = (_lane_means(loss_rows, weights) if self.lanes
-                else loss_module._reduce_loss(loss_rows, weights=weights))
+        loss = (
+            _lane_means(loss_rows, weights)
+            if self.lanes
+            else loss_module._reduce_loss(loss_rows, weights=weights)
+        )
         return outputs, one_hot, chosen, target, loss_rows, loss, priority
 
-    def _autograd_step(self, loss_module: LossModule, *tensors) -> tuple[torch.Tensor, torch.Tensor]:
+    def _autograd_step(
+        self, loss_module: LossModule, *tensors
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Through autograd's ``backward`` and ``optimizer.step()``: any other network or loss."""
         *_, loss, priority = self._loss(loss_module, None, *tensors)
         for parameter in self.parameters:  # zero_grad(set_to_none=True) without its hooks
@@ -255,19 +315,32 @@ class FusedSteps:
         weights = tensors[-1]
         kernels = _kernel_weights(self.layers)
         outputs, one_hot, chosen, target, loss_rows, loss, priority = self._loss(
-            loss_module, kernels, *tensors)
+            loss_module, kernels, *tensors
+        )
         # autograd's backward of the mean (weighted: sum(l * w) / sum(w)), the loss and the choice
         if weights is None:
             grad_rows = torch.ones_like(loss_rows).div(loss_rows.shape[-1])
         else:
-            grad_rows = torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows) * weights
+            grad_rows = (
+                torch.ones_like(loss).div(weights.sum(-1)).unsqueeze(-1).expand_as(loss_rows)
+                * weights
+            )
         grad_chosen = _LOSS_BACKWARD[loss_module.loss_function](grad_rows, chosen, target)
-        grads = _backward(self.layers, kernels, outputs,
-                          grad_chosen.unsqueeze(-1).expand_as(one_hot) * one_hot)
+        grads = _backward(
+            self.layers, kernels, outputs, grad_chosen.unsqueeze(-1).expand_as(one_hot) * one_hot
+        )
         return loss, priority, grads
 
-    def _compiled_step(self, loss_module: LossModule, tensors: tuple, exp_avgs: list,
-                       exp_avg_sqs: list, max_exp_avg_sqs: list, steps: list, **hyper):
+    def _compiled_step(
+        self,
+        loss_module: LossModule,
+        tensors: tuple,
+        exp_avgs: list,
+        exp_avg_sqs: list,
+        max_exp_avg_sqs: list,
+        steps: list,
+        **hyper,
+    ):
         """:meth:`_written_out_step`, then ``torch.optim.adam.adam``'s update: one graph.
 
         The optimizer's state and settings come in as arguments, so that another instance of
@@ -276,8 +349,17 @@ class FusedSteps:
         loss, priority, grads = self._written_out_step(loss_module, *tensors)
         grad_of = dict(grads)
         with torch.no_grad():
-            adam(self.parameters, [grad_of[p] for p in self.parameters], exp_avgs, exp_avg_sqs,
-                 max_exp_avg_sqs, steps, foreach=False, fused=False, **hyper)
+            adam(
+                self.parameters,
+                [grad_of[p] for p in self.parameters],
+                exp_avgs,
+                exp_avg_sqs,
+                max_exp_avg_sqs,
+                steps,
+                foreach=False,
+                fused=False,
+                **hyper,
+            )
         return loss, priority
 
     def _adam_inputs(self) -> tuple[list, list, list, list, dict]:
@@ -285,13 +367,22 @@ class FusedSteps:
         learning rate as a tensor: a scheduler's new value is an input, not a recompilation)."""
         group = self.optimizer.param_groups[0]
         states = [self.optimizer.state[p] for p in self.parameters]
-        return ([state["exp_avg"] for state in states], [state["exp_avg_sq"] for state in states],
-                [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [],
-                [state["step"] for state in states],
-                {"lr": torch.tensor(group["lr"]), "beta1": group["betas"][0], "beta2": group["betas"][1],
-                 "eps": group["eps"], "weight_decay": group["weight_decay"],
-                 "amsgrad": group["amsgrad"], "maximize": group["maximize"],
-                 "decoupled_weight_decay": group["decoupled_weight_decay"]})
+        return (
+            [state["exp_avg"] for state in states],
+            [state["exp_avg_sq"] for state in states],
+            [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [],
+            [state["step"] for state in states],
+            {
+                "lr": torch.tensor(group["lr"]),
+                "beta1": group["betas"][0],
+                "beta2": group["betas"][1],
+                "eps": group["eps"],
+                "weight_decay": group["weight_decay"],
+                "amsgrad": group["amsgrad"],
+                "maximize": group["maximize"],
+                "decoupled_weight_decay": group["decoupled_weight_decay"],
+            },
+        )
 
 
 def _lane_means(loss: torch.Tensor, weights: torch.Tensor | None) -> torch.Tensor:
@@ -310,12 +401,18 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
     has step hooks: call ``optimizer.step()`` then.
     """
     group = optimizer.param_groups[0]
-    if (type(optimizer) is not torch.optim.Adam or len(optimizer.param_groups) != 1
-            or not group["fused"] or group["capturable"] or group["differentiable"]
-            or len(optimizer.state) != len(params)
-            or optimizer._optimizer_step_pre_hooks or optimizer._optimizer_step_post_hooks
-            or optim_module._global_optimizer_pre_hooks
-            or optim_module._global_optimizer_post_hooks):
+    if (
+        type(optimizer) is not torch.optim.Adam
+        or len(optimizer.param_groups) != 1
+        or not group["fused"]
+        or group["capturable"]
+        or group["differentiable"]
+        or len(optimizer.state) != len(params)
+        or optimizer._optimizer_step_pre_hooks
+        or optimizer._optimizer_step_post_hooks
+        or optim_module._global_optimizer_pre_hooks
+        or optim_module._global_optimizer_post_hooks
+    ):
         return False
     states = [optimizer.state[p] for p in params]
     _packed_steps(optimizer, states).add_(1)
@@ -323,12 +420,21 @@ def fused_adam_step(optimizer: torch.optim.Optimizer, params: list[torch.Tensor]
     beta1, beta2 = group["betas"]
     kernel = torch._fused_adamw_ if group["decoupled_weight_decay"] else torch._fused_adam_
     kernel(
-        params, [p.grad for p in params], [state["exp_avg"] for state in states],
+        params,
+        [p.grad for p in params],
+        [state["exp_avg"] for state in states],
         [state["exp_avg_sq"] for state in states],
-        [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [], steps,
-        amsgrad=group["amsgrad"], lr=group["lr"], beta1=beta1, beta2=beta2,
-        weight_decay=group["weight_decay"], eps=group["eps"], maximize=group["maximize"],
-        grad_scale=None, found_inf=None,
+        [state["max_exp_avg_sq"] for state in states] if group["amsgrad"] else [],
+        steps,
+        amsgrad=group["amsgrad"],
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        maximize=group["maximize"],
+        grad_scale=None,
+        found_inf=None,
     )
     return True
 
@@ -376,8 +482,10 @@ class FusedEGreedyPolicy(nn.Module):
         super().__init__()
         spec = exploration.spec[exploration.action_key]
         if not isinstance(spec, OneHot) or exploration.action_mask_key is not None:
-            raise ValueError("FusedEGreedyPolicy covers a one-hot action spec without an action "
-                             "mask; use TensorDictSequential(QValueActor, EGreedyModule) otherwise.")
+            raise ValueError(
+                "FusedEGreedyPolicy covers a one-hot action spec without an action "
+                "mask; use TensorDictSequential(QValueActor, EGreedyModule) otherwise."
+            )
         # not "spec": the collector reads a policy's spec through TensorDictModule
         self.net, self.exploration, self.action_spec = net, exploration, spec
         self._q = module_free_forward(net)

@@ -30,13 +30,14 @@ resetting. ``resume=auto`` (or ``true``) continues from it, each lane bit for bi
 uninterrupted run; without a checkpoint, ``resume=auto`` trains the incomplete lanes from their
 start and skips the complete ones.
 """
+
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -59,12 +60,30 @@ from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
-    ConfigError, EpisodeSeeds, Job, Progress, Run, checkpoint_dir, epsilon, learner_state,
-    load_checkpoint, load_learner_state, make_actor, make_beta_scheduler, make_collector, make_env,
-    make_learner, make_logger, make_sampler, remove_checkpoint, save_checkpoint, stored_keys,
-    train_loop, truncate_eval_csv, validate,
+    ConfigError,
+    EpisodeSeeds,
+    Job,
+    Progress,
+    Run,
+    checkpoint_dir,
+    epsilon,
+    learner_state,
+    load_checkpoint,
+    load_learner_state,
+    make_actor,
+    make_beta_scheduler,
+    make_collector,
+    make_env,
+    make_learner,
+    make_logger,
+    make_sampler,
+    remove_checkpoint,
+    save_checkpoint,
+    stored_keys,
+    train_loop,
+    truncate_eval_csv,
+    validate,
 )
-
 
 CHECKPOINT_INTERVAL_S = 30.0  # an interrupted job loses at most this much training, and a bit
 
@@ -84,30 +103,48 @@ def lane_config(cfg: DictConfig, seed: int) -> DictConfig:
 def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     """Raises :class:`ConfigError` for what lanes cannot do; returns the lanes' run directories."""
     seeds = lane_seeds(cfg)
-    if not seeds or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds) \
-            or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each).")
+    if (
+        not seeds
+        or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds)
+        or len(set(seeds)) != len(seeds)
+    ):
+        raise ConfigError(
+            f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each)."
+        )
     if cfg.compile is True:
-        raise ConfigError("compile=true is invalid with lanes (seed=[...]): a lane must be bit for "
-                          "bit its single run, and a compiled step rounds differently; use compile=false.")
+        raise ConfigError(
+            "compile=true is invalid with lanes (seed=[...]): a lane must be bit for "
+            "bit its single run, and a compiled step rounds differently; use compile=false."
+        )
     if cfg.device != "cpu":
-        raise ConfigError(f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu.")
+        raise ConfigError(
+            f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu."
+        )
     if cfg.buffer.name == "paper_prioritized":
-        raise ConfigError("buffer=paper_prioritized is invalid with lanes (seed=[...]): its writer "
-                          "evicts within one run's 1-D storage; run the seeds one by one.")
+        raise ConfigError(
+            "buffer=paper_prioritized is invalid with lanes (seed=[...]): its writer "
+            "evicts within one run's 1-D storage; run the seeds one by one."
+        )
     if cfg.logger.backend == "wandb":
-        raise ConfigError("logger=wandb is invalid with lanes (seed=[...]): one process would hold "
-                          "a wandb run per lane; use logger=csv or logger=tensorboard.")
+        raise ConfigError(
+            "logger=wandb is invalid with lanes (seed=[...]): one process would hold "
+            "a wandb run per lane; use logger=csv or logger=tensorboard."
+        )
     dirs = [run_dir / f"seed={s}" for s in seeds]
     for seed, lane_dir in zip(seeds, dirs):
         lane = lane_config(cfg, seed)
         if lane.resume is True:  # the job's checkpoint, checked below, holds the lanes' state
             lane.resume = "auto"
         validate(lane, lane_dir)
-    if cfg.resume is True and checkpoint_dir(run_dir) is None and not all(
-            _complete(cfg, d) for d in dirs):
-        raise ConfigError(f"resume=true but {run_dir} holds no lanes checkpoint: run without "
-                          "resume=true first (resume=auto continues a job whether or not it has one).")
+    if (
+        cfg.resume is True
+        and checkpoint_dir(run_dir) is None
+        and not all(_complete(cfg, d) for d in dirs)
+    ):
+        raise ConfigError(
+            f"resume=true but {run_dir} holds no lanes checkpoint: run without "
+            "resume=true first (resume=auto continues a job whether or not it has one)."
+        )
     return dirs
 
 
@@ -143,14 +180,16 @@ def checkpointable(env: gym.Env) -> bool:
     return not isinstance(env.unwrapped, gym.utils.EzPickle)
 
 
-def make_lane_env(env_id: str, seeds: list[int],
-                  restored: list[LaneEnv] | None = None) -> tuple[GymWrapper, list[LaneEnv]]:
+def make_lane_env(
+    env_id: str, seeds: list[int], restored: list[LaneEnv] | None = None
+) -> tuple[GymWrapper, list[LaneEnv]]:
     """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env` does
     (or the ``restored`` envs of a checkpoint).
 
     ``AutoresetMode.DISABLED``: TorchRL resets each lane when its episode ends, as it resets a
     single env, so each lane's transitions are its single run's.
     """
+
     def lane(i, seed):
         if restored is not None:
             return restored[i]
@@ -158,8 +197,10 @@ def make_lane_env(env_id: str, seeds: list[int],
             warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
             return LaneEnv(EpisodeSeeds(gym.make(env_id), seed))
 
-    envs = gym.vector.SyncVectorEnv([lambda i=i, s=s: lane(i, s) for i, s in enumerate(seeds)],
-                                    autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+    envs = gym.vector.SyncVectorEnv(
+        [lambda i=i, s=s: lane(i, s) for i, s in enumerate(seeds)],
+        autoreset_mode=gym.vector.AutoresetMode.DISABLED,
+    )
     return GymWrapper(envs, device=None), envs.envs
 
 
@@ -172,8 +213,9 @@ class LaneEGreedyPolicy(nn.Module):
     with ``eps[i]`` (set it in place).
     """
 
-    def __init__(self, nets: list[nn.Module], eps: torch.Tensor, generators: list[torch.Generator],
-                 spec):
+    def __init__(
+        self, nets: list[nn.Module], eps: torch.Tensor, generators: list[torch.Generator], spec
+    ):
         super().__init__()
         self.eps, self.generators = eps, generators
         self.q = [module_free_forward(net) for net in nets]
@@ -186,8 +228,9 @@ class LaneEGreedyPolicy(nn.Module):
             action = greedy_one_hot(q(x))
             if explore:
                 coin = torch.rand((), generator=generator) < eps
-                random = F.one_hot(torch.randint(self.actions, (), generator=generator),
-                                   self.actions).to(self.dtype)
+                random = F.one_hot(
+                    torch.randint(self.actions, (), generator=generator), self.actions
+                ).to(self.dtype)
                 action = torch.where(coin.unsqueeze(-1), random, action)
             actions.append(action)
         return torch.stack(actions)
@@ -238,7 +281,9 @@ def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
     OmegaConf.save(cfg, hydra_dir / "config.yaml")
     job_overrides = run_dir / ".hydra" / "overrides.yaml"
     overrides = yaml.safe_load(job_overrides.read_text()) if job_overrides.is_file() else []
-    overrides = [o for o in overrides or [] if not str(o).startswith("seed=")] + [f"seed={cfg.seed}"]
+    overrides = [o for o in overrides or [] if not str(o).startswith("seed=")] + [
+        f"seed={cfg.seed}"
+    ]
     (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
 
 
@@ -246,19 +291,19 @@ def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
 class Lanes:
     """What the lanes share and what each keeps, built as each lane's single run builds its own."""
 
-    env: GymWrapper                 # the lanes' envs, batched
-    lane_envs: list[LaneEnv]        # per lane: its env inside the batched one
-    eval_envs: list[tuple]          # per lane: (GymWrapper, EpisodeSeeds) of make_env
-    nets: list[nn.Module]           # per lane: its Q-network (its parameters train in place)
-    eps: torch.Tensor               # per lane: its epsilon (the policy reads it at every step)
+    env: GymWrapper  # the lanes' envs, batched
+    lane_envs: list[LaneEnv]  # per lane: its env inside the batched one
+    eval_envs: list[tuple]  # per lane: (GymWrapper, EpisodeSeeds) of make_env
+    nets: list[nn.Module]  # per lane: its Q-network (its parameters train in place)
+    eps: torch.Tensor  # per lane: its epsilon (the policy reads it at every step)
     generators: list[torch.Generator]  # per lane: its exploration draws
     bellman_loss: DQNLoss
     sarsa_loss: SARSALoss
-    optimizer: torch.optim.Adam     # over every lane's parameters
-    gradient_step: Callable         # over the lane network: [lanes, rows] batches
+    optimizer: torch.optim.Adam  # over every lane's parameters
+    gradient_step: Callable  # over the lane network: [lanes, rows] batches
     target_update: LaneHardUpdate
     rb: TensorDictReplayBuffer
-    beta: LambdaScheduler | None    # prioritized replay's importance-sampling exponent
+    beta: LambdaScheduler | None  # prioritized replay's importance-sampling exponent
     keys: set
     collector: Collector
 
@@ -278,11 +323,15 @@ class Lanes:
             net.load_state_dict(net_state)
         load_learner_state(state, self.bellman_loss, self.optimizer, self.beta)
         self.rb.loads(buffer)
-        for generator, generator_state in zip(self.generators, state["policy_generators"], strict=True):
+        for generator, generator_state in zip(
+            self.generators, state["policy_generators"], strict=True
+        ):
             generator.set_state(generator_state)
 
 
-def make_lanes(cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] | None = None) -> Lanes:
+def make_lanes(
+    cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] | None = None
+) -> Lanes:
     """The lanes of ``seeds``, ready to collect: every random draw so far each lane's single run's
     (with ``restored_envs``, the envs of a checkpoint, whose state the caller then loads)."""
     # per lane, as its single run: the network from torch.manual_seed(seed), then a generator
@@ -297,21 +346,34 @@ def make_lanes(cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] |
     env, lane_envs = make_lane_env(cfg.env.id, seeds, restored_envs)
     spec = eval_envs[0][0].action_spec
     lane_actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
-    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, lane_actor, spec, lanes=True)
+    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(
+        cfg, lane_actor, spec, lanes=True
+    )
     eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
     policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
     rb = make_lane_buffer(cfg, seeds)
     for lane_env in restored_envs or ():
         lane_env.resume()
     return Lanes(
-        env=env, lane_envs=lane_envs, eval_envs=eval_envs, nets=nets, eps=eps, generators=generators,
-        bellman_loss=bellman_loss, sarsa_loss=sarsa_loss, optimizer=optimizer,
-        gradient_step=gradient_step, target_update=LaneHardUpdate(bellman_loss),
-        rb=rb, beta=make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None,
+        env=env,
+        lane_envs=lane_envs,
+        eval_envs=eval_envs,
+        nets=nets,
+        eps=eps,
+        generators=generators,
+        bellman_loss=bellman_loss,
+        sarsa_loss=sarsa_loss,
+        optimizer=optimizer,
+        gradient_step=gradient_step,
+        target_update=LaneHardUpdate(bellman_loss),
+        rb=rb,
+        beta=make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None,
         keys=stored_keys(bellman_loss, sarsa_loss),
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
-        collector=make_collector(env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])),
+        collector=make_collector(
+            env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])
+        ),
     )
 
 
@@ -337,8 +399,11 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     else:
         todo = list(range(len(seeds)))
     if len(todo) < len(seeds):
-        print(f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
-              f"training {[seeds[i] for i in todo]}", file=sys.stderr)
+        print(
+            f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
+            f"training {[seeds[i] for i in todo]}",
+            file=sys.stderr,
+        )
     seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
     torch.set_num_threads(1)
     lanes = len(seeds)
@@ -346,8 +411,11 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     parts = make_lanes(cfg, seeds, state["envs"] if state else None)
     can_checkpoint = all(checkpointable(env) for env in parts.lane_envs)
     if not can_checkpoint:
-        warnings.warn(f"{cfg.env.id} does not pickle with its state: these lanes keep no checkpoint "
-                      "(an interrupted job trains its incomplete lanes again).", stacklevel=2)
+        warnings.warn(
+            f"{cfg.env.id} does not pickle with its state: these lanes keep no checkpoint "
+            "(an interrupted job trains its incomplete lanes again).",
+            stacklevel=2,
+        )
 
     progress = [Progress() for _ in seeds]
     running, iterations, wall_s = [True] * lanes, 0, 0.0
@@ -359,32 +427,65 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
             parts.eps[lane] = epsilon(cfg, p.episode)
     runs = []
     for seed, lane_cfg, lane_dir, p, (eval_env, eval_seeded), net, on in zip(
-            seeds, lane_cfgs, lane_dirs, progress, parts.eval_envs, parts.nets, running):
+        seeds, lane_cfgs, lane_dirs, progress, parts.eval_envs, parts.nets, running
+    ):
         _write_lane_dir(lane_cfg, lane_dir, run_dir)
         truncate_eval_csv(lane_dir / "eval.csv", p.episode)  # rows after the checkpoint come again
-        runs.append(Run(seed, lane_dir, p, eval_env, eval_seeded, net, make_logger(lane_cfg, lane_dir),
-                        running=on))
+        runs.append(
+            Run(
+                seed,
+                lane_dir,
+                p,
+                eval_env,
+                eval_seeded,
+                net,
+                make_logger(lane_cfg, lane_dir),
+                running=on,
+            )
+        )
     last_checkpoint = time.perf_counter()
 
     def save(job: Job) -> None:  # after a lane's evaluation, at most every CHECKPOINT_INTERVAL_S
         nonlocal last_checkpoint
-        if (can_checkpoint and any(r.running for r in runs)
-                and time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S):
-            save_checkpoint(run_dir, cfg, {
-                **parts.state_dict(), "seeds": seeds, "progress": [asdict(p) for p in progress],
-                "running": [r.running for r in runs], "iterations": job.iterations, "wall_s": job.wall_s,
-            }, parts.rb)
+        if (
+            can_checkpoint
+            and any(r.running for r in runs)
+            and time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S
+        ):
+            save_checkpoint(
+                run_dir,
+                cfg,
+                {
+                    **parts.state_dict(),
+                    "seeds": seeds,
+                    "progress": [asdict(p) for p in progress],
+                    "running": [r.running for r in runs],
+                    "iterations": job.iterations,
+                    "wall_s": job.wall_s,
+                },
+                parts.rb,
+            )
             last_checkpoint = time.perf_counter()
 
     keys = parts.keys
-    train_loop(Job(
-        cfg=cfg, runs=runs, collector=parts.collector,
-        store=lambda data: parts.rb.extend(data.select(*keys).reshape(1, lanes)),
-        rb=parts.rb, bellman_loss=parts.bellman_loss, sarsa_loss=parts.sarsa_loss,
-        gradient_step=parts.gradient_step, beta=parts.beta, eps=parts.eps,
-        copy_target=parts.target_update.step, checkpoint=save,
-        describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes",
-        iterations=iterations, wall_s=wall_s,
-    ))
+    train_loop(
+        Job(
+            cfg=cfg,
+            runs=runs,
+            collector=parts.collector,
+            store=lambda data: parts.rb.extend(data.select(*keys).reshape(1, lanes)),
+            rb=parts.rb,
+            bellman_loss=parts.bellman_loss,
+            sarsa_loss=parts.sarsa_loss,
+            gradient_step=parts.gradient_step,
+            beta=parts.beta,
+            eps=parts.eps,
+            copy_target=parts.target_update.step,
+            checkpoint=save,
+            describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} {lanes} lanes",
+            iterations=iterations,
+            wall_s=wall_s,
+        )
+    )
     remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
     return progress

@@ -36,6 +36,7 @@ it needs no change), and samples carry them too.
 
 Application module: imports torch, tensordict, torchrl and torchrl_dqbs.
 """
+
 from __future__ import annotations
 
 import json
@@ -63,7 +64,10 @@ __all__ = ["LowestPriorityWriter", "PaperPrioritizedSampler", "POINTER_KEYS"]
 
 # Per stored transition (int64, one value each):
 WRITE_ID = ("paper_buffer", "write_id")  # the serial number of the write that stored it
-PREDECESSOR = ("paper_buffer", "predecessor")  # slot of the previous transition of its episode, or -1
+PREDECESSOR = (
+    "paper_buffer",
+    "predecessor",
+)  # slot of the previous transition of its episode, or -1
 PREDECESSOR_ID = ("paper_buffer", "predecessor_id")  # the write_id that slot had when linked
 SUCCESSOR = ("paper_buffer", "successor")  # slot of the next transition of its episode, or -1
 POINTER_KEYS = (WRITE_ID, PREDECESSOR, PREDECESSOR_ID, SUCCESSOR)
@@ -145,7 +149,11 @@ class LowestPriorityWriter(Writer):
     # -- where rows go ---------------------------------------------------------
     def _end_flags(self, data: TensorDictBase) -> torch.Tensor:
         keys = () if self.end_key is None else (self.end_key,)
-        if self.end_key is not None and _last(self.end_key) == "done" and data.get(self.end_key, None) is None:
+        if (
+            self.end_key is not None
+            and _last(self.end_key) == "done"
+            and data.get(self.end_key, None) is None
+        ):
             keys = tuple(_replace_last(self.end_key, flag) for flag in ("terminated", "truncated"))
         ends = torch.zeros(data.shape[0], dtype=torch.bool)
         for key in keys:
@@ -173,8 +181,10 @@ class LowestPriorityWriter(Writer):
         else:
             lowest = torch.sort(values, stable=True).indices[:m]
         # the new transition's tree value, computed as PrioritizedSampler.update_priority does
-        new = torch.pow(torch.as_tensor(sampler.default_priority, device=sampler.device)
-                        + sampler._eps, sampler._alpha).to(values.dtype)
+        new = torch.pow(
+            torch.as_tensor(sampler.default_priority, device=sampler.device) + sampler._eps,
+            sampler._alpha,
+        ).to(values.dtype)
         taken = int((values[lowest] < new).sum())  # ascending: a prefix
         return lowest[:taken], taken
 
@@ -205,17 +215,22 @@ class LowestPriorityWriter(Writer):
                 take = min(n - start, capacity)
                 slots, kept = self._lowest(take)
                 slots = slots.to(device)
-            self._write(data[start:start + kept], slots, ends[start:start + take],
-                        trajectories[start:start + take])
-            index[start:start + kept] = slots
+            self._write(
+                data[start : start + kept],
+                slots,
+                ends[start : start + take],
+                trajectories[start : start + take],
+            )
+            index[start : start + kept] = slots
             start += take
             if kept:
                 # the priorities of the new rows: the next part's lowest slots are not these
                 self._mark_update_entities(slots)
         return index
 
-    def _write(self, rows: TensorDictBase, slots: torch.Tensor, ends: torch.Tensor,
-               trajectories: list) -> None:
+    def _write(
+        self, rows: TensorDictBase, slots: torch.Tensor, ends: torch.Tensor, trajectories: list
+    ) -> None:
         """Stores ``rows`` at ``slots``, linked to their predecessors; the rows of
         ``ends`` / ``trajectories`` beyond ``len(rows)`` were dropped."""
         kept = rows.shape[0]
@@ -264,8 +279,11 @@ class LowestPriorityWriter(Writer):
             entity.mark_update(index)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"serial": self._serial, "write_count": self._write_count,
-                "open": [[key, slot, write] for key, (slot, write) in self._open.items()]}
+        return {
+            "serial": self._serial,
+            "write_count": self._write_count,
+            "open": [[key, slot, write] for key, (slot, write) in self._open.items()],
+        }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._serial = int(state_dict["serial"])
@@ -318,8 +336,11 @@ class _PointerTrajectories:
         successor's own pointer must lead back to this write."""
         after = self.successor_slot[pos]
         safe = after.clamp_min(0)
-        valid = ((after >= 0) & (self.predecessor_slot[safe] == pos)
-                 & (self.predecessor_id[safe] == self.write_id[pos]))
+        valid = (
+            (after >= 0)
+            & (self.predecessor_slot[safe] == pos)
+            & (self.predecessor_id[safe] == self.write_id[pos])
+        )
         return torch.where(valid, after, pos), valid
 
     def walk(self, pos: torch.Tensor, back: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -337,7 +358,9 @@ class _PointerTrajectories:
     def before(self, anchors: list[int], backs: list[int]) -> list[int]:
         """The positions ``backs`` predecessors before ``anchors``, through the pointers."""
         walk, _ = self.walk(torch.tensor(anchors, dtype=torch.long, device=self.device), max(backs))
-        return walk[torch.tensor(backs, device=self.device), torch.arange(len(anchors), device=self.device)].tolist()
+        return walk[
+            torch.tensor(backs, device=self.device), torch.arange(len(anchors), device=self.device)
+        ].tolist()
 
     def action_at(self, flat: torch.Tensor) -> torch.Tensor:
         return self.action.index_select(0, flat)
@@ -392,10 +415,20 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
                 "lowest priority in the sum tree, which holds p ** alpha (all 1 at alpha=0)."
             )
         super().__init__(
-            max_capacity, alpha, beta, eps, backward_steps,
-            end_key=None, traj_key=None, action_key=action_key, chain_keys=chain_keys,
-            stepwise=stepwise, squared_td_error=squared_td_error, dtype=dtype,
-            reduction=reduction, max_priority_within_buffer=max_priority_within_buffer,
+            max_capacity,
+            alpha,
+            beta,
+            eps,
+            backward_steps,
+            end_key=None,
+            traj_key=None,
+            action_key=action_key,
+            chain_keys=chain_keys,
+            stepwise=stepwise,
+            squared_td_error=squared_td_error,
+            dtype=dtype,
+            reduction=reduction,
+            max_priority_within_buffer=max_priority_within_buffer,
             device=device,
         )
 
@@ -438,4 +471,3 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
             f"{type(self).__name__}(backward_steps={self.backward_steps}, alpha={self.alpha}, "
             f"beta={self.beta}, eps={self._eps}; the paper code's buffer rule, a reproduction)"
         )
-

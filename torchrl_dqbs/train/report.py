@@ -61,6 +61,7 @@ Notebook use: :func:`load_runs`, :func:`summarize`, :func:`versus`, :func:`plot_
 The plotting functions build :class:`matplotlib.figure.Figure` objects directly (no
 pyplot, no global backend switch; PNGs are rendered by Agg).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -113,8 +114,20 @@ ABLATION_KEYS: tuple[str, ...] = (
 CELL_KEYS: tuple[str, ...] = ("env", "buffer", "algo")
 EVAL_COLUMNS: tuple[str, ...] = ("episode", "frames", "return", "return_smoothed", "wall_s")
 RUN_COLUMNS: tuple[str, ...] = (
-    "run_dir", "status", "reason", "env", "buffer", "algo", "seed", "episodes",
-    "backward_steps", "buffer.size", "buffer.alpha", "buffer.beta", "lr", "overrides",
+    "run_dir",
+    "status",
+    "reason",
+    "env",
+    "buffer",
+    "algo",
+    "seed",
+    "episodes",
+    "backward_steps",
+    "buffer.size",
+    "buffer.alpha",
+    "buffer.beta",
+    "lr",
+    "overrides",
 )
 _CONFIG_PATHS = {  # column -> dotted config key
     "env": "env.name",
@@ -139,8 +152,12 @@ ALGO_LABELS = {
 _ENV_ORDER = list(ENV_LABELS)
 _BUFFER_ORDER = ["random", "prioritized"]
 _ALGO_ORDER = ["dqn", "backward_dqn", "multibatch_dqn", "dqbs"]
-_ALGO_COLORS = {"dqn": "tab:blue", "backward_dqn": "tab:orange",
-                "multibatch_dqn": "tab:green", "dqbs": "tab:red"}
+_ALGO_COLORS = {
+    "dqn": "tab:blue",
+    "backward_dqn": "tab:orange",
+    "multibatch_dqn": "tab:green",
+    "dqbs": "tab:red",
+}
 
 #: The paper's Figure 2 at the last episode, read by eye off its plots (APPROXIMATE:
 #: +-5 on CartPole, +-15 elsewhere), transcribed from shared/paper/figure2-values.md.
@@ -185,6 +202,7 @@ class ReportError(Exception):
 
 # --------------------------------------------------------------------------- loading
 
+
 def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
     """Every directory under ``dirs`` (recursively, the dirs themselves included) that
     holds ``.hydra/config.yaml``; sorted, duplicates removed. Raises :class:`ReportError`
@@ -215,7 +233,9 @@ def _is_lanes_job(run_dir: Path) -> bool:
     from omegaconf import ListConfig, OmegaConf
 
     try:
-        return isinstance(OmegaConf.load(run_dir / ".hydra" / "config.yaml").get("seed"), ListConfig)
+        return isinstance(
+            OmegaConf.load(run_dir / ".hydra" / "config.yaml").get("seed"), ListConfig
+        )
     except Exception:  # noqa: BLE001 - an unreadable config is reported as a failed run
         return False
 
@@ -350,8 +370,7 @@ def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFra
     if cfg_err:
         status, reason = "failed", cfg_err
     elif info.get("env") is None or info.get("algo") is None or info.get("buffer") is None:
-        absent = [p for c, p in _CONFIG_PATHS.items()
-                  if c in CELL_KEYS and info.get(c) is None]
+        absent = [p for c, p in _CONFIG_PATHS.items() if c in CELL_KEYS and info.get(c) is None]
         status, reason = "failed", f"config lacks {', '.join(absent)}"
     elif ev_err:
         status, reason = ("failed" if failed or ev_err == "no eval.csv" else "incomplete"), ev_err
@@ -369,8 +388,12 @@ def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFra
         else:
             reason = f"{reason}; FAILED: {failed}"
 
-    meta = {"run_dir": str(run_dir), "status": status, "reason": reason,
-            "overrides": _read_overrides(run_dir)}
+    meta = {
+        "run_dir": str(run_dir),
+        "status": status,
+        "reason": reason,
+        "overrides": _read_overrides(run_dir),
+    }
     for col in keys_to_paths(keys):
         meta[col] = info.get(col)
     if ev is None:
@@ -382,8 +405,9 @@ def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFra
     return ev[ordered + list(EVAL_COLUMNS)]
 
 
-def load_runs(dirs: str | os.PathLike | Iterable[str | os.PathLike],
-              keys: Sequence[str] = ()) -> pd.DataFrame:
+def load_runs(
+    dirs: str | os.PathLike | Iterable[str | os.PathLike], keys: Sequence[str] = ()
+) -> pd.DataFrame:
     """All runs under ``dirs`` -> one row per evaluation (columns: :data:`RUN_COLUMNS`,
     any extra dotted config ``keys``, then :data:`EVAL_COLUMNS`). Runs without a readable
     evaluation keep one row with NaN evaluation fields so that they can be listed."""
@@ -398,8 +422,10 @@ def load_runs(dirs: str | os.PathLike | Iterable[str | os.PathLike],
 
 # --------------------------------------------------------------------------- statistics
 
-def bootstrap_ci(values: Sequence[float], confidence: float = 0.95, seed: int = 0,
-                 n_resamples: int = 9999) -> tuple[float, float]:
+
+def bootstrap_ci(
+    values: Sequence[float], confidence: float = 0.95, seed: int = 0, n_resamples: int = 9999
+) -> tuple[float, float]:
     """Percentile-bootstrap CI of the mean (``scipy.stats.bootstrap``, fixed seed);
     ``(nan, nan)`` with fewer than 2 values - a CI is never invented from one seed."""
     from scipy import stats
@@ -410,10 +436,20 @@ def bootstrap_ci(values: Sequence[float], confidence: float = 0.95, seed: int = 
     if np.all(x == x[0]):
         return float(x[0]), float(x[0])
     gen = np.random.default_rng(seed)
-    seed_kw = ({"rng": gen} if "rng" in inspect.signature(stats.bootstrap).parameters
-               else {"random_state": gen})
-    res = stats.bootstrap((x,), np.mean, confidence_level=confidence, method="percentile",
-                          n_resamples=n_resamples, vectorized=True, **seed_kw)
+    seed_kw = (
+        {"rng": gen}
+        if "rng" in inspect.signature(stats.bootstrap).parameters
+        else {"random_state": gen}
+    )
+    res = stats.bootstrap(
+        (x,),
+        np.mean,
+        confidence_level=confidence,
+        method="percentile",
+        n_resamples=n_resamples,
+        vectorized=True,
+        **seed_kw,
+    )
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
@@ -477,8 +513,12 @@ def _value_key(v: Any) -> tuple:
 
 def _group_sort_key(row: tuple, extra: Sequence[str]) -> tuple:
     env, buf, algo, *rest = row
-    return (_order(env, _ENV_ORDER), _order(buf, _BUFFER_ORDER), _order(algo, _ALGO_ORDER),
-            *(_value_key(v) for v in rest))
+    return (
+        _order(env, _ENV_ORDER),
+        _order(buf, _BUFFER_ORDER),
+        _order(algo, _ALGO_ORDER),
+        *(_value_key(v) for v in rest),
+    )
 
 
 def _resolve_group_by(df: pd.DataFrame, group_by: Sequence[str] | None) -> list[str]:
@@ -487,8 +527,10 @@ def _resolve_group_by(df: pd.DataFrame, group_by: Sequence[str] | None) -> list[
     extra = [k for k in group_by if k not in CELL_KEYS]
     missing = [k for k in extra if k not in df.columns]
     if missing:
-        raise ReportError(f"--group-by key(s) not loaded: {', '.join(missing)} "
-                          "(pass them to load_runs(..., keys=...))")
+        raise ReportError(
+            f"--group-by key(s) not loaded: {', '.join(missing)} "
+            "(pass them to load_runs(..., keys=...))"
+        )
     absent = [k for k in extra if df[k].map(_hashable).isna().all()]
     if absent:
         raise ReportError(f"--group-by key(s) in no run's config: {', '.join(absent)}")
@@ -511,7 +553,7 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
     groups: dict[tuple, list[int]] = {}
     for i, row in runs.iterrows():
         groups.setdefault(tuple(_hashable(row[k]) for k in keys), []).append(i)
-    groups_per_cell = collections.Counter(gkey[:len(CELL_KEYS)] for gkey in groups)
+    groups_per_cell = collections.Counter(gkey[: len(CELL_KEYS)] for gkey in groups)
 
     rows = []
     for gkey in sorted(groups, key=lambda r: _group_sort_key(r, extra)):
@@ -530,20 +572,41 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
             row[f"{name}_ci_low"], row[f"{name}_ci_high"] = lo, hi
         lengths = set(done["episodes"]) if len(done) else set(members["episodes"])
         paper = PAPER_FIGURE2_FINAL.get(tuple(gkey[:3]), math.nan)
-        at_paper_settings = (lengths == {PAPER_EPISODES.get(gkey[0])}
-                             and groups_per_cell[gkey[:len(CELL_KEYS)]] == 1)
+        at_paper_settings = (
+            lengths == {PAPER_EPISODES.get(gkey[0])}
+            and groups_per_cell[gkey[: len(CELL_KEYS)]] == 1
+        )
         row["paper_final"] = paper if at_paper_settings else math.nan
         rows.append(row)
-    out = pd.DataFrame(rows, columns=[*keys, "n_seeds", "seeds", "n_not_complete",
-                                      "final_mean", "final_std", "final_ci_low",
-                                      "final_ci_high", "auc_mean", "auc_std", "auc_ci_low",
-                                      "auc_ci_high", "paper_final"])
+    out = pd.DataFrame(
+        rows,
+        columns=[
+            *keys,
+            "n_seeds",
+            "seeds",
+            "n_not_complete",
+            "final_mean",
+            "final_std",
+            "final_ci_low",
+            "final_ci_high",
+            "auc_mean",
+            "auc_std",
+            "auc_ci_low",
+            "auc_ci_high",
+            "paper_final",
+        ],
+    )
     out.attrs["group_by"] = extra
     return out
 
 
-def difference_ci(a: Sequence[float], b: Sequence[float], confidence: float = 0.95,
-                  seed: int = 0, n_resamples: int = 9999) -> tuple[float, float]:
+def difference_ci(
+    a: Sequence[float],
+    b: Sequence[float],
+    confidence: float = 0.95,
+    seed: int = 0,
+    n_resamples: int = 9999,
+) -> tuple[float, float]:
     """Percentile-bootstrap CI of ``mean(a) - mean(b)``, the seeds of each resampled
     independently (``scipy.stats.bootstrap``, fixed seed); NaN unless both have 2 values."""
     from scipy import stats
@@ -554,11 +617,20 @@ def difference_ci(a: Sequence[float], b: Sequence[float], confidence: float = 0.
     if np.all(x == x[0]) and np.all(y == y[0]):
         return float(x[0] - y[0]), float(x[0] - y[0])
     gen = np.random.default_rng(seed)
-    seed_kw = ({"rng": gen} if "rng" in inspect.signature(stats.bootstrap).parameters
-               else {"random_state": gen})
-    res = stats.bootstrap((x, y), lambda u, v, axis: u.mean(axis) - v.mean(axis),
-                          confidence_level=confidence, method="percentile",
-                          n_resamples=n_resamples, vectorized=True, **seed_kw)
+    seed_kw = (
+        {"rng": gen}
+        if "rng" in inspect.signature(stats.bootstrap).parameters
+        else {"random_state": gen}
+    )
+    res = stats.bootstrap(
+        (x, y),
+        lambda u, v, axis: u.mean(axis) - v.mean(axis),
+        confidence_level=confidence,
+        method="percentile",
+        n_resamples=n_resamples,
+        vectorized=True,
+        **seed_kw,
+    )
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
@@ -573,13 +645,17 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
 
     swept = swept_keys(df)
     if swept:
-        raise ReportError(f"versus() pools a cell's seeds, but {', '.join(swept)} vary inside "
-                          "a cell (an ablation); select one setting of it first")
+        raise ReportError(
+            f"versus() pools a cell's seeds, but {', '.join(swept)} vary inside "
+            "a cell (an ablation); select one setting of it first"
+        )
     runs = run_table(df)
     runs = runs[runs["status"] == "complete"]
     rows = []
     cells = runs[["env", "buffer"]].drop_duplicates().itertuples(index=False)
-    for env, buf in sorted(cells, key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER))):
+    for env, buf in sorted(
+        cells, key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER))
+    ):
         cell = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
         ours, base = cell[cell["algo"] == algo], cell[cell["algo"] == baseline]
         if ours.empty or base.empty:
@@ -588,14 +664,41 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
             x, y = ours[metric].to_numpy(float), base[metric].to_numpy(float)
             lo, hi = difference_ci(x, y)
             u = stats.mannwhitneyu(x, y, alternative="two-sided").statistic
-            rows.append({"env": env, "buffer": buf, "metric": metric, "algo": algo,
-                         "baseline": baseline, "n_algo": x.size, "n_baseline": y.size,
-                         "algo_mean": x.mean(), "baseline_mean": y.mean(),
-                         "difference": x.mean() - y.mean(), "ci_low": lo, "ci_high": hi,
-                         "p_improvement": float(u) / (x.size * y.size)})
-    return pd.DataFrame(rows, columns=["env", "buffer", "metric", "algo", "baseline", "n_algo",
-                                       "n_baseline", "algo_mean", "baseline_mean",
-                                       "difference", "ci_low", "ci_high", "p_improvement"])
+            rows.append(
+                {
+                    "env": env,
+                    "buffer": buf,
+                    "metric": metric,
+                    "algo": algo,
+                    "baseline": baseline,
+                    "n_algo": x.size,
+                    "n_baseline": y.size,
+                    "algo_mean": x.mean(),
+                    "baseline_mean": y.mean(),
+                    "difference": x.mean() - y.mean(),
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "p_improvement": float(u) / (x.size * y.size),
+                }
+            )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "env",
+            "buffer",
+            "metric",
+            "algo",
+            "baseline",
+            "n_algo",
+            "n_baseline",
+            "algo_mean",
+            "baseline_mean",
+            "difference",
+            "ci_low",
+            "ci_high",
+            "p_improvement",
+        ],
+    )
 
 
 def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -618,25 +721,32 @@ def _require_rliable() -> None:
         import rliable.library
         import rliable.metrics  # noqa: F401
     except ImportError as e:
-        raise ReportError(f"the report's statistics need rliable ({e}): "
-                          "pip install -e '.[report]' -c constraints.txt") from None
+        raise ReportError(
+            f"the report's statistics need rliable ({e}): "
+            "pip install -e '.[report]' -c constraints.txt"
+        ) from None
 
 
 def _complete_runs(df: pd.DataFrame, extra: Sequence[str]) -> pd.DataFrame:
     runs = run_table(df)
-    runs = runs[(runs["status"] == "complete") & runs["env"].notna() & runs["algo"].notna()
-                & runs["buffer"].notna()].copy()
+    runs = runs[
+        (runs["status"] == "complete")
+        & runs["env"].notna()
+        & runs["algo"].notna()
+        & runs["buffer"].notna()
+    ].copy()
     keys = [*CELL_KEYS, *extra]
     runs["_gkey"] = [tuple(_hashable(r[k]) for k in keys) for _, r in runs.iterrows()]
     return runs
 
 
 def _setting(gkey: tuple, extra: Sequence[str]) -> str:
-    return " ".join(f"{k}={_fmt_value(v)}" for k, v in zip(extra, gkey[len(CELL_KEYS):]))
+    return " ".join(f"{k}={_fmt_value(v)}" for k, v in zip(extra, gkey[len(CELL_KEYS) :]))
 
 
-def cell_statistics(df: pd.DataFrame, group_by: Sequence[str] | None = None,
-                    reps: int = DEFAULT_REPS) -> pd.DataFrame:
+def cell_statistics(
+    df: pd.DataFrame, group_by: Sequence[str] | None = None, reps: int = DEFAULT_REPS
+) -> pd.DataFrame:
     """Per group (env, buffer, algo, the swept keys) and metric (final, auc): n_seeds, mean
     and IQM of the complete seeds with their 95% percentile bootstrap CIs over seeds
     (:func:`torchrl_dqbs.train.stats.interval_estimates`, rliable; one task, so the
@@ -655,8 +765,18 @@ def cell_statistics(df: pd.DataFrame, group_by: Sequence[str] | None = None,
             for name, (p, lo, hi) in est.items():
                 row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = p, lo, hi
             rows.append(row)
-    cols = [*CELL_KEYS, *extra, "metric", "n_seeds", "mean", "mean_ci_low", "mean_ci_high",
-            "iqm", "iqm_ci_low", "iqm_ci_high"]
+    cols = [
+        *CELL_KEYS,
+        *extra,
+        "metric",
+        "n_seeds",
+        "mean",
+        "mean_ci_low",
+        "mean_ci_high",
+        "iqm",
+        "iqm_ci_low",
+        "iqm_ci_high",
+    ]
     out = pd.DataFrame(rows, columns=cols)
     out.attrs["group_by"] = extra
     return out
@@ -677,8 +797,12 @@ def _improvement_pairs(gkeys: Sequence[tuple], extra: Sequence[str], algo: str) 
     return pairs
 
 
-def improvement(df: pd.DataFrame, group_by: Sequence[str] | None = None, algo: str = "dqbs",
-                reps: int = DEFAULT_REPS) -> pd.DataFrame:
+def improvement(
+    df: pd.DataFrame,
+    group_by: Sequence[str] | None = None,
+    algo: str = "dqbs",
+    reps: int = DEFAULT_REPS,
+) -> pd.DataFrame:
     """Probability of improvement per env x buffer and metric: P(a seed of ``algo`` (at each
     swept setting) ends above a seed of each other group of the cell) + 0.5 P(tie), over
     all seed pairs, with its 95% bootstrap CI (each side's seeds resampled independently;
@@ -689,23 +813,51 @@ def improvement(df: pd.DataFrame, group_by: Sequence[str] | None = None, algo: s
     extra = _resolve_group_by(df, group_by)
     runs = _complete_runs(df, extra)
     rows = []
-    cells = sorted({g[:2] for g in runs["_gkey"]},
-                   key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)))
+    cells = sorted(
+        {g[:2] for g in runs["_gkey"]},
+        key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)),
+    )
     for env, buf in cells:
         here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
         for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
             xa, xb = here[here["_gkey"] == a], here[here["_gkey"] == b]
             for metric in METRICS:
                 p, lo, hi = stats.probability_of_improvement_ci(
-                    xa[metric].to_numpy(float), xb[metric].to_numpy(float), reps=reps)
-                rows.append({"env": env, "buffer": buf, "metric": metric, "algo": a[2],
-                             "algo_setting": _setting(a, extra), "baseline": b[2],
-                             "baseline_setting": _setting(b, extra), "n_algo": len(xa),
-                             "n_baseline": len(xb), "p_improvement": p, "ci_low": lo,
-                             "ci_high": hi})
-    return pd.DataFrame(rows, columns=["env", "buffer", "metric", "algo", "algo_setting",
-                                       "baseline", "baseline_setting", "n_algo", "n_baseline",
-                                       "p_improvement", "ci_low", "ci_high"])
+                    xa[metric].to_numpy(float), xb[metric].to_numpy(float), reps=reps
+                )
+                rows.append(
+                    {
+                        "env": env,
+                        "buffer": buf,
+                        "metric": metric,
+                        "algo": a[2],
+                        "algo_setting": _setting(a, extra),
+                        "baseline": b[2],
+                        "baseline_setting": _setting(b, extra),
+                        "n_algo": len(xa),
+                        "n_baseline": len(xb),
+                        "p_improvement": p,
+                        "ci_low": lo,
+                        "ci_high": hi,
+                    }
+                )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "env",
+            "buffer",
+            "metric",
+            "algo",
+            "algo_setting",
+            "baseline",
+            "baseline_setting",
+            "n_algo",
+            "n_baseline",
+            "p_improvement",
+            "ci_low",
+            "ci_high",
+        ],
+    )
 
 
 def normalization(df: pd.DataFrame, best: Mapping[str, float] | None = None) -> pd.DataFrame:
@@ -728,19 +880,43 @@ def normalization(df: pd.DataFrame, best: Mapping[str, float] | None = None) -> 
         elif stats.BEST_RETURN.get(env) is not None:
             b, src = float(stats.BEST_RETURN[env]), "exact: 200 steps of +1 at gamma 0.999"
         else:
-            b, src = float(np.max(finals)), (f"best final return observed over the {finals.size} "
-                                             "complete run(s) of this env in these data")
-        rows.append({"env": env, "random": rnd[0] if rnd else math.nan,
-                     "random_ci_low": rnd[1] if rnd else math.nan,
-                     "random_ci_high": rnd[2] if rnd else math.nan,
-                     "random_episodes": rnd[3] if rnd else 0, "best": b, "best_source": src,
-                     "usable": bool(rnd) and b > rnd[0]})
-    return pd.DataFrame(rows, columns=["env", "random", "random_ci_low", "random_ci_high",
-                                       "random_episodes", "best", "best_source", "usable"])
+            b, src = (
+                float(np.max(finals)),
+                (
+                    f"best final return observed over the {finals.size} "
+                    "complete run(s) of this env in these data"
+                ),
+            )
+        rows.append(
+            {
+                "env": env,
+                "random": rnd[0] if rnd else math.nan,
+                "random_ci_low": rnd[1] if rnd else math.nan,
+                "random_ci_high": rnd[2] if rnd else math.nan,
+                "random_episodes": rnd[3] if rnd else 0,
+                "best": b,
+                "best_source": src,
+                "usable": bool(rnd) and b > rnd[0],
+            }
+        )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "env",
+            "random",
+            "random_ci_low",
+            "random_ci_high",
+            "random_episodes",
+            "best",
+            "best_source",
+            "usable",
+        ],
+    )
 
 
-def normalized_runs(df: pd.DataFrame, group_by: Sequence[str] | None = None,
-                    best: Mapping[str, float] | None = None) -> pd.DataFrame:
+def normalized_runs(
+    df: pd.DataFrame, group_by: Sequence[str] | None = None, best: Mapping[str, float] | None = None
+) -> pd.DataFrame:
     """The complete runs of the usable envs (:func:`normalization`) with ``final_norm`` and
     ``auc_norm``: (return - random) / (best - random)."""
     from torchrl_dqbs.train import stats
@@ -748,21 +924,27 @@ def normalized_runs(df: pd.DataFrame, group_by: Sequence[str] | None = None,
     extra = _resolve_group_by(df, group_by)
     runs = _complete_runs(df, extra)
     norm = normalization(df, best).set_index("env")
-    runs = runs[runs["env"].map(lambda e: bool(norm.loc[e, "usable"]) if e in norm.index
-                                else False)].copy()
+    runs = runs[
+        runs["env"].map(lambda e: bool(norm.loc[e, "usable"]) if e in norm.index else False)
+    ].copy()
     for metric in METRICS:
         runs[f"{metric}_norm"] = [
             float(stats.normalize(v, norm.loc[e, "random"], norm.loc[e, "best"]))
-            for e, v in zip(runs["env"], runs[metric])]
+            for e, v in zip(runs["env"], runs[metric])
+        ]
     runs.attrs["group_by"] = extra
     return runs
 
 
-def _score_matrix(members: pd.DataFrame, column: str, envs: Sequence[Any]) -> tuple[np.ndarray, int, list[int]]:
+def _score_matrix(
+    members: pd.DataFrame, column: str, envs: Sequence[Any]
+) -> tuple[np.ndarray, int, list[int]]:
     """(runs, envs) matrix of ``column``; each env keeps its first n seeds (sorted), n the
     smallest seed count among ``envs`` (rliable's bootstrap needs a rectangle)."""
-    per_env = [members[members["env"] == e].sort_values("seed", key=lambda s: s.map(_value_key))
-               for e in envs]
+    per_env = [
+        members[members["env"] == e].sort_values("seed", key=lambda s: s.map(_value_key))
+        for e in envs
+    ]
     counts = [len(p) for p in per_env]
     n = min(counts)
     return np.column_stack([p[column].to_numpy(float)[:n] for p in per_env]), n, counts
@@ -773,8 +955,12 @@ def _profile_key(gkey: tuple) -> tuple:
     return gkey[1:]
 
 
-def aggregate(df: pd.DataFrame, group_by: Sequence[str] | None = None,
-              best: Mapping[str, float] | None = None, reps: int = DEFAULT_REPS) -> pd.DataFrame:
+def aggregate(
+    df: pd.DataFrame,
+    group_by: Sequence[str] | None = None,
+    best: Mapping[str, float] | None = None,
+    reps: int = DEFAULT_REPS,
+) -> pd.DataFrame:
     """Across envs, per buffer x algo (x swept keys) and metric, on normalized scores
     (:func:`normalized_runs`): mean, IQM and optimality gap (mean shortfall below 1) of
     all runs of all envs, with 95% stratified bootstrap CIs (runs resampled within each env;
@@ -787,8 +973,9 @@ def aggregate(df: pd.DataFrame, group_by: Sequence[str] | None = None,
     funcs = {"mean": stats.mean, "iqm": stats.iqm, "optimality_gap": stats.optimality_gap}
     keys = ["buffer", "algo", *extra]
     rows = []
-    groups = sorted({_profile_key(g) for g in runs["_gkey"]},
-                    key=lambda r: _group_sort_key((None, *r), extra))
+    groups = sorted(
+        {_profile_key(g) for g in runs["_gkey"]}, key=lambda r: _group_sort_key((None, *r), extra)
+    )
     for pkey in groups:
         members = runs[runs["_gkey"].map(_profile_key) == pkey]
         envs = sorted(members["env"].unique(), key=lambda e: _order(e, _ENV_ORDER))
@@ -796,8 +983,13 @@ def aggregate(df: pd.DataFrame, group_by: Sequence[str] | None = None,
             m, n, counts = _score_matrix(members, f"{metric}_norm", envs)
             est = stats.interval_estimates(m, funcs, reps=reps)
             row = dict(zip(keys, pkey))
-            row.update(metric=metric, envs=" ".join(map(str, envs)), n_envs=len(envs),
-                       n_runs=n, n_runs_available=" ".join(map(str, counts)))
+            row.update(
+                metric=metric,
+                envs=" ".join(map(str, envs)),
+                n_envs=len(envs),
+                n_runs=n,
+                n_runs_available=" ".join(map(str, counts)),
+            )
             for name, (p, lo, hi) in est.items():
                 row[name], row[f"{name}_ci_low"], row[f"{name}_ci_high"] = p, lo, hi
             rows.append(row)
@@ -808,9 +1000,13 @@ def aggregate(df: pd.DataFrame, group_by: Sequence[str] | None = None,
     return out
 
 
-def aggregate_improvement(df: pd.DataFrame, group_by: Sequence[str] | None = None,
-                          algo: str = "dqbs", reps: int = DEFAULT_REPS,
-                          best: Mapping[str, float] | None = None) -> pd.DataFrame:
+def aggregate_improvement(
+    df: pd.DataFrame,
+    group_by: Sequence[str] | None = None,
+    algo: str = "dqbs",
+    reps: int = DEFAULT_REPS,
+    best: Mapping[str, float] | None = None,
+) -> pd.DataFrame:
     """Across envs, per buffer and metric: P(``algo`` > each other group) averaged over the
     envs both ran (rliable's average probability of improvement), with its 95% stratified
     independent bootstrap CI. Scale-free: the same on raw and normalized returns."""
@@ -821,8 +1017,10 @@ def aggregate_improvement(df: pd.DataFrame, group_by: Sequence[str] | None = Non
     rows = []
     for buf in sorted(runs["buffer"].unique(), key=lambda b: _order(b, _BUFFER_ORDER)):
         here = runs[runs["buffer"] == buf]
-        pseudo = sorted({(None, *_profile_key(g)) for g in here["_gkey"]},
-                        key=lambda r: _group_sort_key(r, extra))
+        pseudo = sorted(
+            {(None, *_profile_key(g)) for g in here["_gkey"]},
+            key=lambda r: _group_sort_key(r, extra),
+        )
         for a, b in _improvement_pairs(pseudo, extra, algo):
             xa = here[here["_gkey"].map(_profile_key) == a[1:]]
             xb = here[here["_gkey"].map(_profile_key) == b[1:]]
@@ -833,14 +1031,39 @@ def aggregate_improvement(df: pd.DataFrame, group_by: Sequence[str] | None = Non
                 ma, na, _ = _score_matrix(xa, f"{metric}_norm", envs)
                 mb, nb, _ = _score_matrix(xb, f"{metric}_norm", envs)
                 p, lo, hi = stats.probability_of_improvement_ci(ma, mb, reps=reps)
-                rows.append({"buffer": buf, "metric": metric, "algo": a[2],
-                             "algo_setting": _setting(a, extra), "baseline": b[2],
-                             "baseline_setting": _setting(b, extra),
-                             "envs": " ".join(map(str, envs)), "n_algo": na, "n_baseline": nb,
-                             "p_improvement": p, "ci_low": lo, "ci_high": hi})
-    return pd.DataFrame(rows, columns=["buffer", "metric", "algo", "algo_setting", "baseline",
-                                       "baseline_setting", "envs", "n_algo", "n_baseline",
-                                       "p_improvement", "ci_low", "ci_high"])
+                rows.append(
+                    {
+                        "buffer": buf,
+                        "metric": metric,
+                        "algo": a[2],
+                        "algo_setting": _setting(a, extra),
+                        "baseline": b[2],
+                        "baseline_setting": _setting(b, extra),
+                        "envs": " ".join(map(str, envs)),
+                        "n_algo": na,
+                        "n_baseline": nb,
+                        "p_improvement": p,
+                        "ci_low": lo,
+                        "ci_high": hi,
+                    }
+                )
+    return pd.DataFrame(
+        rows,
+        columns=[
+            "buffer",
+            "metric",
+            "algo",
+            "algo_setting",
+            "baseline",
+            "baseline_setting",
+            "envs",
+            "n_algo",
+            "n_baseline",
+            "p_improvement",
+            "ci_low",
+            "ci_high",
+        ],
+    )
 
 
 def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
@@ -851,6 +1074,7 @@ def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
 
 
 # --------------------------------------------------------------------------- figures
+
 
 def env_label(env: Any) -> str:
     return ENV_LABELS.get(env, str(env))
@@ -880,8 +1104,12 @@ def _group_curves(df: pd.DataFrame, keys: Sequence[str]):
     extra = keys[3:]
     for gkey in sorted(groups, key=lambda r: _group_sort_key(r, extra)):
         wide = pd.concat(
-            [p.set_index("episode")["return_smoothed"].rename(i)
-             for i, p in enumerate(groups[gkey])], axis=1).sort_index()
+            [
+                p.set_index("episode")["return_smoothed"].rename(i)
+                for i, p in enumerate(groups[gkey])
+            ],
+            axis=1,
+        ).sort_index()
         full = wide.dropna()  # the episodes every seed evaluated
         wide = full if len(full) else wide
         vals = wide.to_numpy(float)
@@ -912,8 +1140,9 @@ def _style_panel(ax, env: Any, buf: Any, suffix: str = "") -> None:
     ax.grid(True, alpha=0.3)
 
 
-def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None,
-                    group_by: Sequence[str] | None = None):
+def plot_comparison(
+    df: pd.DataFrame, path: str | os.PathLike | None = None, group_by: Sequence[str] | None = None
+):
     """The paper's Figure 2 form: one panel per env x buffer (rows env, columns buffer),
     mean ``return_smoothed`` over seeds with a +-1 std band, one line per group (algo,
     plus the swept keys if any), complete runs only. Saved as PNG to ``path`` if given;
@@ -935,8 +1164,14 @@ def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None,
             mine = [cv for cv in curves if cv[0][0] == env and cv[0][1] == buf]
             if not mine:
                 ax.set_axis_off()
-                ax.text(0.5, 0.5, f"{env_label(env)} / {buf} replay:\nno complete run",
-                        ha="center", va="center", transform=ax.transAxes)
+                ax.text(
+                    0.5,
+                    0.5,
+                    f"{env_label(env)} / {buf} replay:\nno complete run",
+                    ha="center",
+                    va="center",
+                    transform=ax.transAxes,
+                )
                 continue
             for gkey, x, mean, std, n in mine:
                 col = colors[gkey]
@@ -972,8 +1207,13 @@ def _colors(gkeys: list[tuple], extra: Sequence[str]) -> dict[tuple, Any]:
     return out
 
 
-def plot_ablation(df: pd.DataFrame, env: Any, buffer: Any, keys: Sequence[str],
-                  path: str | os.PathLike | None = None):
+def plot_ablation(
+    df: pd.DataFrame,
+    env: Any,
+    buffer: Any,
+    keys: Sequence[str],
+    path: str | os.PathLike | None = None,
+):
     """One env x buffer, one line (mean +- std over seeds) per value of the swept
     ``keys`` (and per algorithm where several were run); complete runs only."""
     from matplotlib.figure import Figure
@@ -999,10 +1239,13 @@ def plot_ablation(df: pd.DataFrame, env: Any, buffer: Any, keys: Sequence[str],
     return fig
 
 
-def plot_performance_profile(df: pd.DataFrame, path: str | os.PathLike | None = None,
-                             group_by: Sequence[str] | None = None,
-                             best: Mapping[str, float] | None = None,
-                             reps: int = DEFAULT_REPS):
+def plot_performance_profile(
+    df: pd.DataFrame,
+    path: str | os.PathLike | None = None,
+    group_by: Sequence[str] | None = None,
+    best: Mapping[str, float] | None = None,
+    reps: int = DEFAULT_REPS,
+):
     """Performance profiles (Agarwal et al. 2021): per buffer (columns) and metric (rows:
     final, AUC) the fraction of runs, over all usable envs, whose normalized score
     (:func:`normalized_runs`) is above tau, one line per algo (x swept setting) with its 95%
@@ -1023,8 +1266,9 @@ def plot_performance_profile(df: pd.DataFrame, path: str | os.PathLike | None = 
     envs = sorted(runs["env"].unique(), key=lambda e: _order(e, _ENV_ORDER))
     fig = Figure(figsize=(5.2 * len(bufs), 3.8 * len(METRICS)), layout="constrained")
     axes = fig.subplots(len(METRICS), len(bufs), squeeze=False)
-    pseudo = sorted({(None, *_profile_key(g)) for g in runs["_gkey"]},
-                    key=lambda r: _group_sort_key(r, extra))
+    pseudo = sorted(
+        {(None, *_profile_key(g)) for g in runs["_gkey"]}, key=lambda r: _group_sort_key(r, extra)
+    )
     colors = _colors(pseudo, extra)
     for c, buf in enumerate(bufs):
         here = runs[runs["buffer"] == buf]
@@ -1042,22 +1286,25 @@ def plot_performance_profile(df: pd.DataFrame, path: str | os.PathLike | None = 
                     label += f" [{', '.join(env_label(e) for e in mine)}]"
                 ax.plot(taus, prof["g"], color=colors[g], lw=1.6, label=label)
                 if np.isfinite(ci["g"]).all():
-                    ax.fill_between(taus, ci["g"][0], ci["g"][1], color=colors[g], alpha=0.15,
-                                    lw=0)
+                    ax.fill_between(taus, ci["g"][0], ci["g"][1], color=colors[g], alpha=0.15, lw=0)
             ax.set_title(f"{buf} replay: {'final' if metric == 'final' else 'AUC'}")
             ax.set_xlabel("normalized score tau (0 = random policy, 1 = best)")
             ax.set_ylabel("fraction of runs with score > tau")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(True, alpha=0.3)
             ax.legend(fontsize="small", loc="best")
-    fig.suptitle("performance profiles over " + ", ".join(env_label(e) for e in envs)
-                 + " (n = runs; band: 95% stratified bootstrap CI)")
+    fig.suptitle(
+        "performance profiles over "
+        + ", ".join(env_label(e) for e in envs)
+        + " (n = runs; band: 95% stratified bootstrap CI)"
+    )
     if path is not None:
         fig.savefig(path, dpi=110)
     return fig
 
 
 # --------------------------------------------------------------------------- output
+
 
 def _fmt(x: Any, nd: int = 1) -> str:
     if x is None or (isinstance(x, float) and not np.isfinite(x)):
@@ -1075,9 +1322,14 @@ def _md_escape(s: Any) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str],
-                     vs: pd.DataFrame | None = None, cell_table: pd.DataFrame | None = None,
-                     poi_table: pd.DataFrame | None = None) -> str:
+def summary_markdown(
+    summary: pd.DataFrame,
+    df: pd.DataFrame,
+    dirs: Sequence[str],
+    vs: pd.DataFrame | None = None,
+    cell_table: pd.DataFrame | None = None,
+    poi_table: pd.DataFrame | None = None,
+) -> str:
     """``summary.md``; ``vs``, ``cell_table`` and ``poi_table`` are :func:`versus`'s,
     :func:`cell_statistics`'s and :func:`improvement`'s tables (computed here when not
     given)."""
@@ -1087,52 +1339,87 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
     lines = [
         "# DQBS report",
         "",
-        (f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
-        f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not."),
+        (
+            f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
+            f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not."
+        ),
         "Grouped by env x buffer x algo"
         + (f" x {' x '.join(f'`{k}`' for k in extra)}" if extra else "")
         + "; seeds are the replicates.",
         "",
-        ("Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
-        "AUC = mean of `return_smoothed` over the evaluations (normalized area under the "
-        "smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean "
-        "(scipy, fixed seed; `-` with one seed, and crude with few). "
-        "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
-        "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
-        "the paper's 200 episodes, 400 on MountainCar, and `-` in a cell that an ablation "
-        "splits: Figure 2 is not the paper's ablation figures)."),
+        (
+            "Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
+            "AUC = mean of `return_smoothed` over the evaluations (normalized area under the "
+            "smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean "
+            "(scipy, fixed seed; `-` with one seed, and crude with few). "
+            "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
+            "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
+            "the paper's 200 episodes, 400 on MountainCar, and `-` in a cell that an ablation "
+            "splits: Figure 2 is not the paper's ablation figures)."
+        ),
         "",
     ]
-    head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "final 95% CI",
-            "AUC mean", "AUC 95% CI", "paper final (approx.)"]
+    head = [
+        "env",
+        "buffer",
+        "algo",
+        *extra,
+        "n seeds",
+        "final mean",
+        "final 95% CI",
+        "AUC mean",
+        "AUC 95% CI",
+        "paper final (approx.)",
+    ]
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "|".join("---" for _ in head) + "|")
     for _, r in summary.iterrows():
-        n = f"{r['n_seeds']}" + (f" (+{r['n_not_complete']} not complete)"
-                                 if r["n_not_complete"] else "")
+        n = f"{r['n_seeds']}" + (
+            f" (+{r['n_not_complete']} not complete)" if r["n_not_complete"] else ""
+        )
         paper = "-" if not np.isfinite(r["paper_final"]) else f"~{r['paper_final']:.0f}"
-        cells = [env_label(r["env"]), r["buffer"], algo_label(r["algo"]),
-                 *(_fmt_value(r[k]) for k in extra), n,
-                 _fmt(r["final_mean"]), _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
-                 _fmt(r["auc_mean"]), _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]), paper]
+        cells = [
+            env_label(r["env"]),
+            r["buffer"],
+            algo_label(r["algo"]),
+            *(_fmt_value(r[k]) for k in extra),
+            n,
+            _fmt(r["final_mean"]),
+            _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
+            _fmt(r["auc_mean"]),
+            _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]),
+            paper,
+        ]
         lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if vs is None:
         vs = _versus_table(df)
     if not vs.empty:
-        lines += ["", "## DQBS against DQN", "",
-                  ("Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
-                  "(each algorithm's seeds resampled independently; crude with 4 seeds) and the "
-                  "probability of improvement P(DQBS seed > DQN seed) over all seed pairs "
-                  "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every DQN seed, "
-                  "0.5 = no difference)."), "",
-                  "| env | buffer | metric | DQBS | DQN | DQBS - DQN | 95% CI | P(improvement) |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## DQBS against DQN",
+            "",
+            (
+                "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
+                "(each algorithm's seeds resampled independently; crude with 4 seeds) and the "
+                "probability of improvement P(DQBS seed > DQN seed) over all seed pairs "
+                "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every DQN seed, "
+                "0.5 = no difference)."
+            ),
+            "",
+            "| env | buffer | metric | DQBS | DQN | DQBS - DQN | 95% CI | P(improvement) |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for _, r in vs.iterrows():
-            cells = [env_label(r["env"]), r["buffer"], r["metric"].replace("auc", "AUC"),
-                     f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
-                     f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
-                     f"{r['difference']:+.1f}", _fmt_ci(r["ci_low"], r["ci_high"]),
-                     f"{r['p_improvement']:.2f}"]
+            cells = [
+                env_label(r["env"]),
+                r["buffer"],
+                r["metric"].replace("auc", "AUC"),
+                f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
+                f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
+                f"{r['difference']:+.1f}",
+                _fmt_ci(r["ci_low"], r["ci_high"]),
+                f"{r['p_improvement']:.2f}",
+            ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if cell_table is None:
         cell_table = cell_statistics(df, extra)
@@ -1147,9 +1434,15 @@ def summary_markdown(summary: pd.DataFrame, df: pd.DataFrame, dirs: Sequence[str
         lines.append("| run dir | status | env | buffer | algo | seed | reason |")
         lines.append("|---|---|---|---|---|---|---|")
         for _, r in bad.iterrows():
-            cells = [f"`{r['run_dir']}`", r["status"], _fmt_value(r["env"]),
-                     _fmt_value(r["buffer"]), _fmt_value(r["algo"]), _fmt_value(r["seed"]),
-                     r["reason"]]
+            cells = [
+                f"`{r['run_dir']}`",
+                r["status"],
+                _fmt_value(r["env"]),
+                _fmt_value(r["buffer"]),
+                _fmt_value(r["algo"]),
+                _fmt_value(r["seed"]),
+                r["reason"],
+            ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     warn = runs[(runs["status"] == "complete") & (runs["reason"] != "")]
     if not warn.empty:
@@ -1165,24 +1458,55 @@ def _ci(r: Any, name: str) -> str:
 def _cells_markdown(cells: pd.DataFrame, extra: Sequence[str]) -> list[str]:
     if cells.empty:
         return []
-    lines = ["", "## Mean and IQM per cell", "",
-             ("Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds "
-             "(rliable's stratified bootstrap with one task, i.e. the plain bootstrap; "
-             f"{_reps_note(cells)}; `-` with one seed). IQM = interquartile mean, "
-             "`scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. "
-             "The mean's CI here is rliable's (other resamples than the first table's scipy "
-             "CI, so its ends can differ slightly)."), ""]
-    head = ["env", "buffer", "algo", *extra, "n seeds", "final mean", "95% CI", "final IQM",
-            "95% CI", "AUC mean", "95% CI", "AUC IQM", "95% CI"]
+    lines = [
+        "",
+        "## Mean and IQM per cell",
+        "",
+        (
+            "Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds "
+            "(rliable's stratified bootstrap with one task, i.e. the plain bootstrap; "
+            f"{_reps_note(cells)}; `-` with one seed). IQM = interquartile mean, "
+            "`scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. "
+            "The mean's CI here is rliable's (other resamples than the first table's scipy "
+            "CI, so its ends can differ slightly)."
+        ),
+        "",
+    ]
+    head = [
+        "env",
+        "buffer",
+        "algo",
+        *extra,
+        "n seeds",
+        "final mean",
+        "95% CI",
+        "final IQM",
+        "95% CI",
+        "AUC mean",
+        "95% CI",
+        "AUC IQM",
+        "95% CI",
+    ]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     keys = [*CELL_KEYS, *extra]
     for _, part in cells.groupby(keys, sort=False, dropna=False):
         f = part[part["metric"] == "final"].iloc[0]
         a = part[part["metric"] == "auc"].iloc[0]
-        row = [env_label(f["env"]), f["buffer"], algo_label(f["algo"]),
-               *(_fmt_value(f[k]) for k in extra), str(f["n_seeds"]),
-               _fmt(f["mean"]), _ci(f, "mean"), _fmt(f["iqm"]), _ci(f, "iqm"),
-               _fmt(a["mean"]), _ci(a, "mean"), _fmt(a["iqm"]), _ci(a, "iqm")]
+        row = [
+            env_label(f["env"]),
+            f["buffer"],
+            algo_label(f["algo"]),
+            *(_fmt_value(f[k]) for k in extra),
+            str(f["n_seeds"]),
+            _fmt(f["mean"]),
+            _ci(f, "mean"),
+            _fmt(f["iqm"]),
+            _ci(f, "iqm"),
+            _fmt(a["mean"]),
+            _ci(a, "mean"),
+            _fmt(a["iqm"]),
+            _ci(a, "iqm"),
+        ]
         lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
     return lines
 
@@ -1205,29 +1529,45 @@ def _fmt_p_ci(lo: float, hi: float) -> str:
 def _improvement_markdown(poi: pd.DataFrame, extra: Sequence[str]) -> list[str]:
     if poi.empty:
         return []
-    lines = ["", "## Probability of improvement", "",
-             ("P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all "
-             "seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, "
-             "0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds "
-             f"resampled independently, rliable; {_reps_note(poi)}; `-` unless both have 2 seeds; "
-             "with 4 seeds a side the CI is wide)."), "",
-             "| env | buffer | X | Y | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
-             "|---|---|---|---|---|---|---|---|"]
-    for _, part in poi.groupby(["env", "buffer", "algo", "algo_setting", "baseline",
-                                "baseline_setting"], sort=False, dropna=False):
+    lines = [
+        "",
+        "## Probability of improvement",
+        "",
+        (
+            "P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all "
+            "seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, "
+            "0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds "
+            f"resampled independently, rliable; {_reps_note(poi)}; `-` unless both have 2 seeds; "
+            "with 4 seeds a side the CI is wide)."
+        ),
+        "",
+        "| env | buffer | X | Y | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for _, part in poi.groupby(
+        ["env", "buffer", "algo", "algo_setting", "baseline", "baseline_setting"],
+        sort=False,
+        dropna=False,
+    ):
         f = part[part["metric"] == "final"].iloc[0]
         a = part[part["metric"] == "auc"].iloc[0]
-        row = [env_label(f["env"]), f["buffer"],
-               f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
-               f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
-               f"{f['p_improvement']:.2f}", _fmt_p_ci(f["ci_low"], f["ci_high"]),
-               f"{a['p_improvement']:.2f}", _fmt_p_ci(a["ci_low"], a["ci_high"])]
+        row = [
+            env_label(f["env"]),
+            f["buffer"],
+            f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
+            f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
+            f"{f['p_improvement']:.2f}",
+            _fmt_p_ci(f["ci_low"], f["ci_high"]),
+            f"{a['p_improvement']:.2f}",
+            _fmt_p_ci(a["ci_low"], a["ci_high"]),
+        ]
         lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
     return lines
 
 
-def aggregate_markdown(agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFrame,
-                       dirs: Sequence[str]) -> str:
+def aggregate_markdown(
+    agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFrame, dirs: Sequence[str]
+) -> str:
     """``aggregate.md``: the normalization constants, the across-env aggregates
     (:func:`aggregate`) and the average probability of improvement
     (:func:`aggregate_improvement`)."""
@@ -1237,73 +1577,134 @@ def aggregate_markdown(agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFr
     lines = [
         "# DQBS report: aggregates across envs",
         "",
-        (f"Sources: {', '.join(f'`{d}`' for d in dirs)}. Statistics of Agarwal et al., "
-        "\"Deep Reinforcement Learning at the Edge of the Statistical Precipice\" (NeurIPS "
-        "2021), computed with rliable."),
+        (
+            f"Sources: {', '.join(f'`{d}`' for d in dirs)}. Statistics of Agarwal et al., "
+            '"Deep Reinforcement Learning at the Edge of the Statistical Precipice" (NeurIPS '
+            "2021), computed with rliable."
+        ),
         "",
         "## Normalization",
         "",
-        ("Each run's final and AUC return (as in `summary.md`) is scaled to "
-        "(return - random) / (best - random): 0 = a uniformly random policy, 1 = the best "
-        "reachable return. The random policy's return is MEASURED with the trainer's "
-        "evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: "
-        "25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation "
-        "episodes, returns discounted by 0.999; `torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`, "
-        "mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 "
-        f"((1 - 0.999^200) / (1 - 0.999) = {stats.CARTPOLE_BEST:.2f}); for Acrobot-v1 and "
-        "MountainCar-v0 it is not known exactly, and is the best final return observed over "
-        "all complete runs of that env in these data (unless given with `--best ENV=VALUE`): "
-        "the normalized scores there are relative to the best run in this report, so they "
-        "change with the data it reads, and that run scores exactly 1."),
+        (
+            "Each run's final and AUC return (as in `summary.md`) is scaled to "
+            "(return - random) / (best - random): 0 = a uniformly random policy, 1 = the best "
+            "reachable return. The random policy's return is MEASURED with the trainer's "
+            "evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: "
+            "25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation "
+            "episodes, returns discounted by 0.999; `torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`, "
+            "mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 "
+            f"((1 - 0.999^200) / (1 - 0.999) = {stats.CARTPOLE_BEST:.2f}); for Acrobot-v1 and "
+            "MountainCar-v0 it is not known exactly, and is the best final return observed over "
+            "all complete runs of that env in these data (unless given with `--best ENV=VALUE`): "
+            "the normalized scores there are relative to the best run in this report, so they "
+            "change with the data it reads, and that run scores exactly 1."
+        ),
         "",
         "| env | random policy return (95% CI, episodes) | best return | source of the best |",
         "|---|---|---|---|",
     ]
     for _, r in norm.iterrows():
-        rnd = ("not measured" if not np.isfinite(r["random"]) else
-               f"{r['random']:.2f} [{r['random_ci_low']:.2f}, {r['random_ci_high']:.2f}], "
-               f"n={r['random_episodes']}")
+        rnd = (
+            "not measured"
+            if not np.isfinite(r["random"])
+            else f"{r['random']:.2f} [{r['random_ci_low']:.2f}, {r['random_ci_high']:.2f}], "
+            f"n={r['random_episodes']}"
+        )
         src = r["best_source"] + ("" if r["usable"] else "; NOT USABLE, env left out")
-        lines.append("| " + " | ".join(_md_escape(c) for c in
-                                         [env_label(r["env"]), rnd, f"{r['best']:.2f}", src]) + " |")
-    lines += ["", "## Aggregate normalized scores", "",
-              ("Over all runs of all envs a group ran: mean, IQM (25% trimmed mean over runs x envs) "
-              "and optimality gap (mean of max(0, 1 - score)), each with its 95% percentile "
-              "stratified bootstrap CI (seeds resampled within each env; "
-              f"{_reps_note(agg)}). Runs per env: where envs have different seed counts, each "
-              "keeps its first n seeds (sorted). Groups that ran different envs are not "
-              "comparable."), ""]
-    head = ["buffer", "algo", *extra, "metric", "envs", "runs per env", "mean", "95% CI", "IQM",
-            "95% CI", "optimality gap", "95% CI"]
+        lines.append(
+            "| "
+            + " | ".join(_md_escape(c) for c in [env_label(r["env"]), rnd, f"{r['best']:.2f}", src])
+            + " |"
+        )
+    lines += [
+        "",
+        "## Aggregate normalized scores",
+        "",
+        (
+            "Over all runs of all envs a group ran: mean, IQM (25% trimmed mean over runs x envs) "
+            "and optimality gap (mean of max(0, 1 - score)), each with its 95% percentile "
+            "stratified bootstrap CI (seeds resampled within each env; "
+            f"{_reps_note(agg)}). Runs per env: where envs have different seed counts, each "
+            "keeps its first n seeds (sorted). Groups that ran different envs are not "
+            "comparable."
+        ),
+        "",
+    ]
+    head = [
+        "buffer",
+        "algo",
+        *extra,
+        "metric",
+        "envs",
+        "runs per env",
+        "mean",
+        "95% CI",
+        "IQM",
+        "95% CI",
+        "optimality gap",
+        "95% CI",
+    ]
     lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for _, r in agg.iterrows():
-        nr = str(r["n_runs"]) if len(set(str(r["n_runs_available"]).split())) == 1 else (
-            f"{r['n_runs']} (of {r['n_runs_available']})")
-        row = [r["buffer"], algo_label(r["algo"]), *(_fmt_value(r[k]) for k in extra),
-               "final" if r["metric"] == "final" else "AUC",
-               ", ".join(env_label(e) for e in str(r["envs"]).split()), nr,
-               _fmt(r["mean"], 3), _fmt_p_ci3(r, "mean"), _fmt(r["iqm"], 3), _fmt_p_ci3(r, "iqm"),
-               _fmt(r["optimality_gap"], 3), _fmt_p_ci3(r, "optimality_gap")]
+        nr = (
+            str(r["n_runs"])
+            if len(set(str(r["n_runs_available"]).split())) == 1
+            else (f"{r['n_runs']} (of {r['n_runs_available']})")
+        )
+        row = [
+            r["buffer"],
+            algo_label(r["algo"]),
+            *(_fmt_value(r[k]) for k in extra),
+            "final" if r["metric"] == "final" else "AUC",
+            ", ".join(env_label(e) for e in str(r["envs"]).split()),
+            nr,
+            _fmt(r["mean"], 3),
+            _fmt_p_ci3(r, "mean"),
+            _fmt(r["iqm"], 3),
+            _fmt_p_ci3(r, "iqm"),
+            _fmt(r["optimality_gap"], 3),
+            _fmt_p_ci3(r, "optimality_gap"),
+        ]
         lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
     if not agg_poi.empty:
-        lines += ["", "## Average probability of improvement across envs", "",
-                  ("P(X > Y) per env (seed pairs, ties half), averaged over the envs both ran, "
-                  "with its 95% stratified independent bootstrap CI (rliable; "
-                  f"{_reps_note(agg_poi)})."), "",
-                  "| buffer | X | Y | envs | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for _, part in agg_poi.groupby(["buffer", "algo", "algo_setting", "baseline",
-                                        "baseline_setting"], sort=False, dropna=False):
+        lines += [
+            "",
+            "## Average probability of improvement across envs",
+            "",
+            (
+                "P(X > Y) per env (seed pairs, ties half), averaged over the envs both ran, "
+                "with its 95% stratified independent bootstrap CI (rliable; "
+                f"{_reps_note(agg_poi)})."
+            ),
+            "",
+            "| buffer | X | Y | envs | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for _, part in agg_poi.groupby(
+            ["buffer", "algo", "algo_setting", "baseline", "baseline_setting"],
+            sort=False,
+            dropna=False,
+        ):
             f = part[part["metric"] == "final"].iloc[0]
             a = part[part["metric"] == "auc"].iloc[0]
-            row = [f["buffer"], f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
-                   f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
-                   ", ".join(env_label(e) for e in str(f["envs"]).split()),
-                   f"{f['p_improvement']:.2f}", _fmt_p_ci(f["ci_low"], f["ci_high"]),
-                   f"{a['p_improvement']:.2f}", _fmt_p_ci(a["ci_low"], a["ci_high"])]
+            row = [
+                f["buffer"],
+                f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
+                f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
+                ", ".join(env_label(e) for e in str(f["envs"]).split()),
+                f"{f['p_improvement']:.2f}",
+                _fmt_p_ci(f["ci_low"], f["ci_high"]),
+                f"{a['p_improvement']:.2f}",
+                _fmt_p_ci(a["ci_low"], a["ci_high"]),
+            ]
             lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
-    lines += ["", ("Figure: `performance_profile.png`, the fraction of runs whose normalized "
-              "score exceeds tau, per buffer and metric, with 95% stratified bootstrap bands.")]
+    lines += [
+        "",
+        (
+            "Figure: `performance_profile.png`, the fraction of runs whose normalized "
+            "score exceeds tau, per buffer and metric, with 95% stratified bootstrap bands."
+        ),
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -1316,15 +1717,22 @@ def _fmt_p_ci3(r: Any, name: str) -> str:
 
 def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
     out = frame.copy()
-    stat = [c for c in out.columns
-            if c in ("final", "auc", "paper_final") or c.startswith(("final_", "auc_"))]
+    stat = [
+        c
+        for c in out.columns
+        if c in ("final", "auc", "paper_final") or c.startswith(("final_", "auc_"))
+    ]
     out[stat] = out[stat].astype(float).round(2)
     return out
 
 
-def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | None = None,
-                 group_by: Sequence[str] | None = None, reps: int = DEFAULT_REPS,
-                 best: Mapping[str, float] | None = None) -> dict[str, Path]:
+def write_report(
+    dirs: Sequence[str | os.PathLike],
+    out: str | os.PathLike | None = None,
+    group_by: Sequence[str] | None = None,
+    reps: int = DEFAULT_REPS,
+    best: Mapping[str, float] | None = None,
+) -> dict[str, Path]:
     """Load, summarize, plot and write everything; returns the written paths by name.
     ``reps``: bootstrap resamples of the rliable statistics; ``best``: env -> best reachable
     return, replacing the default (:func:`normalization`)."""
@@ -1344,9 +1752,19 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
     vs = _versus_table(df)
     if not vs.empty:
         written["versus.csv"] = out / "versus.csv"
-        vs.round({c: 2 for c in ("algo_mean", "baseline_mean", "difference", "ci_low",
-                                 "ci_high", "p_improvement")}).to_csv(written["versus.csv"],
-                                                                      index=False)
+        vs.round(
+            {
+                c: 2
+                for c in (
+                    "algo_mean",
+                    "baseline_mean",
+                    "difference",
+                    "ci_low",
+                    "ci_high",
+                    "p_improvement",
+                )
+            }
+        ).to_csv(written["versus.csv"], index=False)
     cells = cell_statistics(df, extra, reps=reps)
     poi = improvement(df, extra, reps=reps)
     for frame in (cells, poi):
@@ -1395,8 +1813,11 @@ def write_report(dirs: Sequence[str | os.PathLike], out: str | os.PathLike | Non
 
 def _round(frame: pd.DataFrame, nd: int = 4) -> pd.DataFrame:
     out = frame.copy()
-    floats = [c for c in out.columns if pd.api.types.is_float_dtype(out[c])
-              and c not in ("buffer.alpha", "buffer.beta", "lr")]
+    floats = [
+        c
+        for c in out.columns
+        if pd.api.types.is_float_dtype(out[c]) and c not in ("buffer.alpha", "buffer.beta", "lr")
+    ]
     out[floats] = out[floats].round(nd)
     return out
 
@@ -1422,22 +1843,42 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m torchrl_dqbs.train.report",
         description="Figures (paper's Figure 2 form, ablations) and a summary table "
-                    "(final and AUC returns with 95%% bootstrap CIs) from trainer run "
-                    "directories / Hydra multirun sweeps.")
-    p.add_argument("dirs", nargs="+", metavar="sweep_dir",
-                   help="run or sweep directories, searched recursively for .hydra/config.yaml")
-    p.add_argument("--out", default=None,
-                   help="output directory (default: <first sweep_dir>/report)")
-    p.add_argument("--group-by", nargs="*", default=None, metavar="KEY",
-                   help="dotted config keys to group by besides env, buffer, algo, "
-                        "replacing the detected swept keys (none given: those three only)")
-    p.add_argument("--reps", type=int, default=DEFAULT_REPS,
-                   help="bootstrap resamples of the rliable statistics (mean / IQM CIs, "
-                        f"probability of improvement, aggregates, profiles; default {DEFAULT_REPS})")
-    p.add_argument("--best", nargs="*", default=None, metavar="ENV=VALUE",
-                   help="best reachable return of an env for the normalized scores (e.g. a "
-                        "literature value), replacing the default: exact for cartpole, the "
-                        "best final return in the data for acrobot and mountaincar")
+        "(final and AUC returns with 95%% bootstrap CIs) from trainer run "
+        "directories / Hydra multirun sweeps.",
+    )
+    p.add_argument(
+        "dirs",
+        nargs="+",
+        metavar="sweep_dir",
+        help="run or sweep directories, searched recursively for .hydra/config.yaml",
+    )
+    p.add_argument(
+        "--out", default=None, help="output directory (default: <first sweep_dir>/report)"
+    )
+    p.add_argument(
+        "--group-by",
+        nargs="*",
+        default=None,
+        metavar="KEY",
+        help="dotted config keys to group by besides env, buffer, algo, "
+        "replacing the detected swept keys (none given: those three only)",
+    )
+    p.add_argument(
+        "--reps",
+        type=int,
+        default=DEFAULT_REPS,
+        help="bootstrap resamples of the rliable statistics (mean / IQM CIs, "
+        f"probability of improvement, aggregates, profiles; default {DEFAULT_REPS})",
+    )
+    p.add_argument(
+        "--best",
+        nargs="*",
+        default=None,
+        metavar="ENV=VALUE",
+        help="best reachable return of an env for the normalized scores (e.g. a "
+        "literature value), replacing the default: exact for cartpole, the "
+        "best final return in the data for acrobot and mountaincar",
+    )
     return p
 
 
@@ -1450,8 +1891,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.reps < 1:
             raise ReportError(f"--reps must be >= 1, not {args.reps}")
-        written = write_report(args.dirs, args.out, args.group_by, reps=args.reps,
-                               best=_parse_best(args.best))
+        written = write_report(
+            args.dirs, args.out, args.group_by, reps=args.reps, best=_parse_best(args.best)
+        )
     except ReportError as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ middle 2; n = 8: of the middle 4). rliable's bootstrap draws its indices from Nu
 *global* generator; :func:`_seeded` seeds it for one call and restores its state after, so
 the CIs are reproducible and nothing else's random stream changes.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -100,8 +101,10 @@ RANDOM_POLICY_RETURN: dict[str, tuple[float, float, float, int]] = {
 
 # --------------------------------------------------------------------------- random policy
 
-def random_policy_returns(env_id: str, episodes: int = 25, seed: int = 227,
-                          gamma: float = EVAL_GAMMA) -> np.ndarray:
+
+def random_policy_returns(
+    env_id: str, episodes: int = 25, seed: int = 227, gamma: float = EVAL_GAMMA
+) -> np.ndarray:
     """Discounted returns of ``episodes`` episodes of a uniformly random policy, played with
     the trainer's evaluation protocol: the env is ``gym.make(env_id)`` wrapped in the
     trainer's :class:`~torchrl_dqbs.train.trainer.EpisodeSeeds` with the evaluation env's
@@ -138,6 +141,7 @@ def random_policy_returns(env_id: str, episodes: int = 25, seed: int = 227,
 
 # --------------------------------------------------------------------------- estimators
 
+
 def mean(scores: np.ndarray) -> float:
     """Mean over all runs and tasks (``rliable.metrics.aggregate_mean`` averages the
     per-task means: the same for a rectangular matrix)."""
@@ -151,7 +155,7 @@ def iqm(scores: np.ndarray) -> float:
     scipy's per-call overhead, which dominates a bootstrap of a few seeds."""
     a = np.sort(np.asarray(scores, dtype=float), axis=None)
     cut = int(0.25 * a.size)
-    return float(a[cut:a.size - cut].mean())
+    return float(a[cut : a.size - cut].mean())
 
 
 def optimality_gap(scores: np.ndarray, gamma: float = 1.0) -> float:
@@ -194,10 +198,13 @@ def _seeded(seed: int):
         np.random.set_state(state)
 
 
-def interval_estimates(scores: np.ndarray,
-                       funcs: Mapping[str, Callable[[np.ndarray], float]] | None = None,
-                       reps: int = 2000, seed: int = 0,
-                       confidence: float = 0.95) -> dict[str, tuple[float, float, float]]:
+def interval_estimates(
+    scores: np.ndarray,
+    funcs: Mapping[str, Callable[[np.ndarray], float]] | None = None,
+    reps: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> dict[str, tuple[float, float, float]]:
     """``{name: (point, ci_low, ci_high)}`` for each statistic in ``funcs`` (default
     ``mean`` and ``iqm``) of ``scores`` ``(runs, tasks)`` (1-D: one task), with the 95%
     percentile stratified-bootstrap CI of ``rliable.library.get_interval_estimates`` over
@@ -221,15 +228,16 @@ def interval_estimates(scores: np.ndarray,
     if np.all(s == s[:1]):  # every run equal in every task: the bootstrap is degenerate
         return {k: (float(p), float(p), float(p)) for k, p in zip(names, point)}
     with _seeded(seed):
-        _, ci = rly.get_interval_estimates({"s": s}, all_stats, reps=reps,
-                                           confidence_interval_size=confidence)
+        _, ci = rly.get_interval_estimates(
+            {"s": s}, all_stats, reps=reps, confidence_interval_size=confidence
+        )
     lo, hi = ci["s"]
     return {k: (float(p), float(a), float(b)) for k, p, a, b in zip(names, point, lo, hi)}
 
 
-def probability_of_improvement_ci(x: np.ndarray, y: np.ndarray, reps: int = 2000,
-                                  seed: int = 0, confidence: float = 0.95
-                                  ) -> tuple[float, float, float]:
+def probability_of_improvement_ci(
+    x: np.ndarray, y: np.ndarray, reps: int = 2000, seed: int = 0, confidence: float = 0.95
+) -> tuple[float, float, float]:
     """(P(X > Y), ci_low, ci_high): :func:`probability_of_improvement` and its 95%
     percentile CI, X's and Y's runs resampled independently within each task
     (``rliable.library.get_interval_estimates`` with a pair of score matrices, i.e. its
@@ -244,15 +252,18 @@ def probability_of_improvement_ci(x: np.ndarray, y: np.ndarray, reps: int = 2000
         return p, p, p
     with _seeded(seed):
         _, ci = rly.get_interval_estimates(
-            {"xy": [x, y]}, lambda a, b: np.array([probability_of_improvement(a, b)]),
-            reps=reps, confidence_interval_size=confidence)
+            {"xy": [x, y]},
+            lambda a, b: np.array([probability_of_improvement(a, b)]),
+            reps=reps,
+            confidence_interval_size=confidence,
+        )
     lo, hi = ci["xy"][:, 0]
     return p, float(lo), float(hi)
 
 
-def performance_profile(score_dict: Mapping[str, np.ndarray], taus: Sequence[float],
-                        reps: int = 2000, seed: int = 0
-                        ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+def performance_profile(
+    score_dict: Mapping[str, np.ndarray], taus: Sequence[float], reps: int = 2000, seed: int = 0
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Score distributions: for each key the fraction of its runs (over all tasks) whose
     normalized score is above each tau, and its 95% CI ``(2, len(taus))`` from
     ``rliable.library.create_performance_profile`` (stratified bootstrap, seeded). A key
@@ -274,8 +285,9 @@ def performance_profile(score_dict: Mapping[str, np.ndarray], taus: Sequence[flo
             cis[key] = np.full((2, taus.size), np.nan)
             continue
         with _seeded(seed):
-            prof, ci = rly.create_performance_profile({key: s}, taus, reps=reps,
-                                                      custom_profile_func=fractions)
+            prof, ci = rly.create_performance_profile(
+                {key: s}, taus, reps=reps, custom_profile_func=fractions
+            )
         profiles[key], cis[key] = np.asarray(prof[key], float), np.asarray(ci[key], float)
     return profiles, cis
 
@@ -284,6 +296,8 @@ def normalize(returns, random_return: float, best_return: float) -> np.ndarray:
     """``(returns - random) / (best - random)``: 0 = a random policy, 1 = the best
     reachable. Raises ``ValueError`` unless ``best > random``."""
     if not best_return > random_return:
-        raise ValueError(f"best return {best_return} is not above the random policy's "
-                         f"{random_return}: no normalization")
+        raise ValueError(
+            f"best return {best_return} is not above the random policy's "
+            f"{random_return}: no normalization"
+        )
     return (np.asarray(returns, dtype=float) - random_return) / (best_return - random_return)

@@ -10,6 +10,7 @@ gradients are bitwise those of its seed's single run (``tests/test_lanes.py``).
 The opt-in private fast path (``fused=true``, ``compile=true``) is
 :mod:`torchrl_dqbs.train.fused`.
 """
+
 from __future__ import annotations
 
 import torch
@@ -48,7 +49,9 @@ def lane_loss_steps(optimizer: torch.optim.Optimizer):
         weights = None
         if loss_module.use_prioritized_weights in (True, "auto"):
             weights = batch.get(loss_module.tensor_keys.priority_weight, None)
-        loss = rows.mean(-1) if weights is None else rows.sum(-1) / weights.reshape(rows.shape).sum(-1)
+        loss = (
+            rows.mean(-1) if weights is None else rows.sum(-1) / weights.reshape(rows.shape).sum(-1)
+        )
         optimizer.zero_grad(set_to_none=True)
         loss.sum().backward()
         optimizer.step()
@@ -78,8 +81,10 @@ class LaneLinear(nn.Module):
         """The lanes' weights and biases, as bound now (a target network's are bound in by
         ``TensorDict.to_module``)."""
         n = len(self.weights)
-        return ([getattr(self.weights, str(i)) for i in range(n)],
-                [getattr(self.biases, str(i)) for i in range(n)])
+        return (
+            [getattr(self.weights, str(i)) for i in range(n)],
+            [getattr(self.biases, str(i)) for i in range(n)],
+        )
 
     def stacked(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Weights ``[lanes, out, in]`` and biases ``[lanes, out]``."""
@@ -96,10 +101,17 @@ def lane_network(nets: list[nn.Module]) -> nn.Sequential:
     parameters: training it trains them."""
     layers = [linear_relu_layers(net) for net in nets]
     if any(lane is None or len(lane) != len(layers[0]) for lane in layers) or any(
-            m.bias is None for lane in layers for m in lane if type(m) is nn.Linear):
-        raise ValueError("lanes need nets of nn.Linear (with bias) and nn.ReLU layers, one architecture.")
-    return nn.Sequential(*(LaneLinear(list(stage)) if type(stage[0]) is nn.Linear else nn.ReLU()
-                           for stage in zip(*layers)))
+        m.bias is None for lane in layers for m in lane if type(m) is nn.Linear
+    ):
+        raise ValueError(
+            "lanes need nets of nn.Linear (with bias) and nn.ReLU layers, one architecture."
+        )
+    return nn.Sequential(
+        *(
+            LaneLinear(list(stage)) if type(stage[0]) is nn.Linear else nn.ReLU()
+            for stage in zip(*layers)
+        )
+    )
 
 
 def linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:

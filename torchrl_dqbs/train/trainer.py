@@ -5,6 +5,7 @@ collector, store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iter
 and at every episode end the target copy, the epsilon decay, and every
 ``eval.interval`` episodes an evaluation, a row of ``eval.csv`` and a checkpoint.
 """
+
 from __future__ import annotations
 
 import csv
@@ -35,9 +36,14 @@ from torchrl.record.loggers import get_logger
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.train.paper_buffer import LowestPriorityWriter, PaperPrioritizedSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
-from torchrl_dqbs.train.steps import greedy_one_hot, lane_loss_steps, loss_steps, module_free_forward
+from torchrl_dqbs.train.paper_buffer import LowestPriorityWriter, PaperPrioritizedSampler
+from torchrl_dqbs.train.steps import (
+    greedy_one_hot,
+    lane_loss_steps,
+    loss_steps,
+    module_free_forward,
+)
 
 EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
 CHECKPOINT = "checkpoint"
@@ -46,6 +52,7 @@ CHECKPOINT = "checkpoint"
 # Buffers with priorities (alpha, beta, eps; an annealed beta). paper_prioritized reproduces
 # the paper code's buffer rule (lowest-priority eviction), not a recommendation.
 PRIORITIZED_BUFFERS = ("prioritized", "paper_prioritized")
+
 
 class ConfigError(ValueError):
     """A user's configuration mistake: reported as one line, before any work."""
@@ -78,18 +85,28 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         return int(value)
 
     if isinstance(cfg.seed, ListConfig):
-        raise ConfigError(f"seed={list(cfg.seed)} is a list, which trains lanes: call "
-                          "torchrl_dqbs.train.lanes.train_lanes (python train.py does).")
-    need(isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool), "seed",
-         "an int, or a list of ints to train as lanes of one process")
+        raise ConfigError(
+            f"seed={list(cfg.seed)} is a list, which trains lanes: call "
+            "torchrl_dqbs.train.lanes.train_lanes (python train.py does)."
+        )
+    need(
+        isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool),
+        "seed",
+        "an int, or a list of ints to train as lanes of one process",
+    )
     need(isinstance(cfg.fused, bool), "fused", "true or false")
     need(isinstance(cfg.compile, bool), "compile", "true or false")
     if cfg.compile and cfg.device != "cpu":
-        raise ConfigError(f"compile=true is invalid with device={cfg.device!r}: the compiled "
-                          "step is built and tested for CPU only; use device=cpu or compile=false.")
+        raise ConfigError(
+            f"compile=true is invalid with device={cfg.device!r}: the compiled "
+            "step is built and tested for CPU only; use device=cpu or compile=false."
+        )
     need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
-    need(cfg.buffer.name in ("random", *PRIORITIZED_BUFFERS), "buffer.name",
-         "random, prioritized or paper_prioritized")
+    need(
+        cfg.buffer.name in ("random", *PRIORITIZED_BUFFERS),
+        "buffer.name",
+        "random, prioritized or paper_prioritized",
+    )
     k = integer("backward_steps")
     need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
     need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
@@ -100,13 +117,19 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(integer("eval.interval") >= 1, "eval.interval", "it must be >= 1")
     need(integer("eval.episodes") >= 1, "eval.episodes", "it must be >= 1")
     need(0 < number("eval.gamma") <= 1, "eval.gamma", "it must be in (0, 1]")
-    need(0 <= number("exploration.eps_end") <= number("exploration.eps_init") <= 1,
-         "exploration.eps_init", "need 0 <= exploration.eps_end <= exploration.eps_init <= 1")
+    need(
+        0 <= number("exploration.eps_end") <= number("exploration.eps_init") <= 1,
+        "exploration.eps_init",
+        "need 0 <= exploration.eps_end <= exploration.eps_init <= 1",
+    )
     need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
     if cfg.buffer.name in PRIORITIZED_BUFFERS:
         need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
-        need(cfg.buffer.name != "paper_prioritized" or number("buffer.alpha") > 0, "buffer.alpha",
-             "it must be > 0 with buffer=paper_prioritized (its eviction reads p ** alpha)")
+        need(
+            cfg.buffer.name != "paper_prioritized" or number("buffer.alpha") > 0,
+            "buffer.alpha",
+            "it must be > 0 with buffer=paper_prioritized (its eviction reads p ** alpha)",
+        )
         need(number("buffer.beta") >= 0, "buffer.beta", "it must be >= 0")
         need(number("buffer.eps") > 0, "buffer.eps", "it must be > 0")
     need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
@@ -114,10 +137,16 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         raise ConfigError(f"device={cfg.device!r} is invalid: no CUDA device is available here.")
     if cfg.env.id not in gym.registry:
         raise ConfigError(f"env.id={cfg.env.id!r} is invalid: not a registered gymnasium env.")
-    need(cfg.logger.backend in ("csv", "tensorboard", "wandb"), "logger.backend",
-         "csv, tensorboard or wandb")
-    need(cfg.resume in (True, False, "auto"), "resume",
-         "true (continue this run), false (start one) or auto (continue if there is a checkpoint)")
+    need(
+        cfg.logger.backend in ("csv", "tensorboard", "wandb"),
+        "logger.backend",
+        "csv, tensorboard or wandb",
+    )
+    need(
+        cfg.resume in (True, False, "auto"),
+        "resume",
+        "true (continue this run), false (start one) or auto (continue if there is a checkpoint)",
+    )
     try:  # an unwritable directory fails now, not at the first checkpoint
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / ".write_test"
@@ -200,7 +229,9 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     if written_out:
         from torchrl_dqbs.train.fused import FusedSteps  # the opt-in private path
 
-        gradient_step = FusedSteps(bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile)
+        gradient_step = FusedSteps(
+            bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile
+        )
     else:
         gradient_step = lane_loss_steps(optimizer) if lanes else loss_steps(optimizer)
     return bellman_loss, sarsa_loss, optimizer, gradient_step
@@ -213,7 +244,9 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     ``fused`` (opt-in): the same actions from the same draws without its TensorDict writes
     (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
     """
-    exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1)
+    exploration = EGreedyModule(
+        actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1
+    )
     if not fused:
         return TensorDictSequential(actor, exploration), exploration
     from torchrl_dqbs.train.fused import FusedEGreedyPolicy  # the opt-in private path
@@ -231,9 +264,16 @@ def make_collector(env: GymWrapper, policy) -> Collector:
     ``return_same_td``: each step's TensorDict is copied into the buffer before
     the next one overwrites it, so the collector's per-step clone is not needed either.
     """
-    return Collector(env, policy, frames_per_batch=max(1, env.batch_size.numel()), total_frames=-1,
-                     track_traj_ids=False, trust_policy=True, auto_register_policy_transforms=False,
-                     return_same_td=True)
+    return Collector(
+        env,
+        policy,
+        frames_per_batch=max(1, env.batch_size.numel()),
+        total_frames=-1,
+        track_traj_ids=False,
+        trust_policy=True,
+        auto_register_policy_transforms=False,
+        return_same_td=True,
+    )
 
 
 def stored_keys(*losses: LossModule) -> set:
@@ -297,8 +337,14 @@ def epsilon(cfg: DictConfig, episodes_done: int) -> float:
 
 
 @torch.no_grad()
-def evaluate(env: GymWrapper, seeded: EpisodeSeeds, net: nn.Module, episodes: int, gamma: float,
-             first_episode: int) -> float:
+def evaluate(
+    env: GymWrapper,
+    seeded: EpisodeSeeds,
+    net: nn.Module,
+    episodes: int,
+    gamma: float,
+    first_episode: int,
+) -> float:
     """Mean discounted return of ``episodes`` greedy episodes.
 
     Steps the gym env under ``env`` directly: ``env.rollout`` spends about three
@@ -377,8 +423,11 @@ def load_checkpoint(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict] | tuple
         ) from None
     saved, now = state.get("config", {}), _fingerprint(cfg)
     if saved != now:
-        changed = sorted(k for k in set(_flat(saved)) | set(_flat(now))
-                         if _flat(saved).get(k) != _flat(now).get(k))
+        changed = sorted(
+            k
+            for k in set(_flat(saved)) | set(_flat(now))
+            if _flat(saved).get(k) != _flat(now).get(k)
+        )
         raise ConfigError(
             f"the checkpoint in {run_dir} was written by a different config "
             f"({', '.join(changed[:5])} differ); resume with the same settings, or use "
@@ -397,7 +446,9 @@ def _flat(tree: dict, prefix: str = "") -> dict:
     return out
 
 
-def save_checkpoint(run_dir: Path, cfg: DictConfig, state: dict, rb: TensorDictReplayBuffer) -> None:
+def save_checkpoint(
+    run_dir: Path, cfg: DictConfig, state: dict, rb: TensorDictReplayBuffer
+) -> None:
     """Writes a complete checkpoint of ``cfg``'s run beside the old one, then swaps them."""
     tmp, final, old = (run_dir / f"{CHECKPOINT}{s}" for s in (".tmp", "", ".old"))
     shutil.rmtree(tmp, ignore_errors=True)
@@ -420,8 +471,9 @@ def learner_state(bellman_loss: DQNLoss, optimizer, beta: LambdaScheduler | None
     }
 
 
-def load_learner_state(state: dict, bellman_loss: DQNLoss, optimizer,
-                       beta: LambdaScheduler | None) -> None:
+def load_learner_state(
+    state: dict, bellman_loss: DQNLoss, optimizer, beta: LambdaScheduler | None
+) -> None:
     """Loads :func:`learner_state`'s entries of a checkpoint's ``state``."""
     # in place: loading the loss's state dict would unshare its parameters from the network
     bellman_loss.target_value_network_params.data.update_(state["target_params"])
@@ -485,9 +537,9 @@ class Run:
     progress: Progress
     eval_env: GymWrapper
     eval_seeded: EpisodeSeeds
-    net: nn.Module           # its Q-network (evaluated greedily)
+    net: nn.Module  # its Q-network (evaluated greedily)
     logger: Any
-    running: bool = True     # False once it has finished its episodes (its results are final)
+    running: bool = True  # False once it has finished its episodes (its results are final)
 
 
 @dataclass
@@ -498,18 +550,18 @@ class Job:
     cfg: DictConfig
     runs: list[Run]
     collector: Collector
-    store: Callable[[TensorDictBase], None]   # one step of every lane into the buffer
+    store: Callable[[TensorDictBase], None]  # one step of every lane into the buffer
     rb: TensorDictReplayBuffer
     bellman_loss: LossModule
     sarsa_loss: LossModule
     gradient_step: Callable
     beta: LambdaScheduler | None
-    eps: torch.Tensor                         # [lanes], in place: the exploration policy reads it
-    copy_target: Callable[[int], None]        # the target copy at an episode end of lane i
-    checkpoint: Callable[[Job], None]         # after a step with an evaluation: writes one, or not
-    describe: str                             # the progress bar's label
+    eps: torch.Tensor  # [lanes], in place: the exploration policy reads it
+    copy_target: Callable[[int], None]  # the target copy at an episode end of lane i
+    checkpoint: Callable[[Job], None]  # after a step with an evaluation: writes one, or not
+    describe: str  # the progress bar's label
     iterations: int = 0
-    wall_s: float = 0.0                       # training time so far, checkpoints included
+    wall_s: float = 0.0  # training time so far, checkpoints included
 
 
 def train_loop(job: Job) -> None:
@@ -531,12 +583,22 @@ def train_loop(job: Job) -> None:
             run.progress.frames += run.running
         if len(job.rb) >= batch_size * lanes:
             try:
-                losses = dqbs_iteration(job.rb, cfg.algo.name, cfg.backward_steps, batch_size,
-                                        job.bellman_loss, job.sarsa_loss, job.gradient_step)
+                losses = dqbs_iteration(
+                    job.rb,
+                    cfg.algo.name,
+                    cfg.backward_steps,
+                    batch_size,
+                    job.bellman_loss,
+                    job.sarsa_loss,
+                    job.gradient_step,
+                )
             except FloatingPointError as err:
                 p = runs[0].progress
-                where = (f"episode {p.episode + 1}, frame {p.frames}" if lanes == 1
-                         else f"lanes {[r.seed for r in runs]}")
+                where = (
+                    f"episode {p.episode + 1}, frame {p.frames}"
+                    if lanes == 1
+                    else f"lanes {[r.seed for r in runs]}"
+                )
                 raise Diverged(
                     f"training diverged at iteration {job.iterations + 1} ({where}): {err}; try a "
                     f"smaller lr (lr={cfg.lr}). The last checkpoint is kept."
@@ -557,19 +619,42 @@ def train_loop(job: Job) -> None:
             bar.update(1)
             if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
                 continue
-            new = evaluate(run.eval_env, run.eval_seeded, run.net, cfg.eval.episodes, cfg.eval.gamma,
-                           p.evaluations * cfg.eval.episodes)
+            new = evaluate(
+                run.eval_env,
+                run.eval_seeded,
+                run.net,
+                cfg.eval.episodes,
+                cfg.eval.gamma,
+                p.evaluations * cfg.eval.episodes,
+            )
             p.evaluations += 1
-            p.return_smoothed = new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+            p.return_smoothed = (
+                new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+            )
             p.wall_s = time.perf_counter() - started
-            append_eval_row(run.run_dir / "eval.csv", {
-                "episode": p.episode, "frames": p.frames, "return": new,
-                "return_smoothed": p.return_smoothed, "wall_s": round(p.wall_s, 3)})
+            append_eval_row(
+                run.run_dir / "eval.csv",
+                {
+                    "episode": p.episode,
+                    "frames": p.frames,
+                    "return": new,
+                    "return_smoothed": p.return_smoothed,
+                    "wall_s": round(p.wall_s, 3),
+                },
+            )
             fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-            loss = float(losses.reshape(len(losses), -1)[:, lane].mean()) if losses is not None else math.nan
-            for name, value in (("eval/return", new), ("eval/return_smoothed", p.return_smoothed),
-                                ("train/epsilon", float(job.eps[lane])), ("train/fps", fps),
-                                ("train/loss", loss)):
+            loss = (
+                float(losses.reshape(len(losses), -1)[:, lane].mean())
+                if losses is not None
+                else math.nan
+            )
+            for name, value in (
+                ("eval/return", new),
+                ("eval/return_smoothed", p.return_smoothed),
+                ("train/epsilon", float(job.eps[lane])),
+                ("train/fps", fps),
+                ("train/loss", loss),
+            ):
                 run.logger.log_scalar(name, value, step=p.frames)
             run.running = p.episode < cfg.episodes
             evaluated = True
@@ -583,8 +668,11 @@ def train_loop(job: Job) -> None:
     bar.close()
     for run in runs:
         p = run.progress
-        print(f"done: seed={run.seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
-              f"wall={p.wall_s:.1f}s run_dir={run.run_dir}", file=sys.stderr)
+        print(
+            f"done: seed={run.seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
+            f"wall={p.wall_s:.1f}s run_dir={run.run_dir}",
+            file=sys.stderr,
+        )
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
@@ -605,12 +693,16 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     target_update = make_target_update(bellman_loss)
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
     keys = stored_keys(bellman_loss, sarsa_loss)
-    beta = make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name in PRIORITIZED_BUFFERS else None
+    beta = (
+        make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name in PRIORITIZED_BUFFERS else None
+    )
 
     progress = Progress()
     eval_csv = run_dir / "eval.csv"
     if checkpoint is None:
-        truncate_eval_csv(eval_csv, 0)  # resume=auto: rows of a run killed before its first checkpoint
+        truncate_eval_csv(
+            eval_csv, 0
+        )  # resume=auto: rows of a run killed before its first checkpoint
     else:
         actor.load_state_dict(state["actor"])
         load_learner_state(state, bellman_loss, optimizer, beta)
@@ -626,28 +718,59 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         torch.set_rng_state(state["torch_rng"])
 
     def save(job: Job) -> None:  # at every evaluation
-        save_checkpoint(run_dir, cfg, {
-            "actor": actor.state_dict(),
-            **learner_state(bellman_loss, optimizer, beta),
-            "target_update": target_update.state_dict(),
-            "torch_rng": torch.get_rng_state(),
-            "progress": asdict(progress),
-        }, rb)
+        save_checkpoint(
+            run_dir,
+            cfg,
+            {
+                "actor": actor.state_dict(),
+                **learner_state(bellman_loss, optimizer, beta),
+                "target_update": target_update.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "progress": asdict(progress),
+            },
+            rb,
+        )
 
-    run = Run(cfg.seed, run_dir, progress, eval_env, eval_seeded, net, logger,
-              running=progress.episode < cfg.episodes)
-    train_loop(Job(
-        cfg=cfg, runs=[run], collector=collector, store=lambda data: rb.extend(data.select(*keys)),
-        rb=rb, bellman_loss=bellman_loss, sarsa_loss=sarsa_loss, gradient_step=gradient_step,
-        beta=beta, eps=exploration.eps.view(1), copy_target=lambda lane: target_update.step(),
-        checkpoint=save, describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} seed {cfg.seed}",
-        iterations=progress.iterations, wall_s=progress.wall_s,
-    ))
+    run = Run(
+        cfg.seed,
+        run_dir,
+        progress,
+        eval_env,
+        eval_seeded,
+        net,
+        logger,
+        running=progress.episode < cfg.episodes,
+    )
+    train_loop(
+        Job(
+            cfg=cfg,
+            runs=[run],
+            collector=collector,
+            store=lambda data: rb.extend(data.select(*keys)),
+            rb=rb,
+            bellman_loss=bellman_loss,
+            sarsa_loss=sarsa_loss,
+            gradient_step=gradient_step,
+            beta=beta,
+            eps=exploration.eps.view(1),
+            copy_target=lambda lane: target_update.step(),
+            checkpoint=save,
+            describe=f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} seed {cfg.seed}",
+            iterations=progress.iterations,
+            wall_s=progress.wall_s,
+        )
+    )
     return progress
 
 
 def _progress_bar(cfg: DictConfig, describe: str, lanes: int, done: int):
     from tqdm import tqdm
 
-    return tqdm(total=cfg.episodes * lanes, initial=done, unit="ep", disable=not cfg.progress,
-                desc=describe, dynamic_ncols=True)
+    return tqdm(
+        total=cfg.episodes * lanes,
+        initial=done,
+        unit="ep",
+        disable=not cfg.progress,
+        desc=describe,
+        dynamic_ncols=True,
+    )
