@@ -18,6 +18,7 @@ In ONE run of this script, on the trainer's own parts, CartPole-v0, MLP 64-64:
 
     OMP_NUM_THREADS=1 python benchmarks/bench_compile.py [--episodes 200] [--rounds 2]
 """
+
 from __future__ import annotations
 
 import os
@@ -80,9 +81,19 @@ def bench_steps(seed: int, repeats: int) -> dict:
 
 def run_train(algo: str, episodes: int, seed: int, workdir: Path, extra=(), env=None) -> dict:
     run_dir = Path(tempfile.mkdtemp(prefix=f"{algo}-", dir=workdir))
-    command = [sys.executable, str(ROOT / "train.py"), "env=cartpole", f"algo={algo}",
-               f"episodes={episodes}", f"seed={seed}", "progress=false",
-               f"eval.interval={episodes}", "eval.episodes=1", *extra, f"hydra.run.dir={run_dir}"]
+    command = [
+        sys.executable,
+        str(ROOT / "train.py"),
+        "env=cartpole",
+        f"algo={algo}",
+        f"episodes={episodes}",
+        f"seed={seed}",
+        "progress=false",
+        f"eval.interval={episodes}",
+        "eval.episodes=1",
+        *extra,
+        f"hydra.run.dir={run_dir}",
+    ]
     subprocess.run(command, check=True, capture_output=True, env={**os.environ, **(env or {})})
     with open(run_dir / "eval.csv", newline="") as file:
         last = list(csv.DictReader(file))[-1]
@@ -102,30 +113,41 @@ def main() -> None:
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     warnings.filterwarnings("ignore")
     print(f"# compile=true benchmark  ({datetime.datetime.now().isoformat(timespec='seconds')})")
-    print(f"machine: {platform.platform()} | os.cpu_count()={os.cpu_count()} | torch threads="
-          f"{torch.get_num_threads()} | python {platform.python_version()} | torch "
-          f"{torch.__version__} | torchrl {torchrl.__version__} | commit {commit()}\n")
+    print(
+        f"machine: {platform.platform()} | os.cpu_count()={os.cpu_count()} | torch threads="
+        f"{torch.get_num_threads()} | python {platform.python_version()} | torch "
+        f"{torch.__version__} | torchrl {torchrl.__version__} | commit {commit()}\n"
+    )
 
     print("  timing gradient steps ...", file=sys.stderr, flush=True)
     steps = bench_steps(args.seed, args.repeats)
-    print(f"one gradient step of 21 rows (CartPole-like buffer), median of {args.repeats} "
-          "interleaved calls each; compilation = the graph's first call, empty inductor cache\n")
-    print("| loss | eager FusedSteps (us) | compile=true (us) | eager / compiled | compilation (s) |")
+    print(
+        f"one gradient step of 21 rows (CartPole-like buffer), median of {args.repeats} "
+        "interleaved calls each; compilation = the graph's first call, empty inductor cache\n"
+    )
+    print(
+        "| loss | eager FusedSteps (us) | compile=true (us) | eager / compiled | compilation (s) |"
+    )
     print("|---|---:|---:|---:|---:|")
     for name in ("bellman", "sarsa"):
         e, c = steps[name, "eager"], steps[name, "compiled"]
         print(f"| {name} | {e:,.0f} | {c:,.0f} | {e / c:.2f}x | {steps[f'compile {name} s']:.1f} |")
 
     print("  timing the phases of a frame ...", file=sys.stderr, flush=True)
-    print(f"\n| where a frame's time goes, us (median of {args.breakdown_frames} steady-state "
-          "frames) | collector | rb.extend | dqbs_iteration | sum |")
+    print(
+        f"\n| where a frame's time goes, us (median of {args.breakdown_frames} steady-state "
+        "frames) | collector | rb.extend | dqbs_iteration | sum |"
+    )
     print("|---|---:|---:|---:|---:|")
     for algo in ("dqn", "dqbs"):
         for extra in ((), ("compile=true",)):
             b = frame_breakdown(algo, args.seed, args.breakdown_frames, extra=extra)
             label = f"algo={algo}" + (" compile=true" if extra else "")
-            print(f"| {label} | {b['collector']:,.0f} | {b['extend']:,.0f} | "
-                  f"{b['iteration']:,.0f} | {sum(b.values()):,.0f} |", flush=True)
+            print(
+                f"| {label} | {b['collector']:,.0f} | {b['extend']:,.0f} | "
+                f"{b['iteration']:,.0f} | {sum(b.values()):,.0f} |",
+                flush=True,
+            )
 
     caches = []
     contenders = {"minimal": lambda wd: minimal_dqn.run(args.episodes, args.seed)}
@@ -134,24 +156,42 @@ def main() -> None:
 
         def cold(wd, algo=algo):
             caches.append(tempfile.mkdtemp(prefix="inductor-", dir=wd))
-            return run_train(algo, args.episodes, args.seed, wd, ["compile=true"],
-                             {"TORCHINDUCTOR_CACHE_DIR": caches[-1]})
+            return run_train(
+                algo,
+                args.episodes,
+                args.seed,
+                wd,
+                ["compile=true"],
+                {"TORCHINDUCTOR_CACHE_DIR": caches[-1]},
+            )
 
         contenders[f"{algo} compile cold"] = cold
         contenders[f"{algo} compile warm"] = lambda wd, algo=algo: run_train(
-            algo, args.episodes, args.seed, wd, ["compile=true"], {"TORCHINDUCTOR_CACHE_DIR": caches[-1]})
+            algo,
+            args.episodes,
+            args.seed,
+            wd,
+            ["compile=true"],
+            {"TORCHINDUCTOR_CACHE_DIR": caches[-1]},
+        )
     results = {name: [] for name in contenders}
     with tempfile.TemporaryDirectory(prefix="bench_compile-") as workdir:
         for r in range(args.rounds):
             for name, fn in contenders.items():
                 out = fn(Path(workdir))
                 results[name].append(out)
-                print(f"  round {r + 1} {name:<18} {out['frames']:>6} frames {out['seconds']:7.2f}s "
-                      f"{out['fps']:7.0f} frames/s", file=sys.stderr, flush=True)
+                print(
+                    f"  round {r + 1} {name:<18} {out['frames']:>6} frames {out['seconds']:7.2f}s "
+                    f"{out['fps']:7.0f} frames/s",
+                    file=sys.stderr,
+                    flush=True,
+                )
     fps = {name: statistics.median(o["fps"] for o in outs) for name, outs in results.items()}
-    print(f"\nwhole runs: CartPole-v0, {args.episodes} episodes, seed {args.seed}, {args.rounds} "
-          "interleaved rounds, medians; trainer runs one process each, one greedy evaluation "
-          "episode at the end (inside wall_s, as is the compilation)\n")
+    print(
+        f"\nwhole runs: CartPole-v0, {args.episodes} episodes, seed {args.seed}, {args.rounds} "
+        "interleaved rounds, medians; trainer runs one process each, one greedy evaluation "
+        "episode at the end (inside wall_s, as is the compilation)\n"
+    )
     print("| contender | frames | wall (s) | frames/s | vs minimal loop | vs eager | target 1 | |")
     print("|---|---:|---:|---:|---:|---:|---:|---|")
     for name, outs in results.items():
@@ -160,9 +200,11 @@ def main() -> None:
         versus = f"{fps[name] / fps[algo]:.2f}x" if algo in TARGETS else ""
         target = f">= {TARGETS[algo]:.2f}x" if algo in TARGETS else ""
         result = mark(ratio >= TARGETS[algo]) if algo in TARGETS else ""
-        print(f"| {name} | {statistics.median(o['frames'] for o in outs):,.0f} | "
-              f"{statistics.median(o['seconds'] for o in outs):.1f} | {fps[name]:,.0f} | "
-              f"{ratio:.2f}x | {versus} | {target} | {result} |")
+        print(
+            f"| {name} | {statistics.median(o['frames'] for o in outs):,.0f} | "
+            f"{statistics.median(o['seconds'] for o in outs):.1f} | {fps[name]:,.0f} | "
+            f"{ratio:.2f}x | {versus} | {target} | {result} |"
+        )
 
 
 if __name__ == "__main__":

@@ -22,6 +22,7 @@ at every evaluation, and with ``save_checkpoint`` a no-op; ``--rounds`` interlea
     OMP_NUM_THREADS=1 python benchmarks/bench_lanes.py [--lanes 4 8 16] [--steps 1000] [--fill 2000]
         [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2]
 """
+
 from __future__ import annotations
 
 import os
@@ -47,11 +48,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_train import commit  # noqa: E402
 
+from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.train import lanes as lanes_module  # noqa: E402
 from torchrl_dqbs.train.lanes import make_lanes, train_lanes  # noqa: E402
-from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.train.trainer import (  # noqa: E402
-    make_actor, make_buffer, make_collector, make_env, make_learner, make_policy, stored_keys,
+    make_actor,
+    make_buffer,
+    make_collector,
+    make_env,
+    make_learner,
+    make_policy,
+    stored_keys,
 )
 
 PARTS = ("collector step", "rb.extend", "DQBS iteration")
@@ -59,8 +66,10 @@ PARTS = ("collector step", "rb.extend", "DQBS iteration")
 
 def config(seed, *overrides):
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=["env=cartpole", "algo=dqbs", f"seed={seed}".replace(" ", ""),
-                                            *overrides])
+        return compose(
+            "config",
+            overrides=["env=cartpole", "algo=dqbs", f"seed={seed}".replace(" ", ""), *overrides],
+        )
 
 
 def median_us(fn, steps: int) -> float:
@@ -78,9 +87,16 @@ def measure(collector, step_data, rb, iteration, steps: int, fill: int) -> dict[
     for _ in range(fill):
         rb.extend(step_data(next(batches)))
     data = step_data(next(batches))
-    out = dict(zip(PARTS, (median_us(lambda: next(batches), steps),
-                           median_us(lambda: rb.extend(data), steps),
-                           median_us(iteration, steps))))
+    out = dict(
+        zip(
+            PARTS,
+            (
+                median_us(lambda: next(batches), steps),
+                median_us(lambda: rb.extend(data), steps),
+                median_us(iteration, steps),
+            ),
+        )
+    )
     collector.shutdown()
     return out
 
@@ -93,19 +109,36 @@ def single_run(steps: int, fill: int) -> dict[str, float]:
     keys = stored_keys(bellman, sarsa)
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
     collector = make_collector(env, make_policy(actor, 0.1)[0])
-    return measure(collector, lambda batch: batch.select(*keys), rb,
-                   lambda: dqbs_iteration(rb, "dqbs", 3, cfg.batch_size, bellman, sarsa, gradient_step),
-                   steps, fill)
+    return measure(
+        collector,
+        lambda batch: batch.select(*keys),
+        rb,
+        lambda: dqbs_iteration(rb, "dqbs", 3, cfg.batch_size, bellman, sarsa, gradient_step),
+        steps,
+        fill,
+    )
 
 
 def lanes_run(lanes: int, steps: int, fill: int) -> dict[str, float]:
     cfg = config(list(range(1, lanes + 1)))
     parts = make_lanes(cfg, list(cfg.seed))
     parts.eps.fill_(0.1)
-    out = measure(parts.collector, lambda batch: batch.select(*parts.keys).reshape(1, lanes), parts.rb,
-                  lambda: dqbs_iteration(parts.rb, "dqbs", 3, cfg.batch_size, parts.bellman_loss,
-                                         parts.sarsa_loss, parts.gradient_step),
-                  steps, fill)
+    out = measure(
+        parts.collector,
+        lambda batch: batch.select(*parts.keys).reshape(1, lanes),
+        parts.rb,
+        lambda: dqbs_iteration(
+            parts.rb,
+            "dqbs",
+            3,
+            cfg.batch_size,
+            parts.bellman_loss,
+            parts.sarsa_loss,
+            parts.gradient_step,
+        ),
+        steps,
+        fill,
+    )
     return {part: t / lanes for part, t in out.items()}
 
 
@@ -134,15 +167,20 @@ def checkpoint_cost(lanes: int, episodes: int, rounds: int) -> None:
             counts[variant] = len(saves)
     lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S = save, interval
     base = statistics.median(times["`save_checkpoint` a no-op"])
-    print(f"\n| a lanes job of {lanes} lanes, CartPole-v0 dqbs, {episodes} episodes (evaluation every 5; "
-          f"{rounds} interleaved rounds, median) | checkpoints | wall (s) | vs no checkpoint |\n"
-          "|---|---:|---:|---:|")
+    print(
+        f"\n| a lanes job of {lanes} lanes, CartPole-v0 dqbs, {episodes} episodes (evaluation every 5; "
+        f"{rounds} interleaved rounds, median) | checkpoints | wall (s) | vs no checkpoint |\n"
+        "|---|---:|---:|---:|"
+    )
     for variant in variants:
         wall = statistics.median(times[variant])
         print(f"| {variant} | {counts[variant]} | {wall:.1f} | {wall / base:.3f}x |")
     every = "at every evaluation"
-    print(f"\none checkpoint of {lanes} lanes: "
-          f"{1e3 * (statistics.median(times[every]) - base) / counts[every]:.0f} ms", flush=True)
+    print(
+        f"\none checkpoint of {lanes} lanes: "
+        f"{1e3 * (statistics.median(times[every]) - base) / counts[every]:.0f} ms",
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -157,19 +195,32 @@ def main() -> None:
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
     warnings.filterwarnings("ignore")
-    print(f"# lanes benchmark ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
-          f"torch {torch.__version__} | commit {commit()} | 1 thread")
-    print(f"\n| lanes | per frame / lane-frame (us, median of {args.steps}): "
-          + " | ".join(PARTS) + " | sum | vs one run |")
+    print(
+        f"# lanes benchmark ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
+        f"torch {torch.__version__} | commit {commit()} | 1 thread"
+    )
+    print(
+        f"\n| lanes | per frame / lane-frame (us, median of {args.steps}): "
+        + " | ".join(PARTS)
+        + " | sum | vs one run |"
+    )
     print("|---:|" + "---:|" * (len(PARTS) + 2))
     one = single_run(args.steps, args.fill)
     total = sum(one.values())
-    print(f"| 1 (a single run) | " + " | ".join(f"{one[p]:,.0f}" for p in PARTS)
-          + f" | {total:,.0f} | 1.00x |", flush=True)
+    print(
+        "| 1 (a single run) | "
+        + " | ".join(f"{one[p]:,.0f}" for p in PARTS)
+        + f" | {total:,.0f} | 1.00x |",
+        flush=True,
+    )
     for lanes in args.lanes:
         parts = lanes_run(lanes, args.steps, args.fill)
-        print(f"| {lanes} | " + " | ".join(f"{parts[p]:,.0f}" for p in PARTS)
-              + f" | {sum(parts.values()):,.0f} | {total / sum(parts.values()):.2f}x |", flush=True)
+        print(
+            f"| {lanes} | "
+            + " | ".join(f"{parts[p]:,.0f}" for p in PARTS)
+            + f" | {sum(parts.values()):,.0f} | {total / sum(parts.values()):.2f}x |",
+            flush=True,
+        )
     checkpoint_cost(args.checkpoint_lanes, args.checkpoint_episodes, args.rounds)
 
 

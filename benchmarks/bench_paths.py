@@ -19,6 +19,7 @@ the first contender's in every column but ``wall_s``.
     OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/main] [--episodes 50]
         [--rounds 2] [--algos dqn dqbs] [--lanes 4 16]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -38,8 +39,12 @@ SEEDS = [227, 222, 1003, 1123, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]
 
 def commit(tree: Path) -> str:
     try:
-        return subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True,
-                              text=True, check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
@@ -50,17 +55,22 @@ def rows(run_dir: Path) -> dict:
         with open(path, newline="") as file:
             out[str(path.relative_to(run_dir))] = [
                 (r["episode"], r["frames"], r["return"], r["return_smoothed"], float(r["wall_s"]))
-                for r in csv.DictReader(file)]
+                for r in csv.DictReader(file)
+            ]
     return out
 
 
 def run(tree: Path, overrides: list[str], run_dir: Path) -> tuple[float, float, dict]:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(tree)}
-    command = [sys.executable, str(tree / "train.py"), *overrides, "progress=false",
-               f"hydra.run.dir={run_dir}"]
+    command = [
+        sys.executable,
+        str(tree / "train.py"),
+        *overrides,
+        "progress=false",
+        f"hydra.run.dir={run_dir}",
+    ]
     start = time.perf_counter()
-    result = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True,
-                            check=False)
+    result = subprocess.run(command, cwd=tree, env=env, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - start
     if result.returncode:
         raise RuntimeError(f"{' '.join(command)} failed:\n{result.stderr[-2000:]}")
@@ -78,45 +88,76 @@ def main() -> None:
     parser.add_argument("--lanes", type=int, nargs="+", default=[4, 16])
     args = parser.parse_args()
     contenders = ([("before", args.before.resolve(), [])] if args.before else []) + [
-        ("public", ROOT, ["fused=false"]), ("fused", ROOT, ["fused=true"])]
+        ("public", ROOT, ["fused=false"]),
+        ("fused", ROOT, ["fused=true"]),
+    ]
     common = ["env=cartpole", f"episodes={args.episodes}"]
     jobs = [(f"{algo} single run", [*common, f"algo={algo}", "seed=227"]) for algo in args.algos]
-    jobs += [(f"dqbs lanes x{n}", [*common, "algo=dqbs", "seed=[" + ",".join(map(str, SEEDS[:n])) + "]"])
-             for n in args.lanes]
+    jobs += [
+        (f"dqbs lanes x{n}", [*common, "algo=dqbs", "seed=[" + ",".join(map(str, SEEDS[:n])) + "]"])
+        for n in args.lanes
+    ]
     trees = ", ".join(f"{name}: {tree} @ {commit(tree)}" for name, tree, _ in contenders)
-    print(f"# whole runs by path ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
-          f"python {platform.python_version()} | {trees}")
-    print(f"CartPole-v0, {args.episodes} episodes, {args.rounds} interleaved rounds; median seconds "
-          "(process wall / training loop)\n")
+    print(
+        f"# whole runs by path ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
+        f"python {platform.python_version()} | {trees}"
+    )
+    print(
+        f"CartPole-v0, {args.episodes} episodes, {args.rounds} interleaved rounds; median seconds "
+        "(process wall / training loop)\n"
+    )
     walls = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
     loops = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
     same = {j: True for j, _ in jobs}
     with tempfile.TemporaryDirectory(prefix="bench_paths-") as tmp:
         for r in range(args.rounds):
             for job, overrides in jobs:
-                order = contenders[r % len(contenders):] + contenders[:r % len(contenders)]
+                order = contenders[r % len(contenders) :] + contenders[: r % len(contenders)]
                 results = {}
                 for name, tree, extra in order:
-                    wall, loop, found = run(tree, [*overrides, *extra], Path(tmp) / f"{r}-{job}-{name}".replace(" ", "_"))
+                    wall, loop, found = run(
+                        tree,
+                        [*overrides, *extra],
+                        Path(tmp) / f"{r}-{job}-{name}".replace(" ", "_"),
+                    )
                     walls[job, name].append(wall)
                     loops[job, name].append(loop)
                     results[name] = found
-                    print(f"  round {r + 1} {job} {name}: {wall:.1f} s process, {loop:.1f} s loop", flush=True)
+                    print(
+                        f"  round {r + 1} {job} {name}: {wall:.1f} s process, {loop:.1f} s loop",
+                        flush=True,
+                    )
                 first = results[contenders[0][0]]
                 same[job] &= all(found == first for found in results.values())
     names = [c for c, *_ in contenders]
-    print("\n| job | " + " | ".join(f"{c}, s" for c in names) + " | "
-          + ("public vs before | " if args.before else "") + "fused vs public | eval.csv identical |")
+    print(
+        "\n| job | "
+        + " | ".join(f"{c}, s" for c in names)
+        + " | "
+        + ("public vs before | " if args.before else "")
+        + "fused vs public | eval.csv identical |"
+    )
     print("|---|" + "---:|" * (len(names) + 1 + bool(args.before)) + "---|")
     for job, _ in jobs:
-        med = {c: (statistics.median(walls[job, c]), statistics.median(loops[job, c])) for c in names}
+        med = {
+            c: (statistics.median(walls[job, c]), statistics.median(loops[job, c])) for c in names
+        }
         cells = [f"{w:.1f} / {lp:.1f}" for w, lp in med.values()]
         ratios = []
         if args.before:
-            ratios.append(f"{med['before'][0] / med['public'][0]:.2f}x / {med['before'][1] / med['public'][1]:.2f}x")
-        ratios.append(f"{med['public'][0] / med['fused'][0]:.2f}x / {med['public'][1] / med['fused'][1]:.2f}x")
-        print(f"| {job} | " + " | ".join(cells) + " | " + " | ".join(ratios)
-              + f" | {'yes' if same[job] else 'NO'} |")
+            ratios.append(
+                f"{med['before'][0] / med['public'][0]:.2f}x / {med['before'][1] / med['public'][1]:.2f}x"
+            )
+        ratios.append(
+            f"{med['public'][0] / med['fused'][0]:.2f}x / {med['public'][1] / med['fused'][1]:.2f}x"
+        )
+        print(
+            f"| {job} | "
+            + " | ".join(cells)
+            + " | "
+            + " | ".join(ratios)
+            + f" | {'yes' if same[job] else 'NO'} |"
+        )
     print("\nratios: time of the first / time of the second (above 1: the second is faster)")
 
 

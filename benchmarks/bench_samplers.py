@@ -18,6 +18,7 @@ hits all of them; the median per-call time is reported, in microseconds.
     OMP_NUM_THREADS=1 python benchmarks/bench_samplers.py \
         [--sizes 1e3 1e4 1e5 1e6] [--repeats N] [--k 3] [--batch 64]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,9 +59,9 @@ def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
     done[ends] = True
     done = done[:n]
     obs = torch.randn(n + 1, 4, generator=generator)
-    action = torch.nn.functional.one_hot(
-        torch.randint(2, (n,), generator=generator), 2
-    ).to(torch.int64)
+    action = torch.nn.functional.one_hot(torch.randint(2, (n,), generator=generator), 2).to(
+        torch.int64
+    )
     return TensorDict(
         {
             "observation": obs[:-1],
@@ -182,9 +183,13 @@ def main() -> None:
             "ours": make_buffer(
                 size,
                 PrioritizedBackwardSampler(size, ALPHA, BETA, backward_steps=k),
-                rows, data, args.seed + 3,
+                rows,
+                data,
+                args.seed + 3,
             ),
-            "stock": make_buffer(size, PrioritizedSampler(size, ALPHA, BETA), rows, data, args.seed + 4),
+            "stock": make_buffer(
+                size, PrioritizedSampler(size, ALPHA, BETA), rows, data, args.seed + 4
+            ),
         }
         ops = {}
         for name, rb in prio.items():
@@ -194,11 +199,18 @@ def main() -> None:
         del prio, data
         gc.collect()
         results[size] = {
-            "u_ours": u["ours"], "u_stock": u["stock"],
-            "p_ours": p["ours_s"], "p_stock": p["stock_s"],
-            "pu_ours": p["ours_su"], "pu_stock": p["stock_su"],
+            "u_ours": u["ours"],
+            "u_stock": u["stock"],
+            "p_ours": p["ours_s"],
+            "p_stock": p["stock_s"],
+            "pu_ours": p["ours_su"],
+            "pu_stock": p["stock_su"],
         }
-        print(f"  size {size:>9,}: done in {time.perf_counter() - t0:.1f}s", file=sys.stderr, flush=True)
+        print(
+            f"  size {size:>9,}: done in {time.perf_counter() - t0:.1f}s",
+            file=sys.stderr,
+            flush=True,
+        )
 
     sys.stdout.flush()
     us = 1e6
@@ -218,9 +230,12 @@ def main() -> None:
     lo, hi = min(results), max(results)
     print()
     labels = {
-        "u_ours": "BackwardSampler", "u_stock": "RandomSampler",
-        "p_ours": "PrioritizedBackwardSampler", "p_stock": "PrioritizedSampler",
-        "pu_ours": "PrioritizedBackwardSampler +update", "pu_stock": "PrioritizedSampler +update",
+        "u_ours": "BackwardSampler",
+        "u_stock": "RandomSampler",
+        "p_ours": "PrioritizedBackwardSampler",
+        "p_stock": "PrioritizedSampler",
+        "pu_ours": "PrioritizedBackwardSampler +update",
+        "pu_stock": "PrioritizedSampler +update",
     }
     growth = {key: results[hi][key] / results[lo][key] for key in labels}
     print(f"flatness, median time at {hi:,} / at {lo:,}:")
@@ -242,7 +257,10 @@ def main() -> None:
         f"({growth['u_ours']:.2f}x from {lo:,} to {hi:,}; RandomSampler {growth['u_stock']:.2f}x; "
         f"limit {flat_limit:.2f}x)"
     )
-    for ours, stock, what in (("p_ours", "p_stock", "sample"), ("pu_ours", "pu_stock", "sample+update")):
+    for ours, stock, what in (
+        ("p_ours", "p_stock", "sample"),
+        ("pu_ours", "pu_stock", "sample+update"),
+    ):
         ok = growth[ours] <= 1.25 * growth[stock]
         print(
             f"  [{'PASS' if ok else 'MISS'}] prioritized chain ({what}) grows no faster than "

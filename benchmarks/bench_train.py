@@ -34,6 +34,7 @@ on "cpu".
 
     OMP_NUM_THREADS=1 python benchmarks/bench_train.py [--episodes 30] [--repeats 2] [--seed 227]
 """
+
 from __future__ import annotations
 
 import os
@@ -73,8 +74,15 @@ import minimal_dqn  # noqa: E402
 import torchrl_dqbs  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
 from torchrl_dqbs.train.trainer import (  # noqa: E402
-    evaluate, make_actor, make_buffer, make_collector, make_env, make_learner, make_policy,
-    stored_keys, train,
+    evaluate,
+    make_actor,
+    make_buffer,
+    make_collector,
+    make_env,
+    make_learner,
+    make_policy,
+    stored_keys,
+    train,
 )
 
 TARGETS = {"dqn": 0.75, "dqbs": 0.57}
@@ -86,8 +94,14 @@ TARGET_ITERATION = 1.15
 
 def trainer_config(algo: str, episodes: int, seed: int, extra=()):
     overrides = [
-        "env=cartpole", f"algo={algo}", f"episodes={episodes}", f"seed={seed}",
-        "progress=false", f"eval.interval={episodes}", "eval.episodes=1", *extra,
+        "env=cartpole",
+        f"algo={algo}",
+        f"episodes={episodes}",
+        f"seed={seed}",
+        "progress=false",
+        f"eval.interval={episodes}",
+        "eval.episodes=1",
+        *extra,
     ]
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         return compose("config", overrides=overrides)
@@ -131,7 +145,9 @@ def cartpole_like(n: int, generator: torch.Generator) -> TensorDict:
             "action_value": action_value,
             "chosen_action_value": (action_value * action).sum(-1, keepdim=True),
             "collector": {"traj_ids": traj},
-            "done": false, "terminated": false.clone(), "truncated": false.clone(),
+            "done": false,
+            "terminated": false.clone(),
+            "truncated": false.clone(),
             "next": {
                 "observation": obs[1:],
                 "reward": torch.ones(total, 1),
@@ -187,7 +203,7 @@ def bench_iteration(seed: int, repeats: int, warmup: int, k: int = 3, rows: int 
     wall0, cpu0 = time.perf_counter(), time.process_time()
     try:
         for r in range(repeats):
-            for name in (list(ops) if r % 2 == 0 else list(ops)[::-1]):
+            for name in list(ops) if r % 2 == 0 else list(ops)[::-1]:
                 start = clock()
                 ops[name]()
                 times[name].append(clock() - start)
@@ -195,8 +211,12 @@ def bench_iteration(seed: int, repeats: int, warmup: int, k: int = 3, rows: int 
         gc.enable()
     cpu_share = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
     med = {name: statistics.median(t) for name, t in times.items()}
-    return {"dqbs_s": med["dqbs"], "dqn_s": med["dqn"], "ratio": med["dqbs"] / med["dqn"],
-            "cpu_share": cpu_share}
+    return {
+        "dqbs_s": med["dqbs"],
+        "dqn_s": med["dqn"],
+        "ratio": med["dqbs"] / med["dqn"],
+        "cpu_share": cpu_share,
+    }
 
 
 # -- where a frame's time goes ---------------------------------------------------------
@@ -243,7 +263,9 @@ def eager_step_floor(rows: tuple[int, ...], repeats: int, warmup: int = 30) -> d
         action, reward, terminated = torch.randint(2, (n,)), torch.ones(n), torch.zeros(n)
         start = time.perf_counter()
         with torch.no_grad():
-            td_target = reward + minimal_dqn.GAMMA * target(next_obs).max(1).values * (1 - terminated)
+            td_target = reward + minimal_dqn.GAMMA * target(next_obs).max(1).values * (
+                1 - terminated
+            )
         loss = nn.functional.mse_loss(q(obs).gather(1, action.unsqueeze(1)).squeeze(1), td_target)
         optimizer.zero_grad()
         loss.backward()
@@ -353,8 +375,10 @@ def bench_extend(seed: int, steps: int, fill: int = 2_000) -> dict:
     "auto", so the device-less data's None on CPU) against the same buffer with its
     storage on "cpu", which casts every row it is given. Alternating, median."""
     cfg, env, actor, _, bellman, sarsa, _ = trainer_parts("dqbs", seed)
-    buffers = {"trainer": make_buffer(cfg, torch.Generator().manual_seed(seed)),
-               "storage on 'cpu'": make_buffer(cfg, torch.Generator().manual_seed(seed))}
+    buffers = {
+        "trainer": make_buffer(cfg, torch.Generator().manual_seed(seed)),
+        "storage on 'cpu'": make_buffer(cfg, torch.Generator().manual_seed(seed)),
+    }
     buffers["storage on 'cpu'"].storage.device = torch.device("cpu")  # before its first write
     keys = stored_keys(bellman, sarsa)
     collector = make_collector(env, make_policy(actor, 0.1)[0])
@@ -417,10 +441,16 @@ def bench_evaluation(seed: int, rounds: int, episodes: int = 5) -> dict:
 
 def commit() -> str:
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, check=True,
-                              capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, check=True,
-                               capture_output=True, text=True).stdout.strip()
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=ROOT,
+            check=True,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain"], cwd=ROOT, check=True, capture_output=True, text=True
+        ).stdout.strip()
         return head + ("+dirty" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -435,27 +465,40 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=30)
     parser.add_argument("--repeats", type=int, default=2, help="interleaved rounds of a, b, c")
     parser.add_argument("--seed", type=int, default=227)
-    parser.add_argument("--iter-repeats", type=int, default=400,
-                        help="timed calls per contender for target 2")
+    parser.add_argument(
+        "--iter-repeats", type=int, default=400, help="timed calls per contender for target 2"
+    )
     parser.add_argument("--iter-warmup", type=int, default=30)
     parser.add_argument("--eval-rounds", type=int, default=10)
-    parser.add_argument("--breakdown-frames", type=int, default=1_000,
-                        help="timed frames per algo for the per-phase breakdown")
+    parser.add_argument(
+        "--breakdown-frames",
+        type=int,
+        default=1_000,
+        help="timed frames per algo for the per-phase breakdown",
+    )
     args = parser.parse_args()
 
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
-    print(f"# Trainer throughput benchmark  ({datetime.datetime.now().isoformat(timespec='seconds')})")
-    print(f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
-          f"os.cpu_count()={os.cpu_count()} | torch threads={torch.get_num_threads()} | "
-          f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
-    print(f"python {platform.python_version()} | torch {torch.__version__} | "
-          f"torchrl {torchrl.__version__} | commit {commit()} | "
-          f"torchrl_dqbs from {Path(torchrl_dqbs.__file__).parent}")
-    print(f"CartPole-v0, {args.episodes} episodes, seed {args.seed}, {args.repeats} interleaved "
-          f"rounds (a, b, c); median frames/s. Trainer: eval.interval={args.episodes}, "
-          "eval.episodes=1 (one greedy episode at the end, inside wall_s), progress=false; "
-          "fps = frames / wall_s from eval.csv.\n")
+    print(
+        f"# Trainer throughput benchmark  ({datetime.datetime.now().isoformat(timespec='seconds')})"
+    )
+    print(
+        f"machine: {platform.platform()} | {platform.processor() or platform.machine()} | "
+        f"os.cpu_count()={os.cpu_count()} | torch threads={torch.get_num_threads()} | "
+        f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}"
+    )
+    print(
+        f"python {platform.python_version()} | torch {torch.__version__} | "
+        f"torchrl {torchrl.__version__} | commit {commit()} | "
+        f"torchrl_dqbs from {Path(torchrl_dqbs.__file__).parent}"
+    )
+    print(
+        f"CartPole-v0, {args.episodes} episodes, seed {args.seed}, {args.repeats} interleaved "
+        f"rounds (a, b, c); median frames/s. Trainer: eval.interval={args.episodes}, "
+        "eval.episodes=1 (one greedy episode at the end, inside wall_s), progress=false; "
+        "fps = frames / wall_s from eval.csv.\n"
+    )
 
     contenders = {
         "minimal": lambda wd: minimal_dqn.run(args.episodes, args.seed),
@@ -473,9 +516,12 @@ def main() -> None:
                 # process waited for a core, i.e. the machine was contended
                 out["cpu_share"] = (time.process_time() - cpu0) / (time.perf_counter() - wall0)
                 results[name].append(out)
-                print(f"  round {r + 1} {name:<8} {out['frames']:>6} frames {out['seconds']:7.2f}s "
-                      f"{out['fps']:7.0f} frames/s  cpu share {out['cpu_share']:.2f}",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"  round {r + 1} {name:<8} {out['frames']:>6} frames {out['seconds']:7.2f}s "
+                    f"{out['fps']:7.0f} frames/s  cpu share {out['cpu_share']:.2f}",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
     fps = {name: statistics.median(o["fps"] for o in outs) for name, outs in results.items()}
     frames = {name: statistics.median(o["frames"] for o in outs) for name, outs in results.items()}
@@ -486,7 +532,9 @@ def main() -> None:
     it = bench_iteration(args.seed, args.iter_repeats, args.iter_warmup)
 
     print("  timing the phases of a frame ...", file=sys.stderr, flush=True)
-    breakdown = {name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")}
+    breakdown = {
+        name: frame_breakdown(name, args.seed, args.breakdown_frames) for name in ("dqn", "dqbs")
+    }
     floor = eager_step_floor((64, 21), args.iter_repeats)
     evaluation = bench_evaluation(args.seed, args.eval_rounds)
     collector_step = bench_collector_step(args.seed, args.breakdown_frames)
@@ -507,59 +555,89 @@ def main() -> None:
             target, result = f">= {TARGETS[name]:.2f}x", mark(ratio >= TARGETS[name])
         else:
             target, result = "", ""
-        print(f"| {label} | {frames[name]:,.0f} | {secs[name]:.2f} | {fps[name]:,.0f} | "
-              f"{ratio:.2f}x | {target} | {result} | {share[name]:.2f} |")
-    print("\n(medians over rounds; min CPU share = least process CPU time / wall time of a "
-          "contender's calls: well under 1.00 means another process held the core)\n")
-    print(f"| one iteration, 63 rows ({args.iter_repeats} interleaved calls, CPU share "
-          f"{it['cpu_share']:.2f}) | median time (us) | ratio | target | |")
+        print(
+            f"| {label} | {frames[name]:,.0f} | {secs[name]:.2f} | {fps[name]:,.0f} | "
+            f"{ratio:.2f}x | {target} | {result} | {share[name]:.2f} |"
+        )
+    print(
+        "\n(medians over rounds; min CPU share = least process CPU time / wall time of a "
+        "contender's calls: well under 1.00 means another process held the core)\n"
+    )
+    print(
+        f"| one iteration, 63 rows ({args.iter_repeats} interleaved calls, CPU share "
+        f"{it['cpu_share']:.2f}) | median time (us) | ratio | target | |"
+    )
     print("|---|---:|---:|---:|---|")
-    print(f"| `dqbs_iteration` algo=dqbs, k=3 x 21 rows | {it['dqbs_s'] * 1e6:,.0f} | "
-          f"{it['ratio']:.2f}x | <= {TARGET_ITERATION:.2f}x | {mark(it['ratio'] <= TARGET_ITERATION)} |")
+    print(
+        f"| `dqbs_iteration` algo=dqbs, k=3 x 21 rows | {it['dqbs_s'] * 1e6:,.0f} | "
+        f"{it['ratio']:.2f}x | <= {TARGET_ITERATION:.2f}x | {mark(it['ratio'] <= TARGET_ITERATION)} |"
+    )
     print(f"| 3 x `dqbs_iteration` algo=dqn, 21 rows | {it['dqn_s'] * 1e6:,.0f} | 1.00x | | |")
 
-    print("\n| where a frame's time goes, us (median of "
-          f"{args.breakdown_frames} steady-state frames) | collector | rb.extend | "
-          "dqbs_iteration | sum | minimal loop frame (1e6 / fps of (a)) |")
+    print(
+        "\n| where a frame's time goes, us (median of "
+        f"{args.breakdown_frames} steady-state frames) | collector | rb.extend | "
+        "dqbs_iteration | sum | minimal loop frame (1e6 / fps of (a)) |"
+    )
     print("|---|---:|---:|---:|---:|---:|")
     for name in ("dqn", "dqbs"):
         b = breakdown[name]
-        print(f"| algo={name} | {b['collector']:,.0f} | {b['extend']:,.0f} | {b['iteration']:,.0f} | "
-              f"{sum(b.values()):,.0f} | {1e6 / fps['minimal']:,.0f} |")
-    print(f"\nthe eager floor: the minimal loop's gradient step alone (forward, MSE, backward, Adam) "
-          f"takes {floor[64]:,.0f} us for 64 rows and {floor[21]:,.0f} us for 21 rows; a DQBS "
-          f"frame (k=3) needs three of the latter, {3 * floor[21]:,.0f} us = "
-          f"{3 * floor[21] * fps['minimal'] / 1e6:.2f} minimal-loop frames before any env step.")
+        print(
+            f"| algo={name} | {b['collector']:,.0f} | {b['extend']:,.0f} | {b['iteration']:,.0f} | "
+            f"{sum(b.values()):,.0f} | {1e6 / fps['minimal']:,.0f} |"
+        )
+    print(
+        f"\nthe eager floor: the minimal loop's gradient step alone (forward, MSE, backward, Adam) "
+        f"takes {floor[64]:,.0f} us for 64 rows and {floor[21]:,.0f} us for 21 rows; a DQBS "
+        f"frame (k=3) needs three of the latter, {3 * floor[21]:,.0f} us = "
+        f"{3 * floor[21] * fps['minimal'] / 1e6:.2f} minimal-loop frames before any env step."
+    )
 
-    print(f"\nevaluation (MountainCar-v0 greedy episodes, {evaluation['steps']} steps per round, "
-          f"{args.eval_rounds} interleaved rounds): TorchRL's env.rollout of the actor "
-          f"{evaluation['rollout']:,.0f} us per step, the trainer's evaluate() "
-          f"{evaluation['evaluate']:,.0f} us per step ({evaluation['ratio']:.1f}x faster, "
-          "same returns); the paper's protocol plays 5 greedy episodes every 5 training episodes.")
+    print(
+        f"\nevaluation (MountainCar-v0 greedy episodes, {evaluation['steps']} steps per round, "
+        f"{args.eval_rounds} interleaved rounds): TorchRL's env.rollout of the actor "
+        f"{evaluation['rollout']:,.0f} us per step, the trainer's evaluate() "
+        f"{evaluation['evaluate']:,.0f} us per step ({evaluation['ratio']:.1f}x faster, "
+        "same returns); the paper's protocol plays 5 greedy episodes every 5 training episodes."
+    )
 
     ours = collector_step["trainer"]
-    others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in collector_step.items()
-                       if name != "trainer")
-    print(f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
-          f"(device-less CPU env, fused epsilon-greedy policy, no clone) {ours:,.0f} us; {others}.")
-    print(f"\nwhere a collector step goes ({args.breakdown_frames} interleaved steps, median us): "
-          f"the trainer's collector step {parts['collector']:,.0f} = its policy on a TensorDict "
-          f"{parts['policy']:,.0f} + the GymWrapper env's step_and_maybe_reset {parts['env']:,.0f} "
-          f"+ the collector's own bookkeeping {parts['collector'] - parts['policy'] - parts['env']:,.0f}; "
-          f"the minimal loop's forward, greedy action and raw gymnasium step: {parts['raw']:,.0f}.")
+    others = ", ".join(
+        f"{name} {t:,.0f} us ({t / ours:.2f}x)"
+        for name, t in collector_step.items()
+        if name != "trainer"
+    )
+    print(
+        f"\ncollector step ({args.breakdown_frames} alternating steps, median): the trainer's "
+        f"(device-less CPU env, fused epsilon-greedy policy, no clone) {ours:,.0f} us; {others}."
+    )
+    print(
+        f"\nwhere a collector step goes ({args.breakdown_frames} interleaved steps, median us): "
+        f"the trainer's collector step {parts['collector']:,.0f} = its policy on a TensorDict "
+        f"{parts['policy']:,.0f} + the GymWrapper env's step_and_maybe_reset {parts['env']:,.0f} "
+        f"+ the collector's own bookkeeping {parts['collector'] - parts['policy'] - parts['env']:,.0f}; "
+        f"the minimal loop's forward, greedy action and raw gymnasium step: {parts['raw']:,.0f}."
+    )
     ours = extend["trainer"]
-    others = ", ".join(f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in extend.items()
-                       if name != "trainer")
-    print(f"\nrb.extend of one step ({args.breakdown_frames} alternating, median): the trainer's "
-          f"(storage device 'auto') {ours:,.0f} us; {others}.")
+    others = ", ".join(
+        f"{name} {t:,.0f} us ({t / ours:.2f}x)" for name, t in extend.items() if name != "trainer"
+    )
+    print(
+        f"\nrb.extend of one step ({args.breakdown_frames} alternating, median): the trainer's "
+        f"(storage device 'auto') {ours:,.0f} us; {others}."
+    )
 
     print("\ntargets:")
     for name in ("dqn", "dqbs"):
         ratio = fps[name] / fps["minimal"]
-        print(f"  [{mark(ratio >= TARGETS[name])}] algo={name}: {fps[name]:.0f} / {fps['minimal']:.0f} "
-              f"frames/s = {ratio:.2f}x of the minimal loop (target >= {TARGETS[name]:.2f}x)")
-    print(f"  [{mark(it['ratio'] <= TARGET_ITERATION)}] DQBS iteration k=3: {it['ratio']:.2f}x of 3 "
-          f"DQN steps of 21 rows (target <= {TARGET_ITERATION:.2f}x)")
+        print(
+            f"  [{mark(ratio >= TARGETS[name])}] algo={name}: {fps[name]:.0f} / {fps['minimal']:.0f} "
+            f"frames/s = {ratio:.2f}x of the minimal loop (target >= {TARGETS[name]:.2f}x)"
+        )
+    print(
+        f"  [{mark(it['ratio'] <= TARGET_ITERATION)}] DQBS iteration k=3: {it['ratio']:.2f}x of 3 "
+        f"DQN steps of 21 rows (target <= {TARGET_ITERATION:.2f}x)"
+    )
 
 
 if __name__ == "__main__":

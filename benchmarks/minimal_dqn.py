@@ -24,6 +24,7 @@ after the last episode ends.
 
 or ``from minimal_dqn import run; run(episodes, seed) -> {"frames", "seconds", "fps"}``.
 """
+
 from __future__ import annotations
 
 import os
@@ -52,8 +53,10 @@ class QNetwork(nn.Module):
     def __init__(self, obs_dim: int, n_actions: int):
         super().__init__()
         self.network = nn.Sequential(
-            nn.Linear(obs_dim, 64), nn.ReLU(),
-            nn.Linear(64, 64), nn.ReLU(),
+            nn.Linear(obs_dim, 64),
+            nn.ReLU(),
+            nn.Linear(64, 64),
+            nn.ReLU(),
             nn.Linear(64, n_actions),
         )
 
