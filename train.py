@@ -4,6 +4,8 @@ Several seeds as lanes of one process: python train.py 'seed=[227,222,1003,1123]
 
 Sweeps: python train.py -m +experiment=comparison env=cartpole
 See README.md for the config groups and keys, and conf/ for the defaults.
+
+The entry point of the application: imports hydra and ``torchrl_dqbs.train``.
 """
 
 import sys

@@ -21,6 +21,8 @@ kernel the optimizer would call: autograd's graph bookkeeping and
 :class:`FusedEGreedyPolicy` does the same for the collector's
 ``TensorDictSequential(QValueActor, EGreedyModule)``: the same actions from the
 same random draws.
+
+Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the library never imports it.
 """
 
 from __future__ import annotations

@@ -29,6 +29,8 @@ it is at), and the collector built on resume starts from those observations inst
 resetting. ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
 uninterrupted run; without a checkpoint, ``resume=auto`` trains the incomplete lanes from their
 start and skips the complete ones.
+
+Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the library never imports it.
 """
 
 from __future__ import annotations

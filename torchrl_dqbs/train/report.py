@@ -60,6 +60,9 @@ Notebook use: :func:`load_runs`, :func:`summarize`, :func:`versus`, :func:`plot_
 :func:`aggregate_improvement`, :func:`plot_performance_profile`, :func:`main`.
 The plotting functions build :class:`matplotlib.figure.Figure` objects directly (no
 pyplot, no global backend switch; PNGs are rendered by Agg).
+
+Application module: imports numpy, omegaconf and pyyaml (run configs) and the ``report`` extra
+(pandas, scipy, matplotlib, rliable), not torch.
 """
 
 from __future__ import annotations

@@ -20,6 +20,9 @@ runs and tasks: ``floor(n / 4)`` values are cut from each end (n = 4 seeds: the 
 middle 2; n = 8: of the middle 4). rliable's bootstrap draws its indices from NumPy's
 *global* generator; :func:`_seeded` seeds it for one call and restores its state after, so
 the CIs are reproducible and nothing else's random stream changes.
+
+Application module: imports numpy and, for the estimators, rliable (the ``report`` extra);
+measuring a random policy imports gymnasium.
 """
 
 from __future__ import annotations

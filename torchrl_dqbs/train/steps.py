@@ -9,6 +9,8 @@ gradients are bitwise those of its seed's single run (``tests/test_lanes.py``).
 
 The opt-in private fast path (``fused=true``, ``compile=true``) is
 :mod:`torchrl_dqbs.train.fused`.
+
+Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the library never imports it.
 """
 
 from __future__ import annotations

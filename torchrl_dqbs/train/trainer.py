@@ -4,6 +4,8 @@ Read :func:`train` next to the paper's Algorithm 1: one env step through the
 collector, store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`),
 and at every episode end the target copy, the epsilon decay, and every
 ``eval.interval`` episodes an evaluation, a row of ``eval.csv`` and a checkpoint.
+
+Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the library never imports it.
 """
 
 from __future__ import annotations
