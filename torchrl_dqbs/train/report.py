@@ -163,7 +163,7 @@ _ALGO_COLORS = {
 }
 
 #: The paper's Figure 2 at the last episode, read by eye off its plots (APPROXIMATE:
-#: +-5 on CartPole, +-15 elsewhere), transcribed from shared/paper/figure2-values.md.
+#: +-5 on CartPole, +-15 elsewhere), transcribed from the values read off the paper's plots.
 #: Keys: (env, buffer, algo) as in the trainer's config names. Mean over 4 seeds of the
 #: smoothed greedy return (gamma 0.999) at the paper's own settings.
 PAPER_FIGURE2_FINAL: dict[tuple[str, str, str], float] = {
