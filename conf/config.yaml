@@ -13,6 +13,11 @@ backward_steps: 3
 # Transitions one iteration consumes; each step gets batch_size // backward_steps rows.
 batch_size: 64
 lr: 2e-3
+# The update schedule. The defaults are the paper's: one env step (of each seed), one
+# iteration, the target copied at every episode end. +preset=torchrl_recipe: TorchRL's DQN recipe's.
+frames_per_batch: 1          # env steps collected before each round of iterations
+updates_per_batch: 1         # iterations after each collected batch
+target_update_interval: null # null: a target copy at every episode end; N: every N iterations
 gamma: 0.99
 episodes: ${env.episodes}
 device: cpu
@@ -38,6 +43,9 @@ exploration:
   eps_init: 0.8
   eps_decay: 0.95  # epsilon *= eps_decay after every episode
   eps_end: 0.05
+  # null: the decay per episode above (the paper's); N: linear from eps_init to eps_end over
+  # N frames of each seed, as TorchRL's EGreedyModule anneals (eps_decay unused)
+  annealing_frames: null
 
 eval:
   interval: 5     # episodes between evaluations (and checkpoints)

@@ -63,11 +63,12 @@ from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
     ConfigError,
-    EpisodeSeeds,
     Job,
     Progress,
+    ResumableEnv,
     Run,
     checkpoint_dir,
+    checkpointable,
     epsilon,
     learner_state,
     load_checkpoint,
@@ -81,6 +82,7 @@ from torchrl_dqbs.train.trainer import (
     make_sampler,
     remove_checkpoint,
     save_checkpoint,
+    seeded_env,
     stored_keys,
     train_loop,
     truncate_eval_csv,
@@ -150,41 +152,9 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
     return dirs
 
 
-class LaneEnv(gym.Wrapper):
-    """A lane's env as a checkpoint carries it mid-episode: pickled whole, with the last
-    observation it returned. After :meth:`resume` its next reset (the one the collector makes
-    when it is built) returns that observation instead of starting an episode."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        self.observation, self._resuming = None, False
-
-    def step(self, action):
-        step = self.env.step(action)
-        self.observation = step[0]
-        return step
-
-    def reset(self, *, seed=None, options=None):
-        if self._resuming:
-            self._resuming = False
-            return self.observation, {}
-        self.observation, info = self.env.reset(seed=seed, options=options)
-        return self.observation, info
-
-    def resume(self) -> LaneEnv:
-        self._resuming = True
-        return self
-
-
-def checkpointable(env: gym.Env) -> bool:
-    """Whether pickling ``env`` keeps its state: an ``EzPickle`` env (MuJoCo's, for one) is
-    rebuilt from its constructor's arguments instead."""
-    return not isinstance(env.unwrapped, gym.utils.EzPickle)
-
-
 def make_lane_env(
-    env_id: str, seeds: list[int], restored: list[LaneEnv] | None = None
-) -> tuple[GymWrapper, list[LaneEnv]]:
+    env_id: str, seeds: list[int], restored: list[ResumableEnv] | None = None
+) -> tuple[GymWrapper, list[ResumableEnv]]:
     """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env` does
     (or the ``restored`` envs of a checkpoint).
 
@@ -195,9 +165,7 @@ def make_lane_env(
     def lane(i, seed):
         if restored is not None:
             return restored[i]
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
-            return LaneEnv(EpisodeSeeds(gym.make(env_id), seed))
+        return ResumableEnv(seeded_env(env_id, seed))
 
     envs = gym.vector.SyncVectorEnv(
         [lambda i=i, s=s: lane(i, s) for i, s in enumerate(seeds)],
@@ -294,7 +262,7 @@ class Lanes:
     """What the lanes share and what each keeps, built as each lane's single run builds its own."""
 
     env: GymWrapper  # the lanes' envs, batched
-    lane_envs: list[LaneEnv]  # per lane: its env inside the batched one
+    lane_envs: list[ResumableEnv]  # per lane: its env inside the batched one
     eval_envs: list[tuple]  # per lane: (GymWrapper, EpisodeSeeds) of make_env
     nets: list[nn.Module]  # per lane: its Q-network (its parameters train in place)
     eps: torch.Tensor  # per lane: its epsilon (the policy reads it at every step)
@@ -332,7 +300,7 @@ class Lanes:
 
 
 def make_lanes(
-    cfg: DictConfig, seeds: list[int], restored_envs: list[LaneEnv] | None = None
+    cfg: DictConfig, seeds: list[int], restored_envs: list[ResumableEnv] | None = None
 ) -> Lanes:
     """The lanes of ``seeds``, ready to collect: every random draw so far each lane's single run's
     (with ``restored_envs``, the envs of a checkpoint, whose state the caller then loads)."""
@@ -351,7 +319,7 @@ def make_lanes(
     bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(
         cfg, lane_actor, spec, lanes=True
     )
-    eps = torch.full((len(seeds),), epsilon(cfg, 0), dtype=torch.float32)
+    eps = torch.full((len(seeds),), epsilon(cfg, Progress()), dtype=torch.float32)
     policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
     rb = make_lane_buffer(cfg, seeds)
     for lane_env in restored_envs or ():
@@ -374,7 +342,9 @@ def make_lanes(
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
         collector=make_collector(
-            env, TensorDictModule(policy, in_keys=["observation"], out_keys=["action"])
+            env,
+            TensorDictModule(policy, in_keys=["observation"], out_keys=["action"]),
+            cfg.frames_per_batch,
         ),
     )
 
@@ -426,7 +396,7 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
         progress = [Progress(**p) for p in state["progress"]]
         running, iterations, wall_s = state["running"], state["iterations"], state["wall_s"]
         for lane, p in enumerate(progress):
-            parts.eps[lane] = epsilon(cfg, p.episode)
+            parts.eps[lane] = epsilon(cfg, p)
     runs = []
     for seed, lane_cfg, lane_dir, p, (eval_env, eval_seeded), net, on in zip(
         seeds, lane_cfgs, lane_dirs, progress, parts.eval_envs, parts.nets, running
@@ -475,7 +445,10 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
             cfg=cfg,
             runs=runs,
             collector=parts.collector,
-            store=lambda data: parts.rb.extend(data.select(*keys).reshape(1, lanes)),
+            # [lanes, frames_per_batch] -> [time, lanes], the storage's layout
+            store=lambda data: parts.rb.extend(
+                data.select(*keys).reshape(lanes, -1).transpose(0, 1)
+            ),
             rb=parts.rb,
             bellman_loss=parts.bellman_loss,
             sarsa_loss=parts.sarsa_loss,

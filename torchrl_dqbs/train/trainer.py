@@ -113,6 +113,14 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
     need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
     need(integer("episodes") >= 1, "episodes", "it must be >= 1")
+    need(integer("frames_per_batch") >= 1, "frames_per_batch", "it must be >= 1 (1: the paper's)")
+    need(integer("updates_per_batch") >= 1, "updates_per_batch", "it must be >= 1")
+    if cfg.target_update_interval is not None:
+        need(
+            integer("target_update_interval") >= 1,
+            "target_update_interval",
+            "null (a copy at every episode end) or an int >= 1 (a copy every N iterations)",
+        )
     need(integer("buffer.size") >= 1, "buffer.size", "it must be >= 1")
     need(number("lr") > 0, "lr", "it must be > 0")
     need(0 < number("gamma") <= 1, "gamma", "it must be in (0, 1]")
@@ -125,6 +133,12 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         "need 0 <= exploration.eps_end <= exploration.eps_init <= 1",
     )
     need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
+    if cfg.exploration.annealing_frames is not None:
+        need(
+            integer("exploration.annealing_frames") >= 1,
+            "exploration.annealing_frames",
+            "null (epsilon decays per episode) or an int >= 1 (linear over that many frames)",
+        )
     if cfg.buffer.name in PRIORITIZED_BUFFERS:
         need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
         need(
@@ -190,14 +204,55 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def make_env(env_id: str, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
+def seeded_env(env_id: str, seed: int) -> EpisodeSeeds:
+    """``gym.make(env_id)`` whose episode ``i`` starts from seed ``seed + i``."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
-        seeded = EpisodeSeeds(gym.make(env_id), seed)
+        return EpisodeSeeds(gym.make(env_id), seed)
+
+
+def wrap_env(env: gym.Env, device) -> GymWrapper:
     # On CPU a device-less env: the collector then skips its per-step device casts,
     # and every tensor is on the CPU all the same.
     on_cpu = torch.device(device).type == "cpu"
-    return GymWrapper(seeded, device=None if on_cpu else device), seeded
+    return GymWrapper(env, device=None if on_cpu else device)
+
+
+def make_env(env_id: str, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
+    seeded = seeded_env(env_id, seed)
+    return wrap_env(seeded, device), seeded
+
+
+class ResumableEnv(gym.Wrapper):
+    """A training env as a checkpoint carries it mid-episode: pickled whole, with the last
+    observation it returned. After :meth:`resume` its next reset (the one the collector makes
+    when it is built) returns that observation instead of starting an episode."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.observation, self._resuming = None, False
+
+    def step(self, action):
+        step = self.env.step(action)
+        self.observation = step[0]
+        return step
+
+    def reset(self, *, seed=None, options=None):
+        if self._resuming:
+            self._resuming = False
+            return self.observation, {}
+        self.observation, info = self.env.reset(seed=seed, options=options)
+        return self.observation, info
+
+    def resume(self) -> ResumableEnv:
+        self._resuming = True
+        return self
+
+
+def checkpointable(env: gym.Env) -> bool:
+    """Whether pickling ``env`` keeps its state: an ``EzPickle`` env (MuJoCo's, for one) is
+    rebuilt from its constructor's arguments instead."""
+    return not isinstance(env.unwrapped, gym.utils.EzPickle)
 
 
 def make_actor(env: GymWrapper, num_cells) -> QValueActor:
@@ -257,9 +312,9 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
 
 
-def make_collector(env: GymWrapper, policy) -> Collector:
-    """One env step per batch (of every lane of a batched env): the paper's schedule trains
-    after every step.
+def make_collector(env: GymWrapper, policy, frames_per_batch: int = 1) -> Collector:
+    """``frames_per_batch`` env steps per batch (of every lane of a batched env; ``[lanes,
+    frames_per_batch]``). The paper's schedule, the default, trains after every step.
 
     One env written in order: done flags mark every episode boundary, so the
     collector's trajectory ids (a quarter of its per-step cost) are not needed.
@@ -269,7 +324,7 @@ def make_collector(env: GymWrapper, policy) -> Collector:
     return Collector(
         env,
         policy,
-        frames_per_batch=max(1, env.batch_size.numel()),
+        frames_per_batch=max(1, env.batch_size.numel()) * frames_per_batch,
         total_frames=-1,
         track_traj_ids=False,
         trust_policy=True,
@@ -285,7 +340,8 @@ def stored_keys(*losses: LossModule) -> set:
 
 
 def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
-    """A hard copy at every ``step()`` (called at every episode end).
+    """A hard copy at every ``step()`` (called at every episode end, or every
+    ``target_update_interval`` iterations).
 
     TorchRL 0.14's HardUpdate copies when its counter equals the interval and
     counts 0..interval, so interval=1 would copy every *other* call; 0 copies every call.
@@ -333,9 +389,13 @@ def make_beta_scheduler(rb: TensorDictReplayBuffer, rate: float) -> LambdaSchedu
     return scheduler
 
 
-def epsilon(cfg: DictConfig, episodes_done: int) -> float:
+def epsilon(cfg: DictConfig, progress: Progress) -> float:
+    """The exploration rate after ``progress``: the paper's decay per episode, or with
+    ``exploration.annealing_frames`` linear in frames, as TorchRL's ``EGreedyModule`` anneals."""
     e = cfg.exploration
-    return max(e.eps_end, e.eps_init * e.eps_decay**episodes_done)
+    if e.annealing_frames is None:
+        return max(e.eps_end, e.eps_init * e.eps_decay**progress.episode)
+    return e.eps_init + (e.eps_end - e.eps_init) * min(1.0, progress.frames / e.annealing_frames)
 
 
 @torch.no_grad()
@@ -400,14 +460,27 @@ def checkpoint_dir(run_dir: Path) -> Path | None:
 
 # Settings that do not change what a run computes: a checkpoint may resume under others.
 _RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
+# Keys added after checkpoints were written, with the value that computes what they computed.
+_ADDED_KEYS = {
+    "compile": False,
+    "frames_per_batch": 1,
+    "updates_per_batch": 1,
+    "target_update_interval": None,
+    "exploration.annealing_frames": None,
+}
 
 
 def _fingerprint(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     for key in _RUN_ONLY_KEYS:
         config.pop(key, None)
-    if config.get("compile") is False:  # as before the key existed: older checkpoints resume
-        config.pop("compile")
+    for key, before in _ADDED_KEYS.items():  # at that value, as before the key: older ones resume
+        *parents, name = key.split(".")
+        tree = config
+        for parent in parents:
+            tree = tree.get(parent, {})
+        if name in tree and tree[name] == before:
+            tree.pop(name)
     return config
 
 
@@ -567,23 +640,32 @@ class Job:
 
 
 def train_loop(job: Job) -> None:
-    """The paper's Algorithm 1 for every lane of ``job``: one env step of each through the
-    collector, stored; one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`, every
-    lane's batches at once); and at a lane's episode end its target copy, its epsilon decay, and
-    every ``eval.interval`` episodes its evaluation, its ``eval.csv`` row, its scalars and the
-    job's checkpoint (``job.checkpoint`` decides whether to write one).
+    """The paper's Algorithm 1 for every lane of ``job``: ``frames_per_batch`` env steps of each
+    through the collector (1 by default), stored; ``updates_per_batch`` DQBS iterations
+    (:func:`~torchrl_dqbs.schedule.dqbs_iteration`, every lane's batches at once; 1 by default),
+    the target copied every ``target_update_interval`` of them if that is set; and then, for
+    each episode end of the batch in time order, the lane's target copy (when no interval is
+    set), its epsilon decay, and every ``eval.interval`` episodes its evaluation, its
+    ``eval.csv`` row, its scalars and the job's checkpoint (``job.checkpoint`` decides whether
+    to write one).
     """
     cfg, runs = job.cfg, job.runs
     lanes, batch_size = len(runs), cfg.batch_size
+    frames_per_batch, interval = cfg.frames_per_batch, cfg.target_update_interval
+    annealing = cfg.exploration.annealing_frames is not None  # epsilon moves with frames
     bar = _progress_bar(cfg, job.describe, lanes, sum(r.progress.episode for r in runs))
     started = time.perf_counter() - job.wall_s
     frames_at_start = sum(r.progress.frames for r in runs)
     losses = None
     for data in job.collector if any(r.running for r in runs) else ():
         job.store(data)
-        for run in runs:
-            run.progress.frames += run.running
-        if len(job.rb) >= batch_size * lanes:
+        for lane, run in enumerate(runs):  # an evaluation after this batch counts all its frames
+            run.progress.frames += run.running * frames_per_batch
+            if annealing:
+                job.eps[lane] = epsilon(cfg, run.progress)
+        for _ in range(cfg.updates_per_batch):
+            if len(job.rb) < batch_size * lanes:
+                break
             try:
                 losses = dqbs_iteration(
                     job.rb,
@@ -608,16 +690,22 @@ def train_loop(job: Job) -> None:
             job.iterations += 1
             if job.beta is not None:
                 job.beta.step()
+            if interval is not None and job.iterations % interval == 0:
+                for lane in range(lanes):
+                    job.copy_target(lane)
         evaluated = False
-        for lane in data["next", "done"].reshape(-1).nonzero().flatten().tolist():
+        # (step, lane) of every episode end, in time order: data is [lanes, frames_per_batch]
+        ends = data["next", "done"].reshape(lanes, -1).T.nonzero().tolist()
+        for _, lane in ends:
             run = runs[lane]
             if not run.running:
                 continue
             p = run.progress
             p.iterations = job.iterations
             p.episode += 1
-            job.copy_target(lane)
-            job.eps[lane] = epsilon(cfg, p.episode)
+            if interval is None:
+                job.copy_target(lane)
+            job.eps[lane] = epsilon(cfg, p)
             bar.update(1)
             if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
                 continue
@@ -686,7 +774,20 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
     torch.manual_seed(cfg.seed)
 
-    env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
+    # frames_per_batch=1: a checkpoint falls at an episode end, and the env restarts at that
+    # episode's seed (any env). Larger batches end mid-episode: the checkpoint carries the env
+    # whole, as a lanes job's does, where the env pickles with its state.
+    mid_episode = cfg.frames_per_batch > 1
+    train_env = state["env"] if state and "env" in state else None
+    train_env = train_env or ResumableEnv(seeded_env(cfg.env.id, cfg.seed))
+    env, seeded = wrap_env(train_env, cfg.device), train_env.env
+    can_checkpoint = not mid_episode or checkpointable(train_env)
+    if not can_checkpoint:
+        warnings.warn(
+            f"{cfg.env.id} does not pickle with its state: with frames_per_batch > 1 this run "
+            "keeps no checkpoint (an interrupted run starts again).",
+            stacklevel=2,
+        )
     eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     net = actor[0].module
@@ -712,14 +813,19 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         rb.loads(checkpoint / "buffer")
         progress = Progress(**state["progress"])
         truncate_eval_csv(eval_csv, progress.episode)
-    seeded.episode = progress.episode  # the collector's first reset starts this episode
-    exploration.eps.fill_(epsilon(cfg, progress.episode))
-    collector = make_collector(env, policy)
+    if mid_episode and checkpoint is not None:
+        train_env.resume()  # the collector's first reset returns the observation it was at
+    else:
+        seeded.episode = progress.episode  # the collector's first reset starts this episode
+    exploration.eps.fill_(epsilon(cfg, progress))
+    collector = make_collector(env, policy, cfg.frames_per_batch)
     logger = make_logger(cfg, run_dir)
     if checkpoint is not None:  # last: building the collector draws random numbers
         torch.set_rng_state(state["torch_rng"])
 
     def save(job: Job) -> None:  # at every evaluation
+        if not can_checkpoint:
+            return
         save_checkpoint(
             run_dir,
             cfg,
@@ -729,6 +835,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
                 "target_update": target_update.state_dict(),
                 "torch_rng": torch.get_rng_state(),
                 "progress": asdict(progress),
+                **({"env": train_env} if mid_episode else {}),
             },
             rb,
         )
