@@ -24,7 +24,7 @@ exploration:
   eps_end: 0.1
   annealing_frames: 12000
 eval:
-  interval: 10
+  interval: 20   # greedy episodes last up to 1000 steps: evaluations every 10 took a third of the time
   episodes: 5
   gamma: 1.0
 resume: auto

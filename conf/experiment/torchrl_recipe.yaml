@@ -12,6 +12,8 @@ defaults:
 episodes: 400
 exploration:
   annealing_frames: 50000
+eval:
+  interval: 10   # greedy episodes last up to 500 steps
 resume: auto
 progress: false
 hydra:
