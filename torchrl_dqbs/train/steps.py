@@ -71,7 +71,8 @@ class LaneLinear(nn.Module):
     steps every lane exactly as it would step that lane's network alone (fused Adam's
     kernels round an element by its place in its tensor, so stacked parameters would not).
     The forward stacks them for the batched kernel ``baddbmm``, which gives each lane the bits
-    its own ``nn.Linear`` (``addmm``) would, and so does autograd's backward of it (``bmm``).
+    its own ``nn.Linear`` (``addmm``) would; the backward (:class:`_LaneAffine`) runs the
+    products autograd runs for ``addmm``, batched, so the gradients are each lane's bits too.
     """
 
     def __init__(self, linears: list[nn.Linear]):
@@ -94,8 +95,29 @@ class LaneLinear(nn.Module):
         return torch.stack(weights), torch.stack(biases)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        weight, bias = self.stacked()
+        return _LaneAffine.apply(x, *self.stacked())
+
+
+class _LaneAffine(torch.autograd.Function):
+    """``baddbmm(bias, x, weight^T)`` over lanes, with the backward autograd runs for each lane's
+    ``addmm(bias, x, weight^T)``: the weight's gradient as ``grad^T @ x``. (Autograd's own
+    ``baddbmm`` backward computes ``x^T @ grad``, the same sums in another order, which some
+    CPUs' kernels round differently from the single run's.)"""
+
+    @staticmethod
+    def forward(ctx, x, weight, bias):
+        ctx.save_for_backward(x, weight)
         return torch.baddbmm(bias.unsqueeze(1), x, weight.transpose(1, 2))
+
+    @staticmethod
+    def backward(ctx, grad):
+        x, weight = ctx.saved_tensors
+        needs_x, needs_weight, needs_bias = ctx.needs_input_grad
+        return (
+            grad.bmm(weight) if needs_x else None,
+            grad.transpose(1, 2).bmm(x) if needs_weight else None,
+            grad.sum(1) if needs_bias else None,
+        )
 
 
 def lane_network(nets: list[nn.Module]) -> nn.Sequential:
