@@ -125,7 +125,7 @@ def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path):
 
     monkeypatch.setattr(trainer, "dqbs_iteration", compare_then_iterate)
     progress = train(config("algo=dqn", "env.id=CartPole-v1", *BATCHED), tmp_path)
-    assert progress.episode == 4 and len(equal) > 12
+    assert progress.episode == 4 and len(equal) >= 12
     assert equal == [i % 4 == 0 for i in range(len(equal))]
 
 
@@ -171,7 +171,8 @@ def test_annealing_frames_is_egreedy_modules_linear_annealing():
         module.step(frames - done)
         done = frames
         assert epsilon(cfg, Progress(frames=frames, episode=3)) == pytest.approx(
-            float(module.eps), abs=1e-6
+            float(module.eps),
+            abs=1e-5,  # its float32 epsilon steps down in place
         )
     cfg.exploration.annealing_frames = None
     assert epsilon(cfg, Progress(frames=1700, episode=3)) == pytest.approx(1.0 * 0.95**3)

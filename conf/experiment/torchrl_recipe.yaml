@@ -1,6 +1,6 @@
 # @package _global_
 # Beyond the paper: DQN against DQBS under TorchRL's DQN recipe schedule (+preset=torchrl_recipe)
-# on CartPole-v1, with both buffers, 16 seeds a cell, each cell one job of 16 lanes:
+# on CartPole-v1, with the recipe's uniform replay, 16 seeds a cell, each cell one job of 16 lanes:
 #   python train.py -m +experiment=torchrl_recipe
 # The recipe's budget is 500k frames with epsilon annealed over the first 250k. Here each seed
 # trains 400 episodes with epsilon annealed over the first 50k frames (the same shape, shorter),
@@ -22,5 +22,5 @@ hydra:
   sweeper:
     params:
       algo: dqn,dqbs
-      buffer: random,prioritized
+      buffer: random
       seed: "[227,222,1003,1123,2000,3000,4000,5000,6000,7000,8000,9000,10000,11000,12000,13000]"

@@ -145,7 +145,13 @@ _CONFIG_PATHS = {  # column -> dotted config key
     "lr": "lr",
 }
 
-ENV_LABELS = {"cartpole": "CartPole-v0", "acrobot": "Acrobot-v1", "mountaincar": "MountainCar-v0"}
+ENV_LABELS = {
+    "cartpole": "CartPole-v0",
+    "acrobot": "Acrobot-v1",
+    "mountaincar": "MountainCar-v0",
+    "cartpole_v1": "CartPole-v1",
+    "lunarlander": "LunarLander-v3",
+}
 ALGO_LABELS = {
     "dqn": "DQN",
     "backward_dqn": "BackwardDQN",
