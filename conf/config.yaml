@@ -20,6 +20,9 @@ updates_per_batch: 1         # iterations after each collected batch
 target_update_interval: null # null: a target copy at every episode end; N: every N iterations
 gamma: 0.99
 episodes: ${env.episodes}
+# null: a run is `episodes` long. N: it also ends once it has collected N frames (at the end of
+# that batch, with a last evaluation), whichever comes first: a frame budget, as TorchRL's recipes.
+frames: null
 device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false

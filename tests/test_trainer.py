@@ -274,6 +274,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("updates_per_batch=0", "updates_per_batch"),
         ("updates_per_batch=1.5", "updates_per_batch"),
         ("target_update_interval=0", "target_update_interval"),
+        ("frames=0", "frames"),
         ("exploration.annealing_frames=0", "exploration.annealing_frames"),
         ("env.id=NoSuchEnv-v0", "env.id"),
         ("logger.backend=stdout", "logger.backend"),

@@ -224,3 +224,23 @@ def test_lunarlander_trains_as_its_experiment_sets_it(tmp_path):
     assert cfg.env.id == "LunarLander-v3" and cfg.eval.gamma == 1.0
     progress = train(cfg, tmp_path)
     assert progress.episode == 4 and progress.iterations > 0
+
+
+def test_frame_budget_ends_a_run_with_an_evaluation(tmp_path):
+    """frames=110 with frames_per_batch=25: the run ends after the batch that reaches 125
+    frames, with an evaluation of that batch's network, whatever episode it is in; a lanes job
+    and the report count such a run as complete."""
+    overrides = ["env.id=CartPole-v1", "episodes=1000", "frames=110", *BATCHED]
+    progress = train(config(*overrides), tmp_path / "single")
+    assert progress.frames == 125 and progress.episode < 1000
+    rows = returns(tmp_path / "single")
+    assert rows[-1][1] == "125" and int(rows[-1][0]) == progress.episode
+    cfg = config(*overrides, "seed=[227,5]")
+    lanes_module.train_lanes(cfg, tmp_path / "lanes")
+    assert returns(tmp_path / "lanes" / "seed=227") == rows
+    assert all(lanes_module._complete(cfg, tmp_path / "lanes" / f"seed={s}") for s in (227, 5))
+    from torchrl_dqbs.train import report
+
+    runs = report.run_table(report.load_runs(tmp_path / "lanes"))
+    assert list(runs["status"]) == ["complete", "complete"]
+    assert list(runs["frame_budget"]) == [110, 110]

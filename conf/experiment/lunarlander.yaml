@@ -6,7 +6,7 @@
 # for LunarLander (Nature-DQN's update every 4 frames; the lr, batch, buffer, target interval
 # and exploration of widely used tuned DQN settings for this task), and the same for DQBS:
 # backward_steps 3 turns each update into a chain of 3 steps of 42 rows. The score is the
-# usual undiscounted return (200: solved). docs/training.md says why each value.
+# usual undiscounted return (200: solved). results/README.md says why each value.
 defaults:
   - override /env: lunarlander
   - override /hydra/launcher: joblib

@@ -3,13 +3,15 @@
 # on CartPole-v1, with the recipe's uniform replay, 16 seeds a cell, each cell one job of 16 lanes:
 #   python train.py -m +experiment=torchrl_recipe
 # The recipe's budget is 500k frames with epsilon annealed over the first 250k. Here each seed
-# trains 400 episodes with epsilon annealed over the first 50k frames (the same shape, shorter),
-# for compute: a lane of a 16-lane job costs a few hundred microseconds a frame on this machine.
+# trains 100k frames with epsilon annealed over the first 50k (the same shape, 5x shorter), for
+# compute: a lane of a 16-lane job costs a few hundred microseconds a frame on this machine.
+# The frame budget ends the runs (`episodes` is set out of its way).
 defaults:
   - /preset: torchrl_recipe
   - override /env: cartpole_v1
   - override /hydra/launcher: joblib
-episodes: 400
+frames: 100000
+episodes: 1000000
 exploration:
   annealing_frames: 50000
 eval:

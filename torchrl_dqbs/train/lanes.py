@@ -70,6 +70,7 @@ from torchrl_dqbs.train.trainer import (
     checkpoint_dir,
     checkpointable,
     epsilon,
+    finished,
     learner_state,
     load_checkpoint,
     load_learner_state,
@@ -235,13 +236,13 @@ class LaneHardUpdate(HardUpdate):
 
 
 def _complete(cfg: DictConfig, lane_dir: Path) -> bool:
-    """Whether the lane's ``eval.csv`` reaches its last episode."""
+    """Whether the lane's ``eval.csv`` reaches its end (:func:`~torchrl_dqbs.train.trainer.finished`)."""
     try:
         with open(lane_dir / "eval.csv", newline="") as file:
-            episodes = [int(row["episode"]) for row in csv.DictReader(file)]
+            rows = [(int(row["episode"]), int(row["frames"])) for row in csv.DictReader(file)]
     except (OSError, KeyError, ValueError):
         return False
-    return bool(episodes) and episodes[-1] >= cfg.episodes
+    return bool(rows) and finished(cfg, *rows[-1])
 
 
 def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:

@@ -10,7 +10,8 @@ or one job dir ``<sweep_dir>/<job_num>/`` of a multirun; a job of ``seed=[...]``
 a run, its lanes' ``seed=<s>/`` directories are, unless it failed). The trainer writes ``eval.csv``
 (``episode,frames,return,return_smoothed,wall_s``, one row per evaluation) next to it.
 A run is *complete* iff its ``eval.csv`` has a last evaluation at ``episode >= episodes``
-(the configured training length); anything else is listed as incomplete / failed, with
+(the configured training length) or, with a frame budget (``frames``), at ``frames`` or more;
+anything else is listed as incomplete / failed, with
 the first line of its ``FAILED`` file where one exists, and never enters the statistics.
 
 Runs are grouped by env x buffer x algo plus every ablation key
@@ -113,6 +114,7 @@ ABLATION_KEYS: tuple[str, ...] = (
     "buffer.beta",
     "lr",
     "episodes",
+    "frame_budget",
 )
 CELL_KEYS: tuple[str, ...] = ("env", "buffer", "algo")
 EVAL_COLUMNS: tuple[str, ...] = ("episode", "frames", "return", "return_smoothed", "wall_s")
@@ -125,6 +127,7 @@ RUN_COLUMNS: tuple[str, ...] = (
     "algo",
     "seed",
     "episodes",
+    "frame_budget",
     "backward_steps",
     "buffer.size",
     "buffer.alpha",
@@ -138,6 +141,7 @@ _CONFIG_PATHS = {  # column -> dotted config key
     "algo": "algo.name",
     "seed": "seed",
     "episodes": "episodes",
+    "frame_budget": "frames",  # the config's frame budget (null: none); "frames" is eval.csv's
     "backward_steps": "backward_steps",
     "buffer.size": "buffer.size",
     "buffer.alpha": "buffer.alpha",
@@ -385,10 +389,11 @@ def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFra
         status, reason = ("failed" if failed or ev_err == "no eval.csv" else "incomplete"), ev_err
     else:
         last = int(ev["episode"].iloc[-1])
-        episodes = info.get("episodes")
+        episodes, budget = info.get("episodes"), info.get("frame_budget")
+        spent = isinstance(budget, (int, float)) and ev["frames"].iloc[-1] >= budget
         if not isinstance(episodes, (int, float)):
             status, reason = "incomplete", "config lacks a numeric episodes"
-        elif last < episodes:
+        elif last < episodes and not spent:
             status = "failed" if failed else "incomplete"
             reason = f"last evaluation at episode {last} of {int(episodes)}"
     if failed is not None:

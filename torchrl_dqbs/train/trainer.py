@@ -113,6 +113,12 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
     need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
     need(integer("episodes") >= 1, "episodes", "it must be >= 1")
+    if cfg.frames is not None:
+        need(
+            integer("frames") >= 1,
+            "frames",
+            "null (a run is `episodes` long) or an int >= 1 (a run ends once it has that many)",
+        )
     need(integer("frames_per_batch") >= 1, "frames_per_batch", "it must be >= 1 (1: the paper's)")
     need(integer("updates_per_batch") >= 1, "updates_per_batch", "it must be >= 1")
     if cfg.target_update_interval is not None:
@@ -389,6 +395,12 @@ def make_beta_scheduler(rb: TensorDictReplayBuffer, rate: float) -> LambdaSchedu
     return scheduler
 
 
+def finished(cfg: DictConfig, episodes: int, frames: int) -> bool:
+    """Whether a run that has completed ``episodes`` episodes and collected ``frames`` frames is
+    done: ``episodes`` reached, or the frame budget ``frames`` where one is set."""
+    return episodes >= cfg.episodes or (cfg.frames is not None and frames >= cfg.frames)
+
+
 def epsilon(cfg: DictConfig, progress: Progress) -> float:
     """The exploration rate after ``progress``: the paper's decay per episode, or with
     ``exploration.annealing_frames`` linear in frames, as TorchRL's ``EGreedyModule`` anneals."""
@@ -463,6 +475,7 @@ _RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
 # Keys added after checkpoints were written, with the value that computes what they computed.
 _ADDED_KEYS = {
     "compile": False,
+    "frames": None,
     "frames_per_batch": 1,
     "updates_per_batch": 1,
     "target_update_interval": None,
@@ -657,6 +670,50 @@ def train_loop(job: Job) -> None:
     started = time.perf_counter() - job.wall_s
     frames_at_start = sum(r.progress.frames for r in runs)
     losses = None
+
+    def record(lane: int) -> None:
+        """Lane ``lane``'s evaluation: its ``eval.csv`` row and its scalars."""
+        run = runs[lane]
+        p = run.progress
+        new = evaluate(
+            run.eval_env,
+            run.eval_seeded,
+            run.net,
+            cfg.eval.episodes,
+            cfg.eval.gamma,
+            p.evaluations * cfg.eval.episodes,
+        )
+        p.evaluations += 1
+        p.return_smoothed = (
+            new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+        )
+        p.wall_s = time.perf_counter() - started
+        append_eval_row(
+            run.run_dir / "eval.csv",
+            {
+                "episode": p.episode,
+                "frames": p.frames,
+                "return": new,
+                "return_smoothed": p.return_smoothed,
+                "wall_s": round(p.wall_s, 3),
+            },
+        )
+        fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
+        loss = (
+            float(losses.reshape(len(losses), -1)[:, lane].mean())
+            if losses is not None
+            else math.nan
+        )
+        for name, value in (
+            ("eval/return", new),
+            ("eval/return_smoothed", p.return_smoothed),
+            ("train/epsilon", float(job.eps[lane])),
+            ("train/fps", fps),
+            ("train/loss", loss),
+        ):
+            run.logger.log_scalar(name, value, step=p.frames)
+        bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(job.eps[lane]):.3f}", fps=f"{fps:.0f}")
+
     for data in job.collector if any(r.running for r in runs) else ():
         job.store(data)
         for lane, run in enumerate(runs):  # an evaluation after this batch counts all its frames
@@ -693,7 +750,7 @@ def train_loop(job: Job) -> None:
             if interval is not None and job.iterations % interval == 0:
                 for lane in range(lanes):
                     job.copy_target(lane)
-        evaluated = False
+        evaluated = set()
         # (step, lane) of every episode end, in time order: data is [lanes, frames_per_batch]
         ends = data["next", "done"].reshape(lanes, -1).T.nonzero().tolist()
         for _, lane in ends:
@@ -707,48 +764,18 @@ def train_loop(job: Job) -> None:
                 job.copy_target(lane)
             job.eps[lane] = epsilon(cfg, p)
             bar.update(1)
-            if p.episode % cfg.eval.interval and p.episode < cfg.episodes:
-                continue
-            new = evaluate(
-                run.eval_env,
-                run.eval_seeded,
-                run.net,
-                cfg.eval.episodes,
-                cfg.eval.gamma,
-                p.evaluations * cfg.eval.episodes,
-            )
-            p.evaluations += 1
-            p.return_smoothed = (
-                new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
-            )
-            p.wall_s = time.perf_counter() - started
-            append_eval_row(
-                run.run_dir / "eval.csv",
-                {
-                    "episode": p.episode,
-                    "frames": p.frames,
-                    "return": new,
-                    "return_smoothed": p.return_smoothed,
-                    "wall_s": round(p.wall_s, 3),
-                },
-            )
-            fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-            loss = (
-                float(losses.reshape(len(losses), -1)[:, lane].mean())
-                if losses is not None
-                else math.nan
-            )
-            for name, value in (
-                ("eval/return", new),
-                ("eval/return_smoothed", p.return_smoothed),
-                ("train/epsilon", float(job.eps[lane])),
-                ("train/fps", fps),
-                ("train/loss", loss),
-            ):
-                run.logger.log_scalar(name, value, step=p.frames)
+            if p.episode % cfg.eval.interval == 0 or p.episode >= cfg.episodes:
+                record(lane)
+                evaluated.add(lane)
             run.running = p.episode < cfg.episodes
-            evaluated = True
-            bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(job.eps[lane]):.3f}", fps=f"{fps:.0f}")
+        for lane, run in enumerate(runs):  # a frame budget ends a run at the end of a batch
+            if not run.running or not finished(cfg, run.progress.episode, run.progress.frames):
+                continue
+            if lane not in evaluated:  # its last evaluation, of the network the batch left
+                run.progress.iterations = job.iterations
+                record(lane)
+                evaluated.add(lane)
+            run.running = False
         if evaluated:
             job.wall_s = time.perf_counter() - started
             job.checkpoint(job)
@@ -848,7 +875,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
         eval_seeded,
         net,
         logger,
-        running=progress.episode < cfg.episodes,
+        running=not finished(cfg, progress.episode, progress.frames),
     )
     train_loop(
         Job(
@@ -876,7 +903,7 @@ def _progress_bar(cfg: DictConfig, describe: str, lanes: int, done: int):
     from tqdm import tqdm
 
     return tqdm(
-        total=cfg.episodes * lanes,
+        total=cfg.episodes * lanes if cfg.frames is None else None,  # unknown with a frame budget
         initial=done,
         unit="ep",
         disable=not cfg.progress,
