@@ -56,7 +56,13 @@ EVAL_GAMMA = 0.999
 #: The trainer seeds its evaluation env with ``seed + EVAL_SEED_OFFSET`` (``trainer.train``)
 #: and its ``EpisodeSeeds`` wrapper seeds episode i of it with that + i.
 EVAL_SEED_OFFSET = 1_000_000
-ENV_IDS = {"cartpole": "CartPole-v0", "acrobot": "Acrobot-v1", "mountaincar": "MountainCar-v0"}
+ENV_IDS = {
+    "cartpole": "CartPole-v0",
+    "acrobot": "Acrobot-v1",
+    "mountaincar": "MountainCar-v0",
+    "cartpole_v1": "CartPole-v1",
+    "lunarlander": "LunarLander-v3",
+}
 
 
 def discounted_constant_return(steps: int, reward: float = 1.0, gamma: float = EVAL_GAMMA) -> float:
@@ -95,10 +101,18 @@ BEST_RETURN: dict[str, float | None] = {
 #: (MountainCar: a random policy never reaches the flag in its 200 steps, so every episode
 #: returns exactly -(1 - 0.999**200) / (1 - 0.999); Acrobot: most episodes run the full 500
 #: steps, -(1 - 0.999**500) / (1 - 0.999) = -393.62.)
+#: and on 2026-12-17, for the envs beyond the paper, ``--env cartpole_v1`` and
+#: ``--env lunarlander --gamma 1.0``:
+#:     CartPole-v1      mean 22.263  95% CI [19.880, 24.871]  std 12.84  min 8.96  max 74.15  n 100
+#:     LunarLander-v3   mean -199.863  95% CI [-220.768, -179.491]  std 106.28  min -474.49  max 31.59  n 100
 RANDOM_POLICY_RETURN: dict[str, tuple[float, float, float, int]] = {
     "cartpole": (22.263, 19.880, 24.871, 100),
     "acrobot": (-392.489, -393.467, -391.202, 100),
     "mountaincar": (-CARTPOLE_BEST, -CARTPOLE_BEST, -CARTPOLE_BEST, 100),  # -181.351, exact
+    # random episodes end long before CartPole-v1's 500 steps: the same values as v0's
+    "cartpole_v1": (22.263, 19.880, 24.871, 100),
+    # undiscounted (--gamma 1.0), as experiment=lunarlander evaluates (eval.gamma=1.0)
+    "lunarlander": (-199.863, -220.768, -179.491, 100),
 }
 
 
