@@ -128,6 +128,7 @@ RUN_COLUMNS: tuple[str, ...] = (
     "seed",
     "episodes",
     "frame_budget",
+    "eval_gamma",
     "backward_steps",
     "buffer.size",
     "buffer.alpha",
@@ -142,6 +143,7 @@ _CONFIG_PATHS = {  # column -> dotted config key
     "seed": "seed",
     "episodes": "episodes",
     "frame_budget": "frames",  # the config's frame budget (null: none); "frames" is eval.csv's
+    "eval_gamma": "eval.gamma",  # the discount of the evaluation returns
     "backward_steps": "backward_steps",
     "buffer.size": "buffer.size",
     "buffer.alpha": "buffer.alpha",
@@ -1147,10 +1149,12 @@ def _line_label(gkey: tuple, extra: Sequence[str], n: int, with_algo: bool = Tru
     return f"{' '.join(parts)} (n={n})"
 
 
-def _style_panel(ax, env: Any, buf: Any, suffix: str = "") -> None:
+def _style_panel(ax, df: pd.DataFrame, env: Any, buf: Any, suffix: str = "") -> None:
     ax.set_title(f"{env_label(env)} / {buf} replay{suffix}")
     ax.set_xlabel("episode")
-    ax.set_ylabel("smoothed greedy return (gamma 0.999)")
+    gammas = sorted(df.loc[df["env"] == env, "eval_gamma"].dropna().unique())
+    discount = ", ".join(f"{g:g}" for g in gammas) or "0.999"  # the trainer's default
+    ax.set_ylabel(f"smoothed greedy return (gamma {discount})")
     ax.grid(True, alpha=0.3)
 
 
@@ -1191,7 +1195,7 @@ def plot_comparison(
                 col = colors[gkey]
                 ax.plot(x, mean, color=col, lw=1.6, label=_line_label(gkey, extra, n))
                 ax.fill_between(x, mean - std, mean + std, color=col, alpha=0.2, lw=0)
-            _style_panel(ax, env, buf)
+            _style_panel(ax, df, env, buf)
             ax.legend(fontsize="small", loc="best")
     fig.suptitle("mean over seeds, band +-1 std")
     if path is not None:
@@ -1246,7 +1250,7 @@ def plot_ablation(
         ax.plot(x, mean, color=col, lw=1.6, label=_line_label(gkey, keys, n, with_algo))
         ax.fill_between(x, mean - std, mean + std, color=col, alpha=0.15, lw=0)
     algos = "" if with_algo else f" / {algo_label(curves[0][0][2])}"
-    _style_panel(ax, env, buffer, f"{algos}: {', '.join(keys)}")
+    _style_panel(ax, df, env, buffer, f"{algos}: {', '.join(keys)}")
     ax.legend(fontsize="small", loc="best")
     if path is not None:
         fig.savefig(path, dpi=110)
