@@ -14,10 +14,14 @@ import yaml
 
 
 def complete(eval_csv: Path) -> bool:
-    """Whether the run trained all its episodes (its last eval row is the configured last)."""
-    episodes = yaml.safe_load((eval_csv.parent / ".hydra" / "config.yaml").read_text())["episodes"]
-    last = eval_csv.read_text().strip().splitlines()[-1].split(",")[0]
-    return last.isdigit() and int(last) == episodes
+    """Whether the run is done: its last eval row is at the configured last episode, or at its
+    frame budget (``frames``) where it has one."""
+    config = yaml.safe_load((eval_csv.parent / ".hydra" / "config.yaml").read_text())
+    episode, frames = eval_csv.read_text().strip().splitlines()[-1].split(",")[:2]
+    if not (episode.isdigit() and frames.isdigit()):
+        return False
+    budget = config.get("frames")
+    return int(episode) >= config["episodes"] or (budget is not None and int(frames) >= budget)
 
 
 def main(sweep: Path) -> None:

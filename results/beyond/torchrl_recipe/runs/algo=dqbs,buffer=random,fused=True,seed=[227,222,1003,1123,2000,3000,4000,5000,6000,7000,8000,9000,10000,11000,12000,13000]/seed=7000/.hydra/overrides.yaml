@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=random
+- +experiment=torchrl_recipe
+- fused=True
+- seed=7000

@@ -1,0 +1,5 @@
+- algo=dqn
+- buffer=random
+- +experiment=torchrl_recipe
+- fused=True
+- seed=227
