@@ -1,0 +1,6 @@
+- algo=dqbs
+- buffer=prioritized
+- +experiment=lunarlander
+- episodes=200
+- fused=True
+- seed=8000

@@ -1,0 +1,6 @@
+- algo=dqbs
+- buffer=random
+- +experiment=lunarlander
+- episodes=200
+- fused=True
+- seed=222

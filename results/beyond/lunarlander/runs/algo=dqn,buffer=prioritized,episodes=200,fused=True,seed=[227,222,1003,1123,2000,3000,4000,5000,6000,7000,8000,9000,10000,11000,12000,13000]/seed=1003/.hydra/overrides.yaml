@@ -1,0 +1,6 @@
+- algo=dqn
+- buffer=prioritized
+- +experiment=lunarlander
+- episodes=200
+- fused=True
+- seed=1003

@@ -1,0 +1,6 @@
+- algo=dqn
+- buffer=random
+- +experiment=lunarlander
+- episodes=200
+- fused=True
+- seed=6000
