@@ -10,6 +10,7 @@
 defaults:
   - override /env: lunarlander
   - override /hydra/launcher: joblib
+episodes: 200   # the committed runs' length (results/README.md says why)
 lr: 6.3e-4
 batch_size: 128
 frames_per_batch: 4
