@@ -10,18 +10,17 @@ the sweep's seed-runs per hour over its jobs' summed wall time and over its whol
 import sys
 from pathlib import Path
 
-import yaml
+from omegaconf import OmegaConf
+
+from torchrl_dqbs.train.trainer import finished
 
 
 def complete(eval_csv: Path) -> bool:
-    """Whether the run is done: its last eval row is at the configured last episode, or at its
-    frame budget (``frames``) where it has one."""
-    config = yaml.safe_load((eval_csv.parent / ".hydra" / "config.yaml").read_text())
+    """Whether the run is done, by the trainer's own rule, at its last eval row."""
+    config = OmegaConf.load(eval_csv.parent / ".hydra" / "config.yaml")
+    config.setdefault("frames", None)  # runs made before the frame budget existed
     episode, frames = eval_csv.read_text().strip().splitlines()[-1].split(",")[:2]
-    if not (episode.isdigit() and frames.isdigit()):
-        return False
-    budget = config.get("frames")
-    return int(episode) >= config["episodes"] or (budget is not None and int(frames) >= budget)
+    return episode.isdigit() and frames.isdigit() and finished(config, int(episode), int(frames))
 
 
 def main(sweep: Path) -> None:

@@ -86,6 +86,10 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         need(float(value).is_integer(), key, "it must be an integer")
         return int(value)
 
+    def optional_count(key: str, null_means: str, n_means: str) -> None:
+        if OmegaConf.select(cfg, key) is not None:
+            need(integer(key) >= 1, key, f"null ({null_means}) or an int >= 1 ({n_means})")
+
     if isinstance(cfg.seed, ListConfig):
         raise ConfigError(
             f"seed={list(cfg.seed)} is a list, which trains lanes: call "
@@ -113,20 +117,12 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
     need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
     need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
     need(integer("episodes") >= 1, "episodes", "it must be >= 1")
-    if cfg.frames is not None:
-        need(
-            integer("frames") >= 1,
-            "frames",
-            "null (a run is `episodes` long) or an int >= 1 (a run ends once it has that many)",
-        )
+    optional_count("frames", "a run is `episodes` long", "a run ends once it has that many")
     need(integer("frames_per_batch") >= 1, "frames_per_batch", "it must be >= 1 (1: the paper's)")
     need(integer("updates_per_batch") >= 1, "updates_per_batch", "it must be >= 1")
-    if cfg.target_update_interval is not None:
-        need(
-            integer("target_update_interval") >= 1,
-            "target_update_interval",
-            "null (a copy at every episode end) or an int >= 1 (a copy every N iterations)",
-        )
+    optional_count(
+        "target_update_interval", "a copy at every episode end", "a copy every N iterations"
+    )
     need(integer("buffer.size") >= 1, "buffer.size", "it must be >= 1")
     need(number("lr") > 0, "lr", "it must be > 0")
     need(0 < number("gamma") <= 1, "gamma", "it must be in (0, 1]")
@@ -139,12 +135,9 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         "need 0 <= exploration.eps_end <= exploration.eps_init <= 1",
     )
     need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
-    if cfg.exploration.annealing_frames is not None:
-        need(
-            integer("exploration.annealing_frames") >= 1,
-            "exploration.annealing_frames",
-            "null (epsilon decays per episode) or an int >= 1 (linear over that many frames)",
-        )
+    optional_count(
+        "exploration.annealing_frames", "epsilon decays per episode", "linear over that many frames"
+    )
     if cfg.buffer.name in PRIORITIZED_BUFFERS:
         need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
         need(
