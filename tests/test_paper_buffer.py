@@ -8,15 +8,18 @@ from __future__ import annotations
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, OneHot, PrioritizedSampler, TensorDictReplayBuffer
+from torchrl.modules import QValueActor
 
 from tests.test_sampler_contract import episodes
+from tests.test_trainer import config
 from torchrl_dqbs import PrioritizedBackwardSampler
 from torchrl_dqbs.train.paper_buffer import (
     PREDECESSOR,
     LowestPriorityWriter,
     PaperPrioritizedSampler,
 )
+from torchrl_dqbs.train.trainer import ConfigError, make_learner, validate
 
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
@@ -215,6 +218,75 @@ def test_k1_draws_as_torchrl_before_the_buffer_is_full():
     assert torch.equal(ours.sample(256)["index"], standard.sample(256)["index"])
 
 
+# -- the paper code's importance weights and new-transition priority ------------------------
+
+
+def paper_code_factors(priorities, index, beta, steps, alpha=1.0, eps=1e-6):
+    """The paper code's weights, written out as its ``sample`` and loss compute them: its
+    priorities are |delta| + 1e-6, ``P = p ** alpha / sum(p ** alpha)`` over the N stored,
+    ``w = (N P) ** -beta / max(w)`` over each step's rows, and the loss is
+    ``mean((w * delta) ** 2)``; returned: each row's factor on its delta ** 2."""
+    p = (torch.as_tensor(priorities, dtype=torch.float64) + eps) ** alpha
+    probability = p / p.sum()
+    w = (p.numel() * probability[index]) ** -beta
+    w = w.reshape(steps, -1)
+    w = w / w.max(-1, keepdim=True).values
+    return (w**2 / w.shape[-1]).reshape(-1)
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_weights_are_the_paper_codes(k):
+    rb = paper_buffer(40, k, seed=5)
+    rb.extend(episodes([12, 12, 12]))
+    priorities = torch.arange(36) % 5 * 0.7 + 0.2
+    set_priorities(rb, priorities)
+    rb.sampler.beta = 0.6
+    sample = rb.sample(30)
+    expected = paper_code_factors(priorities, sample["index"], 0.6, k)
+    torch.testing.assert_close(sample["priority_weight"].double(), expected, rtol=1e-5, atol=0)
+    # each step's largest w is 1: its rows' factors sum to at most 1 and at least 1 / n
+    per_step = sample["priority_weight"].reshape(k, -1)
+    assert (per_step.amax(-1) * per_step.shape[-1]).sub(1).abs().max() < 1e-5
+
+
+def test_loss_is_the_paper_codes():
+    """The trainer's Bellman loss on a paper_prioritized sample is the paper code's
+    mean((w * delta) ** 2), delta worked out by hand from the network."""
+    cfg = config("buffer=paper_prioritized", "algo=dqn")
+    torch.manual_seed(0)
+    actor = QValueActor(torch.nn.Linear(1, 2), in_keys=["observation"], spec=OneHot(2))
+    bellman, _, _, _ = make_learner(cfg, actor, actor.spec)
+    assert bellman.reduction == "sum"
+    rb = paper_buffer(50, 1, seed=2, alpha=0.5)
+    data = episodes([10, 15])
+    data["action"] = torch.nn.functional.one_hot(data["action"], 2)
+    data["next", "terminated"] = data["next", "done"].clone()
+    rb.extend(data)
+    priorities = torch.arange(25) % 4 + 0.5
+    set_priorities(rb, priorities)
+    rb.sampler.beta = 0.8
+    batch = rb.sample(16)
+    net = actor[0].module
+    with torch.no_grad():  # the target network is the online one until a copy
+        q = net(batch["observation"])[batch["action"].bool()]
+        next_max = net(batch["next", "observation"]).max(-1).values
+        not_done = 1.0 - batch["next", "terminated"].float().reshape(-1)
+        delta = q - (batch["next", "reward"].reshape(-1) + cfg.gamma * not_done * next_max)
+    factors = paper_code_factors(priorities, batch["index"], 0.8, 1, alpha=0.5)
+    paper_loss = (factors * delta.double() ** 2).sum()
+    loss = bellman(batch)["loss"]
+    torch.testing.assert_close(loss.double(), paper_loss, rtol=1e-5, atol=0)
+
+
+def test_new_transitions_get_the_largest_priority_stored():
+    rb = paper_buffer(10)
+    rb.extend(episodes([4]))
+    set_priorities(rb, [0.5, 9.0, 0.7, 0.3])
+    set_priorities(rb, [0.5, 2.0, 0.7, 0.3])  # the largest ever set (9) is no longer stored
+    slot = int(rb.extend(episodes([1])))
+    assert tree(rb, [slot]) == pytest.approx([2.0 + 1e-6])
+
+
 # -- the buffer as a whole ---------------------------------------------------------------
 
 
@@ -251,3 +323,10 @@ def test_refusals():
     without_writer.extend(episodes([8]))
     with pytest.raises(RuntimeError, match="LowestPriorityWriter"):
         without_writer.sample(4)
+
+
+def test_compile_is_refused_with_a_one_line_error(tmp_path):
+    with pytest.raises(
+        ConfigError, match=r"^compile=true is invalid with buffer=paper_prioritized"
+    ):
+        validate(config("buffer=paper_prioritized", "compile=true"), tmp_path)

@@ -157,17 +157,20 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
         """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
+        return torch.pow(self._tree_values(rows) / self._query(self._min_tree, storage), -self.beta)
+
+    def _tree_values(self, rows: torch.Tensor) -> torch.Tensor:
+        """The sum tree's values, ``(p + eps) ** alpha``, of flat positions."""
+        return torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
+
+    def _query(self, tree, storage: Storage):
+        """``tree``'s reduction (the sum, or the minimum) over the stored transitions."""
         if self.device.type == "cuda":  # a CUDA tree is queried with tensors, as TorchRL does
-            p_min = self._min_tree.query(
+            return tree.query(
                 torch.zeros((), dtype=torch.long, device=self.device),
                 torch.full((), len(storage), device=self.device),
             )
-        else:
-            p_min = self._min_tree.query(0, len(storage))
-        priority = torch.as_tensor(
-            self._sum_tree[rows.to(self.device)], device=self.device
-        ).reshape(-1)
-        return torch.pow(priority / p_min, -self.beta)
+        return tree.query(0, len(storage))
 
     # -- priorities (Algorithm 4) -------------------------------------------
     def _flat_valid(self, index, storage: Storage | None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -21,14 +21,20 @@ What the paper's buffer does, and what is reproduced here:
   serial number, and a pointer carries the serial of the write it points to, so a pointer
   into an overwritten slot no longer matches and is not followed (the paper clears them
   with an O(N) scan instead: the same effect).
+- **New transitions** get the largest priority stored (``max_priority_within_buffer``), where
+  standard PER gives the largest priority ever set.
+- **Importance weights, as the paper's loss applies them.** Its sample returns
+  ``w_i = (N P(i))^-beta`` divided by the largest ``w`` of the batch (of the step, for a
+  backward step), and its loss is ``mean((w_i * delta_i) ** 2)``: the weights enter squared,
+  and unnormalized, so that as ``beta`` grows the loss shrinks with them. Standard PER weights
+  ``(p_i / p_min)^-beta`` enter once, and TorchRL's losses take the weighted mean
+  ``sum(w l) / sum(w)``, which keeps the loss's scale. :class:`PaperPrioritizedSampler` writes
+  each row's factor ``w_i ** 2 / n`` (``n`` rows in its step) to ``"priority_weight"``, and the
+  trainer builds its losses with ``reduction="sum"``, so that the loss is the paper's.
 
 What is *not* copied (the paper code's mistakes, docs/design.md): its pointers link an
 episode's first transition to the previous episode's last one (here they start at -1), and
 its Algorithm 4 sum is never applied (here it is, as in ``PrioritizedBackwardSampler``).
-Also kept from the project's PER rather than the paper's code: the importance weights
-``(p_i / p_min)^-beta`` (the paper normalizes by the batch's largest weight), ``eps`` added
-to priorities, and TorchRL's new-transition priority (the largest priority ever set; the
-paper takes the largest one stored).
 
 Storage layout: :class:`LowestPriorityWriter` adds the ``"paper_buffer"`` entries below to
 every transition it stores (the trainer's ``data.select(...)`` runs before the writer, so
@@ -383,9 +389,14 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
     breaks. Where a row has no valid predecessor (an episode start, an overwritten or
     dropped one) the chain restarts at a fresh priority-drawn anchor, as in the library.
 
-    With ``backward_steps=1`` it is plain PER (TorchRL's ``PrioritizedSampler`` with this
+    Its ``"priority_weight"`` is the paper code's: each row's factor ``w_i ** 2 / n`` on its
+    squared TD error, ``w_i = (N P(i)) ** -beta`` over the largest ``w`` of its step's ``n``
+    rows, for losses with ``reduction="sum"`` (module docstring). New transitions get the
+    largest priority stored (``max_priority_within_buffer=True``).
+
+    With ``backward_steps=1`` it draws as TorchRL's ``PrioritizedSampler`` (with this
     project's priority convention) and reads no pointers: with the writer, DQN with the
-    paper's eviction. A reproduction, not a recommendation (module docstring).
+    paper's buffer. A reproduction, not a recommendation (module docstring).
 
     Args and keywords: as :class:`~torchrl_dqbs.PrioritizedBackwardSampler`, without
     ``end_key`` / ``end_keys`` / ``traj_key``: episodes are the writer's (it reads them when
@@ -406,7 +417,7 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
         squared_td_error: bool = True,
         dtype: torch.dtype = torch.float,
         reduction: str = "max",
-        max_priority_within_buffer: bool = False,
+        max_priority_within_buffer: bool = True,
         device: torch.device | str | None = None,
     ) -> None:
         if alpha <= 0:
@@ -455,6 +466,24 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
             pointers = {key: _per_position(data.get(key), 1) for key in POINTER_KEYS}
             self._columns_cache[_POINTERS] = cached = (data, pointers)
         return _PointerTrajectories(storage, columns, cached[1])
+
+    def _stock_sample(self, storage: Storage, batch_size: int):
+        index, info = super()._stock_sample(storage, batch_size)
+        info["priority_weight"] = self._paper_weights(storage, torch.as_tensor(index), 1)
+        return index, info
+
+    def _chain_info(self, storage: Storage, rows: torch.Tensor, info: dict) -> dict:
+        info["priority_weight"] = self._paper_weights(storage, rows, self.backward_steps)
+        return info
+
+    def _paper_weights(self, storage: Storage, rows: torch.Tensor, steps: int) -> torch.Tensor:
+        """Each row's factor on its squared TD error in the paper code's loss, ``w ** 2 / n``:
+        ``w = (N P(i)) ** -beta`` over its step's largest, ``n`` rows a step (step-major)."""
+        values = self._tree_values(rows)
+        probability = values.double() / float(self._query(self._sum_tree, storage))
+        weight = (len(storage) * probability).pow(-self.beta).reshape(steps, -1)
+        weight = weight / weight.amax(-1, keepdim=True)
+        return (weight.square() / weight.shape[-1]).reshape(-1).to(values.dtype)
 
     def _sample_chain(self, storage: Storage, batch_size: int):
         rows, info, trajectories = super()._sample_chain(storage, batch_size)

@@ -147,6 +147,11 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         )
         need(number("buffer.beta") >= 0, "buffer.beta", "it must be >= 0")
         need(number("buffer.eps") > 0, "buffer.eps", "it must be > 0")
+    if cfg.compile and cfg.buffer.name == "paper_prioritized":
+        raise ConfigError(
+            "compile=true is invalid with buffer=paper_prioritized: the compiled step covers "
+            "mean-reduced losses, and that buffer's loss is a weighted sum; use compile=false."
+        )
     need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
     if str(cfg.device).startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device!r} is invalid: no CUDA device is available here.")
@@ -276,6 +281,9 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     """
     written_out = cfg.fused or cfg.compile
     reduction = "none" if lanes and not written_out else "mean"
+    if cfg.buffer.name == "paper_prioritized":
+        # its sampler's weights carry the paper loss's 1 / n: mean((w * delta) ** 2) as a sum
+        reduction = "sum"
     bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec, reduction=reduction)
     bellman_loss.make_value_estimator(gamma=cfg.gamma)
     sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec, reduction=reduction)
