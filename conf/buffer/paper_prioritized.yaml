@@ -1,8 +1,11 @@
-# The paper code's prioritized buffer rule, REPRODUCED to measure its effect; not a
+# The paper code's prioritized replay, REPRODUCED to measure its effect; not a
 # recommendation (use buffer=prioritized, standard PER). Once full, a new transition
 # overwrites the LOWEST-priority one instead of the oldest (it is dropped when no stored
-# priority is below its own); predecessors for backward chains follow per-transition
-# pointers. See torchrl_dqbs/train/paper_buffer.py. Single runs only (not seed=[...]).
+# priority is below its own); new transitions get the largest priority stored; importance
+# weights are the paper code's, (N P(i))^-beta over the batch's largest, entering its loss
+# squared and unnormalized: mean((w * delta) ** 2); predecessors for backward chains follow
+# per-transition pointers. See torchrl_dqbs/train/paper_buffer.py. Single runs only (not
+# seed=[...]); not with compile=true.
 name: paper_prioritized
 size: 100000
 alpha: 0.5      # priority exponent (> 0: eviction reads p ** alpha from the sum tree)

@@ -1,5 +1,5 @@
 # @package _global_
-# The paper code's prioritized buffer (lowest-priority eviction), reproduced to test whether it
+# The paper code's prioritized replay (its eviction, weights and loss), reproduced to test whether it
 # explains the paper's DQN results; DQN and DQBS at the 16 seeds of comparison_16_seeds, one
 # job per seed (buffer=paper_prioritized runs no lanes).
 #   python train.py -m +experiment=paper_buffer env=acrobot
