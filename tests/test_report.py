@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import yaml
 from omegaconf import OmegaConf
@@ -281,10 +282,28 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     written = report.write_report([tmp_path], tmp_path / "out")
     md = written["summary.md"].read_text()
     assert (
-        "## DQBS against DQN" in md
-        and "| CartPole-v0 | random | final | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
+        "## DQBS against DQN and the ablations" in md
+        and "| CartPole-v0 | random | final | DQN | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
     )
     assert len(written["versus.csv"].read_text().splitlines()) == 3
+
+
+def test_versus_table_has_each_baseline_and_a_verdict(tmp_path):
+    """DQBS far above BackwardDQN (better), far below MultiBatchDQN (worse), and overlapping
+    DQN (not separated); rows by baseline, DQN first, final before AUC."""
+    for i, final in enumerate((100, 101, 102, 103)):
+        make_run(tmp_path / f"q{i}", algo="dqbs", seed=i, smoothed=curve(final))
+        make_run(tmp_path / f"b{i}", algo="backward_dqn", seed=i, smoothed=curve(final - 90))
+        make_run(tmp_path / f"m{i}", algo="multibatch_dqn", seed=i, smoothed=curve(final + 90))
+    for i, final in enumerate((90, 100, 110, 120)):
+        make_run(tmp_path / f"d{i}", algo="dqn", seed=i, smoothed=curve(final))
+    written = report.write_report([tmp_path], tmp_path / "out")
+    vs = pd.read_csv(written["versus.csv"])
+    final = vs[vs["metric"] == "final"]
+    assert list(final["baseline"]) == ["dqn", "backward_dqn", "multibatch_dqn"]
+    assert list(final["verdict"]) == ["not separated", "better", "worse"]
+    assert list(vs["metric"])[:2] == ["final", "auc"]
+    assert report.verdict(float("nan"), 1.0) == "-"
 
 
 def test_difference_ci_separated_samples_excludes_zero():

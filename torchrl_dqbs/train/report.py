@@ -32,10 +32,11 @@ Outputs (in ``--out``, default ``<first dir>/report``):
   ``return_smoothed``), each as mean and 95% percentile-bootstrap CI over seeds
   (``scipy.stats.bootstrap``, fixed seed; missing for n = 1), and the paper's Figure-2
   value for the cell (read off its plots, approximate); ``summary.md`` then compares
-  DQBS with DQN per env x buffer and lists the incomplete / failed runs;
-- ``versus.csv``: DQBS against DQN per env x buffer (final and AUC): both means, the
-  difference with its 95% bootstrap CI, the probability of improvement (written when a
-  sweep has both algorithms and no swept key);
+  DQBS with DQN and the ablations per env x buffer and lists the incomplete / failed runs;
+- ``versus.csv``: DQBS against DQN, BackwardDQN and MultiBatchDQN, each where the sweep has
+  it, per env x buffer (final and AUC): both means, the difference with its 95% bootstrap CI,
+  the probability of improvement and the verdict: ``better`` / ``worse`` where the CI of the
+  difference excludes 0, else ``not separated`` (written when no key is swept);
 - ``runs.csv``: one row per discovered run (status, reason, final, AUC);
 - the statistics of Agarwal et al., "Deep RL at the Edge of the Statistical Precipice"
   (NeurIPS 2021), through rliable (:mod:`torchrl_dqbs.train.stats`; ``--reps`` bootstrap
@@ -102,6 +103,7 @@ __all__ = [
     "run_table",
     "summarize",
     "swept_keys",
+    "verdict",
     "versus",
 ]
 
@@ -165,7 +167,7 @@ ALGO_LABELS = {
     "dqbs": "DQBS",
 }
 _ENV_ORDER = list(ENV_LABELS)
-_BUFFER_ORDER = ["random", "prioritized"]
+_BUFFER_ORDER = ["random", "prioritized", "paper_prioritized"]
 _ALGO_ORDER = ["dqn", "backward_dqn", "multibatch_dqn", "dqbs"]
 _ALGO_COLORS = {
     "dqn": "tab:blue",
@@ -695,6 +697,7 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
                     "ci_low": lo,
                     "ci_high": hi,
                     "p_improvement": float(u) / (x.size * y.size),
+                    "verdict": verdict(lo, hi),
                 }
             )
     return pd.DataFrame(
@@ -713,13 +716,37 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
             "ci_low",
             "ci_high",
             "p_improvement",
+            "verdict",
         ],
     )
 
 
+def verdict(ci_low: float, ci_high: float) -> str:
+    """``better`` / ``worse`` where the 95% CI of a difference lies above / below 0, else
+    ``not separated`` (``-`` without a CI)."""
+    if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
+        return "-"
+    return "better" if ci_low > 0 else "worse" if ci_high < 0 else "not separated"
+
+
 def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
-    """:func:`versus` for a comparison sweep; empty for an ablation (it has no such table)."""
-    return pd.DataFrame() if swept_keys(df) else versus(df)
+    """:func:`versus` of DQBS against each other algorithm of a comparison sweep, by env,
+    buffer, baseline (DQN first); empty for an ablation (it has no such table)."""
+    if swept_keys(df):
+        return pd.DataFrame()
+    baselines = [a for a in _ALGO_ORDER if a != "dqbs"]
+    table = pd.concat([versus(df, "dqbs", b) for b in baselines], ignore_index=True)
+    if table.empty:
+        return table
+    key = table.apply(
+        lambda r: (
+            _order(r["env"], _ENV_ORDER),
+            _order(r["buffer"], _BUFFER_ORDER),
+            _order(r["baseline"], baselines),
+        ),
+        axis=1,
+    )
+    return table.iloc[sorted(range(len(table)), key=lambda i: key.iloc[i])].reset_index(drop=True)
 
 
 # --------------------------------------------------------------------------- rliable statistics
@@ -1414,29 +1441,33 @@ def summary_markdown(
     if not vs.empty:
         lines += [
             "",
-            "## DQBS against DQN",
+            "## DQBS against DQN and the ablations",
             "",
             (
-                "Difference of the means (DQBS - DQN) with its 95% percentile-bootstrap CI "
-                "(each algorithm's seeds resampled independently; crude with 4 seeds) and the "
-                "probability of improvement P(DQBS seed > DQN seed) over all seed pairs "
-                "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every DQN seed, "
-                "0.5 = no difference)."
+                "Difference of the means (DQBS - baseline) with its 95% percentile-bootstrap CI "
+                "(each algorithm's seeds resampled independently; crude with 4 seeds), the "
+                "probability of improvement P(DQBS seed > baseline seed) over all seed pairs "
+                "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every baseline seed, "
+                "0.5 = no difference) and the verdict: better / worse where the CI of the "
+                "difference excludes 0, else not separated."
             ),
             "",
-            "| env | buffer | metric | DQBS | DQN | DQBS - DQN | 95% CI | P(improvement) |",
-            "|---|---|---|---|---|---|---|---|",
+            "| env | buffer | metric | baseline | DQBS | baseline's | DQBS - baseline | 95% CI "
+            "| P(improvement) | verdict |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for _, r in vs.iterrows():
             cells = [
                 env_label(r["env"]),
                 r["buffer"],
                 r["metric"].replace("auc", "AUC"),
+                algo_label(r["baseline"]),
                 f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
                 f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
                 f"{r['difference']:+.1f}",
                 _fmt_ci(r["ci_low"], r["ci_high"]),
                 f"{r['p_improvement']:.2f}",
+                r["verdict"],
             ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if cell_table is None:
