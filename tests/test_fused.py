@@ -23,13 +23,21 @@ from torchrl_dqbs.train.steps import lane_network, loss_steps
 from torchrl_dqbs.train.trainer import make_target_update, train
 
 
-def learner(seed=0, activation=nn.ReLU, loss_function="l2", adam="foreach", num_cells=(16, 16)):
+def learner(
+    seed=0,
+    activation=nn.ReLU,
+    loss_function="l2",
+    adam="foreach",
+    num_cells=(16, 16),
+    reduction="mean",
+):
     torch.manual_seed(seed)
     spec = OneHot(3)
     net = MLP(in_features=4, out_features=3, num_cells=list(num_cells), activation_class=activation)
     actor = QValueActor(net, in_keys=["observation"], spec=spec)
-    bellman = DQNLoss(actor, delay_value=True, action_space=spec, loss_function=loss_function)
-    sarsa = SARSALoss(actor, action_space=spec, loss_function=loss_function)
+    losses = {"action_space": spec, "loss_function": loss_function, "reduction": reduction}
+    bellman = DQNLoss(actor, delay_value=True, **losses)
+    sarsa = SARSALoss(actor, **losses)
     for loss in (bellman, sarsa):
         loss.make_value_estimator(gamma=0.9)
     optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, **{adam: True})

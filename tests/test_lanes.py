@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 import subprocess
 import sys
 
@@ -20,7 +21,7 @@ from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import lanes as lanes_module
 from torchrl_dqbs.train import report
-from torchrl_dqbs.train.lanes import LaneHardUpdate, train_lanes
+from torchrl_dqbs.train.lanes import LaneHardUpdate, train_lanes, validate_lanes
 from torchrl_dqbs.train.steps import lane_loss_steps, lane_network, loss_steps
 from torchrl_dqbs.train.trainer import ConfigError, train
 
@@ -36,6 +37,9 @@ LONGER = ["episodes=20", "eval.interval=5"]  # a few hundred iterations, a dozen
         ("algo=dqn", "buffer=random", "buffer.size=150"),
         ("algo=multibatch_dqn", "buffer=prioritized"),
         ("algo=backward_dqn", "buffer=random", "backward_steps=4"),
+        # without the writer: exact while the buffer cannot fill (20 x 200 <= 4000)
+        ("algo=dqbs", "buffer=paper_prioritized", "buffer.size=4000"),
+        ("algo=dqn", "buffer=paper_prioritized", "buffer.size=4000"),
     ],
 )
 def test_each_lane_is_its_single_run(overrides, tmp_path):
@@ -69,14 +73,19 @@ def test_lanes_on_the_fused_path_equal_the_default_path(buffer, tmp_path):
         )
 
 
+@pytest.mark.parametrize("reduction", ["mean", "sum"])
 @pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
 @pytest.mark.parametrize("weights", [False, True])
-def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_function):
+def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_function, reduction):
     """The default lanes step (the loss modules with reduction="none" on [lanes, rows], each
-    lane's mean, loss.backward(), Adam(fused=True).step()): every lane's loss, td_error and
-    parameters are bitwise those of its own network's loss_steps on its rows alone."""
+    lane's mean or sum, loss.backward(), Adam(fused=True).step()): every lane's loss, td_error
+    and parameters are bitwise those of its own network's loss_steps on its rows alone, with
+    losses of that reduction."""
     seeds = [0, 1, 2]
-    singles = [learner(seed, loss_function=loss_function, adam="fused") for seed in seeds]
+    singles = [
+        learner(seed, loss_function=loss_function, adam="fused", reduction=reduction)
+        for seed in seeds
+    ]
     single_steps = [loss_steps(opt) for _, _, _, opt, _ in singles]
     lane_nets = [copy.deepcopy(net) for net, *_ in singles]
     lanes = lane_network(lane_nets)
@@ -89,7 +98,9 @@ def test_lane_loss_steps_are_each_lanes_single_steps_bitwise(weights, loss_funct
     for loss in (bellman, sarsa):
         loss.make_value_estimator(gamma=0.9)
     lane_update = LaneHardUpdate(bellman)
-    lane_step = lane_loss_steps(torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True))
+    lane_step = lane_loss_steps(
+        torch.optim.Adam(lanes.parameters(), lr=1e-2, fused=True), reduction
+    )
     for i in range(12):
         kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
         data = [batch(21, 100 * i + lane, weights) for lane in range(len(seeds))]
@@ -126,7 +137,6 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
         ("compile=true", "compile=true is invalid with lanes"),
         ("resume=true", "resume=true but .* holds no lanes checkpoint"),
         ("logger=wandb", "logger=wandb is invalid with lanes"),
-        ("buffer=paper_prioritized", "buffer=paper_prioritized is invalid with lanes"),
         ("algo.name=sarsa", "algo.name='sarsa' is invalid"),
     ],
 )
@@ -136,6 +146,33 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
         cfg = config(*lanes, override)
         (train_lanes if override != "seed=abc" else train)(cfg, tmp_path / "run")
     assert not (tmp_path / "run" / "seed=1" / "eval.csv").exists()
+
+
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        # 4 episodes of CartPole-v0 store up to 4 x 200 transitions
+        (
+            ["buffer.size=799"],
+            "buffer.size=799 is invalid with buffer=paper_prioritized and "
+            "lanes (seed=[...]): lanes do not reproduce the paper code's eviction, so a run must "
+            "not fill the buffer, and a run may store 800 transitions",
+        ),
+        (["buffer.size=1999", "frames=1999", "frames_per_batch=2"], "a run may store 2000"),
+        (["fused=true"], "fused=true is invalid with buffer=paper_prioritized and lanes"),
+    ],
+)
+def test_lanes_refuse_a_paper_buffer_that_could_fill(overrides, message, tmp_path):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        train_lanes(config("seed=[1,2]", "buffer=paper_prioritized", *overrides), tmp_path)
+    assert not (tmp_path / "seed=1" / "eval.csv").exists()
+    # one transition more room: the same lanes are valid
+    if overrides[0].startswith("buffer.size="):
+        size = int(overrides[0].split("=")[1]) + 1
+        validate_lanes(
+            config("seed=[1,2]", "buffer=paper_prioritized", f"buffer.size={size}", *overrides[1:]),
+            tmp_path,
+        )
 
 
 def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):

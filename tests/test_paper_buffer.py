@@ -18,6 +18,7 @@ from torchrl_dqbs.train.paper_buffer import (
     PREDECESSOR,
     LowestPriorityWriter,
     PaperPrioritizedSampler,
+    PaperWeightedSampler,
 )
 from torchrl_dqbs.train.trainer import ConfigError, make_learner, validate
 
@@ -234,9 +235,19 @@ def paper_code_factors(priorities, index, beta, steps, alpha=1.0, eps=1e-6):
     return (w**2 / w.shape[-1]).reshape(-1)
 
 
+def ring_buffer(size, backward_steps, *, seed=0):
+    """A lane's paper_prioritized buffer: the paper code's weights, no writer (ring order)."""
+    return TensorDictReplayBuffer(
+        storage=LazyTensorStorage(size),
+        sampler=PaperWeightedSampler(size, 1.0, 1.0, 1e-6, backward_steps),
+        generator=torch.Generator().manual_seed(seed),
+    )
+
+
+@pytest.mark.parametrize("buffer", [paper_buffer, ring_buffer])
 @pytest.mark.parametrize("k", [1, 3])
-def test_weights_are_the_paper_codes(k):
-    rb = paper_buffer(40, k, seed=5)
+def test_weights_are_the_paper_codes(k, buffer):
+    rb = buffer(40, k, seed=5)
     rb.extend(episodes([12, 12, 12]))
     priorities = torch.arange(36) % 5 * 0.7 + 0.2
     set_priorities(rb, priorities)

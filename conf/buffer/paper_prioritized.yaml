@@ -4,8 +4,9 @@
 # priority is below its own); new transitions get the largest priority stored; importance
 # weights are the paper code's, (N P(i))^-beta over the batch's largest, entering its loss
 # squared and unnormalized: mean((w * delta) ** 2); predecessors for backward chains follow
-# per-transition pointers. See torchrl_dqbs/train/paper_buffer.py. Single runs only (not
-# seed=[...]); not with compile=true.
+# per-transition pointers. See torchrl_dqbs/train/paper_buffer.py. Not with compile=true;
+# lanes (seed=[...]) only where a run cannot fill the buffer (then the eviction never acts),
+# and with fused=false.
 name: paper_prioritized
 size: 100000
 alpha: 0.5      # priority exponent (> 0: eviction reads p ** alpha from the sum tree)

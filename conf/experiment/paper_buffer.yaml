@@ -1,8 +1,9 @@
 # @package _global_
 # The paper code's prioritized replay (its eviction, weights and loss), reproduced to test whether it
-# explains the paper's DQN results; DQN and DQBS at the 16 seeds of comparison_16_seeds, one
-# job per seed (buffer=paper_prioritized runs no lanes).
-#   python train.py -m +experiment=paper_buffer env=acrobot
+# explains the paper's DQN results; DQN and DQBS at the 16 seeds of comparison_16_seeds, each
+# cell one job of 16 lanes. Lanes run it without the eviction, which never acts at the paper's
+# settings (Acrobot-v1: 200 episodes x 500 steps <= buffer.size 100000; lanes check it).
+#   python train.py -m +experiment=paper_buffer env=acrobot hydra.launcher.n_jobs=2
 defaults:
   - override /buffer: paper_prioritized
   - override /hydra/launcher: joblib
@@ -14,4 +15,4 @@ hydra:
   sweeper:
     params:
       algo: dqn,dqbs
-      seed: 227,222,1003,1123,2000,3000,4000,5000,6000,7000,8000,9000,10000,11000,12000,13000
+      seed: "[227,222,1003,1123,2000,3000,4000,5000,6000,7000,8000,9000,10000,11000,12000,13000]"

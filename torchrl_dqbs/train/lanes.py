@@ -62,6 +62,7 @@ from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
+    PRIORITIZED_BUFFERS,
     ConfigError,
     Job,
     Progress,
@@ -125,11 +126,6 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
         raise ConfigError(
             f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu."
         )
-    if cfg.buffer.name == "paper_prioritized":
-        raise ConfigError(
-            "buffer=paper_prioritized is invalid with lanes (seed=[...]): its writer "
-            "evicts within one run's 1-D storage; run the seeds one by one."
-        )
     if cfg.logger.backend == "wandb":
         raise ConfigError(
             "logger=wandb is invalid with lanes (seed=[...]): one process would hold "
@@ -141,6 +137,8 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
         if lane.resume is True:  # the job's checkpoint, checked below, holds the lanes' state
             lane.resume = "auto"
         validate(lane, lane_dir)
+    if cfg.buffer.name == "paper_prioritized":  # after validate: env.id and frames are valid
+        _check_paper_buffer_never_fills(cfg)
     if (
         cfg.resume is True
         and checkpoint_dir(run_dir) is None
@@ -151,6 +149,36 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
             "resume=true first (resume=auto continues a job whether or not it has one)."
         )
     return dirs
+
+
+def _check_paper_buffer_never_fills(cfg: DictConfig) -> None:
+    """Lanes run buffer=paper_prioritized without its writer (whose eviction and pointers act
+    within one run's 1-D storage): exact only where a run cannot fill the buffer, so that the
+    eviction never acts and the pointers are the ring's order."""
+    if cfg.fused:
+        raise ConfigError(
+            "fused=true is invalid with buffer=paper_prioritized and lanes (seed=[...]): the "
+            "paper code's loss is a sum, which the written-out lane steps do not cover; use "
+            "fused=false."
+        )
+    max_steps = gym.spec(cfg.env.id).max_episode_steps
+    if cfg.frames is not None:
+        longest = cfg.frames
+    elif max_steps is not None:
+        longest = cfg.episodes * max_steps
+    else:
+        longest = None
+    if longest is None or longest + cfg.frames_per_batch - 1 > cfg.buffer.size:
+        reach = (
+            f"{cfg.env.id} has no episode step limit"
+            if longest is None
+            else f"a run may store {longest + cfg.frames_per_batch - 1} transitions"
+        )
+        raise ConfigError(
+            f"buffer.size={cfg.buffer.size} is invalid with buffer=paper_prioritized and lanes "
+            f"(seed=[...]): lanes do not reproduce the paper code's eviction, so a run must "
+            f"not fill the buffer, and {reach}; raise buffer.size or run the seeds one by one."
+        )
 
 
 def make_lane_env(
@@ -209,7 +237,7 @@ class LaneEGreedyPolicy(nn.Module):
 
 def make_lane_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
     """One ``[time, lanes]`` storage; each lane sampled by the sampler its single run would use."""
-    samplers = [make_sampler(cfg) for _ in seeds]
+    samplers = [make_sampler(cfg, lane=True) for _ in seeds]
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
         sampler=LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds]),
@@ -338,7 +366,11 @@ def make_lanes(
         gradient_step=gradient_step,
         target_update=LaneHardUpdate(bellman_loss),
         rb=rb,
-        beta=make_beta_scheduler(rb, cfg.buffer.beta) if cfg.buffer.name == "prioritized" else None,
+        beta=(
+            make_beta_scheduler(rb, cfg.buffer.beta)
+            if cfg.buffer.name in PRIORITIZED_BUFFERS
+            else None
+        ),
         keys=stored_keys(bellman_loss, sarsa_loss),
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)

@@ -66,7 +66,12 @@ from torchrl_dqbs.samplers._chains import (
     _replace_last,
 )
 
-__all__ = ["LowestPriorityWriter", "PaperPrioritizedSampler", "POINTER_KEYS"]
+__all__ = [
+    "LowestPriorityWriter",
+    "PaperPrioritizedSampler",
+    "PaperWeightedSampler",
+    "POINTER_KEYS",
+]
 
 # Per stored transition (int64, one value each):
 WRITE_ID = ("paper_buffer", "write_id")  # the serial number of the write that stored it
@@ -378,29 +383,106 @@ class _PointerTrajectories:
         return flat
 
 
-class PaperPrioritizedSampler(PrioritizedBackwardSampler):
-    r"""Backward chains over a :class:`LowestPriorityWriter`'s buffer (the paper code's rule).
+class PaperWeightedSampler(PrioritizedBackwardSampler):
+    r"""The paper code's importance weights and new-transition priority, over ring-order chains.
 
     A :class:`~torchrl_dqbs.PrioritizedBackwardSampler` (so ``rb.update_tensordict_priority``
     reaches it, priorities are :math:`|\delta|` from squared TD errors, rows carry
     ``"priority_weight"``, ``"backward_step"``, ``"successor_valid"``, ``"chain_restart"`` and
-    ``("next", action_key)``) whose chains and Algorithm 4 sums follow the predecessor
-    pointers the writer stores instead of the ring order, which eviction by priority
-    breaks. Where a row has no valid predecessor (an episode start, an overwritten or
-    dropped one) the chain restarts at a fresh priority-drawn anchor, as in the library.
+    ``("next", action_key)``) whose ``"priority_weight"`` is the paper code's: each row's
+    factor ``w_i ** 2 / n`` on its squared TD error, ``w_i = (N P(i)) ** -beta`` over the
+    largest ``w`` of its step's ``n`` rows, for losses with ``reduction="sum"`` (module
+    docstring). New transitions get the largest priority stored
+    (``max_priority_within_buffer=True``).
 
-    Its ``"priority_weight"`` is the paper code's: each row's factor ``w_i ** 2 / n`` on its
-    squared TD error, ``w_i = (N P(i)) ** -beta`` over the largest ``w`` of its step's ``n``
-    rows, for losses with ``reduction="sum"`` (module docstring). New transitions get the
-    largest priority stored (``max_priority_within_buffer=True``).
+    Its chains follow the ring, as the library's do: it is :class:`PaperPrioritizedSampler`
+    for a buffer that never fills, where the paper code's eviction never acts and the
+    predecessor pointers are the ring's order. The trainer's lanes use it, and refuse a run
+    long enough to fill the buffer. A reproduction, not a recommendation.
+
+    Args and keywords: as :class:`~torchrl_dqbs.PrioritizedBackwardSampler`.
+    """
+
+    def __init__(
+        self,
+        max_capacity: int,
+        alpha: float,
+        beta: float,
+        eps: float = 1e-6,
+        backward_steps: int = 3,
+        *,
+        end_key: NestedKey | None = DEFAULT_END_KEY,
+        end_keys: list[NestedKey] | None = None,
+        traj_key: NestedKey | None = ("collector", "traj_ids"),
+        action_key: NestedKey = "action",
+        chain_keys: bool = True,
+        stepwise: bool = False,
+        squared_td_error: bool = True,
+        dtype: torch.dtype = torch.float,
+        reduction: str = "max",
+        max_priority_within_buffer: bool = True,
+        device: torch.device | str | None = None,
+    ) -> None:
+        super().__init__(
+            max_capacity,
+            alpha,
+            beta,
+            eps,
+            backward_steps,
+            end_key=end_key,
+            end_keys=end_keys,
+            traj_key=traj_key,
+            action_key=action_key,
+            chain_keys=chain_keys,
+            stepwise=stepwise,
+            squared_td_error=squared_td_error,
+            dtype=dtype,
+            reduction=reduction,
+            max_priority_within_buffer=max_priority_within_buffer,
+            device=device,
+        )
+
+    def _stock_sample(self, storage: Storage, batch_size: int):
+        index, info = super()._stock_sample(storage, batch_size)
+        info["priority_weight"] = self._paper_weights(storage, torch.as_tensor(index), 1)
+        return index, info
+
+    def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
+        # a chain's rows, step-major (LaneSampler asks a lane's sampler for them too)
+        return self._paper_weights(storage, rows, self.backward_steps)
+
+    def _paper_weights(self, storage: Storage, rows: torch.Tensor, steps: int) -> torch.Tensor:
+        """Each row's factor on its squared TD error in the paper code's loss, ``w ** 2 / n``:
+        ``w = (N P(i)) ** -beta`` over its step's largest, ``n`` rows a step (step-major)."""
+        values = self._tree_values(rows)
+        probability = values.double() / float(self._query(self._sum_tree, storage))
+        weight = (len(storage) * probability).pow(-self.beta).reshape(steps, -1)
+        weight = weight / weight.amax(-1, keepdim=True)
+        return (weight.square() / weight.shape[-1]).reshape(-1).to(values.dtype)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(backward_steps={self.backward_steps}, alpha={self.alpha}, "
+            f"beta={self.beta}, eps={self._eps}; the paper code's rule, a reproduction)"
+        )
+
+
+class PaperPrioritizedSampler(PaperWeightedSampler):
+    r"""Backward chains over a :class:`LowestPriorityWriter`'s buffer (the paper code's rule).
+
+    A :class:`PaperWeightedSampler` (the paper code's importance weights and new-transition
+    priority) whose chains and Algorithm 4 sums follow the predecessor pointers the writer
+    stores instead of the ring order, which eviction by priority breaks. Where a row has no
+    valid predecessor (an episode start, an overwritten or dropped one) the chain restarts at
+    a fresh priority-drawn anchor, as in the library.
 
     With ``backward_steps=1`` it draws as TorchRL's ``PrioritizedSampler`` (with this
     project's priority convention) and reads no pointers: with the writer, DQN with the
     paper's buffer. A reproduction, not a recommendation (module docstring).
 
-    Args and keywords: as :class:`~torchrl_dqbs.PrioritizedBackwardSampler`, without
-    ``end_key`` / ``end_keys`` / ``traj_key``: episodes are the writer's (it reads them when
-    it links a transition to its predecessor).
+    Args and keywords: as :class:`PaperWeightedSampler`, without ``end_key`` / ``end_keys`` /
+    ``traj_key``: episodes are the writer's (it reads them when it links a transition to its
+    predecessor).
     """
 
     def __init__(
@@ -467,24 +549,6 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
             self._columns_cache[_POINTERS] = cached = (data, pointers)
         return _PointerTrajectories(storage, columns, cached[1])
 
-    def _stock_sample(self, storage: Storage, batch_size: int):
-        index, info = super()._stock_sample(storage, batch_size)
-        info["priority_weight"] = self._paper_weights(storage, torch.as_tensor(index), 1)
-        return index, info
-
-    def _chain_info(self, storage: Storage, rows: torch.Tensor, info: dict) -> dict:
-        info["priority_weight"] = self._paper_weights(storage, rows, self.backward_steps)
-        return info
-
-    def _paper_weights(self, storage: Storage, rows: torch.Tensor, steps: int) -> torch.Tensor:
-        """Each row's factor on its squared TD error in the paper code's loss, ``w ** 2 / n``:
-        ``w = (N P(i)) ** -beta`` over its step's largest, ``n`` rows a step (step-major)."""
-        values = self._tree_values(rows)
-        probability = values.double() / float(self._query(self._sum_tree, storage))
-        weight = (len(storage) * probability).pow(-self.beta).reshape(steps, -1)
-        weight = weight / weight.amax(-1, keepdim=True)
-        return (weight.square() / weight.shape[-1]).reshape(-1).to(values.dtype)
-
     def _sample_chain(self, storage: Storage, batch_size: int):
         rows, info, trajectories = super()._sample_chain(storage, batch_size)
         # The engine reads a row's successor from the ring slot after it; here it is the
@@ -494,9 +558,3 @@ class PaperPrioritizedSampler(PrioritizedBackwardSampler):
         if self.chain_keys:
             info["successor_valid"] = valid
         return rows, info, trajectories
-
-    def __repr__(self) -> str:
-        return (
-            f"{type(self).__name__}(backward_steps={self.backward_steps}, alpha={self.alpha}, "
-            f"beta={self.beta}, eps={self._eps}; the paper code's buffer rule, a reproduction)"
-        )

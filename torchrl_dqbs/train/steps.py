@@ -35,14 +35,17 @@ def loss_steps(optimizer: torch.optim.Optimizer):
     return step
 
 
-def lane_loss_steps(optimizer: torch.optim.Optimizer):
+def lane_loss_steps(optimizer: torch.optim.Optimizer, reduction: str = "mean"):
     """Gradient steps of lanes through the loss modules: ``[lanes, rows]`` batches, losses built
     with ``reduction="none"``; returns each lane's loss, ``[lanes]``.
 
-    Each lane's loss is its rows' mean (weighted: ``sum(l * w) / sum(w)``), what the loss module
-    with ``reduction="mean"`` returns for that lane's rows alone; their sum is differentiated,
-    so each lane's parameters get the gradient of their own loss only.
+    Each lane's loss is what the loss module with ``reduction`` (``"mean"`` or ``"sum"``)
+    returns for that lane's rows alone: their mean (weighted: ``sum(l * w) / sum(w)``) or
+    their sum (weighted: ``sum(l * w)``); the lanes' sum is differentiated, so each lane's
+    parameters get the gradient of their own loss only.
     """
+    if reduction not in ("mean", "sum"):
+        raise ValueError(f"reduction={reduction!r} is invalid: 'mean' or 'sum'.")
 
     def step(loss_module: LossModule, batch: TensorDictBase) -> torch.Tensor:
         if loss_module.reduction != "none":
@@ -51,9 +54,12 @@ def lane_loss_steps(optimizer: torch.optim.Optimizer):
         weights = None
         if loss_module.use_prioritized_weights in (True, "auto"):
             weights = batch.get(loss_module.tensor_keys.priority_weight, None)
-        loss = (
-            rows.mean(-1) if weights is None else rows.sum(-1) / weights.reshape(rows.shape).sum(-1)
-        )
+        if reduction == "sum":
+            loss = rows.sum(-1)
+        elif weights is None:
+            loss = rows.mean(-1)
+        else:
+            loss = rows.sum(-1) / weights.reshape(rows.shape).sum(-1)
         optimizer.zero_grad(set_to_none=True)
         loss.sum().backward()
         optimizer.step()

@@ -39,7 +39,11 @@ from torchrl.record.loggers import get_logger
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
-from torchrl_dqbs.train.paper_buffer import LowestPriorityWriter, PaperPrioritizedSampler
+from torchrl_dqbs.train.paper_buffer import (
+    LowestPriorityWriter,
+    PaperPrioritizedSampler,
+    PaperWeightedSampler,
+)
 from torchrl_dqbs.train.steps import (
     greedy_one_hot,
     lane_loss_steps,
@@ -280,10 +284,10 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     :mod:`~torchrl_dqbs.train.fused` (the same bits as the default eagerly; compiled, to rounding).
     """
     written_out = cfg.fused or cfg.compile
-    reduction = "none" if lanes and not written_out else "mean"
-    if cfg.buffer.name == "paper_prioritized":
-        # its sampler's weights carry the paper loss's 1 / n: mean((w * delta) ** 2) as a sum
-        reduction = "sum"
+    # paper_prioritized: its sampler's weights carry the paper loss's 1 / n, so that
+    # mean((w * delta) ** 2) is a sum
+    run_reduction = "sum" if cfg.buffer.name == "paper_prioritized" else "mean"
+    reduction = "none" if lanes and not written_out else run_reduction
     bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec, reduction=reduction)
     bellman_loss.make_value_estimator(gamma=cfg.gamma)
     sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec, reduction=reduction)
@@ -297,7 +301,9 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
             bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile
         )
     else:
-        gradient_step = lane_loss_steps(optimizer) if lanes else loss_steps(optimizer)
+        gradient_step = (
+            lane_loss_steps(optimizer, run_reduction) if lanes else loss_steps(optimizer)
+        )
     return bellman_loss, sarsa_loss, optimizer, gradient_step
 
 
@@ -356,13 +362,16 @@ def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
     return HardUpdate(bellman_loss, value_network_update_interval=0)
 
 
-def make_sampler(cfg: DictConfig):
-    """Uniform or prioritized; chains for the backward algorithms."""
+def make_sampler(cfg: DictConfig, lane: bool = False):
+    """Uniform or prioritized; chains for the backward algorithms. ``lane``: a lane's sampler,
+    which for paper_prioritized has no writer's pointers to walk (its buffer never fills,
+    which lanes check, so they are the ring's order)."""
     chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
     if cfg.buffer.name == "paper_prioritized":
         # The paper code's buffer rule, reproduced to measure it (paper_buffer.py); chains walk
         # its predecessor pointers. Not a recommendation: "prioritized" is standard PER.
-        return PaperPrioritizedSampler(
+        sampler = PaperWeightedSampler if lane else PaperPrioritizedSampler
+        return sampler(
             cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
         )
     if cfg.buffer.name == "prioritized":
