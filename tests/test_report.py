@@ -306,6 +306,56 @@ def test_versus_table_has_each_baseline_and_a_verdict(tmp_path):
     assert report.verdict(float("nan"), 1.0) == "-"
 
 
+def test_paper_buffer_table_compares_each_algorithm_across_buffers(tmp_path):
+    """DQN with the paper's buffer (finals 0, 10, 20, 30) against DQN with standard PER
+    (100, 110, 120, 130): -100, every seed pair below, worse; DQBS alike but overlapping."""
+    for i in range(4):
+        make_run(
+            tmp_path / f"dp{i}",
+            algo="dqn",
+            buffer="paper_prioritized",
+            seed=i,
+            smoothed=curve(10 * i),
+        )
+        make_run(
+            tmp_path / f"ds{i}",
+            algo="dqn",
+            buffer="prioritized",
+            seed=i,
+            smoothed=curve(100 + 10 * i),
+        )
+        make_run(
+            tmp_path / f"qp{i}",
+            algo="dqbs",
+            buffer="paper_prioritized",
+            seed=i,
+            smoothed=curve(50 + 10 * i),
+        )
+        make_run(
+            tmp_path / f"qs{i}",
+            algo="dqbs",
+            buffer="prioritized",
+            seed=i,
+            smoothed=curve(45 + 10 * i),
+        )
+    written = report.write_report([tmp_path], tmp_path / "out")
+    paper = pd.read_csv(written["paper_buffer.csv"])
+    final = paper[paper["metric"] == "final"]
+    assert list(final["buffer"]) == ["dqn", "dqbs"]  # the column holds the algorithm
+    assert set(final["algo"]) == {"paper_prioritized"} and set(final["baseline"]) == {"prioritized"}
+    assert list(final["difference"]) == pytest.approx([-100.0, 5.0])
+    assert list(final["p_improvement"]) == pytest.approx([0.0, 10 / 16], abs=0.01)  # 2 places
+    assert list(final["verdict"]) == ["worse", "not separated"]
+    md = written["summary.md"].read_text()
+    assert "| CartPole-v0 | DQN | final | 15.0 (n=4) | 115.0 (n=4) | -100.0 |" in md
+    # without both buffers there is no such table
+    for i in range(4):
+        make_run(tmp_path / "q" / f"{i}", algo="dqbs", seed=i, smoothed=curve(i))
+    assert "paper_buffer.csv" not in report.write_report([tmp_path / "q"], tmp_path / "o2")
+    with pytest.raises(ValueError, match="between='env' is invalid"):
+        report.versus(report.load_runs(tmp_path / "q"), between="env")
+
+
 def test_difference_ci_separated_samples_excludes_zero():
     lo, hi = report.difference_ci([100, 101, 102, 103], [0, 1, 2, 3])
     assert 97 <= lo < 100 < hi <= 103

@@ -652,14 +652,25 @@ def difference_ci(
     return float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.DataFrame:
+def versus(
+    df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn", *, between: str = "algo"
+) -> pd.DataFrame:
     """``algo`` against ``baseline`` per env x buffer, for final and AUC: both means, their
     difference with its 95% bootstrap CI (:func:`difference_ci`) and the probability of
     improvement P(a seed of ``algo`` ends above a seed of ``baseline``), the Mann-Whitney
     U statistic over n_a * n_b (ties count half). Cells lacking either side are left out.
     Raises :class:`ReportError` where an ablation key varies inside a cell: its seeds
-    would not be one sample."""
+    would not be one sample.
+
+    ``between="buffer"``: ``algo`` and ``baseline`` are two buffers, compared per env x
+    algorithm (the table's ``buffer`` column then holds the algorithm, ``algo`` and
+    ``baseline`` the buffers)."""
     from scipy import stats
+
+    if between not in ("algo", "buffer"):
+        raise ValueError(f"between={between!r} is invalid: 'algo' or 'buffer'.")
+    within = "buffer" if between == "algo" else "algo"
+    within_order = _BUFFER_ORDER if within == "buffer" else _ALGO_ORDER
 
     swept = swept_keys(df)
     if swept:
@@ -670,12 +681,12 @@ def versus(df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn") -> pd.Da
     runs = run_table(df)
     runs = runs[runs["status"] == "complete"]
     rows = []
-    cells = runs[["env", "buffer"]].drop_duplicates().itertuples(index=False)
+    cells = runs[["env", within]].drop_duplicates().itertuples(index=False)
     for env, buf in sorted(
-        cells, key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER))
+        cells, key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], within_order))
     ):
-        cell = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
-        ours, base = cell[cell["algo"] == algo], cell[cell["algo"] == baseline]
+        cell = runs[(runs["env"] == env) & (runs[within] == buf)]
+        ours, base = cell[cell[between] == algo], cell[cell[between] == baseline]
         if ours.empty or base.empty:
             continue
         for metric in ("final", "auc"):
@@ -747,6 +758,20 @@ def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
         axis=1,
     )
     return table.iloc[sorted(range(len(table)), key=lambda i: key.iloc[i])].reset_index(drop=True)
+
+
+def _paper_buffer_table(df: pd.DataFrame) -> pd.DataFrame:
+    """:func:`versus` of ``buffer=paper_prioritized`` (the paper code's prioritized replay)
+    against ``buffer=prioritized`` (standard PER) per env x algorithm; empty unless the runs
+    hold both, or for an ablation."""
+    if swept_keys(df) or not {"paper_prioritized", "prioritized"} <= set(df["buffer"]):
+        return pd.DataFrame()
+    return versus(df, "paper_prioritized", "prioritized", between="buffer")
+
+
+def _versus_csv(frame: pd.DataFrame) -> pd.DataFrame:
+    columns = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
+    return frame.round({c: 2 for c in columns})
 
 
 # --------------------------------------------------------------------------- rliable statistics
@@ -1470,6 +1495,36 @@ def summary_markdown(
                 r["verdict"],
             ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+    paper = _paper_buffer_table(df)
+    if not paper.empty:
+        lines += [
+            "",
+            "## The paper code's prioritized replay against standard PER",
+            "",
+            (
+                "Each algorithm with `buffer=paper_prioritized` (a reproduction of the paper "
+                "code's prioritized replay) against itself with `buffer=prioritized` (standard "
+                "PER): difference of the means (paper's - standard) with its 95% CI, P(a seed "
+                "with the paper's buffer > a seed with standard PER) and the verdict, as above."
+            ),
+            "",
+            "| env | algo | metric | paper's buffer | standard PER | paper's - standard | "
+            "95% CI | P(improvement) | verdict |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for _, r in paper.iterrows():
+            cells = [
+                env_label(r["env"]),
+                algo_label(r["buffer"]),  # the column holds the algorithm (between="buffer")
+                r["metric"].replace("auc", "AUC"),
+                f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
+                f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
+                f"{r['difference']:+.1f}",
+                _fmt_ci(r["ci_low"], r["ci_high"]),
+                f"{r['p_improvement']:.2f}",
+                r["verdict"],
+            ]
+            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if cell_table is None:
         cell_table = cell_statistics(df, extra)
     if poi_table is None:
@@ -1798,22 +1853,11 @@ def write_report(
     _csv_ready(summary).to_csv(written["summary.csv"], index=False)
     written["runs.csv"] = out / "runs.csv"
     _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
-    vs = _versus_table(df)
-    if not vs.empty:
-        written["versus.csv"] = out / "versus.csv"
-        vs.round(
-            {
-                c: 2
-                for c in (
-                    "algo_mean",
-                    "baseline_mean",
-                    "difference",
-                    "ci_low",
-                    "ci_high",
-                    "p_improvement",
-                )
-            }
-        ).to_csv(written["versus.csv"], index=False)
+    vs, paper = _versus_table(df), _paper_buffer_table(df)
+    for name, frame in (("versus.csv", vs), ("paper_buffer.csv", paper)):
+        if not frame.empty:
+            written[name] = out / name
+            _versus_csv(frame).to_csv(written[name], index=False)
     cells = cell_statistics(df, extra, reps=reps)
     poi = improvement(df, extra, reps=reps)
     for frame in (cells, poi):
