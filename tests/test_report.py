@@ -348,6 +348,28 @@ def test_paper_buffer_table_compares_each_algorithm_across_buffers(tmp_path):
     assert list(final["verdict"]) == ["worse", "not separated"]
     md = written["summary.md"].read_text()
     assert "| CartPole-v0 | DQN | final | 15.0 (n=4) | 115.0 (n=4) | -100.0 |" in md
+    # the paper's prioritized panel, made with its own buffer, is the reference of both
+    for i in range(2):
+        make_run(
+            tmp_path / "a" / f"{i}",
+            env="acrobot",
+            algo="dqn",
+            buffer="paper_prioritized",
+            seed=i,
+            episodes=200,
+            smoothed=curve(-200),
+        )
+        make_run(
+            tmp_path / "a" / f"s{i}",
+            env="acrobot",
+            algo="dqn",
+            buffer="prioritized",
+            seed=i,
+            episodes=200,
+            smoothed=curve(-200),
+        )
+    summary = report.summarize(report.load_runs(tmp_path / "a"))
+    assert list(summary["paper_final"]) == [-290.0, -290.0]
     # without both buffers there is no such table
     for i in range(4):
         make_run(tmp_path / "q" / f"{i}", algo="dqbs", seed=i, smoothed=curve(i))

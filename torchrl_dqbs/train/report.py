@@ -589,7 +589,9 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
             row[f"{name}_std"] = float(np.std(x, ddof=1)) if x.size > 1 else math.nan
             row[f"{name}_ci_low"], row[f"{name}_ci_high"] = lo, hi
         lengths = set(done["episodes"]) if len(done) else set(members["episodes"])
-        paper = PAPER_FIGURE2_FINAL.get(tuple(gkey[:3]), math.nan)
+        # the paper's prioritized panels were made with its own buffer: paper_prioritized's too
+        figure2_buffer = "prioritized" if gkey[1] == "paper_prioritized" else gkey[1]
+        paper = PAPER_FIGURE2_FINAL.get((gkey[0], figure2_buffer, gkey[2]), math.nan)
         at_paper_settings = (
             lengths == {PAPER_EPISODES.get(gkey[0])}
             and groups_per_cell[gkey[: len(CELL_KEYS)]] == 1
