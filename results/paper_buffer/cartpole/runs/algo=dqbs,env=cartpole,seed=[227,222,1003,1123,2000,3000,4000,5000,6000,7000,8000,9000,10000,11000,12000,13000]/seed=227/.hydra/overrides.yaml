@@ -1,0 +1,4 @@
+- algo=dqbs
+- +experiment=paper_buffer
+- env=cartpole
+- seed=227

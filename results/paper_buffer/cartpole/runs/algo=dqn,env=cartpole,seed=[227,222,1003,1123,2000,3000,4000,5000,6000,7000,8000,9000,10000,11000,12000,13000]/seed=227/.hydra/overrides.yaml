@@ -1,0 +1,4 @@
+- algo=dqn
+- +experiment=paper_buffer
+- env=cartpole
+- seed=227
