@@ -403,44 +403,8 @@ class PaperWeightedSampler(PrioritizedBackwardSampler):
     Args and keywords: as :class:`~torchrl_dqbs.PrioritizedBackwardSampler`.
     """
 
-    def __init__(
-        self,
-        max_capacity: int,
-        alpha: float,
-        beta: float,
-        eps: float = 1e-6,
-        backward_steps: int = 3,
-        *,
-        end_key: NestedKey | None = DEFAULT_END_KEY,
-        end_keys: list[NestedKey] | None = None,
-        traj_key: NestedKey | None = ("collector", "traj_ids"),
-        action_key: NestedKey = "action",
-        chain_keys: bool = True,
-        stepwise: bool = False,
-        squared_td_error: bool = True,
-        dtype: torch.dtype = torch.float,
-        reduction: str = "max",
-        max_priority_within_buffer: bool = True,
-        device: torch.device | str | None = None,
-    ) -> None:
-        super().__init__(
-            max_capacity,
-            alpha,
-            beta,
-            eps,
-            backward_steps,
-            end_key=end_key,
-            end_keys=end_keys,
-            traj_key=traj_key,
-            action_key=action_key,
-            chain_keys=chain_keys,
-            stepwise=stepwise,
-            squared_td_error=squared_td_error,
-            dtype=dtype,
-            reduction=reduction,
-            max_priority_within_buffer=max_priority_within_buffer,
-            device=device,
-        )
+    def __init__(self, *args, max_priority_within_buffer: bool = True, **kwargs) -> None:
+        super().__init__(*args, max_priority_within_buffer=max_priority_within_buffer, **kwargs)
 
     def _stock_sample(self, storage: Storage, batch_size: int):
         index, info = super()._stock_sample(storage, batch_size)
