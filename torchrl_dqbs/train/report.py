@@ -1489,12 +1489,7 @@ def summary_markdown(
                 r["buffer"],
                 r["metric"].replace("auc", "AUC"),
                 algo_label(r["baseline"]),
-                f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
-                f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
-                f"{r['difference']:+.1f}",
-                _fmt_ci(r["ci_low"], r["ci_high"]),
-                f"{r['p_improvement']:.2f}",
-                r["verdict"],
+                *_difference_cells(r),
             ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     paper = _paper_buffer_table(df)
@@ -1519,12 +1514,7 @@ def summary_markdown(
                 env_label(r["env"]),
                 algo_label(r["buffer"]),  # the column holds the algorithm (between="buffer")
                 r["metric"].replace("auc", "AUC"),
-                f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
-                f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
-                f"{r['difference']:+.1f}",
-                _fmt_ci(r["ci_low"], r["ci_high"]),
-                f"{r['p_improvement']:.2f}",
-                r["verdict"],
+                *_difference_cells(r),
             ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
     if cell_table is None:
@@ -1555,6 +1545,18 @@ def summary_markdown(
         lines += ["", "## Notes on complete runs", ""]
         lines += [f"- `{r['run_dir']}`: {_md_escape(r['reason'])}" for _, r in warn.iterrows()]
     return "\n".join(lines) + "\n"
+
+
+def _difference_cells(r: Any) -> list[str]:
+    """A :func:`versus` row's cells from the two means on: means (n), difference, CI, P, verdict."""
+    return [
+        f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
+        f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
+        f"{r['difference']:+.1f}",
+        _fmt_ci(r["ci_low"], r["ci_high"]),
+        f"{r['p_improvement']:.2f}",
+        r["verdict"],
+    ]
 
 
 def _ci(r: Any, name: str) -> str:
