@@ -258,6 +258,8 @@ def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
     assert capsys.readouterr().err.count("\n") == 1
 
 
+# a sweep without the ablations: no pandas warning about concatenating their empty tables
+@pytest.mark.filterwarnings("error::FutureWarning")
 def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     """DQBS finals 10, 20, 30, 40 against DQN finals 5, 15, 25: difference 25 - 15 = 10; 9
     of the 12 seed pairs have DQBS above (40 > all three, 30 > 5 and 15, 20 > 5 and 15,

@@ -247,9 +247,11 @@ def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
     if swept_keys(df):
         return pd.DataFrame()
     baselines = [a for a in _ALGO_ORDER if a != "dqbs"]
-    table = pd.concat([versus(df, "dqbs", b) for b in baselines], ignore_index=True)
-    if table.empty:
-        return table
+    # only the baselines the runs have: pandas deprecates concatenating empty frames
+    found = [t for t in (versus(df, "dqbs", b) for b in baselines) if not t.empty]
+    if not found:
+        return pd.DataFrame()
+    table = pd.concat(found, ignore_index=True)
     key = table.apply(
         lambda r: (
             _order(r["env"], _ENV_ORDER),
