@@ -1,0 +1,6 @@
+- algo=backward_dqn
+- buffer=random
+- +experiment=comparison_16_seeds
+- env=mountaincar
+- +preset=paper_best
+- seed=6000
