@@ -9,7 +9,8 @@ microseconds over ``--steps`` steps once the buffer holds ``--fill`` steps:
 - ``rb.extend`` of that step (single: the trainer's buffer; lanes: the ``[time, lanes]``
   storage with its ``LaneSampler``);
 - a DQBS iteration: ``dqbs_iteration`` (a chain sample of 3 x 21 rows a lane, a Bellman and two
-  SARSA steps through ``FusedSteps``, on one network or on the lane network).
+  SARSA steps, on one network or on the lane network; the trainer's default gradient steps,
+  or ``--override fused=true`` for the written-out ones the sweeps use).
 
 Evaluation is not shared (each lane evaluates as its run does) and not counted here;
 ``benchmarks/bench_sweep.py`` times whole runs.
@@ -20,7 +21,7 @@ lanes and ``--checkpoint-episodes`` episodes (evaluation every 5, the protocol's
 at every evaluation, and with ``save_checkpoint`` a no-op; ``--rounds`` interleaved rounds.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_lanes.py [--lanes 4 8 16] [--steps 1000] [--fill 2000]
-        [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2]
+        [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2] [--override fused=true]
 """
 
 from __future__ import annotations
@@ -101,8 +102,8 @@ def measure(collector, step_data, rb, iteration, steps: int, fill: int) -> dict[
     return out
 
 
-def single_run(steps: int, fill: int) -> dict[str, float]:
-    cfg = config(227)
+def single_run(steps: int, fill: int, *overrides: str) -> dict[str, float]:
+    cfg = config(227, *overrides)
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, gradient_step = make_learner(cfg, actor, env.action_spec)
@@ -119,8 +120,8 @@ def single_run(steps: int, fill: int) -> dict[str, float]:
     )
 
 
-def lanes_run(lanes: int, steps: int, fill: int) -> dict[str, float]:
-    cfg = config(list(range(1, lanes + 1)))
+def lanes_run(lanes: int, steps: int, fill: int, *overrides: str) -> dict[str, float]:
+    cfg = config(list(range(1, lanes + 1)), *overrides)
     parts = make_lanes(cfg, list(cfg.seed))
     parts.eps.fill_(0.1)
     out = measure(
@@ -191,6 +192,13 @@ def main() -> None:
     parser.add_argument("--checkpoint-lanes", type=int, default=4)
     parser.add_argument("--checkpoint-episodes", type=int, default=100)
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument(
+        "--override",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="trainer config overrides for the per-part timings, e.g. fused=true (as the sweeps run)",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -198,6 +206,7 @@ def main() -> None:
     print(
         f"# lanes benchmark ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
         f"torch {torch.__version__} | commit {commit()} | 1 thread"
+        + (f" | overrides: {' '.join(args.override)}" if args.override else "")
     )
     print(
         f"\n| lanes | per frame / lane-frame (us, median of {args.steps}): "
@@ -205,7 +214,7 @@ def main() -> None:
         + " | sum | vs one run |"
     )
     print("|---:|" + "---:|" * (len(PARTS) + 2))
-    one = single_run(args.steps, args.fill)
+    one = single_run(args.steps, args.fill, *args.override)
     total = sum(one.values())
     print(
         "| 1 (a single run) | "
@@ -214,7 +223,7 @@ def main() -> None:
         flush=True,
     )
     for lanes in args.lanes:
-        parts = lanes_run(lanes, args.steps, args.fill)
+        parts = lanes_run(lanes, args.steps, args.fill, *args.override)
         print(
             f"| {lanes} | "
             + " | ".join(f"{parts[p]:,.0f}" for p in PARTS)
