@@ -3,21 +3,23 @@
 Contenders, each a ``python train.py`` process (so two code trees can be compared: the package
 is imported from ``PYTHONPATH=<tree>``):
 
-- ``before``: ``--before TREE`` (e.g. the main branch's checkout) with its defaults, if given;
+- ``before``: ``--before TREE`` (e.g. the main branch's checkout) with its defaults, and
+  ``before fused``: that tree with ``fused=true``, if given;
 - ``public``: this tree, ``fused=false`` (the default: loss modules, ``loss.backward()``,
   ``Adam(fused=True).step()``);
 - ``fused``: this tree, ``fused=true`` (the opt-in written-out steps of ``train/fused.py``).
 
 Jobs: CartPole-v0 single runs of ``--algos`` (seed 227) and ``algo=dqbs`` lanes jobs of the
 first n seeds for each ``--lanes`` n, the paper's protocol (evaluation every 5 episodes),
-``progress=false``. Rounds interleave the contenders job by job (the order rotates per round) so
-that the host's drift hits all of them alike. Reported per job and contender: the median over
+``progress=false``, with every ``--override`` (e.g. ``buffer=prioritized``). Rounds interleave
+the contenders job by job (the order rotates per round) so that the host's drift hits all of
+them alike. Reported per job and contender: the median over
 rounds of the process's wall time (imports and setup included) and of the training loop's
 time (the largest ``wall_s`` of its ``eval.csv`` files), and whether every ``eval.csv`` equals
 the first contender's in every column but ``wall_s``.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/main] [--episodes 50]
-        [--rounds 2] [--algos dqn dqbs] [--lanes 4 16] [--rotate 0]
+        [--rounds 2] [--algos dqn dqbs] [--lanes 4 16] [--rotate 0] [--override KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -81,18 +83,26 @@ def run(tree: Path, overrides: list[str], run_dir: Path) -> tuple[float, float, 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--before", type=Path, help="another code tree, run with its defaults")
+    parser.add_argument(
+        "--before", type=Path, help="another code tree: its defaults, and fused=true"
+    )
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--algos", nargs="+", default=["dqn", "dqbs"])
-    parser.add_argument("--lanes", type=int, nargs="+", default=[4, 16])
+    parser.add_argument("--algos", nargs="*", default=["dqn", "dqbs"], help="single runs")
+    parser.add_argument("--lanes", type=int, nargs="*", default=[4, 16])
     parser.add_argument("--rotate", type=int, default=0, help="start the contenders' rotation here")
+    parser.add_argument(
+        "--override", nargs="*", default=[], metavar="KEY=VALUE", help="for every job"
+    )
     args = parser.parse_args()
-    contenders = ([("before", args.before.resolve(), [])] if args.before else []) + [
+    before = args.before.resolve() if args.before else None
+    contenders = (
+        [("before", before, []), ("before fused", before, ["fused=true"])] if before else []
+    ) + [
         ("public", ROOT, ["fused=false"]),
         ("fused", ROOT, ["fused=true"]),
     ]
-    common = ["env=cartpole", f"episodes={args.episodes}"]
+    common = ["env=cartpole", f"episodes={args.episodes}", *args.override]
     jobs = [(f"{algo} single run", [*common, f"algo={algo}", "seed=227"]) for algo in args.algos]
     jobs += [
         (f"dqbs lanes x{n}", [*common, "algo=dqbs", "seed=[" + ",".join(map(str, SEEDS[:n])) + "]"])
@@ -104,8 +114,8 @@ def main() -> None:
         f"python {platform.python_version()} | {trees}"
     )
     print(
-        f"CartPole-v0, {args.episodes} episodes, {args.rounds} interleaved rounds; median seconds "
-        "(process wall / training loop)\n"
+        f"CartPole-v0, {args.episodes} episodes, {' '.join(args.override) or 'the defaults'}, "
+        f"{args.rounds} interleaved rounds; median seconds (process wall / training loop)\n"
     )
     walls = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
     loops = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
@@ -136,23 +146,20 @@ def main() -> None:
         "\n| job | "
         + " | ".join(f"{c}, s" for c in names)
         + " | "
-        + ("public vs before | " if args.before else "")
+        + ("public vs before | fused vs before fused | " if args.before else "")
         + "fused vs public | eval.csv identical |"
     )
-    print("|---|" + "---:|" * (len(names) + 1 + bool(args.before)) + "---|")
+    print("|---|" + "---:|" * (len(names) + 1 + 2 * bool(args.before)) + "---|")
     for job, _ in jobs:
         med = {
             c: (statistics.median(walls[job, c]), statistics.median(loops[job, c])) for c in names
         }
         cells = [f"{w:.1f} / {lp:.1f}" for w, lp in med.values()]
-        ratios = []
-        if args.before:
-            ratios.append(
-                f"{med['before'][0] / med['public'][0]:.2f}x / {med['before'][1] / med['public'][1]:.2f}x"
-            )
-        ratios.append(
-            f"{med['public'][0] / med['fused'][0]:.2f}x / {med['public'][1] / med['fused'][1]:.2f}x"
-        )
+        pairs = [("before", "public"), ("before fused", "fused")] if args.before else []
+        ratios = [
+            f"{med[a][0] / med[b][0]:.2f}x / {med[a][1] / med[b][1]:.2f}x"
+            for a, b in [*pairs, ("public", "fused")]
+        ]
         print(
             f"| {job} | "
             + " | ".join(cells)

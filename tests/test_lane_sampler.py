@@ -22,7 +22,8 @@ def make_sampler(kind: str):
         return RandomSampler()
     if kind == "backward":
         return BackwardSampler(3)
-    return PrioritizedBackwardSampler(CAPACITY, alpha=0.7, beta=0.4, backward_steps=3)
+    steps = 1 if kind == "prioritized_dqn" else 3
+    return PrioritizedBackwardSampler(CAPACITY, alpha=0.7, beta=0.4, backward_steps=steps)
 
 
 def step(t: int, done: torch.Tensor) -> TensorDict:
@@ -37,7 +38,7 @@ def step(t: int, done: torch.Tensor) -> TensorDict:
     )
 
 
-@pytest.mark.parametrize("kind", ["random", "backward", "prioritized"])
+@pytest.mark.parametrize("kind", ["random", "backward", "prioritized", "prioritized_dqn"])
 def test_each_lane_samples_as_its_own_buffer(kind):
     seeds = [7, 11, 13]
     shared = TensorDictReplayBuffer(
@@ -56,7 +57,7 @@ def test_each_lane_samples_as_its_own_buffer(kind):
         for s in seeds
     ]
     episodes = torch.Generator().manual_seed(0)
-    rows = 4 if kind == "random" else 6  # a chain: 3 steps of 2 rows
+    rows = 6 if kind in ("backward", "prioritized") else 4  # a chain: 3 steps of 2 rows
     for t in range(130):  # past the capacity: the ring wraps three times
         data = step(t, torch.rand(LANES, generator=episodes) < 0.15)
         shared.extend(data)
@@ -72,13 +73,18 @@ def test_each_lane_samples_as_its_own_buffer(kind):
             assert torch.equal(got["index"][:, 1], torch.full((rows,), lane))
             for key in set(expected.keys(True, True)) - {"index"}:
                 assert torch.equal(got[key], expected[key]), (t, lane, key)
-            if kind == "prioritized":  # the same new |delta| for the same rows, both ways
-                td_error = (got["action"] % 97).float()
-                rb.update_priority(expected["index"], td_error)
-        if kind == "prioritized":
-            shared.update_priority(
-                sample["index"].reshape(-1, 2), (sample["action"] % 97).float().reshape(-1)
-            )
+        if kind.startswith("prioritized"):
+            # The same new |delta| for the same rows, both ways, the rows in any order (a row
+            # drawn twice keeps the delta it gets last): each lane's own buffer gets its rows
+            # in the order they come in the shared update.
+            index = sample["index"].reshape(-1, 2)
+            td_error = (sample["action"] % 97).float().reshape(-1)
+            order = torch.randperm(len(index), generator=episodes)
+            index, td_error = index[order], td_error[order]
+            shared.update_priority(index, td_error)
+            for lane, rb in enumerate(own):
+                mine = index[:, 1] == lane
+                rb.update_priority(index[mine, 0], td_error[mine])
 
 
 def test_beta_reaches_every_lane():

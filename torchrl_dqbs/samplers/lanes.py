@@ -15,7 +15,7 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
 from torchrl_dqbs.samplers._chains import _ChainSampling, _positions, _sample_chains, _Trajectories
-from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler
+from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler, _chain_sums
 
 __all__ = ["LaneSampler"]
 
@@ -55,7 +55,11 @@ class LaneSampler(Sampler):
     ``batch_size // lanes`` rows of each lane, lane-major, with the lane
     samplers' per-row info concatenated in the same order. Writes, priority
     updates (``rb.update_priority``, which reaches every kind of sampler) and
-    checkpoints are routed to each lane's sampler the same way.
+    checkpoints are routed to each lane's sampler the same way. When every lane
+    holds a :class:`PrioritizedBackwardSampler` of one class and settings, a
+    priority update takes one pass over all lanes (one walk back to the
+    predecessors, one sum) and sets each lane's values in its own sampler: the
+    priorities its own ``update_priority`` would set, at a fraction of the cost.
 
     Args:
         samplers (list of Sampler): one per lane, e.g. :class:`BackwardSampler` or
@@ -95,19 +99,23 @@ class LaneSampler(Sampler):
         for sampler, generator in zip(self.samplers, self.generators):
             sampler._rng = generator  # where a buffer's set_rng puts it: there is no public setter
         self._views, self._viewed = None, None
-        # chain samplers alike (one class, steps and keys) walk all lanes at once
+        # chain samplers alike (one class, steps and keys) walk all lanes at once ...
         first = self.samplers[0]
         if any(getattr(s, "stepwise", False) for s in self.samplers):
             raise ValueError(
                 "LaneSampler draws whole chains: pass lane samplers with stepwise=False."
             )
-        self._chains = (
-            isinstance(first, _ChainSampling)
-            and first.backward_steps > 1
-            and all(
-                type(s) is type(first) and s._chain_settings == first._chain_settings
-                for s in self.samplers
-            )
+        alike = isinstance(first, _ChainSampling) and all(
+            type(s) is type(first) and s._chain_settings == first._chain_settings
+            for s in self.samplers
+        )
+        self._chains = alike and first.backward_steps > 1
+        # ... and, prioritized by this library's rule (Algorithm 4), update all lanes at once
+        self._joint_rule = (
+            alike
+            and isinstance(first, PrioritizedBackwardSampler)
+            and (first.backward_steps > 1 or first.squared_td_error)  # else TorchRL's update
+            and all(s.squared_td_error == first.squared_td_error for s in self.samplers)
         )
 
     @property
@@ -179,15 +187,20 @@ class LaneSampler(Sampler):
         info = {key: torch.cat([i[key] for i in infos]) for key in infos[0]}
         return (torch.cat(times), lane), info
 
+    def _joint_trajectories(self, storage: Storage, action_key) -> _Trajectories:
+        """All lanes' trajectories at once, over the whole storage, every lane's writes checked
+        (the lanes' samplers are alike, so the first one's columns serve them all)."""
+        first = self.samplers[0]
+        joint = _Trajectories(storage, first._columns(storage, action_key), newest=first._newest)
+        for sampler in self.samplers:
+            sampler._check_writes(joint)
+        return joint
+
     def _sample_chains(self, storage: Storage, views: list[TensorStorage], rows: int):
         """Every lane's chain walked at once over the whole storage (one pass, not one per lane);
         each lane's base draws and restarts are its own sampler's, on its own column."""
         first = self.samplers[0]
-        joint = _Trajectories(
-            storage, first._columns(storage, first.action_key), newest=first._newest
-        )
-        for sampler in self.samplers:
-            sampler._check_writes(joint)
+        joint = self._joint_trajectories(storage, first.action_key)
         lanes = [
             (sampler, view, _LaneTrajectories(joint, lane))
             for lane, (sampler, view) in enumerate(zip(self.samplers, views))
@@ -218,9 +231,44 @@ class LaneSampler(Sampler):
     def update_priority(self, index, priority, *, storage: Storage | None = None) -> None:
         time, lane = _positions(index, 2)
         priority = torch.as_tensor(priority).reshape(-1)
-        for i, (sampler, view) in enumerate(zip(self.samplers, self._lane_views(storage))):
+        if priority.numel() == 1:  # one priority for all, as TorchRL's samplers take it
+            priority = priority.expand(time.shape)
+        if priority.numel() != time.numel():
+            raise ValueError(f"priority has {priority.numel()} values for {time.numel()} indices.")
+        views = self._lane_views(storage)
+        # each lane past its storage's initial priorities (it has recorded a write)
+        if self._joint_rule and all(s._newest is not None for s in self.samplers):
+            return self._update_chain_priorities(storage, time, lane, priority)
+        for i, (sampler, view) in enumerate(zip(self.samplers, views)):
             mine = lane == i
             sampler.update_priority(time[mine], priority[mine], storage=view)
+
+    def _update_chain_priorities(self, storage, time, lane, priority) -> None:
+        """Every lane's update at once: the walks back over the whole storage in one pass (as
+        :meth:`_sample_chains`), each lane's deltas and priorities set in its own sampler,
+        in the order its rows came (as its own ``update_priority`` would set them)."""
+        first = self.samplers[0]
+        time, lane = time.to(first.device), lane.to(first.device)
+        valid = (time >= 0) & (lane >= 0)  # MaxValueWriter marks skipped rows with -1
+        delta = first._new_deltas(priority, valid)
+        time, lane = time[valid], lane[valid]
+        order = torch.argsort(lane, stable=True)  # lane by lane, each lane's rows in order
+        counts = torch.bincount(lane, minlength=self.lanes).tolist()
+        rows = time[order].split(counts)
+        if first.backward_steps > 1:
+            joint = self._joint_trajectories(storage, None)
+            walk, ends = joint.walk(time * self.lanes + lane, back=first.backward_steps - 1)
+            walks, ends = (walk[:, order] // self.lanes).split(counts, dim=-1), ends[:, order]
+        else:
+            walks, ends = [own[None] for own in rows], None
+        for sampler, own, new in zip(self.samplers, rows, delta[order].split(counts)):
+            sampler._store_deltas(own, new)  # all of them before any sum is formed
+        deltas = torch.cat([s._delta[w] for s, w in zip(self.samplers, walks)], dim=-1)
+        for sampler, own, total in zip(
+            self.samplers, rows, _chain_sums(deltas, ends).split(counts)
+        ):
+            if own.numel():
+                PrioritizedSampler.update_priority(sampler, own, total)
 
     def _empty(self) -> None:
         for sampler in self.samplers:

@@ -26,6 +26,20 @@ __all__ = ["PrioritizedBackwardSampler"]
 # buffer hands its sampler), _eps (in repr).
 
 
+def _chain_sums(deltas: torch.Tensor, ends: torch.Tensor | None) -> torch.Tensor:
+    """Algorithm 4's priorities: each walk's first delta plus those of its predecessors until
+    the walk back first leaves the episode (``walk``'s ``[back + 1, n]`` deltas and ends),
+    summed in order, one step back at a time; as float, the trees' dtype."""
+    total = deltas[0]
+    if ends is not None:
+        inside = torch.cumsum(ends[1:], 0) == 0
+        behind = torch.where(inside[0], deltas[1], 0.0)
+        for back in range(2, len(deltas)):
+            behind = behind + torch.where(inside[back - 1], deltas[back], 0.0)
+        total = total + behind
+    return total.float()
+
+
 class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     r"""Backward chains whose base batch is drawn by priority (Algorithms 3-4).
 
@@ -223,39 +237,35 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
         flat, valid = self._flat_valid(index, storage)
+        delta = self._new_deltas(priority, valid)
+        if not flat.numel():
+            return
+        self._store_deltas(flat, delta)
+        walk, ends = (
+            self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
+            if self.backward_steps > 1
+            else (flat[None], None)
+        )
+        PrioritizedSampler.update_priority(self, flat, _chain_sums(self._delta[walk], ends))
+
+    def _new_deltas(self, priority: float | torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        """The new :math:`|\\delta|` of the valid indices, from ``update_priority``'s ``priority``."""
         priority = (
-            torch.as_tensor(priority, dtype=torch.float64, device=flat.device).detach().reshape(-1)
+            torch.as_tensor(priority, dtype=torch.float64, device=valid.device).detach().reshape(-1)
         )
         if priority.numel() == 1:
             priority = priority.expand(valid.shape)
         if priority.numel() != valid.numel():
             raise ValueError(f"priority has {priority.numel()} values for {valid.numel()} indices.")
         priority = priority[valid]
-        if not flat.numel():
-            return
         if not torch.isfinite(priority).all():
             raise ValueError(
                 "non-finite priority (NaN or inf TD error): the value estimates diverged."
             )
-        delta = priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
-        stored = self._stored_deltas(flat.device)
-        stored[flat] = delta  # a row sampled twice keeps its last delta
-        walk, ends = (
-            self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
-            if self.backward_steps > 1
-            else (flat[None], None)
-        )
-        deltas = stored[walk]
-        total = deltas[0]
-        if self.backward_steps > 1:
-            # Predecessors count until the walk back first leaves the episode; summed in
-            # order, one step back at a time.
-            inside = torch.cumsum(ends[1:], 0) == 0
-            behind = torch.where(inside[0], deltas[1], 0.0)
-            for back in range(2, self.backward_steps):
-                behind = behind + torch.where(inside[back - 1], deltas[back], 0.0)
-            total = total + behind
-        PrioritizedSampler.update_priority(self, flat, total.float())
+        return priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
+
+    def _store_deltas(self, flat: torch.Tensor, delta: torch.Tensor) -> None:
+        self._stored_deltas(flat.device)[flat] = delta  # a row sampled twice keeps its last delta
 
     def _initial_priorities(self, index, storage: Storage | None) -> bool:
         """Whether this is the buffer giving every transition of a storage filled before this
