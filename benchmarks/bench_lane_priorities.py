@@ -8,9 +8,9 @@ own sampler; lane by lane is each lane sampler's own ``update_priority`` on its 
 what LaneSampler did before the one pass, and what it still does for other samplers.
 
 For N lanes, a ``[time, lanes]`` ``LazyTensorStorage`` of ``--capacity`` steps a lane holds
-``--fill`` steps of CartPole-like episodes; the rows are one chain sample of ``--k`` steps of
-``--rows`` rows a lane (the trainer's 3 x 21), the priorities squared TD errors from a fixed
-pool. Contenders are interleaved call by call; the median per-call time is reported, in
+``--fill`` steps of CartPole-like episodes; the rows are one gradient step's, as the trainer
+updates them: the first step of a chain sample of ``--k`` steps of ``--rows`` rows a lane (the
+trainer's 3 x 21), the priorities squared TD errors from a fixed pool. Contenders are interleaved call by call; the median per-call time is reported, in
 microseconds. Each path also updates a buffer of its own with the same calls: "same trees"
 says whether every lane's sum and min trees then agree at every position.
 
@@ -121,7 +121,8 @@ def main() -> None:
     for k in args.k:
         for lanes in args.lanes:
             joint, per_lane = (make_buffer(lanes, k, args.capacity, args.fill) for _ in range(2))
-            index = joint.sample(lanes * k * args.rows)["index"].reshape(-1, 2)
+            chain = joint.sample(lanes * k * args.rows).reshape(lanes, k, args.rows)
+            index = chain[:, 0]["index"].reshape(-1, 2)  # one step's [lanes, rows]
             pool = torch.rand(64, len(index), generator=torch.Generator().manual_seed(k * lanes))
             medians = interleaved(
                 {
