@@ -13,7 +13,7 @@ from torchrl.modules import QValueActor
 
 from tests.test_sampler_contract import episodes
 from tests.test_trainer import config
-from torchrl_dqbs import PrioritizedBackwardSampler
+from torchrl_dqbs import LaneSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.train.paper_buffer import (
     PREDECESSOR,
     LowestPriorityWriter,
@@ -334,6 +334,9 @@ def test_refusals():
     without_writer.extend(episodes([8]))
     with pytest.raises(RuntimeError, match="LowestPriorityWriter"):
         without_writer.sample(4)
+    with pytest.raises(ValueError, match="LaneSampler walks each lane's ring order"):
+        LaneSampler([PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2) for _ in range(2)])
+    LaneSampler([PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=1) for _ in range(2)])
 
 
 def test_compile_is_refused_with_a_one_line_error(tmp_path):

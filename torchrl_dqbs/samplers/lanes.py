@@ -99,12 +99,20 @@ class LaneSampler(Sampler):
         for sampler, generator in zip(self.samplers, self.generators):
             sampler._rng = generator  # where a buffer's set_rng puts it: there is no public setter
         self._views, self._viewed = None, None
-        # chain samplers alike (one class, steps and keys) walk all lanes at once ...
-        first = self.samplers[0]
         if any(getattr(s, "stepwise", False) for s in self.samplers):
             raise ValueError(
                 "LaneSampler draws whole chains: pass lane samplers with stepwise=False."
             )
+        for s in self.samplers:  # a lane's chains walk its column's ring order
+            chains = isinstance(s, _ChainSampling) and s.backward_steps > 1
+            if chains and type(s)._trajectories is not _ChainSampling._trajectories:
+                raise ValueError(
+                    f"LaneSampler walks each lane's ring order; {type(s).__name__} walks "
+                    "trajectories of its own (e.g. its writer's pointers): give it a buffer of "
+                    "its own."
+                )
+        # chain samplers alike (one class, steps and keys) walk all lanes at once ...
+        first = self.samplers[0]
         alike = isinstance(first, _ChainSampling) and all(
             type(s) is type(first) and s._chain_settings == first._chain_settings
             for s in self.samplers
