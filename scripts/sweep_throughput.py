@@ -38,6 +38,9 @@ def main(sweep: Path) -> None:
         total_wall += end - start
         starts.append(start)
         ends.append(end)
+    if not total_runs:
+        print("no complete job yet")
+        return
     span = max(ends) - min(starts)
     print(
         f"{total_runs} seed-runs: {3600 * total_runs / total_wall:.0f} per hour of job time "
