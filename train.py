@@ -16,8 +16,9 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from torchrl_dqbs.train.lanes import lane_seeds, train_lanes
-from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
+from torchrl_dqbs.train.loop import Diverged, train, train_lanes
+from torchrl_dqbs.train.rundir import CheckpointWriteError
+from torchrl_dqbs.train.schema import ConfigError, lane_seeds
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
 
@@ -43,11 +44,13 @@ def main(cfg: DictConfig) -> float:
         sys.exit(2)
     except BaseException as err:
         message = str(err)
-        if isinstance(err, OSError):  # e.g. a full disk: the last complete checkpoint is intact
+        if isinstance(err, CheckpointWriteError):  # e.g. a full disk
             message = (
                 f"could not write {err.filename or run_dir}: {err.strerror or err}; the "
                 "last complete checkpoint is kept, resume=true continues from it"
             )
+        elif isinstance(err, OSError):
+            message = f"{err.strerror or err}: {err.filename or run_dir}"
         try:
             failed.write_text(f"{type(err).__name__}: {message}\n")
         except OSError:

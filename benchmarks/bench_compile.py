@@ -48,8 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_dqn  # noqa: E402
 from bench_train import ROOT, TARGETS, cartpole_like, commit, frame_breakdown, mark, trainer_parts  # noqa: E402
 
+from torchrl_dqbs.train.build import stored_keys  # noqa: E402
 from torchrl_dqbs.train.fused import FusedSteps  # noqa: E402
-from torchrl_dqbs.train.trainer import stored_keys  # noqa: E402
 
 
 def bench_steps(seed: int, repeats: int) -> dict:

@@ -1,7 +1,7 @@
 """Where a lane-frame's time goes: the trainer's single-run parts against its lanes' (issue 5, target 3).
 
 CartPole-v0, ``algo=dqbs``, uniform replay, the paper's settings. Per frame of one run, and per
-lane-frame of N lanes (``seed=[1..N]``, built by ``torchrl_dqbs.train.lanes.make_lanes``), median
+lane-frame of N lanes (``seed=[1..N]``, built by ``torchrl_dqbs.train.build.build``), median
 microseconds over ``--steps`` steps once the buffer holds ``--fill`` steps:
 
 - collector step: one ``Collector`` step (single: ``make_env`` / ``make_policy`` /
@@ -50,9 +50,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_train import commit  # noqa: E402
 
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
-from torchrl_dqbs.train import lanes as lanes_module  # noqa: E402
-from torchrl_dqbs.train.lanes import make_lanes, train_lanes  # noqa: E402
-from torchrl_dqbs.train.trainer import (  # noqa: E402
+from torchrl_dqbs.train import loop, rundir  # noqa: E402
+from torchrl_dqbs.train.build import (  # noqa: E402
+    build,
     make_actor,
     make_buffer,
     make_collector,
@@ -61,6 +61,7 @@ from torchrl_dqbs.train.trainer import (  # noqa: E402
     make_policy,
     stored_keys,
 )
+from torchrl_dqbs.train.loop import train_lanes  # noqa: E402
 
 PARTS = ("collector step", "rb.extend", "DQBS iteration")
 
@@ -108,7 +109,7 @@ def single_run(steps: int, fill: int, *overrides: str) -> dict[str, float]:
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, gradient_step = make_learner(cfg, actor, env.action_spec)
     keys = stored_keys(bellman, sarsa)
-    rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
+    rb = make_buffer(cfg, [cfg.seed])
     collector = make_collector(env, make_policy(actor, 0.1)[0])
     return measure(
         collector,
@@ -122,7 +123,7 @@ def single_run(steps: int, fill: int, *overrides: str) -> dict[str, float]:
 
 def lanes_run(lanes: int, steps: int, fill: int, *overrides: str) -> dict[str, float]:
     cfg = config(list(range(1, lanes + 1)), *overrides)
-    parts = make_lanes(cfg, list(cfg.seed))
+    parts = build(cfg, list(cfg.seed))
     parts.eps.fill_(0.1)
     out = measure(
         parts.collector,
@@ -145,7 +146,7 @@ def lanes_run(lanes: int, steps: int, fill: int, *overrides: str) -> dict[str, f
 
 def checkpoint_cost(lanes: int, episodes: int, rounds: int) -> None:
     cfg = config(list(range(1, lanes + 1)), f"episodes={episodes}", "progress=false")
-    save, interval, saves = lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S, []
+    save, interval, saves = rundir.save_checkpoint, loop.CHECKPOINT_INTERVAL_S, []
 
     def counted(*args, **kwargs):
         saves.append(1)
@@ -160,13 +161,13 @@ def checkpoint_cost(lanes: int, episodes: int, rounds: int) -> None:
     for _ in range(rounds):
         for variant, (saver, every) in variants.items():
             saves.clear()
-            lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S = saver, every
+            rundir.save_checkpoint, loop.CHECKPOINT_INTERVAL_S = saver, every
             with tempfile.TemporaryDirectory() as run_dir:
                 start = time.perf_counter()
                 train_lanes(cfg, run_dir)
                 times[variant].append(time.perf_counter() - start)
             counts[variant] = len(saves)
-    lanes_module.save_checkpoint, lanes_module.CHECKPOINT_INTERVAL_S = save, interval
+    rundir.save_checkpoint, loop.CHECKPOINT_INTERVAL_S = save, interval
     base = statistics.median(times["`save_checkpoint` a no-op"])
     print(
         f"\n| a lanes job of {lanes} lanes, CartPole-v0 dqbs, {episodes} episodes (evaluation every 5; "

@@ -45,8 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_dqn  # noqa: E402
 from bench_train import commit  # noqa: E402
 
-from torchrl_dqbs.train.lanes import train_lanes  # noqa: E402
-from torchrl_dqbs.train.trainer import train  # noqa: E402
+from torchrl_dqbs.train.loop import train, train_lanes  # noqa: E402
 
 PAPER_CODE = {
     "dqn": 0.50,

@@ -6,8 +6,8 @@ Adam 2e-3, gamma 0.99, epsilon 0.8 x0.95 per episode floor 0.05, target copy per
 episode, buffer 1e5, one iteration per env step); median frames/s per contender:
 
 (a) ``benchmarks/minimal_dqn.py``: raw gymnasium + eager PyTorch, no evaluation;
-(b) ``torchrl_dqbs.train.trainer.train`` with ``algo=dqn``;
-(c) ``torchrl_dqbs.train.trainer.train`` with ``algo=dqbs`` (backward_steps=3).
+(b) ``torchrl_dqbs.train.loop.train`` with ``algo=dqn``;
+(c) ``torchrl_dqbs.train.loop.train`` with ``algo=dqbs`` (backward_steps=3).
 
 (b) and (c) run in-process on a ``hydra.compose``d config (as ``python train.py
 env=cartpole algo=...`` would) with ``progress=false``, ``eval.interval=episodes``
@@ -73,8 +73,7 @@ import minimal_dqn  # noqa: E402
 
 import torchrl_dqbs  # noqa: E402
 from torchrl_dqbs.schedule import dqbs_iteration  # noqa: E402
-from torchrl_dqbs.train.trainer import (  # noqa: E402
-    evaluate,
+from torchrl_dqbs.train.build import (  # noqa: E402
     make_actor,
     make_buffer,
     make_collector,
@@ -82,8 +81,8 @@ from torchrl_dqbs.train.trainer import (  # noqa: E402
     make_learner,
     make_policy,
     stored_keys,
-    train,
 )
+from torchrl_dqbs.train.loop import evaluate, train  # noqa: E402
 
 TARGETS = {"dqn": 0.75, "dqbs": 0.57}
 TARGET_ITERATION = 1.15
@@ -168,7 +167,7 @@ def trainer_parts(algo: str, seed: int, extra=()):
     env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
-    rb = make_buffer(cfg, torch.Generator().manual_seed(seed))
+    rb = make_buffer(cfg, [seed])
     return cfg, env, actor, rb, bellman, sarsa, step
 
 
@@ -376,8 +375,8 @@ def bench_extend(seed: int, steps: int, fill: int = 2_000) -> dict:
     storage on "cpu", which casts every row it is given. Alternating, median."""
     cfg, env, actor, _, bellman, sarsa, _ = trainer_parts("dqbs", seed)
     buffers = {
-        "trainer": make_buffer(cfg, torch.Generator().manual_seed(seed)),
-        "storage on 'cpu'": make_buffer(cfg, torch.Generator().manual_seed(seed)),
+        "trainer": make_buffer(cfg, [seed]),
+        "storage on 'cpu'": make_buffer(cfg, [seed]),
     }
     buffers["storage on 'cpu'"].storage.device = torch.device("cpu")  # before its first write
     keys = stored_keys(bellman, sarsa)

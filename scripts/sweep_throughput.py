@@ -12,7 +12,7 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from torchrl_dqbs.train.trainer import finished
+from torchrl_dqbs.train.loop import finished
 
 
 def complete(eval_csv: Path) -> bool:

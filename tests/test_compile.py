@@ -13,15 +13,22 @@ import sys
 
 import pytest
 import torch
-from omegaconf import OmegaConf
 from torch._dynamo.utils import counters
 
 from tests.test_fused import batch, learner
-from tests.test_trainer import FAST, ROOT, config, interrupt_after_checkpoint, returns
-from torchrl_dqbs.train import trainer
+from tests.test_trainer import (
+    FAST,
+    ROOT,
+    checkpoint_state,
+    config,
+    interrupt_after_checkpoint,
+    returns,
+)
+from torchrl_dqbs.train import build, rundir
 from torchrl_dqbs.train.fused import FusedSteps
+from torchrl_dqbs.train.loop import train
+from torchrl_dqbs.train.schema import ConfigError, validate
 from torchrl_dqbs.train.steps import loss_steps
-from torchrl_dqbs.train.trainer import ConfigError, train, validate
 
 
 @pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
@@ -86,22 +93,22 @@ def test_compile_refuses_what_it_does_not_cover():
 )
 def test_compile_bad_config(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
-        validate(config(*overrides), tmp_path)
+        validate(config(*overrides))
 
 
 def test_compile_alone_selects_the_compiled_fused_step(tmp_path):
     """compile=true works without fused=true (fused=false is the default): it compiles
     train/fused.py's written-out step; the policy stays TorchRL's."""
     cfg = config("compile=true")
-    validate(cfg, tmp_path)
-    env, _ = trainer.make_env(cfg.env.id, 0, "cpu")
-    actor = trainer.make_actor(env, [8])
-    *_, step = trainer.make_learner(cfg, actor, env.action_spec)
+    validate(cfg)
+    env, _ = build.make_env(cfg.env.id, 0, "cpu")
+    actor = build.make_actor(env, [8])
+    *_, step = build.make_learner(cfg, actor, env.action_spec)
     assert isinstance(step, FusedSteps) and step.compiled is not None
 
 
 def actor_state(run_dir):
-    return torch.load(run_dir / "checkpoint" / "state.pt", weights_only=False)["actor"]
+    return checkpoint_state(run_dir)["nets"][0]
 
 
 def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
@@ -124,7 +131,7 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
     assert any(not torch.equal(compiled[key], eager[key]) for key in eager)
     torch.testing.assert_close(compiled, eager, rtol=1e-3, atol=1e-4)
 
-    interrupt_after_checkpoint(monkeypatch, trainer, 2)
+    interrupt_after_checkpoint(monkeypatch, rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*args), tmp_path / "resumed")
     assert len(returns(tmp_path / "resumed")) == 2
@@ -136,8 +143,6 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
         train(config(*args[1:], "resume=true"), tmp_path / "resumed")
 
 
-def test_checkpoints_from_before_the_key_resume_as_compile_false():
-    cfg = config()
-    older = OmegaConf.masked_copy(cfg, [k for k in cfg if k != "compile"])  # no compile key
-    assert trainer._fingerprint(older) == trainer._fingerprint(cfg)
-    assert trainer._fingerprint(config("compile=true")) != trainer._fingerprint(cfg)
+def test_compile_is_part_of_a_checkpoints_config():
+    """The compiled steps round differently: a checkpoint does not resume across them."""
+    assert rundir.fingerprint(config("compile=true")) != rundir.fingerprint(config())

@@ -17,10 +17,11 @@ from torchrl.objectives import DQNLoss
 
 from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.train import trainer
+from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train.build import make_target_update
 from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps
+from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.steps import lane_network, loss_steps
-from torchrl_dqbs.train.trainer import make_target_update, train
 
 
 def learner(
@@ -224,7 +225,7 @@ def test_a_fused_checkpoint_resumes_on_the_default_path(tmp_path, monkeypatch):
     the default and ends as an uninterrupted default run: the same bits either way."""
     args = ["algo=dqbs", "buffer=prioritized", "episodes=6"]
     train(config(*args), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, trainer, 2)
+    interrupt_after_checkpoint(monkeypatch, rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*args, "fused=true"), tmp_path / "resumed")
     train(config(*args, "resume=true"), tmp_path / "resumed")

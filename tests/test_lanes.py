@@ -17,13 +17,19 @@ from torchrl.objectives import DQNLoss
 
 from tests.test_fused import batch, learner
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
-from tests.test_trainer import config, interrupt_after_checkpoint, returns
+from tests.test_trainer import (
+    checkpoint_state,
+    config,
+    elapsed_steps,
+    interrupt_after_checkpoint,
+    returns,
+)
 from torchrl_dqbs import SARSALoss
-from torchrl_dqbs.train import lanes as lanes_module
-from torchrl_dqbs.train import report
-from torchrl_dqbs.train.lanes import LaneHardUpdate, train_lanes, validate_lanes
+from torchrl_dqbs.train import build, loop, report, rundir
+from torchrl_dqbs.train.build import LaneHardUpdate
+from torchrl_dqbs.train.loop import train, train_lanes
+from torchrl_dqbs.train.schema import ConfigError, validate_lanes
 from torchrl_dqbs.train.steps import lane_loss_steps, lane_network, loss_steps
-from torchrl_dqbs.train.trainer import ConfigError, train
 
 SEEDS = [227, 5, 11]
 LONGER = ["episodes=20", "eval.interval=5"]  # a few hundred iterations, a dozen target copies
@@ -177,7 +183,7 @@ def test_lanes_refuse_a_paper_buffer_that_could_fill(overrides, message, tmp_pat
 
 def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
     with pytest.raises(
-        ConfigError, match="which trains lanes: call torchrl_dqbs.train.lanes.train_lanes"
+        ConfigError, match="which trains lanes: call torchrl_dqbs.train.loop.train_lanes"
     ):
         train(config("seed=[1,2]"), tmp_path)
 
@@ -209,14 +215,14 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monke
     args = [f"seed={SEEDS}".replace(" ", ""), *LONGER, "algo=dqbs", "buffer=prioritized"]
     whole = train_lanes(config(*args), tmp_path / "whole")
     assert not (tmp_path / "whole" / "checkpoint").exists()  # complete: nothing to resume
-    interrupt_after_checkpoint(monkeypatch, lanes_module, 5)
-    monkeypatch.setattr(lanes_module, "CHECKPOINT_INTERVAL_S", 0.0)  # at every evaluation
+    interrupt_after_checkpoint(monkeypatch, rundir, 5)
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)  # at every evaluation
     job = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), job)
-    state = torch.load(job / "checkpoint" / "state.pt", weights_only=False)
+    state = checkpoint_state(job, "run")
     # taken at a lane's evaluation: the others were inside an episode
-    assert any(env.get_wrapper_attr("_elapsed_steps") > 0 for env in state["envs"])
+    assert any(elapsed_steps(env) > 0 for env in state["envs"])
     kept = {
         s: eval_lines(job / f"seed={s}")[: 1 + p["evaluations"]]
         for s, p in zip(SEEDS, state["progress"])
@@ -230,23 +236,26 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monke
     assert not (job / "checkpoint").exists()
 
 
-class Rebuilt(gym.Env, gym.utils.EzPickle):
-    """An env that pickles as its constructor's arguments, as MuJoCo's do: its state is lost."""
+class Simulated(gym.Env):
+    """An env whose state lives in an object that is not plain data, as a Box2D world is."""
+
+    def __init__(self):
+        self.world = object()
 
 
-def test_an_env_that_pickles_without_its_state_gets_no_checkpoint(tmp_path, monkeypatch):
-    assert lanes_module.checkpointable(gym.make("CartPole-v1"))
-    assert not lanes_module.checkpointable(Rebuilt())
-    monkeypatch.setattr(lanes_module, "checkpointable", lambda env: False)
-    monkeypatch.setattr(lanes_module, "CHECKPOINT_INTERVAL_S", 0.0)
+def test_an_env_whose_state_is_not_plain_data_gets_no_checkpoint(tmp_path, monkeypatch):
+    assert build.env_state(gym.make("CartPole-v1")) is not None
+    assert build.env_state(Simulated()) is None
+    monkeypatch.setattr(loop, "env_state", lambda env: None)
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)
     saves = []
-    monkeypatch.setattr(lanes_module, "save_checkpoint", lambda *a, **k: saves.append(1))
+    monkeypatch.setattr(rundir, "save_checkpoint", lambda *a, **k: saves.append(1))
     cfg = config("seed=[1,2]")
     with pytest.warns(
-        UserWarning, match="does not pickle with its state: these lanes keep no checkpoint"
+        UserWarning, match="state is not plain data .*: these lanes keep no checkpoint"
     ):
         train_lanes(cfg, tmp_path)
-    assert saves == [] and all(lanes_module._complete(cfg, tmp_path / f"seed={s}") for s in (1, 2))
+    assert saves == [] and all(loop._complete(cfg, tmp_path / f"seed={s}") for s in (1, 2))
 
 
 def test_lanes_sweep_through_hydra(tmp_path):

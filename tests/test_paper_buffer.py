@@ -14,13 +14,14 @@ from torchrl.modules import QValueActor
 from tests.test_sampler_contract import episodes
 from tests.test_trainer import config
 from torchrl_dqbs import LaneSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.train.build import make_learner
 from torchrl_dqbs.train.paper_buffer import (
     PREDECESSOR,
     LowestPriorityWriter,
     PaperPrioritizedSampler,
     PaperWeightedSampler,
 )
-from torchrl_dqbs.train.trainer import ConfigError, make_learner, validate
+from torchrl_dqbs.train.schema import ConfigError, validate
 
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
@@ -343,4 +344,4 @@ def test_compile_is_refused_with_a_one_line_error(tmp_path):
     with pytest.raises(
         ConfigError, match=r"^compile=true is invalid with buffer=paper_prioritized"
     ):
-        validate(config("buffer=paper_prioritized", "compile=true"), tmp_path)
+        validate(config("buffer=paper_prioritized", "compile=true"))

@@ -11,7 +11,8 @@ import sys
 import pytest
 
 from tests.test_trainer import ROOT, config
-from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
+from torchrl_dqbs.train.loop import Diverged, train
+from torchrl_dqbs.train.schema import ConfigError
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
@@ -47,8 +48,9 @@ def test_divergence_cli_exit_code_and_one_line(tmp_path):
 
 def test_corrupt_checkpoint(tmp_path):
     train(config("episodes=2"), tmp_path)
-    (tmp_path / "checkpoint" / "state.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ConfigError, match="is unreadable"):
+    (learner,) = (tmp_path / "checkpoint" / "components").glob("*-learner/state.pt")
+    learner.write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="is damaged or not this trainer's .*checksum"):
         train(config("episodes=2", "resume=true"), tmp_path)
 
 

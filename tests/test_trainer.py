@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import random
 import signal
@@ -25,15 +26,10 @@ from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
+from torchrl_dqbs.train.build import make_actor, make_env
+from torchrl_dqbs.train.loop import evaluate, train
+from torchrl_dqbs.train.schema import ConfigError, validate
 from torchrl_dqbs.train.steps import loss_steps
-from torchrl_dqbs.train.trainer import (
-    ConfigError,
-    evaluate,
-    make_actor,
-    make_env,
-    train,
-    validate,
-)
 
 ROOT = Path(__file__).resolve().parents[1]
 FAST = ["episodes=4", "eval.interval=2", "eval.episodes=2", "batch_size=12", "progress=false"]
@@ -54,6 +50,21 @@ def returns(run_dir: Path) -> list[tuple]:
     return [
         (r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)
     ]
+
+
+def checkpoint_state(run_dir: Path, component: str = "learner"):
+    """A component of the run directory's checkpoint, read as resuming reads it: ``learner``
+    and ``buffer`` with ``torch.load(weights_only=True)``, ``run`` as JSON."""
+    (path,) = (run_dir / "checkpoint" / "components").glob(f"*-{component}/*")
+    if path.suffix == ".json":
+        return json.loads(path.read_text())
+    return torch.load(path, weights_only=True)
+
+
+def elapsed_steps(env_state: list[dict]) -> int:
+    """The step count of the gymnasium TimeLimit in a checkpoint's env state."""
+    (layer,) = (layer for layer in env_state if layer["class"] == "TimeLimit")
+    return layer["attributes"]["_elapsed_steps"]
 
 
 def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
@@ -84,7 +95,7 @@ def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
     assert int(rows[-1]["frames"]) == progress.frames
     first, second = (float(r["return"]) for r in rows)
     assert float(rows[1]["return_smoothed"]) == pytest.approx(0.3 * second + 0.7 * first)
-    assert (tmp_path / "checkpoint" / "state.pt").exists()
+    assert checkpoint_state(tmp_path, "run")["progress"][0]["episode"] == 4
     assert (tmp_path / "train").is_dir()  # the TorchRL logger's output
 
 
@@ -282,7 +293,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
 )
 def test_invalid_setting_names_its_key(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
-        validate(config(override), tmp_path)
+        validate(config(override))
 
 
 @pytest.mark.parametrize(
@@ -295,12 +306,12 @@ def test_invalid_setting_names_its_key(override, key, tmp_path):
 )
 def test_invalid_prioritized_setting(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
-        validate(config("buffer=prioritized", override), tmp_path)
+        validate(config("buffer=prioritized", override))
 
 
 def test_resume_without_checkpoint(tmp_path):
     with pytest.raises(ConfigError, match="holds no checkpoint"):
-        validate(config("resume=true"), tmp_path)
+        train(config("resume=true"), tmp_path)
 
 
 def test_existing_run_is_not_overwritten(tmp_path):

@@ -8,16 +8,22 @@ import csv
 from pathlib import Path
 
 import pytest
-import torch
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 from torchrl.data import OneHot
 from torchrl.modules import EGreedyModule
 
-from tests.test_trainer import FAST, config, interrupt_after_checkpoint, returns
-from torchrl_dqbs.train import lanes as lanes_module
-from torchrl_dqbs.train import trainer
-from torchrl_dqbs.train.trainer import Progress, epsilon, train, validate
+from tests.test_trainer import (
+    FAST,
+    checkpoint_state,
+    config,
+    elapsed_steps,
+    interrupt_after_checkpoint,
+    returns,
+)
+from torchrl_dqbs.train import build, loop, rundir
+from torchrl_dqbs.train.loop import Progress, epsilon, train
+from torchrl_dqbs.train.schema import validate
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "results" / "comparison" / "cartpole" / "runs"
@@ -38,7 +44,7 @@ def count_calls(monkeypatch, owner, name: str) -> list:
 
 def count_target_copies(monkeypatch) -> list:
     """Counts the ``step()`` calls of the single run's HardUpdate (each one copies)."""
-    make, copies = trainer.make_target_update, []
+    make, copies = build.make_target_update, []
 
     def counted(bellman_loss):
         update = make(bellman_loss)
@@ -51,7 +57,7 @@ def count_target_copies(monkeypatch) -> list:
         update.step = counted_step
         return update
 
-    monkeypatch.setattr(trainer, "make_target_update", counted)
+    monkeypatch.setattr(build, "make_target_update", counted)
     return copies
 
 
@@ -88,7 +94,7 @@ def test_default_schedule_reproduces_committed_runs(algo, buffer, episodes, tmp_
 
 
 def test_default_schedule_is_an_iteration_per_step_and_a_copy_per_episode(monkeypatch, tmp_path):
-    iterations = count_calls(monkeypatch, trainer, "dqbs_iteration")
+    iterations = count_calls(monkeypatch, loop, "dqbs_iteration")
     copies = count_target_copies(monkeypatch)
     progress = train(config("algo=dqbs"), tmp_path)
     # the first iteration comes at the step that fills the buffer to batch_size (12) rows
@@ -100,7 +106,7 @@ def test_batched_schedule_counts(monkeypatch, tmp_path):
     """frames_per_batch=25, updates_per_batch=3, target_update_interval=4: 3 iterations after
     every 25 frames (each batch already holds batch_size=12 rows), a copy every 4th iteration
     and none at episode ends, and the eval rows count whole batches."""
-    iterations = count_calls(monkeypatch, trainer, "dqbs_iteration")
+    iterations = count_calls(monkeypatch, loop, "dqbs_iteration")
     copies = count_target_copies(monkeypatch)
     progress = train(config("algo=dqbs", "env.id=CartPole-v1", *BATCHED), tmp_path)
     batches = progress.frames // 25
@@ -115,7 +121,7 @@ def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path):
     iterations 1 (a fresh DQNLoss's copy), 5, 9, ... (a copy after iterations 4, 8, ...) and
     at no other, episode ends included."""
     equal = []
-    iterate = trainer.dqbs_iteration
+    iterate = loop.dqbs_iteration
 
     def compare_then_iterate(rb, algo, k, batch_size, bellman_loss, *args):
         online = bellman_loss.value_network_params.data
@@ -123,17 +129,10 @@ def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path):
         equal.append(bool((online == target).all()))
         return iterate(rb, algo, k, batch_size, bellman_loss, *args)
 
-    monkeypatch.setattr(trainer, "dqbs_iteration", compare_then_iterate)
+    monkeypatch.setattr(loop, "dqbs_iteration", compare_then_iterate)
     progress = train(config("algo=dqn", "env.id=CartPole-v1", *BATCHED), tmp_path)
     assert progress.episode == 4 and len(equal) >= 12
     assert equal == [i % 4 == 0 for i in range(len(equal))]
-
-
-def elapsed_steps(env) -> int:
-    """The step count of the gymnasium TimeLimit inside ``env``'s wrappers."""
-    while not hasattr(env, "_elapsed_steps"):
-        env = env.env
-    return env._elapsed_steps
 
 
 def test_resumed_mid_batch_equals_uninterrupted(monkeypatch, tmp_path):
@@ -141,11 +140,10 @@ def test_resumed_mid_batch_equals_uninterrupted(monkeypatch, tmp_path):
     continues from the observation it was at."""
     overrides = ["algo=dqbs", "buffer=prioritized", "env.id=CartPole-v1", "episodes=8", *BATCHED]
     train(config(*overrides), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, trainer, 2)
+    interrupt_after_checkpoint(monkeypatch, rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*overrides), tmp_path / "cut")
-    state = torch.load(tmp_path / "cut" / "checkpoint" / "state.pt", weights_only=False)
-    assert elapsed_steps(state["env"]) > 0  # mid-episode
+    assert elapsed_steps(checkpoint_state(tmp_path / "cut", "run")["envs"][0]) > 0  # mid-episode
     train(config(*overrides, "resume=true"), tmp_path / "cut")
     assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
 
@@ -153,7 +151,7 @@ def test_resumed_mid_batch_equals_uninterrupted(monkeypatch, tmp_path):
 @pytest.mark.parametrize("algo, buffer", [("dqn", "random"), ("dqbs", "prioritized")])
 def test_batched_lanes_are_their_single_runs(algo, buffer, tmp_path):
     overrides = [f"algo={algo}", f"buffer={buffer}", "env.id=CartPole-v1", *BATCHED]
-    lanes_module.train_lanes(config(*overrides, "seed=[227,5]"), tmp_path / "lanes")
+    loop.train_lanes(config(*overrides, "seed=[227,5]"), tmp_path / "lanes")
     for seed in (227, 5):
         train(config(*overrides, f"seed={seed}"), tmp_path / f"single{seed}")
         assert returns(tmp_path / "lanes" / f"seed={seed}") == returns(tmp_path / f"single{seed}")
@@ -214,7 +212,7 @@ def test_every_experiment_composes_and_validates(experiment, tmp_path):
                     "config",
                     overrides=[f"+experiment={experiment}", f"algo={algo}", f"buffer={buffer}"],
                 )
-                validate(cfg, tmp_path / f"{algo}-{buffer}")
+                validate(cfg)
 
 
 def test_lunarlander_trains_as_its_experiment_sets_it(tmp_path):
@@ -236,9 +234,9 @@ def test_frame_budget_ends_a_run_with_an_evaluation(tmp_path):
     rows = returns(tmp_path / "single")
     assert rows[-1][1] == "125" and int(rows[-1][0]) == progress.episode
     cfg = config(*overrides, "seed=[227,5]")
-    lanes_module.train_lanes(cfg, tmp_path / "lanes")
+    loop.train_lanes(cfg, tmp_path / "lanes")
     assert returns(tmp_path / "lanes" / "seed=227") == rows
-    assert all(lanes_module._complete(cfg, tmp_path / "lanes" / f"seed={s}") for s in (227, 5))
+    assert all(loop._complete(cfg, tmp_path / "lanes" / f"seed={s}") for s in (227, 5))
     from torchrl_dqbs.train import report
 
     runs = report.run_table(report.load_runs(tmp_path / "lanes"))

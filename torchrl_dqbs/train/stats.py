@@ -124,7 +124,7 @@ def random_policy_returns(
 ) -> np.ndarray:
     """Discounted returns of ``episodes`` episodes of a uniformly random policy, played with
     the trainer's evaluation protocol: the env is ``gym.make(env_id)`` wrapped in the
-    trainer's :class:`~torchrl_dqbs.train.trainer.EpisodeSeeds` with the evaluation env's
+    trainer's :class:`~torchrl_dqbs.train.build.EpisodeSeeds` with the evaluation env's
     seed ``seed + EVAL_SEED_OFFSET`` (so episode i starts as the run ``seed``'s evaluation
     episode i does), each episode runs to termination or truncation, and its rewards are
     discounted by ``gamma`` (``trainer.evaluate``). Actions come from the env's action space,
@@ -133,7 +133,7 @@ def random_policy_returns(
 
     import gymnasium as gym
 
-    from torchrl_dqbs.train.trainer import EpisodeSeeds
+    from torchrl_dqbs.train.build import EpisodeSeeds
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date"

@@ -1,0 +1,189 @@
+"""The run directory: checkpoints that run no code, damage refused, the lock, a full disk,
+logger scalars trimmed on resume, and the provenance record."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import resource
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from tests.test_trainer import FAST, ROOT, config, eval_rows, returns
+from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train.loop import train, train_lanes
+from torchrl_dqbs.train.schema import ConfigError
+
+SHORT = ["episodes=4", "eval.interval=2"]
+KINDS = {
+    "single": (train, ["buffer=prioritized", *SHORT]),
+    "lanes": (train_lanes, ["seed=[1,2]", "buffer=prioritized", *SHORT]),
+}
+
+
+class Payload:
+    """Unpickling it creates ``marker``: the code a crafted checkpoint would run."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def interrupted(kind: str, run_dir: Path, monkeypatch) -> tuple:
+    """A run of ``kind`` stopped right after its first checkpoint: (train function, args)."""
+    fit, args = KINDS[kind]
+    save = rundir.save_checkpoint
+
+    def save_then_stop(*a, **k):
+        save(*a, **k)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rundir, "save_checkpoint", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        fit(config(*args), run_dir)
+    monkeypatch.setattr(rundir, "save_checkpoint", save)
+    return fit, args
+
+
+def checkpoint_files(run_dir: Path) -> list[Path]:
+    return sorted(p for p in (run_dir / "checkpoint").rglob("*") if p.is_file())
+
+
+def reseal(run_dir: Path) -> None:
+    """Rewrites SHA256SUMS over the files as they are now: a crafted checkpoint's sums match."""
+    checkpoint = run_dir / "checkpoint"
+    lines = [
+        f"{rundir._sha256(p)}  {p.relative_to(checkpoint).as_posix()}\n"
+        for p in checkpoint_files(run_dir)
+        if p.name != rundir.SUMS
+    ]
+    (checkpoint / rundir.SUMS).write_text("".join(lines))
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_path, monkeypatch):
+    fit, args = interrupted(kind, tmp_path / "run", monkeypatch)
+    names = [p.relative_to(tmp_path / "run") for p in checkpoint_files(tmp_path / "run")]
+    assert len(names) == 5  # manifest, SHA256SUMS, learner, buffer, run record
+    planted = [*names, Path("checkpoint/buffer/prefetch.pkl")]  # a file of the old layout too
+    for name in planted:
+        run_dir = tmp_path / f"crafted-{name.name}"
+        subprocess.run(["cp", "-a", str(tmp_path / "run"), str(run_dir)], check=True)
+        marker = tmp_path / f"ran-{name.name}"
+        target = run_dir / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if target.suffix == ".pt":
+            torch.save({"nets": Payload(marker)}, target)  # a real torch file, with a payload
+        else:
+            target.write_bytes(pickle.dumps(Payload(marker)))
+        if name.name != rundir.SUMS:
+            reseal(run_dir)  # the attacker's checksums match their files
+        with pytest.raises(ConfigError, match="damaged or not this trainer's"):
+            fit(config(*args, "resume=auto"), run_dir)
+        assert not marker.exists(), name
+
+
+@pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "delete"])
+def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
+    fit, args = interrupted("single", tmp_path / "run", monkeypatch)
+    for path in checkpoint_files(tmp_path / "run"):
+        run_dir = tmp_path / f"{damage}-{path.parent.name}-{path.name}"
+        subprocess.run(["cp", "-a", str(tmp_path / "run"), str(run_dir)], check=True)
+        target = run_dir / path.relative_to(tmp_path / "run")
+        data = bytearray(target.read_bytes())
+        if damage == "flip":
+            data[len(data) // 2] ^= 0x01
+            target.write_bytes(bytes(data))
+        elif damage == "truncate":
+            target.write_bytes(bytes(data[: len(data) // 2]))
+        elif damage == "empty":
+            target.write_bytes(b"")
+        else:
+            target.unlink()
+        with pytest.raises(ConfigError, match="damaged or not this trainer's"):
+            fit(config(*args, "resume=auto"), run_dir)
+        assert len(eval_rows(run_dir)) == 1  # nothing was trained on it
+
+
+def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_path, monkeypatch):
+    fit, args = interrupted("single", tmp_path, monkeypatch)
+    rundir.remove_checkpoint(tmp_path)
+    with pytest.raises(ConfigError, match="eval.csv rows but no checkpoint .* delete"):
+        fit(config(*args, "resume=auto"), tmp_path)
+    (tmp_path / "eval.csv").unlink()  # what the message says: the run then starts over
+    fit(config(*args, "resume=auto"), tmp_path)
+    assert len(eval_rows(tmp_path)) == 2
+
+
+def test_a_second_process_in_the_run_directory_is_refused(tmp_path):
+    lock = rundir.open_run_dir(tmp_path)  # as a running trainer holds it
+    try:
+        command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+        result = subprocess.run(command, capture_output=True, text=True)
+        assert result.returncode == 2, result.stderr[-2000:]
+        assert "error: another process is training in" in result.stderr
+        assert "Traceback" not in result.stderr and not (tmp_path / "eval.csv").exists()
+    finally:
+        os.close(lock)
+    train(config(), tmp_path)  # free again once the other process is gone
+
+
+def _small_files():
+    # writes past 1 MiB fail (EFBIG), as on a full disk; the signal would kill the process instead
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
+
+
+def test_a_full_disk_exits_4_with_a_failed_file(tmp_path):
+    command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+    result = subprocess.run(command, capture_output=True, text=True, preexec_fn=_small_files)
+    assert result.returncode == 4, result.stderr[-2000:]
+    assert "error: could not write" in result.stderr and "Traceback" not in result.stderr
+    assert (tmp_path / "FAILED").read_text().startswith("CheckpointWriteError: could not write")
+    assert not (tmp_path / "checkpoint").exists()  # no partial checkpoint is left to resume
+
+
+def scalar_steps(run_dir: Path, name: str) -> list[int]:
+    lines = (run_dir / "train" / "scalars" / f"{name}.csv").read_text().splitlines()
+    return [int(line.split(",")[0]) for line in lines]
+
+
+def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(tmp_path, monkeypatch):
+    args = ["episodes=6", "eval.interval=2"]
+    train(config(*args), tmp_path / "whole")
+    save, saves = rundir.save_checkpoint, []
+
+    def second_is_lost(*a, **k):  # the process dies after its second evaluation's rows
+        saves.append(1)
+        if len(saves) == 2:
+            raise KeyboardInterrupt
+        save(*a, **k)
+
+    monkeypatch.setattr(rundir, "save_checkpoint", second_is_lost)
+    with pytest.raises(KeyboardInterrupt):
+        train(config(*args), tmp_path / "cut")
+    assert len(scalar_steps(tmp_path / "cut", "eval/return")) == 2
+    monkeypatch.setattr(rundir, "save_checkpoint", save)
+    train(config(*args, "resume=true"), tmp_path / "cut")
+    for name in ("eval/return", "train/epsilon", "train/loss"):
+        assert scalar_steps(tmp_path / "cut", name) == scalar_steps(tmp_path / "whole", name)
+    assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
+
+
+def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
+    fit, args = interrupted("lanes", tmp_path, monkeypatch)
+    fit(config(*args, "resume=auto"), tmp_path)
+    entries = json.loads((tmp_path / "seed=1" / "provenance.json").read_text())
+    assert len(entries) == 2 and entries[0]["from_episode"] == 0 < entries[1]["from_episode"]
+    assert {e["mode"] for e in entries} == {"exact lanes"}
+    assert entries[0]["torch"] == torch.__version__
+    assert entries[0]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert entries[0]["cpu"] and entries[0]["versions"]["torchrl"]

@@ -1,0 +1,478 @@
+"""The loop: the paper's Algorithm 1 for one seed or for several as lanes of one process.
+
+Read :func:`train_loop` next to the paper's Algorithm 1: one env step through the collector,
+store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`), and at every
+episode end the target copy, the epsilon decay, and every ``eval.interval`` episodes an
+evaluation, a row of ``eval.csv`` and a checkpoint. :func:`train` and :func:`train_lanes` put
+the schema (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and
+the run directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
+
+Lanes (``seed=[227,222,1003,1123]``): each lane is the single run of its seed, bit for bit on
+CPU, with its run directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
+which the report reads like any run). A lane that has finished its episodes keeps being stepped
+(its results are final) until the last lane finishes. A lanes job checkpoints in its own
+directory after its first evaluation and then at most once every ``CHECKPOINT_INTERVAL_S``
+seconds; ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
+uninterrupted run, and a job without one skips its complete lanes.
+
+Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
+library never imports it.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import sys
+import time
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+from omegaconf import DictConfig, OmegaConf
+from torch import nn
+from torchrl.envs import GymWrapper
+
+from torchrl_dqbs.schedule import dqbs_iteration
+from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train.build import EpisodeSeeds, Parts, build, env_state
+from torchrl_dqbs.train.schema import (
+    ConfigError,
+    lane_config,
+    lane_seeds,
+    validate,
+    validate_lanes,
+)
+from torchrl_dqbs.train.steps import greedy_one_hot, module_free_forward
+
+CHECKPOINT_INTERVAL_S = 30.0  # an interrupted lanes job loses at most this much training
+
+
+class Diverged(RuntimeError):
+    """The value estimates became NaN or inf: reported as one line, nothing logged for it."""
+
+
+@dataclass
+class Progress:
+    """Counters a checkpoint carries; everything else is derived from them."""
+
+    episode: int = 0
+    frames: int = 0
+    iterations: int = 0
+    evaluations: int = 0
+    return_smoothed: float | None = None
+    wall_s: float = 0.0
+
+
+def finished(cfg: DictConfig, episodes: int, frames: int) -> bool:
+    """Whether a run that has completed ``episodes`` episodes and collected ``frames`` frames is
+    done: ``episodes`` reached, or the frame budget ``frames`` where one is set."""
+    return episodes >= cfg.episodes or (cfg.frames is not None and frames >= cfg.frames)
+
+
+def epsilon(cfg: DictConfig, progress: Progress) -> float:
+    """The exploration rate after ``progress``: the paper's decay per episode, or with
+    ``exploration.annealing_frames`` linear in frames, as TorchRL's ``EGreedyModule`` anneals."""
+    e = cfg.exploration
+    if e.annealing_frames is None:
+        return max(e.eps_end, e.eps_init * e.eps_decay**progress.episode)
+    return e.eps_init + (e.eps_end - e.eps_init) * min(1.0, progress.frames / e.annealing_frames)
+
+
+@torch.no_grad()
+def evaluate(
+    env: GymWrapper,
+    seeded: EpisodeSeeds,
+    net: nn.Module,
+    episodes: int,
+    gamma: float,
+    first_episode: int,
+) -> float:
+    """Mean discounted return of ``episodes`` greedy episodes.
+
+    Steps the gym env under ``env`` directly: ``env.rollout`` spends about three
+    times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
+    and greedy episodes need none of it. Observations, rewards and actions still go through
+    ``env``'s own conversions and ``QValueModule``'s greedy rule, and ``net`` through the functions
+    its modules call (:func:`~torchrl_dqbs.train.steps.module_free_forward`), so the returns
+    are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
+    under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
+    """
+    seeded.episode = first_episode  # evaluation i meets the same starts, resumed or not
+    q_values, action_spec = module_free_forward(net), env.action_spec  # a spec lookup costs ~20 us
+    returns = []
+    for _ in range(episodes):
+        observation, _ = seeded.reset()
+        rewards = []
+        for _ in range(100_000):
+            q = q_values(env.read_obs(observation)["observation"])
+            action = action_spec.to_numpy(greedy_one_hot(q), safe=False)
+            observation, reward, terminated, truncated, _ = seeded.step(action)
+            rewards.append(env.read_reward(reward))
+            if terminated or truncated:
+                break
+        reward = torch.stack(rewards).reshape(-1).double()
+        discount = gamma ** torch.arange(reward.numel(), dtype=torch.float64)
+        returns.append(float((reward * discount).sum()))
+    return sum(returns) / len(returns)
+
+
+@dataclass
+class Run:
+    """One seed's run inside a :class:`Job`: what its episode ends read and write."""
+
+    seed: int
+    run_dir: Path
+    progress: Progress
+    logger: Any
+    running: bool = True  # False once it has finished its episodes (its results are final)
+
+
+@dataclass
+class Job:
+    """What :func:`train_loop` steps: the :class:`~torchrl_dqbs.train.build.Parts` of one run or
+    of several seeds as lanes, and their runs (lane ``i`` of a step is ``runs[i]``)."""
+
+    cfg: DictConfig
+    parts: Parts
+    runs: list[Run]
+    checkpoint: Any  # called after a batch with an evaluation: writes one, or not
+    describe: str  # the progress bar's label
+    iterations: int = 0
+    wall_s: float = 0.0  # training time so far, checkpoints included
+
+
+def train_loop(job: Job) -> None:
+    """The paper's Algorithm 1 for every lane of ``job``: ``frames_per_batch`` env steps of each
+    through the collector (1 by default), stored; ``updates_per_batch`` DQBS iterations
+    (:func:`~torchrl_dqbs.schedule.dqbs_iteration`, every lane's batches at once; 1 by default),
+    the target copied every ``target_update_interval`` of them if that is set; and then, for
+    each episode end of the batch in time order, the lane's target copy (when no interval is
+    set), its epsilon decay, and every ``eval.interval`` episodes its evaluation, its
+    ``eval.csv`` row, its scalars and the job's checkpoint (``job.checkpoint`` decides whether
+    to write one).
+    """
+    cfg, runs, parts = job.cfg, job.runs, job.parts
+    lanes, batch_size = len(runs), cfg.batch_size
+    frames_per_batch, interval = cfg.frames_per_batch, cfg.target_update_interval
+    annealing = cfg.exploration.annealing_frames is not None  # epsilon moves with frames
+    bar = _progress_bar(cfg, job.describe, lanes, sum(r.progress.episode for r in runs))
+    started = time.perf_counter() - job.wall_s
+    frames_at_start = sum(r.progress.frames for r in runs)
+    losses = None
+
+    def record(lane: int) -> None:
+        """Lane ``lane``'s evaluation: its ``eval.csv`` row and its scalars."""
+        run = runs[lane]
+        p = run.progress
+        eval_env, eval_seeded = parts.eval_envs[lane]
+        new = evaluate(
+            eval_env,
+            eval_seeded,
+            parts.nets[lane],
+            cfg.eval.episodes,
+            cfg.eval.gamma,
+            p.evaluations * cfg.eval.episodes,
+        )
+        p.evaluations += 1
+        p.return_smoothed = (
+            new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+        )
+        p.wall_s = time.perf_counter() - started
+        rundir.append_eval_row(
+            run.run_dir / "eval.csv",
+            {
+                "episode": p.episode,
+                "frames": p.frames,
+                "return": new,
+                "return_smoothed": p.return_smoothed,
+                "wall_s": round(p.wall_s, 3),
+            },
+        )
+        fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
+        loss = (
+            float(losses.reshape(len(losses), -1)[:, lane].mean())
+            if losses is not None
+            else math.nan
+        )
+        for name, value in (
+            ("eval/return", new),
+            ("eval/return_smoothed", p.return_smoothed),
+            ("train/epsilon", float(parts.eps[lane])),
+            ("train/fps", fps),
+            ("train/loss", loss),
+        ):
+            run.logger.log_scalar(name, value, step=p.frames)
+        bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(parts.eps[lane]):.3f}", fps=f"{fps:.0f}")
+
+    for data in parts.collector if any(r.running for r in runs) else ():
+        parts.store(data)
+        for lane, run in enumerate(runs):  # an evaluation after this batch counts all its frames
+            run.progress.frames += run.running * frames_per_batch
+            if annealing:
+                parts.eps[lane] = epsilon(cfg, run.progress)
+        for _ in range(cfg.updates_per_batch):
+            if len(parts.rb) < batch_size * lanes:
+                break
+            try:
+                losses = dqbs_iteration(
+                    parts.rb,
+                    cfg.algo.name,
+                    cfg.backward_steps,
+                    batch_size,
+                    parts.bellman_loss,
+                    parts.sarsa_loss,
+                    parts.gradient_step,
+                )
+            except FloatingPointError as err:
+                p = runs[0].progress
+                where = (
+                    f"episode {p.episode + 1}, frame {p.frames}"
+                    if lanes == 1
+                    else f"lanes {[r.seed for r in runs]}"
+                )
+                raise Diverged(
+                    f"training diverged at iteration {job.iterations + 1} ({where}): {err}; try a "
+                    f"smaller lr (lr={cfg.lr}). The last checkpoint is kept."
+                ) from None
+            job.iterations += 1
+            if parts.beta is not None:
+                parts.beta.step()
+            if interval is not None and job.iterations % interval == 0:
+                for lane in range(lanes):
+                    parts.copy_target(lane)
+        evaluated = set()
+        # (step, lane) of every episode end, in time order: data is [lanes, frames_per_batch]
+        ends = data["next", "done"].reshape(lanes, -1).T.nonzero().tolist()
+        for _, lane in ends:
+            run = runs[lane]
+            if not run.running:
+                continue
+            p = run.progress
+            p.iterations = job.iterations
+            p.episode += 1
+            if interval is None:
+                parts.copy_target(lane)
+            parts.eps[lane] = epsilon(cfg, p)
+            bar.update(1)
+            if p.episode % cfg.eval.interval == 0 or p.episode >= cfg.episodes:
+                record(lane)
+                evaluated.add(lane)
+            run.running = p.episode < cfg.episodes
+        for lane, run in enumerate(runs):  # a frame budget ends a run at the end of a batch
+            if not run.running or not finished(cfg, run.progress.episode, run.progress.frames):
+                continue
+            if lane not in evaluated:  # its last evaluation, of the network the batch left
+                run.progress.iterations = job.iterations
+                record(lane)
+                evaluated.add(lane)
+            run.running = False
+        if evaluated:
+            job.wall_s = time.perf_counter() - started
+            job.checkpoint(job)
+        if not any(r.running for r in runs):
+            break
+    parts.collector.shutdown()
+    bar.close()
+    for run in runs:
+        p = run.progress
+        print(
+            f"done: seed={run.seed} return_smoothed={p.return_smoothed:.2f} frames={p.frames} "
+            f"wall={p.wall_s:.1f}s run_dir={run.run_dir}",
+            file=sys.stderr,
+        )
+
+
+# -- a job from a config --------------------------------------------------------------
+
+
+def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
+    """Trains one configuration in ``run_dir`` (:func:`train_loop` with one lane); returns the
+    final counters."""
+    validate(cfg)
+    return _train_job(cfg, Path(run_dir), [cfg.seed])[0]
+
+
+def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
+    """Trains the seeds of ``cfg.seed`` (a list) as lanes; returns the trained lanes' final
+    counters.
+
+    With ``resume=auto`` (or ``true``) a job continues from its checkpoint. Without one,
+    ``resume=auto`` skips the lanes whose ``eval.csv`` is complete and trains the others from
+    their start: a lane is its seed's single run whichever lanes train beside it.
+    """
+    validate_lanes(cfg)
+    return _train_job(cfg, Path(run_dir), lane_seeds(cfg))
+
+
+def _complete(cfg: DictConfig, lane_dir: Path) -> bool:
+    """Whether the lane's ``eval.csv`` reaches its end (:func:`finished`)."""
+    try:
+        with open(lane_dir / "eval.csv", newline="") as file:
+            rows = [(int(row["episode"]), int(row["frames"])) for row in csv.DictReader(file)]
+    except (OSError, KeyError, ValueError):
+        return False
+    return bool(rows) and finished(cfg, *rows[-1])
+
+
+def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
+    """The lane's ``.hydra/``: its config and the job's overrides with its own seed."""
+    hydra_dir = lane_dir / ".hydra"
+    hydra_dir.mkdir(parents=True, exist_ok=True)
+    OmegaConf.save(cfg, hydra_dir / "config.yaml")
+    job_overrides = run_dir / ".hydra" / "overrides.yaml"
+    overrides = yaml.safe_load(job_overrides.read_text()) if job_overrides.is_file() else []
+    overrides = [o for o in overrides or [] if not str(o).startswith("seed=")] + [
+        f"seed={cfg.seed}"
+    ]
+    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+
+
+def _train_job(cfg: DictConfig, run_dir: Path, seeds: list[int]) -> list[Progress]:
+    """One seed (``run_dir`` is its run directory) or lanes (each in ``run_dir/seed=<s>``)."""
+    lanes = len(seeds) > 1 or lane_seeds(cfg) is not None
+    lock = rundir.open_run_dir(run_dir)  # held to the end of this process, or of this job
+    try:
+        return _train_locked(cfg, run_dir, seeds, lanes)
+    finally:
+        os.close(lock)
+
+
+def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Progress]:
+    lane_dirs = [run_dir / f"seed={s}" for s in seeds] if lanes else [run_dir]
+    lane_cfgs = [lane_config(cfg, s) for s in seeds] if lanes else [cfg]
+    has_checkpoint = rundir.checkpoint_dir(run_dir) is not None
+    if lanes:
+        complete = [_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)]
+        if cfg.resume and all(complete):
+            print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
+            return []
+        if cfg.resume is True and not has_checkpoint:
+            raise ConfigError(
+                f"resume=true but {run_dir} holds no lanes checkpoint: run without "
+                "resume=true first (resume=auto continues a job whether or not it has one)."
+            )
+        for c, d, done in zip(lane_cfgs, lane_dirs, complete):
+            if not done and not has_checkpoint:
+                rundir.check_resume(c, d, has_checkpoint=False)
+    else:
+        rundir.check_resume(cfg, run_dir, has_checkpoint)
+
+    torch.set_num_threads(1)  # tiny networks: more threads only add overhead
+    # A checkpoint of a single run with frames_per_batch=1 falls at an episode end, and its env
+    # restarts at that episode's seed (any env). Lanes and larger batches end mid-episode: the
+    # checkpoint carries each training env's state as plain data.
+    mid_episode = lanes or cfg.frames_per_batch > 1
+    run_record = rundir.read_run_record(cfg, run_dir)
+    if run_record is not None and lanes:  # the lanes it was training
+        todo = [seeds.index(s) for s in run_record["seeds"]]
+    elif lanes and cfg.resume == "auto":
+        todo = [i for i, done in enumerate(complete) if not done]
+    else:
+        todo = list(range(len(seeds)))
+    if len(todo) < len(seeds):
+        print(
+            f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
+            f"training {[seeds[i] for i in todo]}",
+            file=sys.stderr,
+        )
+    seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
+    progress = [Progress(**p) for p in run_record["progress"]] if run_record else None
+    try:
+        parts = build(
+            cfg,
+            seeds,
+            env_states=run_record["envs"] if run_record and mid_episode else None,
+            episode=progress[0].episode if progress and not mid_episode else 0,
+        )
+    except (ValueError, TypeError, KeyError, AttributeError) as err:  # a record's env state
+        if run_record is None:
+            raise
+        raise rundir.refuse(rundir.checkpoint_dir(run_dir), err) from None
+    can_checkpoint = not mid_episode or all(env_state(e) is not None for e in parts.train_envs)
+    if not can_checkpoint:
+        warnings.warn(
+            f"{cfg.env.id}'s state is not plain data (e.g. a Box2D world): "
+            + (
+                "these lanes keep no checkpoint (an interrupted job trains its incomplete lanes "
+                "again)."
+                if lanes
+                else "with frames_per_batch > 1 this run keeps no checkpoint (an interrupted "
+                "run starts again)."
+            ),
+            stacklevel=3,
+        )
+    running, iterations, wall_s = [True] * len(seeds), 0, 0.0
+    if run_record is not None:
+        rundir.load_checkpoint(run_dir, parts, parts.rb)
+        running = run_record["running"]
+        iterations, wall_s = run_record["iterations"], run_record["wall_s"]
+    progress = progress or [Progress() for _ in seeds]
+    for lane, p in enumerate(progress):
+        parts.eps[lane] = epsilon(cfg, p)
+
+    mode = "exact lanes" if lanes else "single"
+    runs = []
+    for seed, lane_cfg, lane_dir, p, on in zip(seeds, lane_cfgs, lane_dirs, progress, running):
+        if lanes:
+            _write_lane_dir(lane_cfg, lane_dir, run_dir)
+        # rows and scalars after the checkpoint come again (none without one)
+        rundir.truncate_eval_csv(lane_dir / "eval.csv", p.episode)
+        rundir.record_provenance(lane_dir, rundir.provenance(mode, p.episode))
+        logger = rundir.make_logger(lane_cfg, lane_dir)
+        rundir.truncate_scalars(lane_dir, p.frames)
+        runs.append(
+            Run(seed, lane_dir, p, logger, running=on and not finished(cfg, p.episode, p.frames))
+        )
+    last_checkpoint = None  # lanes: the first evaluation checkpoints, then every interval
+
+    def save(job: Job) -> None:
+        nonlocal last_checkpoint
+        if not can_checkpoint:
+            return
+        if lanes and (
+            not any(r.running for r in runs)
+            or last_checkpoint is not None
+            and time.perf_counter() - last_checkpoint < CHECKPOINT_INTERVAL_S
+        ):
+            return
+        rundir.save_checkpoint(
+            run_dir,
+            cfg,
+            parts,
+            parts.rb,
+            {
+                "seeds": seeds,
+                "progress": [asdict(r.progress) for r in runs],
+                "running": [r.running for r in runs],
+                "iterations": job.iterations,
+                "wall_s": job.wall_s,
+                "envs": [env_state(e) for e in parts.train_envs] if mid_episode else None,
+            },
+        )
+        last_checkpoint = time.perf_counter()
+
+    describe = f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} " + (
+        f"{len(seeds)} lanes" if lanes else f"seed {cfg.seed}"
+    )
+    train_loop(Job(cfg, parts, runs, save, describe, iterations, wall_s))
+    if lanes:
+        rundir.remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
+    return progress
+
+
+def _progress_bar(cfg: DictConfig, describe: str, lanes: int, done: int):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=cfg.episodes * lanes if cfg.frames is None else None,  # unknown with a frame budget
+        initial=done,
+        unit="ep",
+        disable=not cfg.progress,
+        desc=describe,
+        dynamic_ncols=True,
+    )

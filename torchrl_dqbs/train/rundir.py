@@ -1,0 +1,444 @@
+"""The run directory: lock, checkpoint, ``eval.csv``, logger scalars, fingerprint, provenance.
+
+What a run directory holds and what resuming trusts (docs/training.md, "The run directory"):
+
+- ``.lock``: held (``flock``) by the process training there; a second one is refused.
+- ``eval.csv``: one row per evaluation, appended and fsynced as it is made.
+- ``checkpoint/``: a :class:`torchrl.checkpoint.Checkpoint` of state_dicts (``torch.load`` with
+  ``weights_only=True``: tensors and plain containers, no code) and plain JSON (counters, the
+  envs' states, the config's fingerprint), with ``SHA256SUMS`` over every file. It is written
+  beside the old one, fsynced, and swapped in by renames.
+- ``provenance.json``: per start of the run, the host, the library versions and the mode.
+
+Resuming first checks that the checkpoint holds exactly the files of one (no other file, no
+link), that every checksum matches and that its config is this run's, and only then reads the
+payloads: a damaged or crafted checkpoint is refused with one line, and nothing in it runs.
+
+Application module: imports torch/tensordict/torchrl and the ``train`` extra.
+"""
+
+from __future__ import annotations
+
+import csv
+import errno
+import fcntl
+import hashlib
+import importlib.metadata
+import json
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from omegaconf import DictConfig, OmegaConf
+from torchrl.checkpoint import Checkpoint, CheckpointError, StateDictCheckpointAdapter
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.record.loggers import get_logger
+
+from torchrl_dqbs.train.schema import ConfigError
+
+EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
+CHECKPOINT = "checkpoint"
+SUMS = "SHA256SUMS"
+# The only payload files a checkpoint holds: torch state_dicts and JSON values (torchrl.checkpoint's
+# names). A "state" directory, an archive or anything else would take another loader.
+_PAYLOADS = ("state.pt", "value.json")
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (e.g. a full disk): the last complete one is kept."""
+
+
+# -- lock and directory -----------------------------------------------------------
+
+
+def open_run_dir(run_dir: Path) -> int:
+    """Creates ``run_dir`` if needed and takes its lock; returns the lock's descriptor (held
+    until the process ends or it is closed). One line of ConfigError where either fails."""
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        fd = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as err:
+        raise ConfigError(f"cannot write to the run directory {run_dir}: {err.strerror}.") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise ConfigError(
+            f"another process is training in {run_dir}: wait for it to finish, or use another "
+            "hydra.run.dir."
+        ) from None
+    return fd
+
+
+def check_resume(cfg: DictConfig, run_dir: Path, has_checkpoint: bool) -> None:
+    """Refuses a ``resume`` setting that does not fit what ``run_dir`` holds."""
+    rows = _has_rows(run_dir / "eval.csv")
+    if cfg.resume is True and not has_checkpoint:
+        raise ConfigError(
+            f"resume=true but {run_dir} holds no checkpoint: run without resume=true "
+            "first, or point hydra.run.dir at the run to continue."
+        )
+    if cfg.resume is False and (has_checkpoint or rows):
+        raise ConfigError(
+            f"{run_dir} already holds a run: pass resume=true to continue it, or choose "
+            "another directory with hydra.run.dir=... (nothing was overwritten)."
+        )
+    if cfg.resume == "auto" and rows and not has_checkpoint:
+        raise ConfigError(
+            f"{run_dir} holds eval.csv rows but no checkpoint to continue them from (it was "
+            f"deleted, or never completed): delete {run_dir / 'eval.csv'} to train the run "
+            "again from its start."
+        )
+
+
+def _has_rows(path: Path) -> bool:
+    try:
+        with open(path, newline="") as file:
+            return next(csv.DictReader(file), None) is not None
+    except (OSError, csv.Error):
+        return False
+
+
+def checkpoint_dir(run_dir: Path) -> Path | None:
+    for name in (CHECKPOINT, CHECKPOINT + ".old"):  # .old: a crash between two renames
+        if (run_dir / name).is_dir():
+            return run_dir / name
+    return None
+
+
+def remove_checkpoint(run_dir: Path) -> None:
+    for suffix in (".tmp", "", ".old"):
+        shutil.rmtree(run_dir / f"{CHECKPOINT}{suffix}", ignore_errors=True)
+
+
+# -- fingerprint ----------------------------------------------------------------------
+
+
+# Settings that do not change what a run computes: a checkpoint may resume under others.
+_RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
+
+
+def fingerprint(cfg: DictConfig) -> dict:
+    """What a checkpoint must have been written by to resume under ``cfg``."""
+    config = OmegaConf.to_container(cfg, resolve=True)
+    for key in _RUN_ONLY_KEYS:
+        config.pop(key, None)
+    return config
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+# -- the buffer as plain state -----------------------------------------------------------
+
+
+def _is_segment_tree(value) -> bool:
+    # torchrl's sum and min trees (its compiled extension) in a PrioritizedSampler's state_dict
+    return type(value).__name__.endswith(("SegmentTreeFp32", "SegmentTreeFp64"))
+
+
+def _plain(state):
+    """``state`` with every segment tree and numpy scalar as a tensor (weights_only-loadable)."""
+    if _is_segment_tree(state):
+        return {"segment_tree": state[torch.arange(state.size)]}
+    if isinstance(state, np.generic):  # e.g. a priority numpy computed: kept as that type
+        return {"numpy_scalar": torch.from_numpy(np.asarray(state))}
+    if isinstance(state, dict):
+        out = type(state)((k, _plain(v)) for k, v in state.items())
+        if hasattr(state, "_metadata"):  # a module's or TensorDict's state_dict: keep it
+            out._metadata = state._metadata
+        return out
+    if isinstance(state, (list, tuple)):
+        return type(state)(_plain(v) for v in state)
+    return state
+
+
+def _unplain(state, template):
+    """Inverse of :func:`_plain`: the trees are the ``template``'s (a fresh state_dict of the
+    same buffer), filled with the saved values."""
+    if isinstance(state, dict) and set(state) == {"segment_tree"}:
+        if not _is_segment_tree(template) or template.size != state["segment_tree"].numel():
+            raise ValueError("a sampler's tree does not fit this buffer")
+        template[torch.arange(template.size)] = state["segment_tree"]
+        return template
+    if isinstance(state, dict) and set(state) == {"numpy_scalar"}:
+        return state["numpy_scalar"].numpy()[()]
+    if isinstance(state, dict):
+        get = template.get if isinstance(template, dict) else lambda key: None
+        out = type(state)((k, _unplain(v, get(k))) for k, v in state.items())
+        if hasattr(state, "_metadata"):
+            out._metadata = state._metadata
+        return out
+    if isinstance(state, (list, tuple)):
+        templates = template if isinstance(template, (list, tuple)) else [None] * len(state)
+        return type(state)(_unplain(v, t) for v, t in zip(state, templates))
+    return state
+
+
+class BufferState:
+    """A replay buffer's state through its public ``state_dict`` / ``load_state_dict``: storage,
+    sampler, writer and generator, with the samplers' trees as tensors (never ``rb.dumps``'s
+    memory maps, which a full disk turns into a SIGBUS, nor its pickles)."""
+
+    def __init__(self, rb: TensorDictReplayBuffer):
+        self.rb = rb
+
+    def state_dict(self) -> dict:
+        return _plain(self.rb.state_dict())
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rb.load_state_dict(_unplain(state, self.rb.state_dict()))
+        storage = self.rb.storage
+        if storage.device == "auto":  # TorchRL resolves "auto" at the first write only
+            storage.device = storage._storage.device  # no public view of the loaded data's device
+
+
+# -- checkpoint ----------------------------------------------------------------------------
+
+
+def _components(learner, rb: TensorDictReplayBuffer, run: dict) -> Checkpoint:
+    torch_payload = StateDictCheckpointAdapter("torch")  # state.pt: loaded with weights_only
+    checkpoint = Checkpoint()
+    checkpoint.register("learner", learner, adapter=torch_payload)
+    checkpoint.register("buffer", BufferState(rb), adapter=torch_payload)
+    checkpoint.register("run", run)  # JSON: counters, the envs' states
+    return checkpoint
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _fsync(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def save_checkpoint(
+    run_dir: Path, cfg: DictConfig, learner, rb: TensorDictReplayBuffer, run: dict
+) -> None:
+    """Writes a complete checkpoint beside the old one, fsyncs it, then swaps them. A failed
+    write (a full disk) raises :class:`CheckpointWriteError` and keeps the old one."""
+    tmp, final, old = (run_dir / f"{CHECKPOINT}{s}" for s in (".tmp", "", ".old"))
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        _components(learner, rb, run).save(tmp, metadata={"config": fingerprint(cfg)})
+        files = sorted(p for p in tmp.rglob("*") if p.is_file())
+        sums = "".join(f"{_sha256(p)}  {p.relative_to(tmp).as_posix()}\n" for p in files)
+        (tmp / SUMS).write_text(sums)
+        for path in [*files, tmp / SUMS, *(p for p in tmp.rglob("*") if p.is_dir()), tmp]:
+            _fsync(path)
+    except (OSError, RuntimeError) as err:  # torch.save reports a failed write as RuntimeError
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise CheckpointWriteError(
+            getattr(err, "errno", None) or errno.EIO,
+            f"could not write a checkpoint ({getattr(err, 'strerror', None) or err})",
+            str(tmp),
+        ) from None
+    if final.exists():
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(final, old)
+    os.replace(tmp, final)
+    shutil.rmtree(old, ignore_errors=True)
+    _fsync(run_dir)
+
+
+def _verify(checkpoint: Path) -> None:
+    """Raises ValueError unless ``checkpoint`` holds exactly the files its SHA256SUMS lists, each
+    a plain file with a matching checksum, and payloads of the two plain kinds only."""
+    found = set()
+    for path in checkpoint.rglob("*"):
+        if path.is_symlink():
+            raise ValueError(f"{path.relative_to(checkpoint)} is a link")
+        if path.is_file():
+            found.add(path.relative_to(checkpoint).as_posix())
+    if SUMS not in found:
+        raise ValueError(f"it has no {SUMS} (a checkpoint of an older trainer holds pickles)")
+    listed = {}
+    for line in (checkpoint / SUMS).read_text().splitlines():
+        digest, _, name = line.partition("  ")
+        listed[name] = digest
+    if found - {SUMS} != set(listed):
+        raise ValueError(f"its files differ from {SUMS}'s: {sorted(found ^ set(listed) - {SUMS})}")
+    for name, digest in listed.items():
+        if name != "manifest.json" and not (
+            name.startswith("components/") and name.endswith(_PAYLOADS)
+        ):
+            raise ValueError(f"{name} is not a file a checkpoint holds")
+        if _sha256(checkpoint / name) != digest:
+            raise ValueError(f"{name} does not match its checksum")
+
+
+def refuse(checkpoint: Path, err: Exception) -> ConfigError:
+    return ConfigError(
+        f"the checkpoint {checkpoint} is damaged or not this trainer's "
+        f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}): refusing "
+        f"to train on it; delete {checkpoint} to start the run afresh."
+    )
+
+
+def read_run_record(cfg: DictConfig, run_dir: Path) -> dict | None:
+    """The run record (seeds, counters, the envs' states) of the checkpoint to resume from,
+    or None where there is none (or ``resume=false``). Refuses, with one line, a checkpoint that
+    is damaged, crafted, or written by another config, before it reads any payload."""
+    checkpoint = checkpoint_dir(run_dir) if cfg.resume else None
+    if checkpoint is None:
+        return None
+    try:
+        _verify(checkpoint)
+        saved = Checkpoint.manifest(checkpoint)["metadata"].get("config", {})
+    except (OSError, ValueError, CheckpointError, KeyError, TypeError, AttributeError) as err:
+        raise refuse(checkpoint, err) from None
+    now = fingerprint(cfg)
+    if saved != now:
+        changed = sorted(
+            k
+            for k in set(_flat(saved)) | set(_flat(now))
+            if _flat(saved).get(k) != _flat(now).get(k)
+        )
+        raise ConfigError(
+            f"the checkpoint in {run_dir} was written by a different config "
+            f"({', '.join(changed[:5])} differ); resume with the same settings, or use "
+            "another hydra.run.dir."
+        )
+    run: dict = {}
+    try:
+        Checkpoint(run=run).load(checkpoint)
+        if not {"seeds", "progress", "running", "iterations", "wall_s", "envs"} <= set(run):
+            raise ValueError("its run record is incomplete")
+    except Exception as err:  # whatever a record that passed its checksums does not fit
+        raise refuse(checkpoint, err) from None
+    return run
+
+
+def load_checkpoint(run_dir: Path, learner, rb: TensorDictReplayBuffer) -> None:
+    """Loads the checkpoint that :func:`read_run_record` read into ``learner`` and ``rb``."""
+    checkpoint = checkpoint_dir(run_dir)
+    try:
+        _verify(checkpoint)  # again: the files are read now
+        _components(learner, rb, {}).load(checkpoint, components=["learner", "buffer"])
+    except Exception as err:  # whatever a payload that passed its checksums does not fit
+        raise refuse(checkpoint, err) from None
+
+
+# -- eval.csv, logger, provenance ------------------------------------------------------------
+
+
+def append_eval_row(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as file:
+        writer = csv.DictWriter(file, EVAL_COLUMNS)
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def _rewrite(path: Path, lines: list[str]) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w", newline="") as file:
+        file.writelines(lines)
+        file.flush()
+        os.fsync(file.fileno())
+    os.replace(tmp, path)
+
+
+def truncate_eval_csv(path: Path, last_episode: int) -> None:
+    """Drops rows written after the checkpoint a resumed run restarts from."""
+    if not path.exists():
+        return
+    with open(path, newline="") as file:
+        lines = file.readlines()
+    if not lines:
+        return
+    header, *rows = lines
+    _rewrite(path, [header, *(r for r in rows if int(r.split(",", 1)[0]) <= last_episode)])
+
+
+def truncate_scalars(run_dir: Path, last_frame: int) -> None:
+    """Drops the CSV logger's scalars logged after the checkpoint (``step`` is the frame count),
+    as :func:`truncate_eval_csv` drops rows: a resumed run logs them again."""
+    for path in (run_dir / "train" / "scalars").rglob("*.csv"):
+        with open(path) as file:
+            lines = [line for line in file if int(line.split(",", 1)[0]) <= last_frame]
+        _rewrite(path, lines)
+
+
+def make_logger(cfg: DictConfig, run_dir: Path):
+    kwargs = {}
+    if cfg.logger.backend == "wandb":
+        kwargs = {"wandb_kwargs": {"offline": True, "project": cfg.logger.project}}
+    try:
+        return get_logger(cfg.logger.backend, str(run_dir), "train", **kwargs)
+    except ImportError as err:
+        raise ConfigError(
+            f"logger={cfg.logger.backend} needs a package that is not installed ({err}); "
+            'install it with pip install -e ".[loggers]" or use logger=csv.'
+        ) from None
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def provenance(mode: str, episode: int) -> dict:
+    """Where and with what this (re)start of a run is computed: results reproduce row for row
+    only on the same CPU kernels (docs/design.md, "What reproduces where")."""
+    versions = {}
+    for package in ("torchrl-dqbs", "torchrl", "tensordict", "gymnasium", "numpy", "hydra-core"):
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "from_episode": episode,
+        "mode": mode,
+        "cpu": _cpu_model(),
+        "machine": platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "torch_cuda": torch.version.cuda,
+        "threads": torch.get_num_threads(),
+        "versions": versions,
+    }
+
+
+def record_provenance(run_dir: Path, entry: dict) -> None:
+    """Appends ``entry`` to the run directory's ``provenance.json``, one entry per start."""
+    path = run_dir / "provenance.json"
+    try:
+        entries = json.loads(path.read_text()) if path.exists() else []
+    except (OSError, ValueError):
+        entries = []  # the record of earlier starts is informative only
+    entries = entries if isinstance(entries, list) else []
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps([*entries, entry], indent=2) + "\n")
+    os.replace(tmp, path)
