@@ -10,6 +10,9 @@ Statistical Precipice" (NeurIPS 2021), for the report, through their library ``r
   ``rliable``'s ``StratifiedIndependentBootstrap`` (each side's runs resampled on their own);
 - :func:`performance_profile`: the fraction of runs whose normalized score exceeds tau,
   with CIs (``rliable.library.create_performance_profile``);
+- :func:`bootstrap_p_value` and :func:`holm`: the two-sided p-value that a percentile
+  bootstrap CI inverts, and Holm's step-down adjustment of a family of p-values, for the
+  report's verdicts after correction for how many comparisons a family makes;
 - :func:`normalize`: returns scaled so that a uniformly random policy scores 0 and the best
   reachable return 1, with the measured :data:`RANDOM_POLICY_RETURN` and
   :data:`BEST_RETURN`; :func:`random_policy_returns` measures the former
@@ -39,7 +42,9 @@ __all__ = [
     "EVAL_GAMMA",
     "EVAL_SEED_OFFSET",
     "RANDOM_POLICY_RETURN",
+    "bootstrap_p_value",
     "discounted_constant_return",
+    "holm",
     "interval_estimates",
     "iqm",
     "mean",
@@ -307,6 +312,32 @@ def performance_profile(
             )
         profiles[key], cis[key] = np.asarray(prof[key], float), np.asarray(ci[key], float)
     return profiles, cis
+
+
+def bootstrap_p_value(distribution) -> float:
+    """Two-sided p-value of "the statistic is 0" from its bootstrap distribution: twice the
+    share of resamples on the far side of 0 (at 0 counts on both sides), at most 1; NaN for
+    an empty distribution. It is the level at which the percentile CI of the same resamples
+    reaches 0: with ``B`` resamples and ``np.percentile``'s interpolation, p < 1 - c implies
+    that the level-c percentile CI excludes 0 on the same side (the tests check it)."""
+    d = np.asarray(distribution, dtype=float).ravel()
+    if d.size == 0:
+        return float("nan")
+    return float(min(1.0, 2 * min(np.mean(d <= 0), np.mean(d >= 0))))
+
+
+def holm(pvalues) -> np.ndarray:
+    """Holm's (1979) step-down adjusted p-values of one family: sorted ascending, the i-th
+    smallest (i = 0, 1, ...) times ``m - i``, made non-decreasing, at most 1; rejecting where
+    the adjusted p is below alpha controls the family-wise error rate at alpha. NaN entries
+    (comparisons without a p-value) stay NaN and do not count in ``m``."""
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, np.nan)
+    idx = np.flatnonzero(np.isfinite(p))
+    order = idx[np.argsort(p[idx], kind="stable")]
+    m = order.size
+    out[order] = np.minimum(1.0, np.maximum.accumulate(p[order] * (m - np.arange(m))))
+    return out
 
 
 def normalize(returns, random_return: float, best_return: float) -> np.ndarray:

@@ -36,7 +36,11 @@ Outputs (in ``--out``, default ``<first dir>/report``):
 - ``versus.csv``: DQBS against DQN, BackwardDQN and MultiBatchDQN, each where the sweep has
   it, per env x buffer (final and AUC): both means, the difference with its 95% bootstrap CI,
   the probability of improvement and the verdict: ``better`` / ``worse`` where the CI of the
-  difference excludes 0, else ``not separated`` (written when no key is swept);
+  difference excludes 0, else ``not separated`` (written when no key is swept); then the
+  p-value from the same bootstrap and the verdict after Holm-Bonferroni correction over all
+  of the report's comparisons (``p_value``, ``p_holm``, ``verdict_holm``;
+  :func:`with_holm`); ``python -m torchrl_dqbs.train.report.verdicts`` corrects families
+  that span several reports (:mod:`.verdicts`);
 - ``runs.csv``: one row per discovered run (status, reason, final, AUC);
 - the statistics of Agarwal et al., "Deep RL at the Edge of the Statistical Precipice"
   (NeurIPS 2021), through rliable (:mod:`torchrl_dqbs.train.stats`; ``--reps`` bootstrap
@@ -57,7 +61,8 @@ Outputs (in ``--out``, default ``<first dir>/report``):
     per buffer and metric, with 95% stratified bootstrap bands.
 
 Notebook use: :func:`load_runs`, :func:`summarize`, :func:`versus`, :func:`plot_comparison`,
-:func:`plot_ablation`, :func:`incomplete_runs`, :func:`run_table`, :func:`cell_statistics`,
+:func:`plot_ablation`, :func:`incomplete_runs`, :func:`difference_test`,
+:func:`with_holm`, :func:`settings_versus`, :func:`run_table`, :func:`cell_statistics`,
 :func:`improvement`, :func:`normalization`, :func:`normalized_runs`, :func:`aggregate`,
 :func:`aggregate_improvement`, :func:`plot_performance_profile`, :func:`write_report`,
 :func:`main`, all importable from here.
@@ -92,12 +97,15 @@ from .tables import (
     bootstrap_ci,
     cell_statistics,
     difference_ci,
+    difference_test,
     improvement,
     normalization,
     normalized_runs,
+    settings_versus,
     summarize,
     verdict,
     versus,
+    with_holm,
 )
 
 __all__ = [
@@ -112,6 +120,7 @@ __all__ = [
     "bootstrap_ci",
     "cell_statistics",
     "difference_ci",
+    "difference_test",
     "discover_runs",
     "improvement",
     "incomplete_runs",
@@ -124,9 +133,11 @@ __all__ = [
     "plot_comparison",
     "plot_performance_profile",
     "run_table",
+    "settings_versus",
     "summarize",
     "swept_keys",
     "verdict",
     "versus",
+    "with_holm",
     "write_report",
 ]

@@ -38,12 +38,13 @@ from .tables import (
     improvement,
     normalization,
     summarize,
+    with_holm,
 )
 
 
 def _versus_csv(frame: pd.DataFrame) -> pd.DataFrame:
     columns = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
-    return frame.round({c: 2 for c in columns})
+    return frame.round({c: 2 for c in columns} | {"p_value": 4, "p_holm": 4})
 
 
 def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
@@ -80,7 +81,8 @@ def write_report(
     _csv_ready(summary).to_csv(written["summary.csv"], index=False)
     written["runs.csv"] = out / "runs.csv"
     _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
-    vs, paper = _versus_table(df), _paper_buffer_table(df)
+    # every verdict this report gives is one family for the correction
+    vs, paper = with_holm(_versus_table(df), _paper_buffer_table(df))
     for name, frame in (("versus.csv", vs), ("paper_buffer.csv", paper)):
         if not frame.empty:
             written[name] = out / name
@@ -95,7 +97,7 @@ def write_report(
         written["improvement.csv"] = out / "improvement.csv"
         _round(poi).to_csv(written["improvement.csv"], index=False)
     written["summary.md"] = out / "summary.md"
-    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs, cells, poi))
+    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs, cells, poi, paper))
 
     norm = normalization(df, best)
     if norm["usable"].any():

@@ -21,6 +21,7 @@ from .tables import (
     _versus_table,
     cell_statistics,
     improvement,
+    with_holm,
 )
 
 
@@ -47,10 +48,11 @@ def summary_markdown(
     vs: pd.DataFrame | None = None,
     cell_table: pd.DataFrame | None = None,
     poi_table: pd.DataFrame | None = None,
+    paper: pd.DataFrame | None = None,
 ) -> str:
-    """``summary.md``; ``vs``, ``cell_table`` and ``poi_table`` are :func:`versus`'s,
-    :func:`cell_statistics`'s and :func:`improvement`'s tables (computed here when not
-    given)."""
+    """``summary.md``; ``vs`` and ``paper`` are the DQBS and paper-buffer tables with their
+    Holm columns (:func:`with_holm`), ``cell_table`` and ``poi_table`` :func:`cell_statistics`'s
+    and :func:`improvement`'s (each computed here when not given)."""
     extra = summary.attrs.get("group_by", [])
     runs = run_table(df)
     n_complete = int((runs["status"] == "complete").sum())
@@ -95,7 +97,7 @@ def summary_markdown(
         n = f"{r['n_seeds']}" + (
             f" (+{r['n_not_complete']} not complete)" if r["n_not_complete"] else ""
         )
-        paper = "-" if not np.isfinite(r["paper_final"]) else f"~{r['paper_final']:.0f}"
+        paper_final = "-" if not np.isfinite(r["paper_final"]) else f"~{r['paper_final']:.0f}"
         cells = [
             env_label(r["env"]),
             r["buffer"],
@@ -106,11 +108,19 @@ def summary_markdown(
             _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
             _fmt(r["auc_mean"]),
             _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]),
-            paper,
+            paper_final,
         ]
         lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    if vs is None:
-        vs = _versus_table(df)
+    if vs is None or paper is None:
+        vs, paper = with_holm(_versus_table(df), _paper_buffer_table(df))
+    n_tests = int(np.isfinite(np.r_[vs.get("p_value", []), paper.get("p_value", [])]).sum())
+    holm_note = (
+        " p = the two-sided p-value of the difference from the same bootstrap resamples "
+        "(twice the share of resamples on the far side of 0: below 0.05 only where the CI "
+        "excludes 0). After Holm = the verdict after Holm-Bonferroni correction over the "
+        f"{n_tests} comparisons of this report (this table and the paper-buffer table, if "
+        "any): better / worse only where the Holm-adjusted p is below 0.05."
+    )
     if not vs.empty:
         lines += [
             "",
@@ -122,12 +132,12 @@ def summary_markdown(
                 "probability of improvement P(DQBS seed > baseline seed) over all seed pairs "
                 "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every baseline seed, "
                 "0.5 = no difference) and the verdict: better / worse where the CI of the "
-                "difference excludes 0, else not separated."
+                "difference excludes 0, else not separated." + holm_note
             ),
             "",
             "| env | buffer | metric | baseline | DQBS | baseline's | DQBS - baseline | 95% CI "
-            "| P(improvement) | verdict |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| P(improvement) | verdict | p | after Holm |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for _, r in vs.iterrows():
             cells = [
@@ -138,7 +148,6 @@ def summary_markdown(
                 *_difference_cells(r),
             ]
             lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    paper = _paper_buffer_table(df)
     if not paper.empty:
         lines += [
             "",
@@ -149,11 +158,12 @@ def summary_markdown(
                 "code's prioritized replay) against itself with `buffer=prioritized` (standard "
                 "PER): difference of the means (paper's - standard) with its 95% CI, P(a seed "
                 "with the paper's buffer > a seed with standard PER) and the verdict, as above."
+                + holm_note
             ),
             "",
             "| env | algo | metric | paper's buffer | standard PER | paper's - standard | "
-            "95% CI | P(improvement) | verdict |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "95% CI | P(improvement) | verdict | p | after Holm |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for _, r in paper.iterrows():
             cells = [
@@ -194,7 +204,8 @@ def summary_markdown(
 
 
 def _difference_cells(r: Any) -> list[str]:
-    """A :func:`versus` row's cells from the two means on: means (n), difference, CI, P, verdict."""
+    """A :func:`versus` row's cells from the two means on: means (n), difference, CI, P,
+    verdict, p-value and the verdict after Holm."""
     return [
         f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
         f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
@@ -202,7 +213,16 @@ def _difference_cells(r: Any) -> list[str]:
         _fmt_ci(r["ci_low"], r["ci_high"]),
         f"{r['p_improvement']:.2f}",
         r["verdict"],
+        fmt_p(r["p_value"]),
+        r["verdict_holm"],
     ]
+
+
+def fmt_p(p: float) -> str:
+    """A p-value for the tables: 3 decimals, ``<0.001`` below that, ``-`` for none."""
+    if not np.isfinite(p):
+        return "-"
+    return "<0.001" if p < 0.001 else f"{p:.3f}"
 
 
 def _ci(r: Any, name: str) -> str:

@@ -142,32 +142,48 @@ def difference_ci(
 ) -> tuple[float, float]:
     """Percentile-bootstrap CI of ``mean(a) - mean(b)``, the seeds of each resampled
     independently (``scipy.stats.bootstrap``, fixed seed); NaN unless both have 2 values."""
+    return difference_test(a, b, confidence, seed, n_resamples)[:2]
+
+
+def difference_test(
+    a: Sequence[float],
+    b: Sequence[float],
+    confidence: float = 0.95,
+    seed: int = 0,
+    n_resamples: int = 9999,
+) -> tuple[float, float, float]:
+    """(ci_low, ci_high, p): :func:`difference_ci` and the two-sided p-value of "the means
+    are equal" from the same resamples (:func:`torchrl_dqbs.train.stats.bootstrap_p_value`),
+    so that p < 1 - ``confidence`` only where that CI excludes 0. Two constant samples: the
+    CI is their difference and p is 0, or 1 if they are equal; NaN unless both have 2 values."""
+    from torchrl_dqbs.train import stats
+
     x, y = (np.asarray(v, dtype=float) for v in (a, b))
     if x.size < 2 or y.size < 2:
-        return math.nan, math.nan
+        return math.nan, math.nan, math.nan
     if np.all(x == x[0]) and np.all(y == y[0]):
-        return float(x[0] - y[0]), float(x[0] - y[0])
+        d = float(x[0] - y[0])
+        return d, d, float(d == 0)
     res = _percentile_bootstrap(
         (x, y), lambda u, v, axis: u.mean(axis) - v.mean(axis), confidence, seed, n_resamples
     )
-    return float(res.confidence_interval.low), float(res.confidence_interval.high)
+    p = stats.bootstrap_p_value(res.bootstrap_distribution)
+    return float(res.confidence_interval.low), float(res.confidence_interval.high), p
 
 
 def versus(
     df: pd.DataFrame, algo: str = "dqbs", baseline: str = "dqn", *, between: str = "algo"
 ) -> pd.DataFrame:
     """``algo`` against ``baseline`` per env x buffer, for final and AUC: both means, their
-    difference with its 95% bootstrap CI (:func:`difference_ci`) and the probability of
-    improvement P(a seed of ``algo`` ends above a seed of ``baseline``), the Mann-Whitney
-    U statistic over n_a * n_b (ties count half). Cells lacking either side are left out.
+    difference with its 95% bootstrap CI and p-value (:func:`difference_test`), the probability
+    of improvement P(a seed of ``algo`` ends above a seed of ``baseline``), the Mann-Whitney
+    U statistic over n_a * n_b (ties count half), and the verdict. Cells lacking either side are left out.
     Raises :class:`ReportError` where an ablation key varies inside a cell: its seeds
     would not be one sample.
 
     ``between="buffer"``: ``algo`` and ``baseline`` are two buffers, compared per env x
     algorithm (the table's ``buffer`` column then holds the algorithm, ``algo`` and
     ``baseline`` the buffers)."""
-    from scipy import stats
-
     if between not in ("algo", "buffer"):
         raise ValueError(f"between={between!r} is invalid: 'algo' or 'buffer'.")
     within = "buffer" if between == "algo" else "algo"
@@ -192,45 +208,52 @@ def versus(
             continue
         for metric in ("final", "auc"):
             x, y = ours[metric].to_numpy(float), base[metric].to_numpy(float)
-            lo, hi = difference_ci(x, y)
-            u = stats.mannwhitneyu(x, y, alternative="two-sided").statistic
-            rows.append(
-                {
-                    "env": env,
-                    "buffer": buf,
-                    "metric": metric,
-                    "algo": algo,
-                    "baseline": baseline,
-                    "n_algo": x.size,
-                    "n_baseline": y.size,
-                    "algo_mean": x.mean(),
-                    "baseline_mean": y.mean(),
-                    "difference": x.mean() - y.mean(),
-                    "ci_low": lo,
-                    "ci_high": hi,
-                    "p_improvement": float(u) / (x.size * y.size),
-                    "verdict": verdict(lo, hi),
-                }
-            )
-    return pd.DataFrame(
-        rows,
-        columns=[
-            "env",
-            "buffer",
-            "metric",
-            "algo",
-            "baseline",
-            "n_algo",
-            "n_baseline",
-            "algo_mean",
-            "baseline_mean",
-            "difference",
-            "ci_low",
-            "ci_high",
-            "p_improvement",
-            "verdict",
-        ],
-    )
+            keys = {"env": env, "buffer": buf, "metric": metric}
+            rows.append(_comparison(x, y, **keys, algo=algo, baseline=baseline))
+    return pd.DataFrame(rows, columns=list(VERSUS_COLUMNS))
+
+
+def _comparison(x: np.ndarray, y: np.ndarray, **keys: Any) -> dict[str, Any]:
+    """One comparison row: ``keys``, then the sizes and means of ``x`` and ``y``, their
+    difference with its CI and p-value (:func:`difference_test`), P(improvement) (Mann-Whitney
+    U / (n_x n_y), ties half) and the verdict."""
+    from scipy import stats
+
+    lo, hi, p = difference_test(x, y)
+    u = stats.mannwhitneyu(x, y, alternative="two-sided").statistic
+    return {
+        **keys,
+        "n_algo": x.size,
+        "n_baseline": y.size,
+        "algo_mean": x.mean(),
+        "baseline_mean": y.mean(),
+        "difference": x.mean() - y.mean(),
+        "ci_low": lo,
+        "ci_high": hi,
+        "p_improvement": float(u) / (x.size * y.size),
+        "verdict": verdict(lo, hi),
+        "p_value": p,
+    }
+
+
+#: The columns of :func:`versus`; :func:`with_holm` adds ``p_holm`` and ``verdict_holm``.
+VERSUS_COLUMNS: tuple[str, ...] = (
+    "env",
+    "buffer",
+    "metric",
+    "algo",
+    "baseline",
+    "n_algo",
+    "n_baseline",
+    "algo_mean",
+    "baseline_mean",
+    "difference",
+    "ci_low",
+    "ci_high",
+    "p_improvement",
+    "verdict",
+    "p_value",
+)
 
 
 def verdict(ci_low: float, ci_high: float) -> str:
@@ -239,6 +262,34 @@ def verdict(ci_low: float, ci_high: float) -> str:
     if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
         return "-"
     return "better" if ci_low > 0 else "worse" if ci_high < 0 else "not separated"
+
+
+def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
+    """The frames (each with ``p_value`` and ``verdict``) as ONE family of comparisons,
+    corrected by Holm-Bonferroni: each gains ``p_holm`` (the Holm-adjusted p over the rows of
+    all frames, :func:`torchrl_dqbs.train.stats.holm`) and ``verdict_holm``, its ``verdict``
+    where ``p_holm < alpha`` and ``not separated`` elsewhere (``-`` without a p-value). With
+    alpha = 1 - the CIs' confidence, a raw p below alpha implies a better / worse verdict, so
+    correction only ever turns better or worse into not separated."""
+    from torchrl_dqbs.train import stats
+
+    sizes = [len(f) for f in frames]
+    raw = [q for f in frames if len(f) for q in f["p_value"].to_numpy(float)]
+    adjusted = stats.holm(raw)
+    out, start = [], 0
+    for frame, n in zip(frames, sizes):
+        f = frame.copy()
+        if not n:  # an empty table (no such comparison) has no columns to add to
+            out.append(f)
+            continue
+        f["p_holm"] = adjusted[start : start + n]
+        f["verdict_holm"] = [
+            "-" if not np.isfinite(q) else v if q < alpha else "not separated"
+            for v, q in zip(f["verdict"], f["p_holm"])
+        ]
+        out.append(f)
+        start += n
+    return out
 
 
 def _versus_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -422,6 +473,33 @@ def improvement(
             "ci_high",
         ],
     )
+
+
+def settings_versus(
+    df: pd.DataFrame, group_by: Sequence[str] | None = None, algo: str = "dqbs"
+) -> pd.DataFrame:
+    """An ablation's comparisons: per env x buffer, ``algo`` at each swept setting against
+    each other group of the cell (the pairs of :func:`improvement`), as :func:`versus` rows
+    (difference of the means, its 95% bootstrap CI, p-value, P(improvement), verdict) with
+    ``algo_setting`` and ``baseline_setting``."""
+    extra = _resolve_group_by(df, group_by)
+    runs = _complete_runs(df, extra)
+    rows = []
+    cells = sorted(
+        {g[:2] for g in runs["_gkey"]},
+        key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)),
+    )
+    for env, buf in cells:
+        here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
+        for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
+            xa, xb = here[here["_gkey"] == a], here[here["_gkey"] == b]
+            for metric in METRICS:
+                x, y = xa[metric].to_numpy(float), xb[metric].to_numpy(float)
+                keys = {"env": env, "buffer": buf, "metric": metric, "algo": a[2]}
+                row = _comparison(x, y, **keys, baseline=b[2])
+                row.update(algo_setting=_setting(a, extra), baseline_setting=_setting(b, extra))
+                rows.append(row)
+    return pd.DataFrame(rows, columns=[*VERSUS_COLUMNS, "algo_setting", "baseline_setting"])
 
 
 def normalization(df: pd.DataFrame, best: Mapping[str, float] | None = None) -> pd.DataFrame:
