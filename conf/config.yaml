@@ -54,6 +54,7 @@ eval:
   interval: 5     # episodes between evaluations (and checkpoints)
   episodes: 5     # greedy episodes per evaluation
   gamma: 0.999    # discount of the reported return
+  seed_offset: 1000000  # the evaluation env of seed s is seeded s + this (its episode i: + i)
 
 progress: true    # tqdm bar over episodes
 

@@ -2,7 +2,7 @@
 """A uniformly random policy's evaluation return per env, with the trainer's evaluation
 protocol (torchrl_dqbs.train.stats.random_policy_returns: episodes seeded as the trainer's
 evaluation env seeds them, returns discounted by 0.999). The report normalizes scores
-with the numbers this prints (torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN).
+with the numbers this prints, kept as each env's random_return in conf/env/<env>.yaml.
 
     python scripts/random_policy_returns.py                 # 25 episodes x 4 seeds per env
     python scripts/random_policy_returns.py --env cartpole --episodes 50 --seeds 227
@@ -15,7 +15,10 @@ import sys
 
 import numpy as np
 
-from torchrl_dqbs.train.stats import ENV_IDS, EVAL_GAMMA, random_policy_returns
+from torchrl_dqbs.train import catalog
+from torchrl_dqbs.train.stats import EVAL_GAMMA, random_policy_returns
+
+ENV_IDS = {name: env.id for name, env in catalog.envs().items()}
 
 
 def main(argv=None) -> int:

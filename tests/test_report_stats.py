@@ -14,9 +14,11 @@ pytest.importorskip("rliable")
 from rliable import metrics
 
 from tests.test_report import PNG_MAGIC, SEEDS, curve, make_run
-from torchrl_dqbs.train import report, stats
+from torchrl_dqbs.train import catalog, report, stats
 
 REPS = 500  # enough for the checks below, cheap on 2 cores
+#: 200 steps of +1 at gamma 0.999, by hand: CartPole-v0's best return, MountainCar-v0's floor
+STEPS_200 = sum(0.999**t for t in range(200))
 
 
 # --------------------------------------------------------------------------- estimators
@@ -127,11 +129,6 @@ def test_performance_profile():
 
 
 def test_normalization_arithmetic():
-    # CartPole: 200 steps of +1 at gamma 0.999
-    assert stats.CARTPOLE_BEST == pytest.approx(sum(0.999**t for t in range(200)))
-    assert stats.CARTPOLE_BEST == pytest.approx(181.3512, abs=1e-4)
-    assert stats.discounted_constant_return(3, -1.0, 0.5) == pytest.approx(-1.75)
-    assert stats.discounted_constant_return(5, 2.0, 1.0) == 10.0
     # (R - random) / (best - random): random 20, best 180 -> 100 is 0.5, 20 is 0, 180 is 1
     assert stats.normalize([20.0, 100.0, 180.0, 0.0], 20.0, 180.0) == pytest.approx(
         [0.0, 0.5, 1.0, -0.125]
@@ -140,15 +137,6 @@ def test_normalization_arithmetic():
     assert stats.normalize(-250.0, -400.0, -100.0) == pytest.approx(0.5)
     with pytest.raises(ValueError, match="not above"):
         stats.normalize([1.0], -181.35, -181.35)
-    # the measured constants: MountainCar's random return is exact, the others sit inside
-    # their CI and below the best reachable
-    assert stats.RANDOM_POLICY_RETURN["mountaincar"][0] == pytest.approx(
-        -stats.discounted_constant_return(200)
-    )
-    for env, (m, lo, hi, n) in stats.RANDOM_POLICY_RETURN.items():
-        assert lo <= m <= hi and n == 100, env
-    assert stats.RANDOM_POLICY_RETURN["cartpole"][0] < stats.CARTPOLE_BEST
-    assert stats.RANDOM_POLICY_RETURN["acrobot"][0] >= -stats.discounted_constant_return(500)
 
 
 def test_random_policy_returns_follow_the_eval_protocol():
@@ -161,7 +149,7 @@ def test_random_policy_returns_follow_the_eval_protocol():
 
     r = stats.random_policy_returns("CartPole-v0", episodes=3, seed=227)
     assert r.shape == (3,)
-    assert (r >= 1.0).all() and (r <= stats.CARTPOLE_BEST + 1e-9).all()
+    assert (r >= 1.0).all() and (r <= STEPS_200 + 1e-9).all()
     assert (stats.random_policy_returns("CartPole-v0", episodes=3, seed=227) == r).all()
     steps = [np.log(1 - v * (1 - 0.999)) / np.log(0.999) for v in r]
     assert steps == pytest.approx(np.round(steps), abs=1e-6)
@@ -237,16 +225,16 @@ def test_normalized_aggregates(two_env_sweep):
     root, finals = two_env_sweep
     df = report.load_runs(root)
     norm = report.normalization(df).set_index("env")
-    assert norm.loc["cartpole", "best"] == pytest.approx(stats.CARTPOLE_BEST)
+    assert norm.loc["cartpole", "best"] == pytest.approx(STEPS_200)
     assert norm.loc["acrobot", "best"] == -100.0  # the best final in the data
     assert "observed" in norm.loc["acrobot", "best_source"]
     assert (
         report.normalization(df, {"acrobot": -60.0}).set_index("env").loc["acrobot", "best"] == -60
     )
     runs = report.normalized_runs(df)
-    r_cp, r_ac = stats.RANDOM_POLICY_RETURN["cartpole"][0], stats.RANDOM_POLICY_RETURN["acrobot"][0]
+    r_cp, r_ac = (catalog.envs()[e].random_return[0] for e in ("cartpole", "acrobot"))
     hand = {
-        ("cartpole", a): [(f - r_cp) / (stats.CARTPOLE_BEST - r_cp) for f in fs]
+        ("cartpole", a): [(f - r_cp) / (STEPS_200 - r_cp) for f in fs]
         for (e, a), fs in finals.items()
         if e == "cartpole"
     }

@@ -1,3 +1,14 @@
 name: mountaincar
 id: MountainCar-v0
 episodes: 400     # as in the paper's figure
+# Facts for the report and torchrl_dqbs.train.stats (torchrl_dqbs/train/catalog.py), not
+# training settings. random_return: a uniformly random policy's evaluation return, mean and
+# 95% percentile-bootstrap CI (scipy, 9999 resamples, seed 0) over its episodes, measured with
+# scripts/random_policy_returns.py --episodes 25 (seeds 227, 222, 1003, 1123; episodes seeded
+# as the trainer's evaluation episodes; returns discounted by 0.999), 2026-12-15:
+# a random policy never reaches the flag in 200 steps, so every episode returns exactly
+# -(1 - 0.999**200) / (1 - 0.999).
+random_return: {mean: -181.35117052136425, ci: [-181.35117052136425, -181.35117052136425], episodes: 100}
+# not known exactly (the shortest climb depends on the start state): the report uses the
+# best final return observed in the data it reads, or --best
+best_return: null

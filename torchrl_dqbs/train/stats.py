@@ -14,9 +14,9 @@ Statistical Precipice" (NeurIPS 2021), for the report, through their library ``r
   bootstrap CI inverts, and Holm's step-down adjustment of a family of p-values, for the
   report's verdicts after correction for how many comparisons a family makes;
 - :func:`normalize`: returns scaled so that a uniformly random policy scores 0 and the best
-  reachable return 1, with the measured :data:`RANDOM_POLICY_RETURN` and
-  :data:`BEST_RETURN`; :func:`random_policy_returns` measures the former
-  (``scripts/random_policy_returns.py``).
+  reachable return 1, with each env's measured ``random_return`` and its ``best_return``
+  (``conf/env/<name>.yaml``, read by :mod:`torchrl_dqbs.train.catalog`);
+  :func:`random_policy_returns` measures the former (``scripts/random_policy_returns.py``).
 
 IQM is ``rliable.metrics.aggregate_iqm``, i.e. ``scipy.stats.trim_mean(x, 0.25)`` over all
 runs and tasks: ``floor(n / 4)`` values are cut from each end (n = 4 seeds: the mean of the
@@ -36,14 +36,8 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 
 __all__ = [
-    "BEST_RETURN",
-    "CARTPOLE_BEST",
-    "ENV_IDS",
     "EVAL_GAMMA",
-    "EVAL_SEED_OFFSET",
-    "RANDOM_POLICY_RETURN",
     "bootstrap_p_value",
-    "discounted_constant_return",
     "holm",
     "interval_estimates",
     "iqm",
@@ -58,67 +52,6 @@ __all__ = [
 
 #: The discount of the evaluation's returns (``conf/config.yaml``: ``eval.gamma``).
 EVAL_GAMMA = 0.999
-#: The trainer seeds its evaluation env with ``seed + EVAL_SEED_OFFSET`` (``trainer.train``)
-#: and its ``EpisodeSeeds`` wrapper seeds episode i of it with that + i.
-EVAL_SEED_OFFSET = 1_000_000
-ENV_IDS = {
-    "cartpole": "CartPole-v0",
-    "acrobot": "Acrobot-v1",
-    "mountaincar": "MountainCar-v0",
-    "cartpole_v1": "CartPole-v1",
-    "lunarlander": "LunarLander-v3",
-}
-
-
-def discounted_constant_return(steps: int, reward: float = 1.0, gamma: float = EVAL_GAMMA) -> float:
-    """The return of ``steps`` rewards ``reward`` discounted by ``gamma``:
-    ``reward * (1 - gamma**steps) / (1 - gamma)``."""
-    if gamma == 1:
-        return float(reward * steps)
-    return float(reward * (1 - gamma**steps) / (1 - gamma))
-
-
-#: CartPole-v0's best reachable evaluation return: balancing for its 200 steps, +1 each,
-#: discounted by 0.999: (1 - 0.999**200) / (1 - 0.999) = 181.351...
-CARTPOLE_BEST = discounted_constant_return(200)
-
-#: The best reachable evaluation return per env (trainer config name), for normalization.
-#: None: not known exactly (Acrobot-v1, MountainCar-v0: the shortest swing-up / climb
-#: depends on the start state); the report then uses the best final return observed over
-#: all complete runs of that env in the data it reads, and says so.
-BEST_RETURN: dict[str, float | None] = {
-    "cartpole": CARTPOLE_BEST,
-    "acrobot": None,
-    "mountaincar": None,
-}
-
-#: A uniformly random policy's evaluation return per env: mean, 95% percentile-bootstrap CI
-#: of the mean (scipy, 9999 resamples, seed 0), and the number of episodes. Measured on
-#: 2026-12-15 (gymnasium 1.4.0) with
-#:     python scripts/random_policy_returns.py --episodes 25
-#: 25 episodes for each of the seeds 227, 222, 1003, 1123 (100 per env), each episode seeded
-#: as the trainer seeds its evaluation episodes (seed + 1_000_000 + i, i = 0..24), actions
-#: drawn by the env's action space seeded with the run seed, returns discounted by 0.999.
-#: It printed:
-#:     CartPole-v0      mean 22.263  95% CI [19.880, 24.871]  std 12.84  min 8.96  max 74.15  n 100
-#:     Acrobot-v1       mean -392.489  95% CI [-393.467, -391.202]  std 5.89  min -393.62  max -351.58  n 100
-#:     MountainCar-v0   mean -181.351  95% CI [-181.351, -181.351]  std 0.00  min -181.35  max -181.35  n 100
-#: (MountainCar: a random policy never reaches the flag in its 200 steps, so every episode
-#: returns exactly -(1 - 0.999**200) / (1 - 0.999); Acrobot: most episodes run the full 500
-#: steps, -(1 - 0.999**500) / (1 - 0.999) = -393.62.)
-#: and on 2026-12-17, for the envs beyond the paper, ``--env cartpole_v1`` and
-#: ``--env lunarlander --gamma 1.0``:
-#:     CartPole-v1      mean 22.263  95% CI [19.880, 24.871]  std 12.84  min 8.96  max 74.15  n 100
-#:     LunarLander-v3   mean -199.863  95% CI [-220.768, -179.491]  std 106.28  min -474.49  max 31.59  n 100
-RANDOM_POLICY_RETURN: dict[str, tuple[float, float, float, int]] = {
-    "cartpole": (22.263, 19.880, 24.871, 100),
-    "acrobot": (-392.489, -393.467, -391.202, 100),
-    "mountaincar": (-CARTPOLE_BEST, -CARTPOLE_BEST, -CARTPOLE_BEST, 100),  # -181.351, exact
-    # random episodes end long before CartPole-v1's 500 steps: the same values as v0's
-    "cartpole_v1": (22.263, 19.880, 24.871, 100),
-    # undiscounted (--gamma 1.0), as experiment=lunarlander evaluates (eval.gamma=1.0)
-    "lunarlander": (-199.863, -220.768, -179.491, 100),
-}
 
 
 # --------------------------------------------------------------------------- random policy
@@ -130,7 +63,7 @@ def random_policy_returns(
     """Discounted returns of ``episodes`` episodes of a uniformly random policy, played with
     the trainer's evaluation protocol: the env is ``gym.make(env_id)`` wrapped in the
     trainer's :class:`~torchrl_dqbs.train.trainer.EpisodeSeeds` with the evaluation env's
-    seed ``seed + EVAL_SEED_OFFSET`` (so episode i starts as the run ``seed``'s evaluation
+    seed ``seed`` + ``eval.seed_offset`` of ``conf/config.yaml`` (so episode i starts as the run ``seed``'s evaluation
     episode i does), each episode runs to termination or truncation, and its rewards are
     discounted by ``gamma`` (``trainer.evaluate``). Actions come from the env's action space,
     seeded with ``seed``."""
@@ -138,11 +71,12 @@ def random_policy_returns(
 
     import gymnasium as gym
 
+    from torchrl_dqbs.train.catalog import eval_seed_offset
     from torchrl_dqbs.train.trainer import EpisodeSeeds
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date"
-        env = EpisodeSeeds(gym.make(env_id), seed + EVAL_SEED_OFFSET)
+        env = EpisodeSeeds(gym.make(env_id), seed + eval_seed_offset())
     env.action_space.seed(seed)
     out = np.empty(episodes, dtype=float)
     try:

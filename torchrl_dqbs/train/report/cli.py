@@ -11,6 +11,8 @@ from typing import Any
 
 import pandas as pd
 
+from torchrl_dqbs.train.catalog import CatalogError
+
 from .figures import (
     _cells,
     plot_ablation,
@@ -216,7 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         written = write_report(
             args.dirs, args.out, args.group_by, reps=args.reps, best=_parse_best(args.best)
         )
-    except ReportError as e:
+    except (ReportError, CatalogError) as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2
     out_dir = written["summary.md"].parent

@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from torchrl_dqbs.train import catalog
+
 from .runs import (
-    _ALGO_COLORS,
     _ALGO_ORDER,
     _BUFFER_ORDER,
     _ENV_ORDER,
@@ -139,7 +140,11 @@ def _colors(gkeys: list[tuple], extra: Sequence[str]) -> dict[tuple, Any]:
 
     if not extra:
         cycle = colormaps["tab10"].colors
-        return {g: _ALGO_COLORS.get(g[2], cycle[i % len(cycle)]) for i, g in enumerate(gkeys)}
+        algos = catalog.algos()
+        return {
+            g: getattr(algos.get(g[2]), "colour", None) or cycle[i % len(cycle)]
+            for i, g in enumerate(gkeys)
+        }
     out = {}
     by_cell: dict[tuple, list[tuple]] = {}
     for g in gkeys:

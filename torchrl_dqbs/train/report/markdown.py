@@ -345,7 +345,7 @@ def aggregate_markdown(
     """``aggregate.md``: the normalization constants, the across-env aggregates
     (:func:`aggregate`) and the average probability of improvement
     (:func:`aggregate_improvement`)."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train import catalog
 
     extra = agg.attrs.get("group_by", [])
     lines = [
@@ -365,9 +365,10 @@ def aggregate_markdown(
             "reachable return. The random policy's return is MEASURED with the trainer's "
             "evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: "
             "25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation "
-            "episodes, returns discounted by 0.999; `torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`, "
+            "episodes, returns discounted by 0.999; `random_return` in `conf/env/<env>.yaml`, "
             "mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 "
-            f"((1 - 0.999^200) / (1 - 0.999) = {stats.CARTPOLE_BEST:.2f}); for Acrobot-v1 and "
+            "((1 - 0.999^200) / (1 - 0.999) = "
+            f"{catalog.envs()['cartpole'].best_return:.2f}); for Acrobot-v1 and "
             "MountainCar-v0 it is not known exactly, and is the best final return observed over "
             "all complete runs of that env in these data (unless given with `--best ENV=VALUE`): "
             "the normalized scores there are relative to the best run in this report, so they "

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from torchrl_dqbs.train import catalog
+
 #: Config keys (dotted) of the ablations; a sweep "swept" those that vary in a cell.
 #: ``episodes`` is included so that runs of different lengths are never averaged together.
 ABLATION_KEYS: tuple[str, ...] = (
@@ -70,38 +72,15 @@ _CONFIG_PATHS = {  # column -> dotted config key
 }
 
 
-ENV_LABELS = {
-    "cartpole": "CartPole-v0",
-    "acrobot": "Acrobot-v1",
-    "mountaincar": "MountainCar-v0",
-    "cartpole_v1": "CartPole-v1",
-    "lunarlander": "LunarLander-v3",
-}
-
-
-ALGO_LABELS = {
-    "dqn": "DQN",
-    "backward_dqn": "BackwardDQN",
-    "multibatch_dqn": "MultiBatchDQN",
-    "dqbs": "DQBS",
-}
-
-
-_ENV_ORDER = list(ENV_LABELS)
+#: The order of the tables and figures: the paper's Figure 2 (its envs, buffers and
+#: algorithms), then anything else by name.
+_ENV_ORDER = ["cartpole", "acrobot", "mountaincar"]
 
 
 _BUFFER_ORDER = ["random", "prioritized", "paper_prioritized"]
 
 
 _ALGO_ORDER = ["dqn", "backward_dqn", "multibatch_dqn", "dqbs"]
-
-
-_ALGO_COLORS = {
-    "dqn": "tab:blue",
-    "backward_dqn": "tab:orange",
-    "multibatch_dqn": "tab:green",
-    "dqbs": "tab:red",
-}
 
 
 #: The paper's Figure 2 at the last episode, read by eye off its plots (APPROXIMATE:
@@ -134,11 +113,6 @@ PAPER_FIGURE2_FINAL: dict[tuple[str, str, str], float] = {
     ("mountaincar", "prioritized", "multibatch_dqn"): -181.0,
     ("mountaincar", "prioritized", "dqbs"): -167.0,
 }
-
-
-#: The paper's training length per env: its Figure-2 value is shown only for groups
-#: whose runs were configured to train exactly that long.
-PAPER_EPISODES: dict[str, int] = {"cartpole": 200, "acrobot": 200, "mountaincar": 400}
 
 
 class ReportError(Exception):
@@ -455,11 +429,15 @@ def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def env_label(env: Any) -> str:
-    return ENV_LABELS.get(env, str(env))
+    """An env's gymnasium id (``conf/env/<env>.yaml``), else its name as given."""
+    known = catalog.envs().get(env)
+    return known.id if known else str(env)
 
 
 def algo_label(algo: Any) -> str:
-    return ALGO_LABELS.get(algo, str(algo))
+    """An algorithm's ``label`` (``conf/algo/<algo>.yaml``), else its name as given."""
+    known = catalog.algos().get(algo)
+    return known.label if known else str(algo)
 
 
 def _fmt_value(v: Any) -> str:

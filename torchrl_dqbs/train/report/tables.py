@@ -13,12 +13,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from torchrl_dqbs.train import catalog
+
 from .runs import (
     _ALGO_ORDER,
     _BUFFER_ORDER,
     _ENV_ORDER,
     CELL_KEYS,
-    PAPER_EPISODES,
     PAPER_FIGURE2_FINAL,
     ReportError,
     _fmt_value,
@@ -51,7 +52,8 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
     (complete runs), seeds, n_not_complete, final smoothed return and normalized AUC
     (mean, sample std, 95% bootstrap CI low/high; CI NaN for n < 2), and ``paper_final``
     (the paper's Figure 2 at the last episode, approximate; NaN where it has none,
-    where the runs' ``episodes`` is not the paper's length, :data:`PAPER_EPISODES`, and
+    where the runs' ``episodes`` is not the paper's length (the env's default ``episodes``,
+    ``conf/env/<env>.yaml``), and
     in an ablation: a cell whose grouping keys vary holds runs at other settings than
     Figure 2's, and Figure 2's value is not theirs).
     ``df.attrs['group_by']`` names the extra keys used."""
@@ -83,8 +85,10 @@ def summarize(df: pd.DataFrame, group_by: Sequence[str] | None = None) -> pd.Dat
         # the paper's prioritized panels were made with its own buffer: paper_prioritized's too
         figure2_buffer = "prioritized" if gkey[1] == "paper_prioritized" else gkey[1]
         paper = PAPER_FIGURE2_FINAL.get((gkey[0], figure2_buffer, gkey[2]), math.nan)
+        env_facts = catalog.envs().get(gkey[0])
         at_paper_settings = (
-            lengths == {PAPER_EPISODES.get(gkey[0])}
+            env_facts is not None
+            and lengths == {env_facts.episodes}
             and groups_per_cell[gkey[: len(CELL_KEYS)]] == 1
         )
         row["paper_final"] = paper if at_paper_settings else math.nan
@@ -503,24 +507,23 @@ def settings_versus(
 
 
 def normalization(df: pd.DataFrame, best: Mapping[str, float] | None = None) -> pd.DataFrame:
-    """Per env of the complete runs: the random policy's return (measured,
-    :data:`torchrl_dqbs.train.stats.RANDOM_POLICY_RETURN`), the best reachable return and
-    where it comes from: ``best`` (e.g. a literature value given with ``--best``), else the
-    exact value where known (:data:`~torchrl_dqbs.train.stats.BEST_RETURN`, CartPole), else
-    the best final return observed over all complete runs of that env in these data.
-    ``usable`` is False where the env has no random-policy value or best <= random."""
-    from torchrl_dqbs.train import stats
-
+    """Per env of the complete runs: the random policy's return (measured, the env's
+    ``random_return`` in ``conf/env/<env>.yaml``), the best reachable return and where it
+    comes from: ``best`` (e.g. a literature value given with ``--best``), else the env's
+    ``best_return`` where it is known exactly (CartPole), else the best final return observed
+    over all complete runs of that env in these data. ``usable`` is False where the env has
+    no random-policy value or best <= random."""
     best = dict(best or {})
     runs = _complete_runs(df, [])
     rows = []
     for env in sorted(runs["env"].unique(), key=lambda e: _order(e, _ENV_ORDER)):
         finals = runs.loc[runs["env"] == env, "final"].to_numpy(float)
-        rnd = stats.RANDOM_POLICY_RETURN.get(env)
+        facts = catalog.envs().get(env)
+        rnd = facts.random_return if facts else None
         if env in best:
             b, src = float(best[env]), "given (--best)"
-        elif stats.BEST_RETURN.get(env) is not None:
-            b, src = float(stats.BEST_RETURN[env]), "exact: 200 steps of +1 at gamma 0.999"
+        elif facts is not None and facts.best_return is not None:
+            b, src = facts.best_return, facts.best_return_source
         else:
             b, src = (
                 float(np.max(finals)),

@@ -41,6 +41,8 @@ from typing import Any
 
 import pandas as pd
 
+from torchrl_dqbs.train.catalog import CatalogError
+
 from .runs import ReportError, _fmt_value, algo_label, env_label, load_runs
 from .tables import (
     VERSUS_COLUMNS,
@@ -203,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         families = read_families(args.families)
         table = family_verdicts(families)
-    except ReportError as e:
+    except (ReportError, CatalogError) as e:
         print(f"verdicts: error: {e}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else Path(args.families).parent

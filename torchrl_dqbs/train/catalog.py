@@ -1,0 +1,129 @@
+"""Facts about the envs, the algorithms and the evaluation, read from the repository's
+``conf/`` (beside ``train.py``), the files the trainer composes its config from.
+
+The trainer reads them through its composed Hydra config (``cfg.env.id``, ``cfg.env.episodes``,
+``cfg.eval.seed_offset``); the report and :mod:`torchrl_dqbs.train.stats` read them here, by
+config name, so that they also serve run directories whose saved config predates a fact:
+
+- ``conf/env/<name>.yaml``: ``id`` (the gymnasium id, also the env's label in tables and
+  figures), ``episodes`` (the default training length; the paper's for its three envs),
+  ``random_return`` (a uniformly random policy's measured evaluation return: ``mean``, its
+  95% ``ci`` and the ``episodes`` behind it) and ``best_return`` (the best reachable
+  evaluation return, ``value`` and ``source``; null where it is not known exactly);
+- ``conf/algo/<name>.yaml``: ``label`` and ``colour`` (matplotlib's) in tables and figures;
+- ``conf/config.yaml``: ``eval.seed_offset`` (the evaluation env of seed s is seeded with
+  s + offset, its episode i with s + offset + i).
+
+A new env is one file in ``conf/env/``. Reading needs only pyyaml.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+#: The repository's Hydra config directory, beside ``train.py``.
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+
+class CatalogError(ValueError):
+    """A fact file in ``conf/`` is missing or malformed (one line: which file, what is wrong)."""
+
+
+@dataclass(frozen=True)
+class Env:
+    name: str
+    id: str
+    episodes: int
+    #: (mean, ci_low, ci_high, episodes) of a uniformly random policy, or None (not measured)
+    random_return: tuple[float, float, float, int] | None
+    best_return: float | None
+    best_return_source: str | None
+
+
+@dataclass(frozen=True)
+class Algo:
+    name: str
+    label: str
+    colour: str | None
+
+
+def _load(path: Path) -> dict[str, Any]:
+    import yaml
+
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise CatalogError(f"cannot read {path}: {type(e).__name__}: {e}".splitlines()[0]) from None
+    if not isinstance(data, dict):
+        raise CatalogError(f"{path}: expected a mapping")
+    return data
+
+
+def _files(group: str) -> list[Path]:
+    files = sorted((CONF_DIR / group).glob("*.yaml"))
+    if not files:
+        raise CatalogError(
+            f"no {group} files in {CONF_DIR / group}: the facts are read from the repository's "
+            "conf/ beside train.py (run from a checkout, e.g. pip install -e .)"
+        )
+    return files
+
+
+def _env(path: Path) -> Env:
+    d = _load(path)
+    try:
+        rnd, best = d.get("random_return"), d.get("best_return")
+        return Env(
+            name=str(d["name"]),
+            id=str(d["id"]),
+            episodes=int(d["episodes"]),
+            random_return=None
+            if rnd is None
+            else (
+                float(rnd["mean"]),
+                float(rnd["ci"][0]),
+                float(rnd["ci"][1]),
+                int(rnd["episodes"]),
+            ),
+            best_return=None if best is None else float(best["value"]),
+            best_return_source=None if best is None else str(best["source"]),
+        )
+    except (KeyError, IndexError, TypeError, ValueError) as e:
+        raise CatalogError(
+            f"{path}: needs name, id, episodes; random_return as {{mean, ci: [low, high], "
+            f"episodes}} and best_return as {{value, source}} or null ({type(e).__name__}: {e})"
+        ) from None
+
+
+@functools.cache
+def envs() -> dict[str, Env]:
+    """Every env of ``conf/env/``, by config name."""
+    return {e.name: e for e in map(_env, _files("env"))}
+
+
+@functools.cache
+def algos() -> dict[str, Algo]:
+    """Every algorithm of ``conf/algo/``, by config name."""
+    out = {}
+    for path in _files("algo"):
+        d = _load(path)
+        if "name" not in d or "label" not in d:
+            raise CatalogError(f"{path}: needs name and label")
+        colour = d.get("colour")
+        out[str(d["name"])] = Algo(
+            str(d["name"]), str(d["label"]), None if colour is None else str(colour)
+        )
+    return out
+
+
+@functools.cache
+def eval_seed_offset() -> int:
+    """``eval.seed_offset`` of ``conf/config.yaml``."""
+    path = CONF_DIR / "config.yaml"
+    try:
+        return int(_load(path)["eval"]["seed_offset"])
+    except (KeyError, TypeError, ValueError):
+        raise CatalogError(f"{path}: needs an integer eval.seed_offset") from None
