@@ -187,3 +187,12 @@ def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
     assert entries[0]["torch"] == torch.__version__
     assert entries[0]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert entries[0]["cpu"] and entries[0]["versions"]["torchrl"]
+
+
+def test_report_facts_are_not_part_of_a_checkpoints_config():
+    """conf/'s labels, colours and reference returns are for the report: editing them does not
+    stop a run from resuming; a training setting does."""
+    assert rundir.fingerprint(config("algo.colour=black", "env.best_return=null")) == (
+        rundir.fingerprint(config())
+    )
+    assert rundir.fingerprint(config("lr=1e-4")) != rundir.fingerprint(config())

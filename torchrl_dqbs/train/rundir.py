@@ -118,8 +118,15 @@ def remove_checkpoint(run_dir: Path) -> None:
 # -- fingerprint ----------------------------------------------------------------------
 
 
-# Settings that do not change what a run computes: a checkpoint may resume under others.
+# Settings that do not change what a run computes: a checkpoint may resume under others. The
+# env's and algo's facts for the report (torchrl_dqbs/train/catalog.py) are not settings either.
 _RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
+_FACT_KEYS = (
+    ("env", "random_return"),
+    ("env", "best_return"),
+    ("algo", "label"),
+    ("algo", "colour"),
+)
 
 
 def fingerprint(cfg: DictConfig) -> dict:
@@ -127,6 +134,8 @@ def fingerprint(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     for key in _RUN_ONLY_KEYS:
         config.pop(key, None)
+    for group, key in _FACT_KEYS:
+        config.get(group, {}).pop(key, None)
     return config
 
 
