@@ -176,8 +176,7 @@ def test_lanes_refuse_a_paper_buffer_that_could_fill(overrides, message, tmp_pat
     if overrides[0].startswith("buffer.size="):
         size = int(overrides[0].split("=")[1]) + 1
         validate_lanes(
-            config("seed=[1,2]", "buffer=paper_prioritized", f"buffer.size={size}", *overrides[1:]),
-            tmp_path,
+            config("seed=[1,2]", "buffer=paper_prioritized", f"buffer.size={size}", *overrides[1:])
         )
 
 
