@@ -71,7 +71,7 @@ collector = Collector(
 )
 replay_buffer = TensorDictReplayBuffer(
     storage=LazyTensorStorage(max_size=10_000, device=device),
-    sampler=BackwardSampler(args.backward_steps, stepwise=True),  # DQBS
+    sampler=BackwardSampler(backward_steps=args.backward_steps, stepwise=True),  # DQBS
     batch_size=args.batch_size,
 )
 

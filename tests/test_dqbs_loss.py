@@ -7,7 +7,13 @@ import doctest
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import Categorical, LazyTensorStorage, OneHot, TensorDictReplayBuffer
+from torchrl.data import (
+    Categorical,
+    LazyTensorStorage,
+    OneHot,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 
@@ -79,10 +85,9 @@ def assert_same(ours, oracle, batch):
 
 
 @pytest.mark.parametrize("space", ["one-hot", "categorical"])
-@pytest.mark.parametrize("step", [None, 0])
 @pytest.mark.parametrize("double_dqn", [False, True])
 @pytest.mark.parametrize("weights", [False, True])
-def test_bellman_batch_is_dqn_loss(space, step, double_dqn, weights):
+def test_bellman_batch_is_dqn_loss(space, double_dqn, weights):
     torch.manual_seed(0)
     actor, spec = make_actor(space)
     kwargs = {"delay_value": True, "double_dqn": double_dqn, "action_space": spec}
@@ -90,7 +95,37 @@ def test_bellman_batch_is_dqn_loss(space, step, double_dqn, weights):
     for loss in (ours, oracle):
         loss.make_value_estimator(gamma=GAMMA)
     perturb(actor)  # the target networks keep the initial weights
-    assert_same(ours, oracle, make_batch(spec, step=step, weights=weights))
+    assert_same(ours, oracle, make_batch(spec, step=0, weights=weights))
+
+
+@pytest.mark.parametrize("sampler", ["random", "k1", "no_chain_keys"])
+def test_batch_without_a_chain_step_is_refused(sampler):
+    """A sampler that writes no "backward_step" would make DQBSLoss train plain DQN."""
+    actor, spec = make_actor("one-hot")
+    loss = DQBSLoss(actor, delay_value=True, action_space=spec)
+    loss.make_value_estimator(gamma=GAMMA)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(40),
+        sampler={
+            "random": RandomSampler(),
+            "k1": BackwardSampler(backward_steps=1),
+            "no_chain_keys": BackwardSampler(backward_steps=2, stepwise=True, chain_keys=False),
+        }[sampler],
+        batch_size=4,
+    )
+    rb.extend(make_batch(spec))
+    with pytest.raises(ValueError, match="no 'backward_step' entry.*plain DQN.*stepwise=True"):
+        loss(rb.sample())
+
+
+@pytest.mark.parametrize("gamma", [0.0, -0.5, 1.5, 5, float("nan")])
+@pytest.mark.parametrize("loss_class", ["dqbs", "sarsa"])
+def test_gamma_outside_0_1_is_refused(gamma, loss_class):
+    actor, spec = make_actor("one-hot")
+    loss = (DQBSLoss if loss_class == "dqbs" else SARSALoss)(actor, action_space=spec)
+    with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\], got gamma="):
+        loss.make_value_estimator(gamma=gamma)
+    loss.make_value_estimator(gamma=1.0)  # the bound itself is allowed
 
 
 @pytest.mark.parametrize("space", ["one-hot", "categorical"])
@@ -206,7 +241,7 @@ def test_stepwise_sampler_drives_the_loss(prioritized):
     sampler = (
         PrioritizedBackwardSampler(n, 0.6, 0.4, backward_steps=k, stepwise=True)
         if prioritized
-        else BackwardSampler(k, stepwise=True)
+        else BackwardSampler(backward_steps=k, stepwise=True)
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=sampler, batch_size=6)
     data = make_batch(spec, n=n).exclude(("next", "action"))

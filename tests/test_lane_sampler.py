@@ -21,7 +21,7 @@ def make_sampler(kind: str):
     if kind == "random":
         return RandomSampler()
     if kind == "backward":
-        return BackwardSampler(3)
+        return BackwardSampler(backward_steps=3)
     steps = 1 if kind == "prioritized_dqn" else 3
     return PrioritizedBackwardSampler(CAPACITY, alpha=0.7, beta=0.4, backward_steps=steps)
 
@@ -95,7 +95,7 @@ def test_beta_reaches_every_lane():
 
 def test_wrong_storage_is_refused():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(10), sampler=LaneSampler([RandomSampler()] * 2)
+        storage=LazyTensorStorage(10), sampler=LaneSampler([RandomSampler(), RandomSampler()])
     )
     with pytest.raises(ValueError, match="ndim=2 TensorStorage of \\[time, 2\\]"):
         rb.extend(TensorDict({"action": torch.arange(4)}, [4]))

@@ -24,7 +24,9 @@ from torchrl_dqbs.train.trainer import ConfigError, make_learner, validate
 
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
-    sampler = PaperPrioritizedSampler(size, alpha, 1.0, 1e-6, backward_steps, **kwargs)
+    sampler = PaperPrioritizedSampler(
+        size, alpha, 1.0, 1e-6, backward_steps=backward_steps, **kwargs
+    )
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(size),
         sampler=sampler,
@@ -210,7 +212,7 @@ def test_k1_draws_as_torchrl_before_the_buffer_is_full():
     ours = paper_buffer(64, 1, seed=3)
     standard = TensorDictReplayBuffer(
         storage=LazyTensorStorage(64),
-        sampler=PrioritizedBackwardSampler(64, 1.0, 1.0, 1e-6, 1),
+        sampler=PrioritizedBackwardSampler(64, 1.0, 1.0, 1e-6, backward_steps=1),
         generator=torch.Generator().manual_seed(3),
     )
     for rb in (ours, standard):
@@ -239,7 +241,7 @@ def ring_buffer(size, backward_steps, *, seed=0):
     """A lane's paper_prioritized buffer: the paper code's weights, no writer (ring order)."""
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(size),
-        sampler=PaperWeightedSampler(size, 1.0, 1.0, 1e-6, backward_steps),
+        sampler=PaperWeightedSampler(size, 1.0, 1.0, 1e-6, backward_steps=backward_steps),
         generator=torch.Generator().manual_seed(seed),
     )
 

@@ -75,7 +75,7 @@ def test_uniform_k1_draws_what_random_sampler_draws(storage):
         rb.extend(torch.arange(40.0))  # plain tensors, no action key, no episode ends
         return rb
 
-    ours, stock = buffer(BackwardSampler(1)), buffer(RandomSampler())
+    ours, stock = buffer(BackwardSampler(backward_steps=1)), buffer(RandomSampler())
     for _ in range(5):
         (a, info_a), (b, info_b) = ours.sample(return_info=True), stock.sample(return_info=True)
         assert torch.equal(a, b)
@@ -110,8 +110,8 @@ def test_prioritized_k1_is_prioritized_sampler(storage):
 
 
 def test_prioritized_k1_squared_convention_takes_the_root():
-    ours = PrioritizedBackwardSampler(10, 1.0, 1.0, eps=0.0, backward_steps=1)
-    stock = PrioritizedSampler(10, 1.0, 1.0, eps=0.0)
+    ours = PrioritizedBackwardSampler(10, 1.0, 1.0, backward_steps=1)
+    stock = PrioritizedSampler(10, 1.0, 1.0)
     ours.update_priority(torch.arange(3), torch.tensor([4.0, 9.0, 16.0]))  # squared TD errors
     stock.update_priority(torch.arange(3), torch.tensor([2.0, 3.0, 4.0]))
     assert ours.default_priority == stock.default_priority == 4.0
@@ -142,7 +142,7 @@ def test_episode_ends_without_done_come_from_terminated_or_truncated():
     def chains(ends):
         rb = TensorDictReplayBuffer(
             storage=LazyTensorStorage(100),
-            sampler=BackwardSampler(3),
+            sampler=BackwardSampler(backward_steps=3),
             batch_size=30,
             generator=torch.Generator().manual_seed(0),
         )
@@ -159,7 +159,7 @@ def test_episode_ends_without_done_come_from_terminated_or_truncated():
 
 def test_no_end_signal_warns_once():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(50), sampler=BackwardSampler(2), batch_size=4
+        storage=LazyTensorStorage(50), sampler=BackwardSampler(backward_steps=2), batch_size=4
     )
     rb.extend(episodes([10], ends=()))
     with pytest.warns(UserWarning, match="one trajectory"):
@@ -171,7 +171,7 @@ def test_no_end_signal_warns_once():
     quiet = TensorDictReplayBuffer(
         storage=LazyTensorStorage(50),
         batch_size=4,
-        sampler=BackwardSampler(2, end_key=None, traj_key=None),
+        sampler=BackwardSampler(backward_steps=2, end_key=None, traj_key=None),
     )
     quiet.extend(episodes([10], ends=()))
     with warnings.catch_warnings():
@@ -186,13 +186,13 @@ def test_end_keys_union_and_exclusive_with_end_key():
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(20),
         batch_size=8,
-        sampler=BackwardSampler(2, end_keys=[("next", "crashed"), ("next", "gone")]),
+        sampler=BackwardSampler(backward_steps=2, end_keys=[("next", "crashed"), ("next", "gone")]),
     )
     rb.extend(data)
     for _ in range(10):
         assert_true_predecessors(rb.sample(), 2)
     with pytest.raises(ValueError, match="exclusive"):
-        BackwardSampler(2, end_key="x", end_keys=["y"])
+        BackwardSampler(backward_steps=2, end_key="x", end_keys=["y"])
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
@@ -200,7 +200,7 @@ def test_writer_out_of_time_order_is_refused(prioritized):
     sampler = (
         PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2)
         if prioritized
-        else BackwardSampler(2)
+        else BackwardSampler(backward_steps=2)
     )
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(8),
@@ -217,7 +217,7 @@ def test_writer_out_of_time_order_is_refused(prioritized):
     # no chain, no claim on the order: the stock behaviour
     drop_in = TensorDictReplayBuffer(
         storage=LazyTensorStorage(8),
-        sampler=BackwardSampler(1),
+        sampler=BackwardSampler(backward_steps=1),
         batch_size=4,
         writer=TensorDictMaxValueWriter(rank_key="score"),
     )
@@ -228,7 +228,7 @@ def test_writer_out_of_time_order_is_refused(prioritized):
 
 def test_round_robin_wraps_are_in_order():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(7), sampler=BackwardSampler(3), batch_size=6
+        storage=LazyTensorStorage(7), sampler=BackwardSampler(backward_steps=3), batch_size=6
     )
     data = episodes([5, 9, 4, 8])
     for chunk in data.split([1, 7, 3, 5, 10]):  # wraps inside and between writes
@@ -243,7 +243,7 @@ def test_n_step_data_is_refused():
     data["next", "truncated"] = torch.zeros_like(data["next", "done"])
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(30),
-        sampler=BackwardSampler(2),
+        sampler=BackwardSampler(backward_steps=2),
         batch_size=4,
         transform=MultiStepTransform(n_steps=3, gamma=0.9),
     )
@@ -255,7 +255,9 @@ def test_n_step_data_is_refused():
 
 def test_chain_keys_false_writes_only_the_next_action():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(30), batch_size=6, sampler=BackwardSampler(3, chain_keys=False)
+        storage=LazyTensorStorage(30),
+        batch_size=6,
+        sampler=BackwardSampler(backward_steps=3, chain_keys=False),
     )
     data = episodes([5, 5])
     rb.extend(data)
@@ -270,7 +272,7 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
         sampler = (
             PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
             if prioritized
-            else BackwardSampler(3, stepwise=stepwise)
+            else BackwardSampler(backward_steps=3, stepwise=stepwise)
         )
         rb = TensorDictReplayBuffer(
             storage=LazyTensorStorage(60),

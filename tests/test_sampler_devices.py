@@ -26,7 +26,7 @@ def buffer(device, prioritized, stepwise=False):
     sampler = (
         PrioritizedBackwardSampler(50, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
         if prioritized
-        else BackwardSampler(3, stepwise=stepwise)
+        else BackwardSampler(backward_steps=3, stepwise=stepwise)
     )
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(50, device=device),

@@ -115,7 +115,7 @@ class _BufferMachine(RuleBasedStateMachine):
                 traj_key=traj_key,
             )
         else:
-            sampler = BackwardSampler(self.k, traj_key=traj_key)
+            sampler = BackwardSampler(backward_steps=self.k, traj_key=traj_key)
         return TensorDictReplayBuffer(
             storage=storage,
             sampler=sampler,
@@ -488,7 +488,7 @@ def test_exact_restart_draw_among_a_single_candidate():
 
 def test_uniform_restart_when_predecessors_are_rare():
     """Past the rejection rounds the uniform sampler also draws exactly (and ends)."""
-    rb = _one_predecessor_buffer(BackwardSampler(3), 2000)
+    rb = _one_predecessor_buffer(BackwardSampler(backward_steps=3), 2000)
     for _ in range(3):
         steps = rb.sample(3).reshape(3, 1)
         # slot 1999 is the only anchor with a predecessor, 1998 the only predecessor
@@ -504,7 +504,7 @@ def test_sampling_a_never_written_buffer_says_empty(prioritized):
     sampler = (
         PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=2)
         if prioritized
-        else BackwardSampler(2)
+        else BackwardSampler(backward_steps=2)
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(10), sampler=sampler)
     with pytest.raises(RuntimeError, match="empty"):

@@ -168,7 +168,7 @@ def test_chains_match_oracle(
             capacity, alpha=0.7, beta=0.5, backward_steps=k, traj_key=traj_key
         )
     else:
-        sampler = BackwardSampler(k, traj_key=traj_key)
+        sampler = BackwardSampler(backward_steps=k, traj_key=traj_key)
     rb = TensorDictReplayBuffer(
         storage=make_storage(kind, capacity, ndim),
         sampler=sampler,
@@ -222,7 +222,7 @@ def test_never_crosses_episode_start(prioritized):
     if prioritized:
         sampler = PrioritizedBackwardSampler(20, alpha=1.0, beta=1.0, backward_steps=2)
     else:
-        sampler = BackwardSampler(2)
+        sampler = BackwardSampler(backward_steps=2)
     rb = _two_episode_buffer(sampler)
     if prioritized:
         # only episode 1's first transition can be a base row
@@ -243,7 +243,7 @@ def test_never_crosses_episode_start(prioritized):
 def test_slot_zero_does_not_wrap_to_last_slot():
     """Mistake 1: index 0 - 1 wrapping to the last slot of a partially full buffer."""
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(10), sampler=BackwardSampler(2), batch_size=2
+        storage=LazyTensorStorage(10), sampler=BackwardSampler(backward_steps=2), batch_size=2
     )
     rb.extend(make_stream([6], 0, True))  # one open episode, slots 0-5
     trajectories = rb.sampler._sample_chain(rb.storage, 2)[2]
@@ -257,7 +257,7 @@ def test_slot_zero_does_not_wrap_to_last_slot():
 def test_write_seam_is_not_crossed():
     """When full, the oldest slot's ring neighbour is the newest record."""
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(5), sampler=BackwardSampler(2), batch_size=2
+        storage=LazyTensorStorage(5), sampler=BackwardSampler(backward_steps=2), batch_size=2
     )
     rb.extend(make_stream([7], 0, True))  # one open episode of 7 steps in 5 slots
     # slots: [5, 6, 2, 3, 4]; slot 2 (step 2) is the oldest, slot 1 (step 6) the newest
@@ -352,14 +352,14 @@ def test_importance_weights_per_row():
 
 def test_bad_backward_steps():
     with pytest.raises(ValueError, match="backward_steps must be >= 1"):
-        BackwardSampler(0)
+        BackwardSampler(backward_steps=0)
     with pytest.raises(ValueError, match="backward_steps must be >= 1"):
         PrioritizedBackwardSampler(10, 0.5, 0.5, backward_steps=-1)
 
 
 def test_batch_size_not_divisible():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(10), sampler=BackwardSampler(3), batch_size=7
+        storage=LazyTensorStorage(10), sampler=BackwardSampler(backward_steps=3), batch_size=7
     )
     rb.extend(make_stream([5], 0, False))
     with pytest.raises(
@@ -380,7 +380,7 @@ def test_empty_buffer(prioritized):
 
 def test_no_predecessor_anywhere():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(10), sampler=BackwardSampler(2), batch_size=2
+        storage=LazyTensorStorage(10), sampler=BackwardSampler(backward_steps=2), batch_size=2
     )
     rb.extend(make_stream([1, 1, 1], 0, False))
     with pytest.raises(ValueError, match="no stored transition has a predecessor"):
@@ -389,7 +389,9 @@ def test_no_predecessor_anywhere():
 
 def test_missing_action_key():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(10), sampler=BackwardSampler(2, action_key="act"), batch_size=2
+        storage=LazyTensorStorage(10),
+        sampler=BackwardSampler(backward_steps=2, action_key="act"),
+        batch_size=2,
     )
     rb.extend(make_stream([5], 0, False))
     with pytest.raises(KeyError, match="act"):
@@ -403,7 +405,7 @@ def _buffer(prioritized, path=None):
     sampler = (
         PrioritizedBackwardSampler(16, alpha=0.6, beta=0.4, backward_steps=3)
         if prioritized
-        else BackwardSampler(3)
+        else BackwardSampler(backward_steps=3)
     )
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(16),
@@ -486,7 +488,7 @@ def test_samples_do_not_share_memory(prioritized):
     sampler = (
         PrioritizedBackwardSampler(40, alpha=0.7, beta=0.5, backward_steps=k)
         if prioritized
-        else BackwardSampler(k)
+        else BackwardSampler(backward_steps=k)
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(40), sampler=sampler, batch_size=k * b)
     rb.extend(make_stream([9, 3, 12, 5, 7], 0, True))
@@ -503,7 +505,7 @@ def test_restart_anchors_when_predecessors_are_rare():
     k, b = 2, 4
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(3000),
-        sampler=BackwardSampler(k),
+        sampler=BackwardSampler(backward_steps=k),
         batch_size=k * b,
         generator=torch.Generator().manual_seed(0),
     )
@@ -520,7 +522,7 @@ def test_restart_anchors_when_predecessors_are_rare():
 
 def test_next_action_of_a_dtype_numpy_lacks():
     rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(20), sampler=BackwardSampler(3), batch_size=3 * 4
+        storage=LazyTensorStorage(20), sampler=BackwardSampler(backward_steps=3), batch_size=3 * 4
     )
     stream = make_stream([10], 0, True)
     stream["action"] = stream["step"].to(torch.bfloat16)

@@ -214,7 +214,7 @@ def tabular_q():
 
 
 def test_chain_rows_are_the_known_transitions():
-    rb = chain_mdp_buffer(BackwardSampler(3), episodes=2)
+    rb = chain_mdp_buffer(BackwardSampler(backward_steps=3), episodes=2)
     batches = list(iteration_batches(rb, "dqbs", 3, 30))
     assert [b.shape[0] for b in batches] == [10, 10, 10]
     for j in (1, 2):
@@ -234,7 +234,11 @@ def test_chain_rows_are_the_known_transitions():
 def test_dqbs_moves_start_value_further_than_dqn(algo):
     moved = {}
     for name in (algo, "dqbs"):
-        sampler = BackwardSampler(3) if name != "dqn" else BackwardSampler(1)
+        sampler = (
+            BackwardSampler(backward_steps=3)
+            if name != "dqn"
+            else BackwardSampler(backward_steps=1)
+        )
         rb = chain_mdp_buffer(sampler)
         net, bellman, sarsa, optimizer = tabular_q()
         dqbs_iteration(rb, name, 3, 90, bellman, sarsa, loss_steps(optimizer))

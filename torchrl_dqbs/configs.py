@@ -79,7 +79,7 @@ class PrioritizedBackwardSamplerConfig(BackwardSamplerConfig):
     max_capacity: int = MISSING
     alpha: float = MISSING
     beta: float = MISSING
-    eps: float = 1e-6
+    eps: float = 1e-8
     squared_td_error: bool = True
     reduction: str = "max"
     max_priority_within_buffer: bool = False

@@ -13,7 +13,7 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import DQNLoss
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_dqbs.objectives.sarsa import _key_str, sarsa_loss
+from torchrl_dqbs.objectives.sarsa import _check_gamma, _key_str, sarsa_loss
 
 __all__ = ["DQBSLoss"]
 
@@ -27,9 +27,8 @@ class DQBSLoss(DQNLoss):
     :class:`~torchrl_dqbs.PrioritizedBackwardSampler`, and picks the loss of that
     step of a DQBS iteration:
 
-    - every row at step 0, or no ``"backward_step"`` entry at all: the Bellman
-      loss of :class:`~torchrl.objectives.DQNLoss`, target network included (so
-      on ordinary data this *is* ``DQNLoss``);
+    - every row at step 0: the Bellman loss of :class:`~torchrl.objectives.DQNLoss`,
+      target network included;
     - every row at a step :math:`> 0`: the SARSA loss of
       :class:`~torchrl_dqbs.SARSALoss`,
 
@@ -43,10 +42,14 @@ class DQBSLoss(DQNLoss):
       parameters, detached (as in the paper; the target network, if any, is
       only used by the Bellman step);
     - a batch that mixes both raises a :class:`ValueError`: sample one step per
-      call with ``stepwise=True``.
+      call with ``stepwise=True``;
+    - a batch without ``"backward_step"`` raises a :class:`ValueError`: it does not come
+      from a chain sampler (e.g. TorchRL's ``RandomSampler``, a Hydra config whose
+      ``replay_buffer.sampler`` is null, a plain ``ReplayBuffer``), and training on it
+      would be plain DQN. Use ``DQNLoss`` for DQN.
 
-    So DQBS in a TorchRL DQN script is ``sampler=BackwardSampler(k, stepwise=True)``
-    and ``DQBSLoss`` in place of ``DQNLoss``: ``k`` consecutive ``rb.sample()`` /
+    So DQBS in a TorchRL DQN script is
+    ``sampler=BackwardSampler(backward_steps=k, stepwise=True)`` and ``DQBSLoss`` in place of ``DQNLoss``: ``k`` consecutive ``rb.sample()`` /
     loss / optimizer steps make one DQBS iteration. ``value_network``,
     ``target_value_network_params`` and :meth:`make_value_estimator` are
     ``DQNLoss``'s, so :class:`~torchrl.objectives.HardUpdate`,
@@ -82,8 +85,8 @@ class DQBSLoss(DQNLoss):
         ...                     in_keys=["observation"], spec=spec)
         >>> loss = DQBSLoss(actor, delay_value=True, action_space=spec)
         >>> loss.make_value_estimator(gamma=0.99)
-        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100),
-        ...                             sampler=BackwardSampler(k, stepwise=True), batch_size=8)
+        >>> rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100), batch_size=8,
+        ...                             sampler=BackwardSampler(backward_steps=k, stepwise=True))
         >>> done = torch.zeros(50, 1, dtype=torch.bool)
         >>> done[24] = done[49] = True  # two episodes of 25 steps
         >>> _ = rb.extend(TensorDict({
@@ -128,10 +131,21 @@ class DQBSLoss(DQNLoss):
     # A multi-step estimator would treat the batch as a trajectory; it is not one.
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
 
+    def make_value_estimator(self, value_type=None, **hyperparams):
+        _check_gamma(type(self).__name__, hyperparams)
+        return super().make_value_estimator(value_type, **hyperparams)
+
     def _is_backward_batch(self, tensordict: TensorDictBase) -> bool:
         """``True`` for a SARSA batch, ``False`` for a Bellman one; raises on a mix."""
         step = tensordict.get(self.tensor_keys.backward_step, default=None)
-        if step is None or step.numel() == 0:
+        if step is None:
+            raise ValueError(
+                f"DQBSLoss: the batch has no {_key_str(self.tensor_keys.backward_step)} "
+                "entry, so its sampler is not a chain sampler and this would train plain DQN; "
+                "sample with BackwardSampler(backward_steps=k, stepwise=True) (or "
+                "PrioritizedBackwardSampler) in a TensorDictReplayBuffer, or use DQNLoss."
+            )
+        if step.numel() == 0:
             return False
         # One host sync per batch.
         backward = int((step > 0).sum())

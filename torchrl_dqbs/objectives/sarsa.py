@@ -35,6 +35,13 @@ _REDUCTIONS = ("none", "mean", "sum")
 _ACTION_SPACES = ("one_hot", "categorical")
 
 
+def _check_gamma(owner: str, hyperparams: dict) -> None:
+    """Refuses a discount outside (0, 1], which TorchRL's value estimators take silently."""
+    gamma = hyperparams.get("gamma")
+    if gamma is not None and not 0 < float(gamma) <= 1:
+        raise ValueError(f"{owner}: gamma must be in (0, 1], got gamma={gamma}.")
+
+
 def _key_str(key: NestedKey) -> str:
     return repr(key if isinstance(key, str) else tuple(key))
 
@@ -295,6 +302,7 @@ class SARSALoss(LossModule):
         Examples:
             >>> loss.make_value_estimator(gamma=0.99)  # doctest: +SKIP
         """
+        _check_gamma(type(self).__name__, hyperparams)
         if value_type is None:
             value_type = self.default_value_estimator
         if isinstance(value_type, ValueEstimatorBase) or (

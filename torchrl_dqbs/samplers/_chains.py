@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import itertools
 import math
+import numbers
 import warnings
 from collections.abc import Iterable, Iterator
 from typing import Any
@@ -59,6 +60,14 @@ def _replace_last(key: NestedKey, name: str) -> NestedKey:
 def _few(values) -> str:
     values = [int(v) for v in values]
     return ", ".join(map(str, values[:6])) + (", ..." if len(values) > 6 else "")
+
+
+def _check_batch_size(owner: str, batch_size: Any) -> None:
+    """Refuses a batch size that is not a positive integer (``rb.sample(3.0)``)."""
+    if isinstance(batch_size, bool) or not isinstance(batch_size, numbers.Integral):
+        raise TypeError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size!r}.")
+    if batch_size < 1:
+        raise ValueError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size}.")
 
 
 def _normalize_key(key: NestedKey | None) -> NestedKey | None:
@@ -370,6 +379,13 @@ class _ChainSampling:
         self._chain = None  # stepwise: the chain being handed out, and its next step
         self._columns_cache = {}  # action key -> (the storage's TensorDict, its _Columns)
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()  # TorchRL's: without the generator, which the buffer sets
+        # The cached columns are views of this storage's memory; a copy's must be of the copy's
+        # (it would otherwise read the original's end flags and miss its own writes).
+        state["_columns_cache"] = {}
+        return state
+
     @property
     def _chain_settings(self) -> tuple:
         """What makes two samplers walk the same chains over the same storage."""
@@ -497,6 +513,7 @@ class _ChainSampling:
         return batch_size // self.backward_steps
 
     def sample(self, storage: Storage, batch_size: int) -> tuple[Any, dict]:
+        _check_batch_size(type(self).__name__, batch_size)
         if self.backward_steps == 1:
             return self._stock_sample(storage, batch_size)
         if not self.stepwise:

@@ -33,7 +33,8 @@ class BackwardSampler(_ChainSampling, Sampler):
     ``"chain_restart"``. No row is ever paired with a successor that is not its true one.
 
     With ``backward_steps=1`` it is TorchRL's :class:`~torchrl.data.RandomSampler`: any
-    storage and data, the same draws, no extra keys.
+    storage and data, the same draws, no extra keys, and a ``RandomSampler``'s
+    ``state_dict`` loads. Like ``RandomSampler`` it takes no positional argument.
 
     Every chain (``backward_steps > 1``) carries, per row:
 
@@ -52,11 +53,9 @@ class BackwardSampler(_ChainSampling, Sampler):
     (``MultiStepTransform``) is refused: its ``("next", ...)`` entries are n steps ahead.
     The cost of a chain is O(batch_size), independent of the storage size.
 
-    Args:
+    Keyword Args:
         backward_steps (int): number of steps in a chain, the base step
             included (1 gives plain uniform sampling). Defaults to 3.
-
-    Keyword Args:
         end_key (NestedKey, optional): the end-of-episode flag of a stored transition.
             Defaults to ``("next", "done")``; where the storage has no ``"done"``, its
             ``"terminated"`` and ``"truncated"`` siblings are read instead (OR-ed). ``None``:
@@ -106,8 +105,8 @@ class BackwardSampler(_ChainSampling, Sampler):
 
     def __init__(
         self,
-        backward_steps: int = 3,
         *,
+        backward_steps: int = 3,
         end_key: NestedKey | None = DEFAULT_END_KEY,
         end_keys: list[NestedKey] | None = None,
         traj_key: NestedKey | None = ("collector", "traj_ids"),
@@ -155,7 +154,8 @@ class BackwardSampler(_ChainSampling, Sampler):
         return {"_newest": self._newest}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self._newest = state_dict["_newest"]
+        # A RandomSampler's state is {}: the newest slot is then read from the storage's cursor.
+        self._newest = state_dict.get("_newest")
         self._forget_writes()
 
     def dumps(self, path) -> None:

@@ -14,7 +14,13 @@ from tensordict import is_tensor_collection
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
-from torchrl_dqbs.samplers._chains import _ChainSampling, _positions, _sample_chains, _Trajectories
+from torchrl_dqbs.samplers._chains import (
+    _ChainSampling,
+    _check_batch_size,
+    _positions,
+    _sample_chains,
+    _Trajectories,
+)
 from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler, _chain_sums
 
 __all__ = ["LaneSampler"]
@@ -74,7 +80,7 @@ class LaneSampler(Sampler):
         >>> from torchrl_dqbs import BackwardSampler, LaneSampler
         >>> rb = TensorDictReplayBuffer(
         ...     storage=LazyTensorStorage(2 * 50, ndim=2),  # 50 steps of 2 lanes
-        ...     sampler=LaneSampler([BackwardSampler(2), BackwardSampler(2)],
+        ...     sampler=LaneSampler([BackwardSampler(backward_steps=2) for _ in range(2)],
         ...                         [torch.Generator().manual_seed(s) for s in (1, 2)]),
         ...     dim_extend=0,
         ... )
@@ -91,6 +97,11 @@ class LaneSampler(Sampler):
         self.samplers = list(samplers)
         if not self.samplers:
             raise ValueError("LaneSampler needs one sampler per lane, got none.")
+        if len({id(s) for s in self.samplers}) < len(self.samplers):
+            raise ValueError(
+                "LaneSampler: samplers holds one sampler object for several lanes; each lane "
+                "needs a sampler of its own (e.g. [BackwardSampler() for _ in range(lanes)])."
+            )
         self.generators = (
             list(generators) if generators is not None else [None] * len(self.samplers)
         )
@@ -178,6 +189,7 @@ class LaneSampler(Sampler):
     def sample(
         self, storage: Storage, batch_size: int
     ) -> tuple[tuple[torch.Tensor, torch.Tensor], dict]:
+        _check_batch_size(type(self).__name__, batch_size)
         if batch_size % self.lanes:
             raise ValueError(
                 f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes})."
@@ -313,6 +325,16 @@ class LaneSampler(Sampler):
         for lane, sampler in enumerate(self.samplers):
             sampler.loads(Path(path) / f"lane_{lane}")
         self._set_generator_states(torch.load(Path(path) / "generators.pt"))
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = super().__getstate__()
+        state["_views"], state["_viewed"] = None, None  # views of this storage's memory
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        for sampler, generator in zip(self.samplers, self.generators):
+            sampler._rng = generator  # a pickled sampler drops its generator (TorchRL's rule)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(lanes={self.lanes}, sampler={self.samplers[0]!r})"

@@ -6,6 +6,7 @@ Library module: imports torch, tensordict, torchrl and numpy only.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,23 @@ __all__ = ["PrioritizedBackwardSampler"]
 # drawn by the chain rather than by PrioritizedSampler.sample), _max_priority (whether any
 # priority was set yet: default_priority reads 1.0 either way), _rng (the generator the
 # buffer hands its sampler), _eps (in repr).
+
+
+def _check_index(owner: str, index) -> None:
+    """Refuses float and negative indices, which TorchRL's update truncates or drops silently
+    (-1 stays allowed: it is how TensorDictMaxValueWriter marks the rows it skipped)."""
+    for part in index if isinstance(index, tuple) else (index,):
+        part = torch.as_tensor(part)
+        if part.is_floating_point() or part.is_complex() or part.dtype == torch.bool:
+            raise TypeError(
+                f"{owner}.update_priority: index must hold integers (storage positions), "
+                f"got {part.dtype}."
+            )
+        if part.numel() and bool((part < -1).any()):
+            raise ValueError(
+                f"{owner}.update_priority: index must be >= 0 (or -1, a row the writer "
+                f"skipped), got {int(part.min())}."
+            )
 
 
 def _chain_sums(deltas: torch.Tensor, ends: torch.Tensor | None) -> torch.Tensor:
@@ -61,8 +79,10 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     :class:`~torchrl.data.PrioritizedSampler`.
 
     With ``backward_steps=1`` it is TorchRL's :class:`~torchrl.data.PrioritizedSampler`
-    (any storage and data, its keys, ``update_priority`` without a storage), but for the
-    convention below: pass ``squared_td_error=False`` for TorchRL's own behaviour.
+    (its positional arguments and defaults, any storage and data, its keys, ``update_priority``
+    without a storage, a ``PrioritizedSampler``'s ``state_dict``), but for the convention
+    below: pass ``squared_td_error=False`` for TorchRL's own behaviour. Chains
+    (``backward_steps > 1``) need ``max_capacity`` to cover the storage.
 
     **Convention.** Priorities are :math:`|\delta|` (plus ``eps``), as in PER and
     the paper. TorchRL's :class:`~torchrl.objectives.DQNLoss` and
@@ -74,17 +94,17 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     Args:
         max_capacity (int): capacity of the storage, in transitions.
-        alpha (float): priority exponent.
-        beta (float): importance-sampling exponent.
-        eps (float, optional): added to priorities. Defaults to ``1e-6``.
-        backward_steps (int, optional): steps per chain. Defaults to 3.
+        alpha (float): priority exponent, finite and >= 0.
+        beta (float): importance-sampling exponent, finite and >= 0.
+        eps (float, optional): added to priorities, > 0. Defaults to ``1e-8``.
+        dtype, reduction, max_priority_within_buffer, device: as for
+            :class:`~torchrl.data.PrioritizedSampler`, in its order.
 
     Keyword Args:
+        backward_steps (int, optional): steps per chain. Defaults to 3.
         end_key, end_keys, traj_key, action_key, chain_keys, stepwise: as for
             :class:`BackwardSampler`.
         squared_td_error (bool, optional): see *Convention*. Defaults to ``True``.
-        dtype, reduction, max_priority_within_buffer, device: as for
-            :class:`~torchrl.data.PrioritizedSampler`.
 
     Examples:
         >>> import torch
@@ -112,9 +132,13 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         max_capacity: int,
         alpha: float,
         beta: float,
-        eps: float = 1e-6,
-        backward_steps: int = 3,
+        eps: float = 1e-8,
+        dtype: torch.dtype = torch.float,
+        reduction: str = "max",
+        max_priority_within_buffer: bool = False,
+        device: torch.device | str | None = None,
         *,
+        backward_steps: int = 3,
         end_key: NestedKey | None = DEFAULT_END_KEY,
         end_keys: list[NestedKey] | None = None,
         traj_key: NestedKey | None = ("collector", "traj_ids"),
@@ -122,10 +146,6 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         chain_keys: bool = True,
         stepwise: bool = False,
         squared_td_error: bool = True,
-        dtype: torch.dtype = torch.float,
-        reduction: str = "max",
-        max_priority_within_buffer: bool = False,
-        device: torch.device | str | None = None,
     ) -> None:
         require_sum_trees(type(self).__name__)
         self._init_chain(
@@ -133,6 +153,14 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         )
         if max_capacity < 1:
             raise ValueError(f"max_capacity must be >= 1, got {max_capacity}.")
+        # TorchRL checks alpha, beta >= 0 only: NaN and inf would fail later, far from here.
+        for name, value in (("alpha", alpha), ("beta", beta)):
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{name} must be a finite number >= 0, got {name}={value}.")
+        if not math.isfinite(eps) or eps <= 0:
+            raise ValueError(
+                f"eps must be a finite number > 0 (it keeps every priority positive), got eps={eps}."
+            )
         super().__init__(
             max_capacity,
             alpha,
@@ -152,6 +180,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     # -- sampling ----------------------------------------------------------
     def _draw_base(self, storage, trajectories, n):
+        self._check_capacity(storage)
         index, _ = PrioritizedSampler.sample(self, storage, n)
         return trajectories.flat(index if isinstance(index, tuple) else (index,))
 
@@ -185,6 +214,15 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 torch.full((), len(storage), device=self.device),
             )
         return tree.query(0, len(storage))
+
+    def _check_capacity(self, storage: Storage) -> None:
+        """Chains reach every slot of the storage, so the trees must have one per slot."""
+        if storage.max_size > self._max_capacity:
+            raise ValueError(
+                f"{type(self).__name__}(max_capacity={self._max_capacity}) over a storage of "
+                f"max_size={storage.max_size}: with backward_steps > 1 max_capacity must be >= "
+                f"the storage's max_size; pass max_capacity={storage.max_size}."
+            )
 
     # -- priorities (Algorithm 4) -------------------------------------------
     def _flat_valid(self, index, storage: Storage | None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -223,29 +261,30 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         """Stores the new deltas, then sets each priority to a sub-trajectory sum.
 
         ``priority`` is the squared TD error (``squared_td_error=True``) or
-        :math:`|\\delta|`, one per index (or a scalar for all). With ``backward_steps=1``
-        and ``squared_td_error=False`` this is TorchRL's update.
+        :math:`|\\delta|`, one per index (or a scalar for all). With ``backward_steps=1`` this
+        is TorchRL's update, of the square root with ``squared_td_error=True``.
         """
-        if self._initial_priorities(index, storage) or (
-            self.backward_steps == 1 and not self.squared_td_error
-        ):
+        _check_index(type(self).__name__, index)
+        if self._initial_priorities(index, storage):
             return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
-        if storage is None and self.backward_steps > 1:
+        if self.backward_steps == 1:  # TorchRL's update (nothing sums the stored deltas)
+            if self.squared_td_error:  # |delta| as the sums form it (float64, then float)
+                priority = torch.as_tensor(priority, dtype=torch.float64).detach()
+                priority = self._magnitudes(priority).float()
+            return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
+        if storage is None:
             raise RuntimeError(
                 f"{type(self).__name__}.update_priority needs the storage to find "
                 "predecessors; call it through the replay buffer "
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
+        self._check_capacity(storage)
         flat, valid = self._flat_valid(index, storage)
         delta = self._new_deltas(priority, valid)
         if not flat.numel():
             return
         self._store_deltas(flat, delta)
-        walk, ends = (
-            self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
-            if self.backward_steps > 1
-            else (flat[None], None)
-        )
+        walk, ends = self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
         PrioritizedSampler.update_priority(self, flat, _chain_sums(self._delta[walk], ends))
 
     def _new_deltas(self, priority: float | torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -257,7 +296,10 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             priority = priority.expand(valid.shape)
         if priority.numel() != valid.numel():
             raise ValueError(f"priority has {priority.numel()} values for {valid.numel()} indices.")
-        priority = priority[valid]
+        return self._magnitudes(priority[valid])
+
+    def _magnitudes(self, priority: torch.Tensor) -> torch.Tensor:
+        """:math:`|\\delta|` from what ``update_priority`` received (see *Convention*)."""
         if not torch.isfinite(priority).all():
             raise ValueError(
                 "non-finite priority (NaN or inf TD error): the value estimates diverged."
@@ -312,8 +354,13 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         super().load_state_dict(state_dict)
-        self._delta = state_dict["_delta"].clone()
-        self._newest = state_dict["_newest"]
+        # A PrioritizedSampler's state has neither: its transitions get a stored delta of 0, as
+        # new writes do, and the newest slot is read from the storage's cursor.
+        delta = state_dict.get("_delta")
+        self._delta = (
+            torch.zeros(self.max_size, dtype=torch.float64) if delta is None else delta.clone()
+        )
+        self._newest = state_dict.get("_newest")
         self._forget_writes()
 
     def dumps(self, path) -> None:

@@ -476,7 +476,7 @@ class PaperPrioritizedSampler(PaperWeightedSampler):
             alpha,
             beta,
             eps,
-            backward_steps,
+            backward_steps=backward_steps,
             end_key=None,
             traj_key=None,
             action_key=action_key,

@@ -380,7 +380,7 @@ def make_sampler(cfg: DictConfig, lane: bool = False):
         return PrioritizedBackwardSampler(
             cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
         )
-    return BackwardSampler(chain_steps) if chain_steps > 1 else RandomSampler()
+    return BackwardSampler(backward_steps=chain_steps) if chain_steps > 1 else RandomSampler()
 
 
 def make_buffer(cfg: DictConfig, generator: torch.Generator) -> TensorDictReplayBuffer:
