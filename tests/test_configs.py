@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import doctest
+import shlex
 import sys
 import warnings
+from pathlib import Path
 
 import pytest
 
@@ -27,6 +29,7 @@ from torchrl_dqbs import (
 )
 
 K = 3
+ROOT = Path(__file__).resolve().parents[1]
 
 # A CartPole DQN trainer in TorchRL's config style; the two DQBS lines are marked.
 CONFIG = """
@@ -101,6 +104,27 @@ trainer:
 """
 
 
+# The same trainer written as TorchRL's own sota-implementations/dqn_trainer config is (at
+# TorchRL 0.14.1): stock defaults, and a replay_buffer node whose sampler is null, composed
+# before _self_ (so a sampler@replay_buffer.sampler choice is overridden by that null).
+TORCHRL_STYLE = (
+    CONFIG.replace("replay_buffer@replay_buffer: tensordict", "replay_buffer@replay_buffer: base")
+    .replace(
+        "  - sampler@replay_buffer.sampler: backward        # DQBS (TorchRL: random)\n",
+        "  - writer@replay_buffer.writer: round_robin\n  - sampler@replay_buffer.sampler: random\n",
+    )
+    .replace("  - loss@loss: dqbs                                # DQBS (TorchRL: dqn)", "  - loss@loss: dqn")
+    .replace("  sampler:\n    backward_steps: 3\n    stepwise: true\n", "  sampler:\n  writer:\n    compilable: false\n")
+)  # fmt: skip
+
+
+def documented_override_line() -> list[str]:
+    """docs/port.md's override line for TorchRL's dqn_trainer, as a shell would split it."""
+    lines = (ROOT / "docs" / "port.md").read_text().splitlines()
+    (line,) = [line for line in lines if line.startswith("python train.py ")]
+    return shlex.split(line)[2:]
+
+
 @pytest.fixture(scope="module", autouse=True)
 def configs():
     """Registers TorchRL's configs and ours for this module only: TorchRL's groups (env,
@@ -132,9 +156,49 @@ def config_dir(tmp_path):
     return str(tmp_path)
 
 
-def compose_config(config_dir, overrides=()):
+def compose_config(config_dir, overrides=(), name="dqbs"):
     with initialize_config_dir(config_dir=config_dir, version_base="1.3"):
-        return compose(config_name="dqbs", overrides=list(overrides))
+        return compose(config_name=name, overrides=list(overrides))
+
+
+def make_trainer(cfg) -> DQNTrainer:
+    torch.manual_seed(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # DQNTrainer's "experimental" notice
+        return hydra.utils.instantiate(cfg.trainer)
+
+
+def test_torchrl_style_config_composes_a_null_sampler(config_dir):
+    """Why docs/port.md gives value overrides: a group choice loses to the null under _self_."""
+    (Path(config_dir) / "torchrl.yaml").write_text(TORCHRL_STYLE)
+    cfg = compose_config(config_dir, ["sampler@replay_buffer.sampler=backward"], name="torchrl")
+    assert cfg.replay_buffer.sampler is None
+
+
+def test_dqbs_loss_without_a_chain_sampler_is_refused_in_torchrls_trainer(config_dir):
+    (Path(config_dir) / "torchrl.yaml").write_text(TORCHRL_STYLE)
+    overrides = ["loss._target_=torchrl_dqbs.configs.make_dqbs_loss", "replay_buffer=tensordict"]
+    trainer = make_trainer(compose_config(config_dir, overrides, name="torchrl"))
+    assert type(trainer.loss_module) is DQBSLoss
+    with pytest.raises(ValueError, match="no 'backward_step' entry.*plain DQN"):
+        trainer.train()
+
+
+def test_documented_override_line_trains_dqbs_with_a_torchrl_style_config(config_dir):
+    (Path(config_dir) / "torchrl.yaml").write_text(TORCHRL_STYLE)
+    overrides = [*documented_override_line(), "collector.total_frames=100"]  # 2 batches
+    trainer = make_trainer(compose_config(config_dir, overrides, name="torchrl"))
+    sampler = trainer.replay_buffer.sampler
+    assert type(trainer.loss_module) is DQBSLoss and type(sampler) is BackwardSampler
+    assert sampler.stepwise and sampler.backward_steps == K
+    steps = []
+    trainer.register_op(
+        "process_optim_batch", lambda batch: steps.append(batch["backward_step"].unique().tolist())
+    )
+    trainer.train()
+    per_batch = trainer.optim_steps_per_batch
+    assert per_batch % K == 0  # whole DQBS iterations between collections
+    assert steps == [[j % K] for j in range(2 * per_batch)]
 
 
 def test_registered_in_torchrl_groups(configs):

@@ -226,6 +226,56 @@ def test_target_updaters_work_unchanged(updater):
         torch.testing.assert_close(after_one, (target + online) / 2)
 
 
+@pytest.mark.parametrize("iterations", [1, 2])
+def test_target_period_of_m_iterations_is_interval_m_k_minus_1(iterations):
+    """docs/port.md's formula, by counting HardUpdate's copies over a recipe-like loop."""
+    k = 3
+    torch.manual_seed(0)
+    actor, spec = make_actor("one-hot")
+    loss = DQBSLoss(actor, delay_value=True, action_space=spec)
+    loss.make_value_estimator(gamma=GAMMA)
+    update = HardUpdate(loss, value_network_update_interval=iterations * k - 1)
+    optim = torch.optim.SGD(loss.parameters(), lr=0.1)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100),
+        sampler=BackwardSampler(backward_steps=k, stepwise=True),
+        batch_size=4,
+    )
+    rb.extend(make_batch(spec, n=60))
+    copies, bellman_steps = [], []
+    for step in range(1, 4 * iterations * k + 1):
+        batch = rb.sample()
+        if int(batch["backward_step"][0]) == 0:
+            bellman_steps.append(step)
+        optim.zero_grad()
+        loss(batch)["loss"].backward()
+        optim.step()
+        update.step()
+        if (loss.target_value_network_params == loss.value_network_params.data).all():
+            copies.append(step)
+    assert copies == list(range(iterations * k, 4 * iterations * k + 1, iterations * k))
+    # each copy comes after the last step of an iteration: the next Bellman step uses it
+    assert all(step + 1 in bellman_steps for step in copies[:-1])
+
+
+def test_prefetch_1_hands_out_each_chain_in_order_across_extends():
+    """docs/port.md: with prefetch=1 a step j > 0 always follows step j - 1; after an extend the
+    queued draw is the old chain's next step or a new chain's first (timing)."""
+    _, spec = make_actor("one-hot")
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(200),
+        sampler=BackwardSampler(backward_steps=3, stepwise=True),
+        batch_size=4,
+        prefetch=1,
+    )
+    steps = []
+    for round in range(6):
+        rb.extend(make_batch(spec, n=20, seed=round))
+        steps += [int(rb.sample()["backward_step"][0]) for _ in range(round + 2)]
+    assert steps[0] == 0
+    assert all(now == 0 or now == before + 1 for before, now in zip(steps, steps[1:]))
+
+
 @pytest.mark.parametrize("prioritized", [False, True])
 def test_stepwise_sampler_drives_the_loss(prioritized):
     """One iteration through a stock buffer: step 0 = DQNLoss, steps 1, 2 = SARSALoss."""

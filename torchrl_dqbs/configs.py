@@ -45,6 +45,7 @@ __all__ = [
     "DQBSLossConfig",
     "PrioritizedBackwardSamplerConfig",
     "SARSALossConfig",
+    "make_dqbs_loss",
 ]
 
 
@@ -127,10 +128,13 @@ class DQBSLossConfig(DQNLossConfig):
     """
 
     backward_step_key: Any = None
-    _target_: str = "torchrl_dqbs.configs._make_dqbs_loss"
+    _target_: str = "torchrl_dqbs.configs.make_dqbs_loss"
 
 
-def _make_dqbs_loss(*args, **kwargs):
+def make_dqbs_loss(*args, **kwargs):
+    """:class:`~torchrl_dqbs.DQBSLoss` from ``DQNLossConfig``'s fields, as TorchRL's
+    ``_make_dqn_loss`` builds ``DQNLoss``. Public, so that a TorchRL config's own ``loss`` node
+    becomes DQBS with ``loss._target_=torchrl_dqbs.configs.make_dqbs_loss`` (docs/port.md)."""
     from torchrl_dqbs.objectives import DQBSLoss
 
     if args:
