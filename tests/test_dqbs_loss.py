@@ -7,7 +7,13 @@ import doctest
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.data import Categorical, LazyTensorStorage, OneHot, TensorDictReplayBuffer
+from torchrl.data import (
+    Categorical,
+    LazyTensorStorage,
+    OneHot,
+    RandomSampler,
+    TensorDictReplayBuffer,
+)
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, SoftUpdate, ValueEstimators
 
@@ -79,10 +85,9 @@ def assert_same(ours, oracle, batch):
 
 
 @pytest.mark.parametrize("space", ["one-hot", "categorical"])
-@pytest.mark.parametrize("step", [None, 0])
 @pytest.mark.parametrize("double_dqn", [False, True])
 @pytest.mark.parametrize("weights", [False, True])
-def test_bellman_batch_is_dqn_loss(space, step, double_dqn, weights):
+def test_bellman_batch_is_dqn_loss(space, double_dqn, weights):
     torch.manual_seed(0)
     actor, spec = make_actor(space)
     kwargs = {"delay_value": True, "double_dqn": double_dqn, "action_space": spec}
@@ -90,7 +95,37 @@ def test_bellman_batch_is_dqn_loss(space, step, double_dqn, weights):
     for loss in (ours, oracle):
         loss.make_value_estimator(gamma=GAMMA)
     perturb(actor)  # the target networks keep the initial weights
-    assert_same(ours, oracle, make_batch(spec, step=step, weights=weights))
+    assert_same(ours, oracle, make_batch(spec, step=0, weights=weights))
+
+
+@pytest.mark.parametrize("sampler", ["random", "k1", "no_chain_keys"])
+def test_batch_without_a_chain_step_is_refused(sampler):
+    """A sampler that writes no "backward_step" would make DQBSLoss train plain DQN."""
+    actor, spec = make_actor("one-hot")
+    loss = DQBSLoss(actor, delay_value=True, action_space=spec)
+    loss.make_value_estimator(gamma=GAMMA)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(40),
+        sampler={
+            "random": RandomSampler(),
+            "k1": BackwardSampler(backward_steps=1),
+            "no_chain_keys": BackwardSampler(backward_steps=2, stepwise=True, chain_keys=False),
+        }[sampler],
+        batch_size=4,
+    )
+    rb.extend(make_batch(spec))
+    with pytest.raises(ValueError, match="no 'backward_step' entry.*plain DQN.*stepwise=True"):
+        loss(rb.sample())
+
+
+@pytest.mark.parametrize("gamma", [0.0, -0.5, 1.5, 5, float("nan")])
+@pytest.mark.parametrize("loss_class", ["dqbs", "sarsa"])
+def test_gamma_outside_0_1_is_refused(gamma, loss_class):
+    actor, spec = make_actor("one-hot")
+    loss = (DQBSLoss if loss_class == "dqbs" else SARSALoss)(actor, action_space=spec)
+    with pytest.raises(ValueError, match=r"gamma must be in \(0, 1\], got gamma="):
+        loss.make_value_estimator(gamma=gamma)
+    loss.make_value_estimator(gamma=1.0)  # the bound itself is allowed
 
 
 @pytest.mark.parametrize("space", ["one-hot", "categorical"])
@@ -191,6 +226,56 @@ def test_target_updaters_work_unchanged(updater):
         torch.testing.assert_close(after_one, (target + online) / 2)
 
 
+@pytest.mark.parametrize("iterations", [1, 2])
+def test_target_period_of_m_iterations_is_interval_m_k_minus_1(iterations):
+    """docs/port.md's formula, by counting HardUpdate's copies over a recipe-like loop."""
+    k = 3
+    torch.manual_seed(0)
+    actor, spec = make_actor("one-hot")
+    loss = DQBSLoss(actor, delay_value=True, action_space=spec)
+    loss.make_value_estimator(gamma=GAMMA)
+    update = HardUpdate(loss, value_network_update_interval=iterations * k - 1)
+    optim = torch.optim.SGD(loss.parameters(), lr=0.1)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(100),
+        sampler=BackwardSampler(backward_steps=k, stepwise=True),
+        batch_size=4,
+    )
+    rb.extend(make_batch(spec, n=60))
+    copies, bellman_steps = [], []
+    for step in range(1, 4 * iterations * k + 1):
+        batch = rb.sample()
+        if int(batch["backward_step"][0]) == 0:
+            bellman_steps.append(step)
+        optim.zero_grad()
+        loss(batch)["loss"].backward()
+        optim.step()
+        update.step()
+        if (loss.target_value_network_params == loss.value_network_params.data).all():
+            copies.append(step)
+    assert copies == list(range(iterations * k, 4 * iterations * k + 1, iterations * k))
+    # each copy comes after the last step of an iteration: the next Bellman step uses it
+    assert all(step + 1 in bellman_steps for step in copies[:-1])
+
+
+def test_prefetch_1_hands_out_each_chain_in_order_across_extends():
+    """docs/port.md: with prefetch=1 a step j > 0 always follows step j - 1; after an extend the
+    queued draw is the old chain's next step or a new chain's first (timing)."""
+    _, spec = make_actor("one-hot")
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(200),
+        sampler=BackwardSampler(backward_steps=3, stepwise=True),
+        batch_size=4,
+        prefetch=1,
+    )
+    steps = []
+    for round in range(6):
+        rb.extend(make_batch(spec, n=20, seed=round))
+        steps += [int(rb.sample()["backward_step"][0]) for _ in range(round + 2)]
+    assert steps[0] == 0
+    assert all(now == 0 or now == before + 1 for before, now in zip(steps, steps[1:]))
+
+
 @pytest.mark.parametrize("prioritized", [False, True])
 def test_stepwise_sampler_drives_the_loss(prioritized):
     """One iteration through a stock buffer: step 0 = DQNLoss, steps 1, 2 = SARSALoss."""
@@ -206,7 +291,7 @@ def test_stepwise_sampler_drives_the_loss(prioritized):
     sampler = (
         PrioritizedBackwardSampler(n, 0.6, 0.4, backward_steps=k, stepwise=True)
         if prioritized
-        else BackwardSampler(k, stepwise=True)
+        else BackwardSampler(backward_steps=k, stepwise=True)
     )
     rb = TensorDictReplayBuffer(storage=LazyTensorStorage(n), sampler=sampler, batch_size=6)
     data = make_batch(spec, n=n).exclude(("next", "action"))
