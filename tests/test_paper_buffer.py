@@ -14,13 +14,13 @@ from torchrl.modules import QValueActor
 from tests.test_sampler_contract import episodes
 from tests.test_trainer import config
 from torchrl_dqbs import LaneSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.train.build import make_learner
-from torchrl_dqbs.train.paper_buffer import (
+from torchrl_dqbs.samplers.paper import (
     PREDECESSOR,
     LowestPriorityWriter,
     PaperPrioritizedSampler,
     PaperWeightedSampler,
 )
+from torchrl_dqbs.train.build import make_learner
 from torchrl_dqbs.train.schema import ConfigError, validate
 
 

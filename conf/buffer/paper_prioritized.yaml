@@ -4,7 +4,7 @@
 # priority is below its own); new transitions get the largest priority stored; importance
 # weights are the paper code's, (N P(i))^-beta over the batch's largest, entering its loss
 # squared and unnormalized: mean((w * delta) ** 2); predecessors for backward chains follow
-# per-transition pointers. See torchrl_dqbs/train/paper_buffer.py. Not with compile=true;
+# per-transition pointers. See torchrl_dqbs/samplers/paper.py. Not with compile=true;
 # lanes (seed=[...]) only where a run cannot fill the buffer (then the eviction never acts),
 # and with fused=false.
 name: paper_prioritized

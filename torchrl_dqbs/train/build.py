@@ -47,12 +47,12 @@ from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.schedule import CHAIN_ALGOS
-from torchrl_dqbs.train.paper_buffer import (
+from torchrl_dqbs.samplers.paper import (
     LowestPriorityWriter,
     PaperPrioritizedSampler,
     PaperWeightedSampler,
 )
+from torchrl_dqbs.schedule import CHAIN_ALGOS
 from torchrl_dqbs.train.steps import (
     greedy_one_hot,
     lane_loss_steps,
@@ -397,7 +397,7 @@ def make_sampler(cfg: DictConfig, lane: bool = False):
     which lanes check, so they are the ring's order)."""
     chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
     if cfg.buffer.name == "paper_prioritized":
-        # The paper code's buffer rule, reproduced to measure it (paper_buffer.py); chains walk
+        # The paper code's buffer rule, reproduced to measure it (samplers/paper.py); chains walk
         # its predecessor pointers. Not a recommendation: "prioritized" is standard PER.
         sampler = PaperWeightedSampler if lane else PaperPrioritizedSampler
         return sampler(

@@ -1,4 +1,4 @@
-"""The paper code's prioritized buffer rule, as TorchRL parts (``buffer=paper_prioritized``).
+"""REPRODUCTION: the paper code's prioritized buffer rule, as TorchRL parts (``buffer=paper_prioritized``).
 
 A REPRODUCTION of what the paper's code did (its ``core/replay_buffer.py``,
 ``PrioritizedExperienceReplayBuffer``), so that its effect can be measured. It is not a
@@ -40,7 +40,9 @@ Storage layout: :class:`LowestPriorityWriter` adds the ``"paper_buffer"`` entrie
 every transition it stores (the trainer's ``data.select(...)`` runs before the writer, so
 it needs no change), and samples carry them too.
 
-Application module: imports torch, tensordict, torchrl and torchrl_dqbs.
+Library module (imports torch, tensordict and torchrl only), kept out of
+``torchrl_dqbs.samplers``'s names: import it as ``torchrl_dqbs.samplers.paper`` to reproduce the
+paper's code, never as the default.
 """
 
 from __future__ import annotations
@@ -56,7 +58,6 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 from torchrl.data.replay_buffers.writers import Writer
 
-from torchrl_dqbs.samplers import PrioritizedBackwardSampler
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _first_element,
@@ -65,6 +66,7 @@ from torchrl_dqbs.samplers._chains import (
     _per_position,
     _replace_last,
 )
+from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler
 
 __all__ = [
     "LowestPriorityWriter",
