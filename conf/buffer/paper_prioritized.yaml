@@ -12,3 +12,21 @@ size: 100000
 alpha: 0.5      # priority exponent (> 0: eviction reads p ** alpha from the sum tree)
 beta: 0.01      # annealing rate: importance-sampling exponent = 1 - exp(-beta * iterations)
 eps: 1e-6       # added to |delta|
+# Its loss is the paper's sum: the sampler's weights carry the 1 / n of mean((w * delta) ** 2).
+loss_reduction: sum
+sampler:  # chains walk the writer's predecessor pointers
+  _target_: torchrl_dqbs.samplers.paper.PaperPrioritizedSampler
+  max_capacity: ${..size}
+  alpha: ${..alpha}
+  beta: 1.0
+  eps: ${..eps}
+# A lane has no writer's pointers to walk: its buffer never fills (lanes check), so they are the
+# ring's order.
+lane_sampler:
+  _target_: torchrl_dqbs.samplers.paper.PaperWeightedSampler
+  max_capacity: ${..size}
+  alpha: ${..alpha}
+  beta: 1.0
+  eps: ${..eps}
+writer:  # built with the sampler: once full, the lowest-priority transition is overwritten
+  _target_: torchrl_dqbs.samplers.paper.LowestPriorityWriter

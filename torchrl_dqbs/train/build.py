@@ -32,13 +32,14 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import torch
+from hydra.utils import instantiate
 from omegaconf import DictConfig
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torch.nn import functional as F
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.envs.utils import ExplorationType, exploration_type
@@ -46,12 +47,7 @@ from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 
 from torchrl_dqbs.objectives import SARSALoss
-from torchrl_dqbs.samplers import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.samplers.paper import (
-    LowestPriorityWriter,
-    PaperPrioritizedSampler,
-    PaperWeightedSampler,
-)
+from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import CHAIN_ALGOS
 from torchrl_dqbs.train.steps import (
     greedy_one_hot,
@@ -60,11 +56,6 @@ from torchrl_dqbs.train.steps import (
     loss_steps,
     module_free_forward,
 )
-
-# Buffers with priorities (alpha, beta, eps; an annealed beta). paper_prioritized reproduces
-# the paper code's buffer rule (lowest-priority eviction), not a recommendation.
-PRIORITIZED_BUFFERS = ("prioritized", "paper_prioritized")
-
 
 # -- envs ----------------------------------------------------------------------
 
@@ -260,9 +251,8 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     :mod:`~torchrl_dqbs.train.fused` (the same bits as the default eagerly; compiled, to rounding).
     """
     written_out = cfg.fused or cfg.compile
-    # paper_prioritized: its sampler's weights carry the paper loss's 1 / n, so that
-    # mean((w * delta) ** 2) is a sum
-    run_reduction = "sum" if cfg.buffer.name == "paper_prioritized" else "mean"
+    # buffer.loss_reduction: "sum" for the paper code's buffer, whose weights carry its 1 / n
+    run_reduction = cfg.buffer.get("loss_reduction", "mean")
     reduction = "none" if lanes and not written_out else run_reduction
     bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec, reduction=reduction)
     bellman_loss.make_value_estimator(gamma=cfg.gamma)
@@ -392,29 +382,16 @@ class LaneHardUpdate(HardUpdate):
 
 
 def make_sampler(cfg: DictConfig, lane: bool = False):
-    """Uniform or prioritized; chains for the backward algorithms. ``lane``: a lane's sampler,
-    which for paper_prioritized has no writer's pointers to walk (its buffer never fills,
-    which lanes check, so they are the ring's order)."""
+    """``buffer.sampler`` (``buffer.lane_sampler`` for a lane, where the buffer has one),
+    instantiated with the algorithm's chain length: chains for the backward algorithms."""
     chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
-    if cfg.buffer.name == "paper_prioritized":
-        # The paper code's buffer rule, reproduced to measure it (samplers/paper.py); chains walk
-        # its predecessor pointers. Not a recommendation: "prioritized" is standard PER.
-        sampler = PaperWeightedSampler if lane else PaperPrioritizedSampler
-        return sampler(
-            cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
-        )
-    if cfg.buffer.name == "prioritized":
-        # Priorities are |delta|; with chain_steps=1 Algorithm 4 is plain PER.
-        # beta starts at 1 so that the scheduler's factor is the exponent itself.
-        return PrioritizedBackwardSampler(
-            cfg.buffer.size, cfg.buffer.alpha, 1.0, cfg.buffer.eps, backward_steps=chain_steps
-        )
-    return BackwardSampler(backward_steps=chain_steps) if chain_steps > 1 else RandomSampler()
+    node = cfg.buffer.get("lane_sampler") if lane else None
+    return instantiate(node or cfg.buffer.sampler, backward_steps=chain_steps)
 
 
 def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
-    """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler
-    (``buffer=paper_prioritized``: once full, the lowest-priority transition is overwritten).
+    """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler (and
+    ``buffer.writer``, built with it, where the buffer has one).
 
     Lanes: one ``[time, lanes]`` storage, each lane sampled by the sampler its single run would
     use, with the generator its single run's buffer has."""
@@ -428,12 +405,22 @@ def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
             dim_extend=0,
         )
     sampler = make_sampler(cfg)
-    writer = LowestPriorityWriter(sampler) if cfg.buffer.name == "paper_prioritized" else None
+    writer = cfg.buffer.get("writer")
     return TensorDictReplayBuffer(
         storage=LazyTensorStorage(cfg.buffer.size, device="auto"),
         sampler=sampler,
-        writer=writer,
+        writer=instantiate(writer, sampler) if writer else None,
         generator=torch.Generator().manual_seed(seeds[0]),
+    )
+
+
+def prioritized(rb: TensorDictReplayBuffer) -> bool:
+    """Whether ``rb`` draws by priority (every lane's sampler, for lanes)."""
+    sampler = rb.sampler
+    return (
+        sampler.prioritized
+        if isinstance(sampler, LaneSampler)
+        else (isinstance(sampler, PrioritizedSampler))
     )
 
 
@@ -570,11 +557,7 @@ def build(
         gradient_step=gradient_step,
         copy_target=copy_target,
         rb=rb,
-        beta=(
-            make_beta_scheduler(rb, cfg.buffer.beta)
-            if cfg.buffer.name in PRIORITIZED_BUFFERS
-            else None
-        ),
+        beta=(make_beta_scheduler(rb, cfg.buffer.beta) if prioritized(rb) else None),
         keys=stored_keys(bellman_loss, sarsa_loss),
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
