@@ -8,16 +8,19 @@ See README.md for the config groups and keys, and conf/ for the defaults.
 The entry point of the application: imports hydra and ``torchrl_dqbs.train``.
 """
 
+import os
 import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import HydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from torchrl_dqbs.train.lanes import lane_seeds, train_lanes
-from torchrl_dqbs.train.trainer import ConfigError, Diverged, train
+from torchrl_dqbs.train.schema import ConfigError, check, config_error
+from torchrl_dqbs.train.trainer import Diverged, train
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
 
@@ -28,6 +31,7 @@ def main(cfg: DictConfig) -> float:
     failed = run_dir / "FAILED"  # read by the report: this run crashed, and why
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
+        cfg = check(cfg)
         if lane_seeds(cfg) is not None:  # seed=[...]: the seeds as lanes of this process
             train_lanes(cfg, run_dir)
             result = None
@@ -59,5 +63,21 @@ def main(cfg: DictConfig) -> float:
         sys.exit(code)
 
 
+def cli() -> None:
+    """:func:`main`, with what Hydra refuses while it composes (a value of the wrong type, an
+    unknown option or override) as one line and exit code 2, as a :class:`ConfigError`."""
+    traces = os.environ.get("HYDRA_FULL_ERROR") == "1"  # the user asked for Hydra's traceback
+    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing several lines
+    try:
+        main()
+    except (HydraException, ConfigError) as err:  # ConfigError: a sweep's failed job, re-raised
+        if traces:
+            raise
+        if isinstance(err, HydraException):
+            err = config_error(err)
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
 if __name__ == "__main__":
-    main()
+    cli()

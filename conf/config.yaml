@@ -1,6 +1,9 @@
 # python train.py env=acrobot algo=dqbs backward_steps=5
 # Defaults reproduce the paper's code (its run.py); see docs/design.md.
 defaults:
+  # torchrl_dqbs/train/schema.py's Config: the type of every key below (Hydra refuses a value of
+  # another type), checked further (ranges, rules between keys) before any work starts
+  - schema
   - env: cartpole
   - algo: dqbs
   - buffer: random

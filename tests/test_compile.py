@@ -77,7 +77,6 @@ def test_compile_refuses_what_it_does_not_cover():
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        (["compile=yes"], "compile='yes' is invalid: true or false"),
         (
             ["compile=true", "device=cuda"],
             "compile=true is invalid with device='cuda'|device='cuda' is invalid",

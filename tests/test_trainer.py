@@ -263,13 +263,11 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("eval.episodes=0", "eval.episodes"),
         ("eval.gamma=2", "eval.gamma"),
         ("backward_steps=2.5", "backward_steps"),
-        ("lr=fast", "lr"),
         ("exploration.eps_init=1.5", "exploration.eps_init"),
         ("exploration.eps_end=0.9", "exploration.eps_init"),  # end above init
         ("exploration.eps_decay=0", "exploration.eps_decay"),
         ("device=tpu", "device"),
         ("resume=maybe", "resume"),
-        ("fused=yes", "fused"),
         ("frames_per_batch=0", "frames_per_batch"),
         ("updates_per_batch=0", "updates_per_batch"),
         ("updates_per_batch=1.5", "updates_per_batch"),
@@ -278,6 +276,8 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("exploration.annealing_frames=0", "exploration.annealing_frames"),
         ("env.id=NoSuchEnv-v0", "env.id"),
         ("logger.backend=stdout", "logger.backend"),
+        # a value of the wrong type (lr=fast, fused=maybe) is refused while Hydra composes:
+        # tests/test_schema.py
     ],
 )
 def test_invalid_setting_names_its_key(override, key, tmp_path):

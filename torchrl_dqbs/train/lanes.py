@@ -60,10 +60,9 @@ from torchrl.objectives import DQNLoss, HardUpdate
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
+from torchrl_dqbs.train.schema import PRIORITIZED_BUFFERS, ConfigError, check
 from torchrl_dqbs.train.steps import greedy_one_hot, lane_network, module_free_forward
 from torchrl_dqbs.train.trainer import (
-    PRIORITIZED_BUFFERS,
-    ConfigError,
     Job,
     Progress,
     ResumableEnv,
@@ -106,30 +105,15 @@ def lane_config(cfg: DictConfig, seed: int) -> DictConfig:
     return lane
 
 
-def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
-    """Raises :class:`ConfigError` for what lanes cannot do; returns the lanes' run directories."""
+def validate_lanes(cfg: DictConfig, run_dir: Path) -> tuple[DictConfig, list[Path]]:
+    """``cfg`` checked (:func:`~torchrl_dqbs.train.schema.check`, lanes' rules included) and the
+    lanes' run directories; raises :class:`ConfigError` for what lanes cannot do."""
+    cfg = check(cfg)
     seeds = lane_seeds(cfg)
-    if (
-        not seeds
-        or any(isinstance(s, bool) or not isinstance(s, int) for s in seeds)
-        or len(set(seeds)) != len(seeds)
-    ):
+    if seeds is None:
         raise ConfigError(
-            f"seed={seeds!r} is invalid: an int, or a list of distinct ints (one lane each)."
-        )
-    if cfg.compile is True:
-        raise ConfigError(
-            "compile=true is invalid with lanes (seed=[...]): a lane must be bit for "
-            "bit its single run, and a compiled step rounds differently; use compile=false."
-        )
-    if cfg.device != "cpu":
-        raise ConfigError(
-            f"device={cfg.device!r} is invalid with lanes (seed=[...]): lanes run on cpu."
-        )
-    if cfg.logger.backend == "wandb":
-        raise ConfigError(
-            "logger=wandb is invalid with lanes (seed=[...]): one process would hold "
-            "a wandb run per lane; use logger=csv or logger=tensorboard."
+            f"seed={cfg.seed} is one seed, which trains no lanes: call "
+            "torchrl_dqbs.train.trainer.train (python train.py does)."
         )
     dirs = [run_dir / f"seed={s}" for s in seeds]
     for seed, lane_dir in zip(seeds, dirs):
@@ -137,8 +121,6 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
         if lane.resume is True:  # the job's checkpoint, checked below, holds the lanes' state
             lane.resume = "auto"
         validate(lane, lane_dir)
-    if cfg.buffer.name == "paper_prioritized":  # after validate: env.id and frames are valid
-        _check_paper_buffer_never_fills(cfg)
     if (
         cfg.resume is True
         and checkpoint_dir(run_dir) is None
@@ -148,37 +130,7 @@ def validate_lanes(cfg: DictConfig, run_dir: Path) -> list[Path]:
             f"resume=true but {run_dir} holds no lanes checkpoint: run without "
             "resume=true first (resume=auto continues a job whether or not it has one)."
         )
-    return dirs
-
-
-def _check_paper_buffer_never_fills(cfg: DictConfig) -> None:
-    """Lanes run buffer=paper_prioritized without its writer (whose eviction and pointers act
-    within one run's 1-D storage): exact only where a run cannot fill the buffer, so that the
-    eviction never acts and the pointers are the ring's order."""
-    if cfg.fused:
-        raise ConfigError(
-            "fused=true is invalid with buffer=paper_prioritized and lanes (seed=[...]): the "
-            "paper code's loss is a sum, which the written-out lane steps do not cover; use "
-            "fused=false."
-        )
-    max_steps = gym.spec(cfg.env.id).max_episode_steps
-    if cfg.frames is not None:
-        longest = cfg.frames
-    elif max_steps is not None:
-        longest = cfg.episodes * max_steps
-    else:
-        longest = None
-    if longest is None or longest + cfg.frames_per_batch - 1 > cfg.buffer.size:
-        reach = (
-            f"{cfg.env.id} has no episode step limit"
-            if longest is None
-            else f"a run may store {longest + cfg.frames_per_batch - 1} transitions"
-        )
-        raise ConfigError(
-            f"buffer.size={cfg.buffer.size} is invalid with buffer=paper_prioritized and lanes "
-            f"(seed=[...]): lanes do not reproduce the paper code's eviction, so a run must "
-            f"not fill the buffer, and {reach}; raise buffer.size or run the seeds one by one."
-        )
+    return cfg, dirs
 
 
 def make_lane_env(
@@ -390,8 +342,8 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     their start: a lane is its seed's single run whichever lanes train beside it.
     """
     run_dir = Path(run_dir)
+    cfg, lane_dirs = validate_lanes(cfg, run_dir)
     seeds = lane_seeds(cfg)
-    lane_dirs = validate_lanes(cfg, run_dir)
     lane_cfgs = [lane_config(cfg, s) for s in seeds]
     if cfg.resume and all(_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)):
         print(f"done: every lane of {run_dir} is complete", file=sys.stderr)

@@ -38,12 +38,13 @@ from torchrl.record.loggers import get_logger
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
+from torchrl_dqbs.schedule import CHAIN_ALGOS, dqbs_iteration
 from torchrl_dqbs.train.paper_buffer import (
     LowestPriorityWriter,
     PaperPrioritizedSampler,
     PaperWeightedSampler,
 )
+from torchrl_dqbs.train.schema import PRIORITIZED_BUFFERS, ConfigError, check
 from torchrl_dqbs.train.steps import (
     greedy_one_hot,
     lane_loss_steps,
@@ -55,15 +56,6 @@ EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
 CHECKPOINT = "checkpoint"
 
 
-# Buffers with priorities (alpha, beta, eps; an annealed beta). paper_prioritized reproduces
-# the paper code's buffer rule (lowest-priority eviction), not a recommendation.
-PRIORITIZED_BUFFERS = ("prioritized", "paper_prioritized")
-
-
-class ConfigError(ValueError):
-    """A user's configuration mistake: reported as one line, before any work."""
-
-
 class Diverged(RuntimeError):
     """The value estimates became NaN or inf: reported as one line, nothing logged for it."""
 
@@ -71,106 +63,15 @@ class Diverged(RuntimeError):
 # -- validation --------------------------------------------------------------
 
 
-def validate(cfg: DictConfig, run_dir: Path) -> None:
-    """Raises :class:`ConfigError` naming the first invalid key and what is allowed."""
-
-    def need(ok: bool, key: str, allowed: str) -> None:
-        if not ok:
-            value = OmegaConf.select(cfg, key, default=None)
-            raise ConfigError(f"{key}={value!r} is invalid: {allowed}.")
-
-    def number(key: str):
-        value = OmegaConf.select(cfg, key, default=None)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{key}={value!r} is invalid: it must be a number.")
-        return value
-
-    def integer(key: str) -> int:
-        value = number(key)
-        need(float(value).is_integer(), key, "it must be an integer")
-        return int(value)
-
-    def optional_count(key: str, null_means: str, n_means: str) -> None:
-        if OmegaConf.select(cfg, key) is not None:
-            need(integer(key) >= 1, key, f"null ({null_means}) or an int >= 1 ({n_means})")
-
+def validate(cfg: DictConfig, run_dir: Path) -> DictConfig:
+    """``cfg`` checked (:func:`~torchrl_dqbs.train.schema.check`) for a single run in
+    ``run_dir``; raises :class:`ConfigError` naming the first invalid key and what is allowed."""
+    cfg = check(cfg)
     if isinstance(cfg.seed, ListConfig):
         raise ConfigError(
             f"seed={list(cfg.seed)} is a list, which trains lanes: call "
             "torchrl_dqbs.train.lanes.train_lanes (python train.py does)."
         )
-    need(
-        isinstance(cfg.seed, int) and not isinstance(cfg.seed, bool),
-        "seed",
-        "an int, or a list of ints to train as lanes of one process",
-    )
-    need(isinstance(cfg.fused, bool), "fused", "true or false")
-    need(isinstance(cfg.compile, bool), "compile", "true or false")
-    if cfg.compile and cfg.device != "cpu":
-        raise ConfigError(
-            f"compile=true is invalid with device={cfg.device!r}: the compiled "
-            "step is built and tested for CPU only; use device=cpu or compile=false."
-        )
-    need(cfg.algo.name in ALGOS, "algo.name", f"one of {', '.join(ALGOS)}")
-    need(
-        cfg.buffer.name in ("random", *PRIORITIZED_BUFFERS),
-        "buffer.name",
-        "random, prioritized or paper_prioritized",
-    )
-    k = integer("backward_steps")
-    need(k >= 1, "backward_steps", "it must be >= 1 (1 is DQN)")
-    need(integer("batch_size") >= k, "batch_size", f"it must be >= backward_steps ({k})")
-    need(integer("episodes") >= 1, "episodes", "it must be >= 1")
-    optional_count("frames", "a run is `episodes` long", "a run ends once it has that many")
-    need(integer("frames_per_batch") >= 1, "frames_per_batch", "it must be >= 1 (1: the paper's)")
-    need(integer("updates_per_batch") >= 1, "updates_per_batch", "it must be >= 1")
-    optional_count(
-        "target_update_interval", "a copy at every episode end", "a copy every N iterations"
-    )
-    need(integer("buffer.size") >= 1, "buffer.size", "it must be >= 1")
-    need(number("lr") > 0, "lr", "it must be > 0")
-    need(0 < number("gamma") <= 1, "gamma", "it must be in (0, 1]")
-    need(integer("eval.interval") >= 1, "eval.interval", "it must be >= 1")
-    need(integer("eval.episodes") >= 1, "eval.episodes", "it must be >= 1")
-    need(0 < number("eval.gamma") <= 1, "eval.gamma", "it must be in (0, 1]")
-    need(
-        0 <= number("exploration.eps_end") <= number("exploration.eps_init") <= 1,
-        "exploration.eps_init",
-        "need 0 <= exploration.eps_end <= exploration.eps_init <= 1",
-    )
-    need(0 < number("exploration.eps_decay") <= 1, "exploration.eps_decay", "it must be in (0, 1]")
-    optional_count(
-        "exploration.annealing_frames", "epsilon decays per episode", "linear over that many frames"
-    )
-    if cfg.buffer.name in PRIORITIZED_BUFFERS:
-        need(number("buffer.alpha") >= 0, "buffer.alpha", "it must be >= 0")
-        need(
-            cfg.buffer.name != "paper_prioritized" or number("buffer.alpha") > 0,
-            "buffer.alpha",
-            "it must be > 0 with buffer=paper_prioritized (its eviction reads p ** alpha)",
-        )
-        need(number("buffer.beta") >= 0, "buffer.beta", "it must be >= 0")
-        need(number("buffer.eps") > 0, "buffer.eps", "it must be > 0")
-    if cfg.compile and cfg.buffer.name == "paper_prioritized":
-        raise ConfigError(
-            "compile=true is invalid with buffer=paper_prioritized: the compiled step covers "
-            "mean-reduced losses, and that buffer's loss is a weighted sum; use compile=false."
-        )
-    need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
-    if str(cfg.device).startswith("cuda") and not torch.cuda.is_available():
-        raise ConfigError(f"device={cfg.device!r} is invalid: no CUDA device is available here.")
-    if cfg.env.id not in gym.registry:
-        raise ConfigError(f"env.id={cfg.env.id!r} is invalid: not a registered gymnasium env.")
-    need(
-        cfg.logger.backend in ("csv", "tensorboard", "wandb"),
-        "logger.backend",
-        "csv, tensorboard or wandb",
-    )
-    need(
-        cfg.resume in (True, False, "auto"),
-        "resume",
-        "true (continue this run), false (start one) or auto (continue if there is a checkpoint)",
-    )
     try:  # an unwritable directory fails now, not at the first checkpoint
         run_dir.mkdir(parents=True, exist_ok=True)
         probe = run_dir / ".write_test"
@@ -189,6 +90,7 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
             f"{run_dir} already holds a run: pass resume=true to continue it, or choose "
             "another directory with hydra.run.dir=... (nothing was overwritten)."
         )
+    return cfg
 
 
 # -- parts -------------------------------------------------------------------
@@ -490,6 +392,12 @@ _ADDED_KEYS = {
     "updates_per_batch": 1,
     "target_update_interval": None,
     "exploration.annealing_frames": None,
+    # train/schema.py's keys that conf/ did not hold (null: unused by that run)
+    "eval.seed_offset": 1_000_000,
+    "buffer.alpha": None,
+    "buffer.beta": None,
+    "buffer.eps": None,
+    "paper_best": None,
 }
 
 
@@ -806,7 +714,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     """Trains one configuration in ``run_dir`` (:func:`train_loop` with one lane); returns the
     final counters."""
     run_dir = Path(run_dir)
-    validate(cfg, run_dir)
+    cfg = validate(cfg, run_dir)
     checkpoint, state = load_checkpoint(cfg, run_dir)
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
     torch.manual_seed(cfg.seed)

@@ -1,0 +1,213 @@
+"""The config schema (torchrl_dqbs/train/schema.py): types while Hydra composes, check() after.
+
+Through ``python train.py`` where what the user sees matters (one line on stderr, exit code 2,
+no traceback, nothing trained); check() directly otherwise.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import OmegaConf
+
+from tests.test_trainer import FAST, config
+from torchrl_dqbs.train.schema import SEEDS, ConfigError, check
+from torchrl_dqbs.train.trainer import train
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+ENV.pop("HYDRA_FULL_ERROR", None)
+
+
+def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess:
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path / 'run'}"]
+    return subprocess.run(
+        [*command, *FAST, *overrides], capture_output=True, text=True, env=env, cwd=tmp_path
+    )
+
+
+@pytest.mark.parametrize(
+    "override, line",
+    [
+        # refused by the schema's types while Hydra composes
+        ("lr=fast", "error: lr='fast' is invalid: it must be a finite number > 0."),
+        ("fused=maybe", "error: fused='maybe' is invalid: it must be true or false."),
+        ("network.num_cells=abc", "error: network.num_cells='abc' is invalid: it must be a non-"),
+        ("env=nope", "error: In 'config': Could not find 'env/nope' Available options in 'env':"),
+        ("eval.intervall=3", "error: eval.intervall is not a config key (did you mean eval.int"),
+        # added by Hydra (`+key` forces a key in), refused by check()
+        ("+foo=1", "error: foo is not a config key: conf/config.yaml lists the keys."),
+        # refused by check()'s ranges and rules
+        ("seed=-5", "error: seed=-5 is invalid: an int, or a list of distinct ints"),
+        ("seed=1e20", "error: seed=1e+20 is invalid: an int, or a list of distinct ints"),
+        ("network.num_cells=[0]", "error: network.num_cells=[0] is invalid: it must be a non-"),
+        ("batch_size=100001", "error: batch_size=100001 is invalid: it must be <= buffer.size"),
+    ],
+)
+def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path):
+    result = run(tmp_path, override)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().count("\n") == 0, result.stderr
+    assert result.stderr.startswith(line), result.stderr
+    assert not (tmp_path / "run" / "eval.csv").exists()
+
+
+def test_hydra_full_error_still_shows_the_traceback(tmp_path):
+    result = run(tmp_path, "lr=fast", env={**ENV, "HYDRA_FULL_ERROR": "1"})
+    assert result.returncode != 0 and "Traceback" in result.stderr
+
+
+def test_integer_valued_floats_are_ints_and_train(tmp_path):
+    """They passed validation and crashed later; now the run trains on their ints."""
+    cfg = check(config("backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0"))
+    for key, value in [("backward_steps", 3), ("batch_size", 12), ("frames_per_batch", 2)]:
+        assert type(cfg[key]) is int and cfg[key] == value
+    result = run(tmp_path, "backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0")
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp_path / "run" / "eval.csv").exists()
+
+
+def test_integer_valued_floats_anywhere_and_in_interpolations():
+    cfg = check(config("env.episodes=4.0", "episodes=${env.episodes}", "seed=[1.0,2]"))
+    assert type(cfg.episodes) is int and cfg.episodes == 4
+    assert list(cfg.seed) == [1, 2] and all(type(s) is int for s in cfg.seed)
+    cfg = check(config("frames=1e3", "target_update_interval=5.0"))
+    assert (cfg.frames, cfg.target_update_interval) == (1000, 5)
+
+
+@pytest.mark.parametrize(
+    "override", ["backward_steps=3.5", "batch_size=12.5", "frames_per_batch=2.5", "frames=1e400"]
+)
+def test_other_floats_are_refused_where_an_integer_is_due(override):
+    key = override.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"^{key}=\S+ is invalid: .*an integer >= 1"):
+        check(config(override))
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["buffer=prioritized", "buffer.alpha=inf"], "buffer.alpha"),
+        (["buffer=prioritized", "buffer.alpha=nan"], "buffer.alpha"),
+        (["buffer=prioritized", "buffer.beta=inf"], "buffer.beta"),
+        (["buffer=prioritized", "buffer.eps=inf"], "buffer.eps"),
+        (["buffer=paper_prioritized", "buffer.alpha=0"], "buffer.alpha"),
+        (["lr=inf"], "lr"),
+        (["lr=nan"], "lr"),
+        (["gamma=nan"], "gamma"),
+        (["gamma=-0.5"], "gamma"),
+        (["eval.gamma=0"], "eval.gamma"),
+        (["exploration.eps_init=nan"], "exploration.eps_init"),
+        (["exploration.eps_end=-0.1"], "exploration.eps_end"),
+        (["exploration.eps_decay=1.01"], "exploration.eps_decay"),
+        (["eval.seed_offset=-1"], "eval.seed_offset"),
+    ],
+)
+def test_every_float_range_refuses_its_outsiders(overrides, key):
+    with pytest.raises(ConfigError, match=rf"^{key}=\S+ is invalid"):
+        check(config(*overrides))
+
+
+def test_float_ranges_take_their_bounds():
+    cfg = check(config("gamma=1", "exploration.eps_end=0", "exploration.eps_init=1", "lr=1e-9"))
+    assert (cfg.gamma, cfg.exploration.eps_end, cfg.exploration.eps_init) == (1, 0, 1)
+
+
+def test_priorities_are_the_prioritized_buffers_only():
+    with pytest.raises(ConfigError, match=r"^buffer.alpha=0.3 is invalid with buffer=random"):
+        check(config("buffer.alpha=0.3"))
+    with pytest.raises(ConfigError, match=r"^buffer.beta=null is invalid: it must be a number"):
+        check(config("buffer=prioritized", "buffer.beta=null"))
+
+
+@pytest.mark.parametrize("cells", ["[0]", "[-4]", "[]", "[64,0]"])
+def test_num_cells_is_a_non_empty_list_of_positive_ints(cells):
+    with pytest.raises(ConfigError, match=r"^network.num_cells=.* non-empty list of integers >= 1"):
+        check(config(f"network.num_cells={cells}"))
+    assert list(check(config("network.num_cells=[1]")).network.num_cells) == [1]
+
+
+@pytest.mark.parametrize("seed", ["-5", "1e20", str(SEEDS), "true", "[1,-5]", "[1,1]", "[]"])
+def test_seeds_out_of_range_are_refused(seed):
+    with pytest.raises(ConfigError, match=r"^seed=.* is invalid: an int, or a list of distinct"):
+        check(config(f"seed={seed}"))
+
+
+def test_the_largest_seed_trains_its_episodes_and_evaluations(tmp_path):
+    """seed + eval.seed_offset + an episode's index is what gymnasium's reset(seed=) gets."""
+    progress = train(config(f"seed={SEEDS - 1}"), tmp_path)
+    assert progress.episode == 4
+
+
+def test_batch_size_fits_the_buffer():
+    with pytest.raises(ConfigError, match=r"^batch_size=101 is invalid: it must be <= buffer"):
+        check(config("buffer.size=100", "batch_size=101"))
+    assert check(config("buffer.size=100", "batch_size=100")).batch_size == 100
+
+
+def test_unknown_keys_are_refused_and_group_keys_kept():
+    with pytest.raises(ConfigError, match=r"^exploration.eps_int is not a config key \(did you"):
+        check(config("+exploration.eps_int=0.5"))
+    cfg = check(config("+env.label=CartPole", "+buffer._target_=x.Y", "+algo.colour=red"))
+    assert (cfg.env.label, cfg.buffer._target_, cfg.algo.colour) == ("CartPole", "x.Y", "red")
+
+
+def test_a_broken_interpolation_is_one_line():
+    with pytest.raises(ConfigError, match=r"^\S+ cannot be resolved: Interpolation key 'paper_"):
+        check(config("env=lunarlander", "+preset=paper_best"))
+
+
+def test_the_schema_adds_the_eval_seed_offset():
+    assert check(config()).eval.seed_offset == 1_000_000
+
+
+def _sweep_points(experiment: str) -> list[list[str]]:
+    """The overrides of each job of ``+experiment=...``'s sweep, as Hydra's sweeper reads them."""
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        base = compose("config", overrides=[f"+experiment={experiment}"], return_hydra_config=True)
+    params = OmegaConf.to_container(base.hydra.sweeper.params)
+    overrides = OverridesParser.create().parse_overrides([f"{k}={v}" for k, v in params.items()])
+    return [
+        list(point)
+        for point in itertools.product(
+            *(
+                [f"{o.get_key_element()}={v}" for v in o.sweep_string_iterator()]
+                if o.is_sweep_override()
+                else [o.input_line]
+                for o in overrides
+            )
+        )
+    ]
+
+
+@pytest.mark.parametrize(
+    "experiment", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+)
+def test_every_job_of_every_experiment_passes_check(experiment):
+    points = _sweep_points(experiment)
+    assert points
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        for point in points:
+            check(compose("config", overrides=[f"+experiment={experiment}", *point]))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ["+preset=paper_best", f"env={env}", f"buffer={buffer}"]
+        for env in ("cartpole", "acrobot", "mountaincar")
+        for buffer in ("random", "prioritized")
+    ]
+    + [["+preset=torchrl_recipe", "env=cartpole_v1", f"algo={algo}"] for algo in ("dqn", "dqbs")],
+)
+def test_every_preset_passes_check(overrides):
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
+        check(compose("config", overrides=overrides))

@@ -1,0 +1,450 @@
+"""The trainer's config schema: what each key of ``conf/`` may hold, checked before any work.
+
+Two layers, one declaration (:class:`Config`):
+
+- types, as Hydra structured configs: :class:`Config` is registered in Hydra's ConfigStore as
+  ``schema`` and heads the defaults list of ``conf/config.yaml``, so Hydra refuses a value of the
+  wrong type (``lr=fast``, ``network.num_cells=abc``) while it composes;
+- :func:`check`: what types cannot say. Each field's range or choices (its ``metadata``), the
+  rules between keys, those of lanes (``seed=[...]``), integer-valued floats made ints
+  (``backward_steps=3.0``), and keys that ``+key=...`` added (Hydra adds them even to a typed
+  config) refused.
+
+Every refusal is a :class:`ConfigError` of one line naming the key and what it allows.
+
+Application module: imports the library, gymnasium, torch and Hydra; the library never imports it.
+"""
+
+import difflib
+import math
+import re
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any, List, Optional, Union
+
+import gymnasium as gym
+import torch
+from hydra.core.config_store import ConfigStore
+from hydra.errors import HydraException
+from omegaconf import MISSING, DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import (
+    ConfigAttributeError,
+    ConfigKeyError,
+    InterpolationResolutionError,
+    MissingMandatoryValue,
+    OmegaConfBaseException,
+)
+
+from torchrl_dqbs.schedule import ALGOS
+
+
+class ConfigError(ValueError):
+    """A user's configuration mistake: reported as one line, before any work."""
+
+
+# Buffers with priorities (alpha, beta, eps; an annealed beta). paper_prioritized reproduces
+# the paper code's buffer rule (lowest-priority eviction), not a recommendation.
+PRIORITIZED_BUFFERS = ("prioritized", "paper_prioritized")
+BUFFERS = ("random", *PRIORITIZED_BUFFERS)
+LOGGERS = ("csv", "tensorboard", "wandb")
+SEEDS = 2**32  # seeds are in [0, SEEDS): derived seeds (seed + eval.seed_offset + episode) are
+# non-negative ints, which gymnasium's reset(seed=) takes at any size, far below torch's 2**64
+
+# OmegaConf refuses 3.0 for an int field: a count is typed a number, and check() makes an
+# integer-valued one an int (3.0 -> 3) and refuses the others (3.5).
+Count = Union[int, float]
+TriState = Union[bool, str]  # true, false or 'auto' (check() refuses other strings)
+TRI_STATE = (True, False, "auto")
+
+
+@dataclass(frozen=True)
+class Range:
+    """The numbers a key allows: ``Range(0, 1, low_open=True)`` is (0, 1]; None is unbounded."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+
+    def __contains__(self, x: float) -> bool:
+        above = self.low is None or (x > self.low if self.low_open else x >= self.low)
+        return above and (self.high is None or x <= self.high)
+
+    def __str__(self) -> str:
+        if self.high is None:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}]"
+
+
+AT_LEAST_1 = Range(1)
+POSITIVE = Range(0, low_open=True)
+NON_NEGATIVE = Range(0)
+DISCOUNT = Range(0, 1, low_open=True)
+PROBABILITY = Range(0, 1)
+
+
+def key(range: Range | None = None, choices: tuple = (), note: str = "", default: Any = MISSING):
+    """A schema field: its ``range`` or ``choices``, and a ``note`` for the error message."""
+    return field(default=default, metadata={"range": range, "choices": choices, "note": note})
+
+
+# The groups are open: conf/<group>/*.yaml may hold keys besides these (facts the report reads,
+# a ``_target_``); check() types the ones declared here.
+OPEN_GROUPS = ("env", "algo", "buffer")
+
+
+@dataclass
+class EnvConfig:
+    name: str = MISSING
+    id: str = MISSING  # a registered gymnasium env (check() asks gymnasium)
+    episodes: Count = key(AT_LEAST_1)
+
+
+@dataclass
+class AlgoConfig:
+    name: str = key(choices=ALGOS)
+
+
+@dataclass
+class BufferConfig:
+    name: str = key(choices=BUFFERS)
+    size: Count = key(AT_LEAST_1)
+    # the prioritized buffers' (null with buffer=random): check() needs them there
+    alpha: Optional[float] = key(NON_NEGATIVE, default=None, note="the priority exponent")
+    beta: Optional[float] = key(NON_NEGATIVE, default=None, note="the annealing rate")
+    eps: Optional[float] = key(POSITIVE, default=None, note="added to |delta|")
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = key(choices=LOGGERS)
+    project: Optional[str] = None  # wandb's
+
+
+@dataclass
+class NetworkConfig:
+    num_cells: List[int] = key(AT_LEAST_1, note="the hidden layers' widths, at least one")
+
+
+@dataclass
+class ExplorationConfig:
+    eps_init: float = key(PROBABILITY)
+    eps_decay: float = key(DISCOUNT)
+    eps_end: float = key(PROBABILITY)
+    annealing_frames: Optional[Count] = key(AT_LEAST_1, note="null: epsilon decays per episode")
+
+
+@dataclass
+class EvalConfig:
+    interval: Count = key(AT_LEAST_1)
+    episodes: Count = key(AT_LEAST_1)
+    gamma: float = key(DISCOUNT)
+    # evaluation episode i of seed s starts from seed s + seed_offset + i
+    seed_offset: Count = key(NON_NEGATIVE, default=1_000_000)
+
+
+@dataclass
+class Config:
+    """conf/config.yaml's keys and what each may hold; conf/ holds the values."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    buffer: BufferConfig = field(default_factory=BufferConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    # typed Any: OmegaConf has no Union with a list
+    seed: Any = key(note="an int, or a list of distinct ints (one lane each), in [0, 2**32)")
+    backward_steps: Count = key(AT_LEAST_1, note="1 is DQN")
+    batch_size: Count = key(AT_LEAST_1)
+    lr: float = key(POSITIVE)
+    frames_per_batch: Count = key(AT_LEAST_1, note="1: the paper's")
+    updates_per_batch: Count = key(AT_LEAST_1)
+    target_update_interval: Optional[Count] = key(
+        AT_LEAST_1, note="null: a target copy at every episode end"
+    )
+    gamma: float = key(DISCOUNT)
+    episodes: Count = key(AT_LEAST_1)
+    frames: Optional[Count] = key(AT_LEAST_1, note="null: a run is `episodes` long")
+    device: str = MISSING  # cpu or cuda[:N]
+    resume: TriState = key(choices=TRI_STATE)
+    fused: bool = MISSING
+    compile: bool = MISSING
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    progress: bool = MISSING
+    paper_best: Any = None  # +preset=paper_best's table, which its interpolations read
+
+
+def schema() -> DictConfig:
+    """:class:`Config` as OmegaConf holds it, its :data:`OPEN_GROUPS` open to more keys."""
+    node = OmegaConf.structured(Config)
+    for group in OPEN_GROUPS:
+        OmegaConf.set_struct(node[group], False)
+    return node
+
+
+ConfigStore.instance().store(name="schema", node=schema())
+
+
+# -- check -------------------------------------------------------------------
+
+
+def check(cfg: DictConfig) -> DictConfig:
+    """``cfg`` merged into the schema, resolved, its integer-valued floats made ints, and
+    checked; raises :class:`ConfigError` naming the first invalid key and what is allowed."""
+    try:
+        # as a plain tree: a typed cfg (Hydra's) brings along the keys `+key=` forced into it
+        checked = OmegaConf.merge(schema(), OmegaConf.to_container(cfg))
+        _check_fields(checked, Config, "")  # reads each key: an interpolation fails with its key
+        OmegaConf.resolve(checked)  # what the fields do not hold: the groups' other keys
+    except OmegaConfBaseException as err:
+        raise config_error(err) from None
+    _check_rules(checked)
+    return checked
+
+
+def config_error(err: HydraException | OmegaConfBaseException) -> ConfigError:
+    """Hydra's or OmegaConf's refusal of a key, a value or an override, as one line."""
+    if isinstance(err, HydraException):  # while composing: OmegaConf's refusal is its cause
+        cause = err.__cause__
+        if isinstance(cause, OmegaConfBaseException) and cause.full_key:
+            return config_error(cause)
+        # e.g. env=nope: Hydra's lines list the options, then its search path
+        return ConfigError(" ".join(str(err).split("Config search path:")[0].split()))
+    key = err.full_key or ""
+    first = str(err).splitlines()[0]  # OmegaConf's own message, without its full_key lines
+    if isinstance(err, InterpolationResolutionError):
+        return ConfigError(f"{key} cannot be resolved: {first}.")
+    if isinstance(err, (ConfigKeyError, ConfigAttributeError)):  # a key the schema lacks
+        parent, _, name = key.rpartition(".")
+        siblings = OmegaConf.select(schema(), parent) if parent else schema()
+        keys = list(siblings) if isinstance(siblings, DictConfig) else []  # hydra.*: Hydra's
+        near = difflib.get_close_matches(name, keys, n=1)
+        hint = f" (did you mean {parent + '.' if parent else ''}{near[0]}?)" if near else ""
+        return ConfigError(f"{key} is not a config key{hint}: conf/config.yaml lists the keys.")
+    hint, meta = _declaration(re.sub(r"\[\d+\]$", "", key))
+    if hint is None:  # a key of a group's own (conf/env/*.yaml ...), which the schema leaves be
+        return ConfigError(f"{key}: {first}.")
+    if isinstance(err, MissingMandatoryValue):
+        return ConfigError(f"{key} is missing: it must be {_allowed(hint, meta)}.")
+    return ConfigError(f"{key}={_show(err.value)} is invalid: it must be {_allowed(hint, meta)}.")
+
+
+def _show(value: Any) -> str:
+    """A value as the user writes it on the command line."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if value is None:
+        return "null"
+    if isinstance(value, float) and value.is_integer() and abs(value) < 2**53:
+        return str(int(value))  # lr=-1 arrives as -1.0
+    if isinstance(value, (ListConfig, DictConfig)):
+        return repr(OmegaConf.to_container(value))
+    return repr(value)
+
+
+def _declaration(key: str) -> tuple[Any, dict]:
+    """The type hint and metadata :class:`Config` declares for a dotted ``key``."""
+    cls, hint, meta = Config, None, {}
+    for name in key.split("."):
+        declared = {f.name: f for f in fields(cls)} if is_dataclass(cls) else {}
+        if name not in declared:
+            return None, {}
+        hint, meta = typing.get_type_hints(cls)[name], dict(declared[name].metadata)
+        cls = hint
+    return hint, meta
+
+
+def _is_count(hint: Any) -> bool:
+    return {int, float} <= set(typing.get_args(hint))
+
+
+def _allowed(hint: Any, meta: dict) -> str:
+    """What a field allows, in words: ``an integer >= 1``, ``null or a number > 0``."""
+    args = typing.get_args(hint)
+    if meta.get("choices"):
+        *rest, last = (_show(c) if not isinstance(c, str) else c for c in meta["choices"])
+        words = f"{', '.join(rest)} or {last}"
+    elif hint is Any:
+        return meta["note"]
+    elif typing.get_origin(hint) is list:  # of ints: network.num_cells
+        words = "a non-empty list of integers"
+    elif _is_count(hint):
+        words = "an integer"
+    elif float in (hint, *args):
+        words = "a finite number"
+    elif bool in (hint, *args):
+        words = "true or false"
+    else:
+        words = "a string"
+    if meta.get("range") is not None:
+        words += f" {meta['range']}"
+    if type(None) in args:
+        words = f"null or {words}"
+    return words + (f" ({meta['note']})" if meta.get("note") else "")
+
+
+def _check_fields(node: DictConfig, cls: type, prefix: str) -> None:
+    """Each field of ``node`` against its declaration in ``cls``, ints made of counts."""
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        name, hint, meta = f.name, hints[f.name], dict(f.metadata)
+        if is_dataclass(hint):
+            _check_fields(node[name], hint, f"{prefix}{name}.")
+            continue
+        value = node[name]
+        if value is None or hint is Any:
+            continue  # None where Optional allows it (OmegaConf refused it elsewhere)
+        fail = ConfigError(
+            f"{prefix}{name}={_show(value)} is invalid: it must be {_allowed(hint, meta)}."
+        )
+        if typing.get_origin(hint) is list:
+            if not value:
+                raise fail
+            for i, item in enumerate(value):
+                value[i] = _number(item, typing.get_args(hint)[0], meta, fail)
+        else:
+            node[name] = _number(value, hint, meta, fail)
+
+
+def _number(value: Any, hint: Any, meta: dict, fail: ConfigError) -> Any:
+    """``value`` checked against its range or choices; an integer-valued float of a count an int."""
+    if meta.get("choices") and value not in meta["choices"]:
+        raise fail
+    if not isinstance(value, float | int) or isinstance(value, bool):
+        return value
+    if not math.isfinite(value) or (_is_count(hint) and not float(value).is_integer()):
+        raise fail
+    if _is_count(hint):
+        value = int(value)
+    if meta.get("range") is not None and value not in meta["range"]:
+        raise fail
+    return value
+
+
+def _check_rules(cfg: DictConfig) -> None:
+    """The seeds, and the rules between keys."""
+
+    def need(ok: bool, key: str, why: str, shown: str | None = None) -> None:
+        """Refuses ``key``'s value unless ``ok``: ``why`` is ': what is allowed' or ' with
+        <the other key>: why not'."""
+        if not ok:
+            shown = shown or f"{key}={_show(OmegaConf.select(cfg, key))}"
+            raise ConfigError(f"{shown} is invalid{why}.")
+
+    lanes = isinstance(cfg.seed, ListConfig)
+    seeds = [  # an integer-valued float is an int here too
+        int(s) if isinstance(s, float) and s.is_integer() else s
+        for s in (cfg.seed if lanes else [cfg.seed])
+    ]
+    need(
+        len(seeds) >= 1
+        and all(type(s) is int and 0 <= s < SEEDS for s in seeds)
+        and len(set(seeds)) == len(seeds),
+        "seed",
+        f": {_declaration('seed')[1]['note']}",
+    )
+    cfg.seed = seeds if lanes else seeds[0]
+
+    k = cfg.backward_steps
+    need(cfg.batch_size >= k, "batch_size", f": it must be >= backward_steps ({k})")
+    need(
+        cfg.batch_size <= cfg.buffer.size,
+        "batch_size",
+        f": it must be <= buffer.size ({cfg.buffer.size}), or no iteration ever runs",
+    )
+    need(
+        cfg.exploration.eps_end <= cfg.exploration.eps_init,
+        "exploration.eps_init",
+        f": it must be >= exploration.eps_end ({cfg.exploration.eps_end:g})",
+    )
+    prioritized = cfg.buffer.name in PRIORITIZED_BUFFERS
+    for name in ("alpha", "beta", "eps"):
+        need(
+            (cfg.buffer[name] is not None) == prioritized,
+            f"buffer.{name}",
+            f": it must be a number with buffer={cfg.buffer.name}"
+            if prioritized
+            else f" with buffer={cfg.buffer.name}: only the prioritized buffers have priorities",
+        )
+    if cfg.buffer.name == "paper_prioritized":
+        need(
+            cfg.buffer.alpha > 0,
+            "buffer.alpha",
+            ": it must be > 0 with buffer=paper_prioritized (its eviction reads p ** alpha)",
+        )
+    need(
+        cfg.device == "cpu" or re.fullmatch(r"cuda(:\d+)?", cfg.device) is not None,
+        "device",
+        ": cpu or cuda[:N]",
+    )
+    need(
+        cfg.device == "cpu" or torch.cuda.is_available(),
+        "device",
+        ": no CUDA device is available here",
+    )
+    need(cfg.env.id in gym.registry, "env.id", ": not a registered gymnasium env")
+    if cfg.compile:
+        need(
+            cfg.device == "cpu",
+            "compile",
+            f" with device={cfg.device!r}: the compiled step is built and tested for CPU "
+            "only; use device=cpu or compile=false",
+        )
+        need(
+            cfg.buffer.name != "paper_prioritized",
+            "compile",
+            " with buffer=paper_prioritized: the compiled step covers mean-reduced losses, "
+            "and that buffer's loss is a weighted sum; use compile=false",
+        )
+    if lanes:
+        _check_lanes(cfg, need)
+
+
+def _check_lanes(cfg: DictConfig, need: Callable) -> None:
+    """What lanes (``seed=[...]``) cannot do."""
+    need(
+        not cfg.compile,
+        "compile",
+        " with lanes (seed=[...]): a lane must be bit for bit its single run, and a "
+        "compiled step rounds differently; use compile=false",
+    )
+    need(cfg.device == "cpu", "device", " with lanes (seed=[...]): lanes run on cpu")
+    need(
+        cfg.logger.backend != "wandb",
+        "logger",
+        " with lanes (seed=[...]): one process would hold a wandb run per lane; use "
+        "logger=csv or logger=tensorboard",
+        shown="logger=wandb",
+    )
+    if cfg.buffer.name != "paper_prioritized":
+        return
+    # Lanes run buffer=paper_prioritized without its writer (whose eviction and pointers act
+    # within one run's 1-D storage): exact only where a run cannot fill the buffer, so that
+    # the eviction never acts and the pointers are the ring's order.
+    need(
+        not cfg.fused,
+        "fused",
+        " with buffer=paper_prioritized and lanes (seed=[...]): the paper code's loss is a "
+        "sum, which the written-out lane steps do not cover; use fused=false",
+    )
+    max_steps = gym.spec(cfg.env.id).max_episode_steps
+    if cfg.frames is not None:
+        longest = cfg.frames
+    elif max_steps is not None:
+        longest = cfg.episodes * max_steps
+    else:
+        longest = None
+    stored = None if longest is None else longest + cfg.frames_per_batch - 1
+    reach = (
+        f"{cfg.env.id} has no episode step limit"
+        if stored is None
+        else f"a run may store {stored} transitions"
+    )
+    need(
+        stored is not None and stored <= cfg.buffer.size,
+        "buffer.size",
+        " with buffer=paper_prioritized and lanes (seed=[...]): lanes do not reproduce the "
+        f"paper code's eviction, so a run must not fill the buffer, and {reach}; raise "
+        "buffer.size or run the seeds one by one",
+    )
