@@ -50,6 +50,7 @@ BUFFERS = ("random", *PRIORITIZED_BUFFERS)
 LOGGERS = ("csv", "tensorboard", "wandb")
 SEEDS = 2**32  # seeds are in [0, SEEDS): derived seeds (seed + eval.seed_offset + episode) are
 # non-negative ints, which gymnasium's reset(seed=) takes at any size, far below torch's 2**64
+SEED_RULE = "an int, or a list of distinct ints (one lane each), in [0, 2**32)"
 
 # OmegaConf refuses 3.0 for an int field: a count is typed a number, and check() makes an
 # integer-valued one an int (3.0 -> 3) and refuses the others (3.5).
@@ -60,14 +61,14 @@ TRI_STATE = (True, False, "auto")
 
 @dataclass(frozen=True)
 class Range:
-    """The numbers a key allows: ``Range(0, 1, low_open=True)`` is (0, 1]; None is unbounded."""
+    """The numbers a key allows: ``Range(0, 1, low_open=True)`` is (0, 1], ``Range(1)`` >= 1."""
 
-    low: float | None = None
+    low: float
     high: float | None = None
     low_open: bool = False
 
     def __contains__(self, x: float) -> bool:
-        above = self.low is None or (x > self.low if self.low_open else x >= self.low)
+        above = x > self.low if self.low_open else x >= self.low
         return above and (self.high is None or x <= self.high)
 
     def __str__(self) -> str:
@@ -152,7 +153,7 @@ class Config:
     buffer: BufferConfig = field(default_factory=BufferConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     # typed Any: OmegaConf has no Union with a list
-    seed: Any = key(note="an int, or a list of distinct ints (one lane each), in [0, 2**32)")
+    seed: Any = key(note=SEED_RULE)
     backward_steps: Count = key(AT_LEAST_1, note="1 is DQN")
     batch_size: Count = key(AT_LEAST_1)
     lr: float = key(POSITIVE)
@@ -342,7 +343,7 @@ def _check_rules(cfg: DictConfig) -> None:
         and all(type(s) is int and 0 <= s < SEEDS for s in seeds)
         and len(set(seeds)) == len(seeds),
         "seed",
-        f": {_declaration('seed')[1]['note']}",
+        f": {SEED_RULE}",
     )
     cfg.seed = seeds if lanes else seeds[0]
 
