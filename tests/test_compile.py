@@ -27,7 +27,7 @@ from tests.test_trainer import (
 from torchrl_dqbs.train import build, rundir
 from torchrl_dqbs.train.fused import FusedSteps
 from torchrl_dqbs.train.loop import train
-from torchrl_dqbs.train.schema import ConfigError, validate
+from torchrl_dqbs.train.schema import ConfigError, check
 from torchrl_dqbs.train.steps import loss_steps
 
 
@@ -84,7 +84,6 @@ def test_compile_refuses_what_it_does_not_cover():
 @pytest.mark.parametrize(
     "overrides, message",
     [
-        (["compile=yes"], "compile='yes' is invalid: true or false"),
         (
             ["compile=true", "device=cuda"],
             "compile=true is invalid with device='cuda'|device='cuda' is invalid",
@@ -93,14 +92,14 @@ def test_compile_refuses_what_it_does_not_cover():
 )
 def test_compile_bad_config(overrides, message, tmp_path):
     with pytest.raises(ConfigError, match=message):
-        validate(config(*overrides))
+        check(config(*overrides))
 
 
 def test_compile_alone_selects_the_compiled_fused_step(tmp_path):
     """compile=true works without fused=true (fused=false is the default): it compiles
     train/fused.py's written-out step; the policy stays TorchRL's."""
     cfg = config("compile=true")
-    validate(cfg)
+    check(cfg)
     env, _ = build.make_env(cfg.env.id, 0, "cpu")
     actor = build.make_actor(env, [8])
     *_, step = build.make_learner(cfg, actor, env.action_spec)

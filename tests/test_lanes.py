@@ -28,7 +28,7 @@ from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import build, loop, report, rundir
 from torchrl_dqbs.train.build import LaneHardUpdate
 from torchrl_dqbs.train.loop import train, train_lanes
-from torchrl_dqbs.train.schema import ConfigError, validate_lanes
+from torchrl_dqbs.train.schema import ConfigError, check
 from torchrl_dqbs.train.steps import lane_loss_steps, lane_network, loss_steps
 
 SEEDS = [227, 5, 11]
@@ -175,7 +175,7 @@ def test_lanes_refuse_a_paper_buffer_that_could_fill(overrides, message, tmp_pat
     # one transition more room: the same lanes are valid
     if overrides[0].startswith("buffer.size="):
         size = int(overrides[0].split("=")[1]) + 1
-        validate_lanes(
+        check(
             config("seed=[1,2]", "buffer=paper_prioritized", f"buffer.size={size}", *overrides[1:])
         )
 

@@ -21,7 +21,7 @@ from torchrl_dqbs.samplers.paper import (
     PaperWeightedSampler,
 )
 from torchrl_dqbs.train.build import make_learner
-from torchrl_dqbs.train.schema import ConfigError, validate
+from torchrl_dqbs.train.schema import ConfigError, check
 
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
@@ -346,4 +346,4 @@ def test_compile_is_refused_with_a_one_line_error(tmp_path):
     with pytest.raises(
         ConfigError, match=r"^compile=true is invalid with buffer=paper_prioritized"
     ):
-        validate(config("buffer=paper_prioritized", "compile=true"))
+        check(config("buffer=paper_prioritized", "compile=true"))

@@ -28,7 +28,7 @@ from torchrl_dqbs import BackwardSampler, SARSALoss
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
 from torchrl_dqbs.train.build import make_actor, make_env
 from torchrl_dqbs.train.loop import evaluate, train
-from torchrl_dqbs.train.schema import ConfigError, validate
+from torchrl_dqbs.train.schema import ConfigError, check
 from torchrl_dqbs.train.steps import loss_steps
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -278,13 +278,11 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("eval.episodes=0", "eval.episodes"),
         ("eval.gamma=2", "eval.gamma"),
         ("backward_steps=2.5", "backward_steps"),
-        ("lr=fast", "lr"),
         ("exploration.eps_init=1.5", "exploration.eps_init"),
         ("exploration.eps_end=0.9", "exploration.eps_init"),  # end above init
         ("exploration.eps_decay=0", "exploration.eps_decay"),
         ("device=tpu", "device"),
         ("resume=maybe", "resume"),
-        ("fused=yes", "fused"),
         ("frames_per_batch=0", "frames_per_batch"),
         ("updates_per_batch=0", "updates_per_batch"),
         ("updates_per_batch=1.5", "updates_per_batch"),
@@ -293,11 +291,13 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("exploration.annealing_frames=0", "exploration.annealing_frames"),
         ("env.id=NoSuchEnv-v0", "env.id"),
         ("logger.backend=stdout", "logger.backend"),
+        # a value of the wrong type (lr=fast, fused=maybe) is refused while Hydra composes:
+        # tests/test_schema.py
     ],
 )
 def test_invalid_setting_names_its_key(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
-        validate(config(override))
+        check(config(override))
 
 
 @pytest.mark.parametrize(
@@ -310,7 +310,7 @@ def test_invalid_setting_names_its_key(override, key, tmp_path):
 )
 def test_invalid_prioritized_setting(override, key, tmp_path):
     with pytest.raises(ConfigError, match=rf"^{key}="):
-        validate(config("buffer=prioritized", override))
+        check(config("buffer=prioritized", override))
 
 
 def test_resume_without_checkpoint(tmp_path):

@@ -23,7 +23,7 @@ from tests.test_trainer import (
 )
 from torchrl_dqbs.train import build, loop, rundir
 from torchrl_dqbs.train.loop import Progress, epsilon, train
-from torchrl_dqbs.train.schema import validate
+from torchrl_dqbs.train.schema import check
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / "results" / "comparison" / "cartpole" / "runs"
@@ -215,7 +215,7 @@ def test_every_experiment_composes_and_validates(experiment, tmp_path):
                     "config",
                     overrides=[f"+experiment={experiment}", f"algo={algo}", f"buffer={buffer}"],
                 )
-                validate(cfg)
+                check(cfg)
 
 
 def test_lunarlander_trains_as_its_experiment_sets_it(tmp_path):

@@ -40,13 +40,7 @@ from torchrl.envs import GymWrapper
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.build import EpisodeSeeds, Parts, build, env_state
-from torchrl_dqbs.train.schema import (
-    ConfigError,
-    lane_config,
-    lane_seeds,
-    validate,
-    validate_lanes,
-)
+from torchrl_dqbs.train.schema import ConfigError, check, lane_config, lane_seeds
 from torchrl_dqbs.train.steps import greedy_one_hot, module_free_forward
 
 CHECKPOINT_INTERVAL_S = 30.0  # an interrupted lanes job loses at most this much training
@@ -293,7 +287,12 @@ def train_loop(job: Job) -> None:
 def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     """Trains one configuration in ``run_dir`` (:func:`train_loop` with one lane); returns the
     final counters."""
-    validate(cfg)
+    cfg = check(cfg)
+    if lane_seeds(cfg) is not None:
+        raise ConfigError(
+            f"seed={list(cfg.seed)} is a list, which trains lanes: call "
+            "torchrl_dqbs.train.loop.train_lanes (python train.py does)."
+        )
     return _train_job(cfg, Path(run_dir), [cfg.seed])[0]
 
 
@@ -305,7 +304,12 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     ``resume=auto`` skips the lanes whose ``eval.csv`` is complete and trains the others from
     their start: a lane is its seed's single run whichever lanes train beside it.
     """
-    validate_lanes(cfg)
+    cfg = check(cfg)
+    if lane_seeds(cfg) is None:
+        raise ConfigError(
+            f"seed={cfg.seed} is one seed, which trains no lanes: call "
+            "torchrl_dqbs.train.loop.train (python train.py does)."
+        )
     return _train_job(cfg, Path(run_dir), lane_seeds(cfg))
 
 
