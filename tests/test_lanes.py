@@ -193,9 +193,12 @@ def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path):
     rows = {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2, 3)}
     assert train_lanes(cfg, tmp_path) == []  # complete: skipped, nothing rewritten
     assert {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2, 3)} == rows
-    cut = tmp_path / "seed=2" / "eval.csv"  # as if killed after its first evaluation
+    cut = tmp_path / "seed=2" / "eval.csv"  # rows, but no checkpoint to continue them from
     cut.write_text("".join(rows[2].splitlines(keepends=True)[:2]))
-    (tmp_path / "seed=3" / "eval.csv").unlink()  # as if killed before it
+    with pytest.raises(ConfigError, match="seed=2 holds eval.csv rows but no checkpoint"):
+        train_lanes(cfg, tmp_path)
+    cut.unlink()  # what the message says to do; seed 3 as if killed before its first row
+    (tmp_path / "seed=3" / "eval.csv").unlink()
     progress = train_lanes(cfg, tmp_path)  # seeds 2 and 3 again from their start, as lanes
     assert len(progress) == 2
     assert (tmp_path / "seed=1" / "eval.csv").read_text() == rows[1]  # not rewritten: wall_s too
