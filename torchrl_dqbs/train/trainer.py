@@ -20,6 +20,7 @@ import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
@@ -662,6 +663,21 @@ class Job:
     wall_s: float = 0.0  # training time so far, checkpoints included
 
 
+def plain_config(cfg: DictConfig) -> SimpleNamespace:
+    """``cfg`` resolved into nested namespaces, read as ``cfg`` is: the loop reads keys at every
+    step, a ``DictConfig`` read costs microseconds, and an interpolated key (``episodes:
+    ${env.episodes}``) is resolved anew at every read."""
+
+    def plain(tree):
+        return (
+            SimpleNamespace(**{k: plain(v) for k, v in tree.items()})
+            if isinstance(tree, dict)
+            else tree
+        )
+
+    return plain(OmegaConf.to_container(cfg, resolve=True))
+
+
 def train_loop(job: Job) -> None:
     """The paper's Algorithm 1 for every lane of ``job``: ``frames_per_batch`` env steps of each
     through the collector (1 by default), stored; ``updates_per_batch`` DQBS iterations
@@ -672,7 +688,7 @@ def train_loop(job: Job) -> None:
     ``eval.csv`` row, its scalars and the job's checkpoint (``job.checkpoint`` decides whether
     to write one).
     """
-    cfg, runs = job.cfg, job.runs
+    cfg, runs = plain_config(job.cfg), job.runs
     lanes, batch_size = len(runs), cfg.batch_size
     frames_per_batch, interval = cfg.frames_per_batch, cfg.target_update_interval
     annealing = cfg.exploration.annealing_frames is not None  # epsilon moves with frames
