@@ -27,12 +27,15 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
-# false (the default): gradient steps call DQNLoss / SARSALoss, loss.backward() and
-# Adam(fused=True).step(), and the collector's policy is TorchRL's QValueActor + EGreedyModule
+# auto (the default): train/fused.py's written-out gradient steps and policy on private
+# PyTorch/TorchRL members wherever they cover the run (device=cpu; not buffer=paper_prioritized),
+# else the public path; the same bits either way (tests), faster on CPU (docs/benchmarks.md).
+# false: the public path, the oracle: gradient steps call DQNLoss / SARSALoss, loss.backward()
+# and Adam(fused=True).step(), the collector's policy is TorchRL's QValueActor + EGreedyModule
 # (lanes: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).
-# true (opt-in): train/fused.py's written-out steps on private PyTorch/TorchRL members, the
-# same bits (tests), faster on CPU (docs/benchmarks.md); a checkpoint resumes under either.
-fused: false
+# true: the written-out steps, refused with one line where they do not cover the run.
+# A checkpoint resumes under any of them.
+fused: auto
 # true: each gradient step, Adam's update included, is train/fused.py's written-out step compiled
 # as one torch.compile'd graph (the same algorithm, not the same bits; 1.5x cheaper per step on
 # CPU, after a compilation of ~15 s, 2-3 s from inductor's cache, in the first steps: pays off in

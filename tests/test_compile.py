@@ -90,9 +90,8 @@ def test_compile_bad_config(overrides, message, tmp_path):
 
 
 def test_compile_alone_selects_the_compiled_fused_step(tmp_path):
-    """compile=true works without fused=true (fused=false is the default): it compiles
-    train/fused.py's written-out step; the policy stays TorchRL's."""
-    cfg = config("compile=true")
+    """compile=true works whatever fused says: it compiles train/fused.py's written-out step."""
+    cfg = config("compile=true", "fused=false")
     validate(cfg, tmp_path)
     env, _ = trainer.make_env(cfg.env.id, 0, "cpu")
     actor = trainer.make_actor(env, [8])

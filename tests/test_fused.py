@@ -1,5 +1,6 @@
 """FusedSteps runs exactly the loss modules' arithmetic: bitwise-equal losses, td_error, weights;
-FusedEGreedyPolicy picks exactly the actions of QValueActor + EGreedyModule."""
+FusedEGreedyPolicy picks exactly the actions of QValueActor + EGreedyModule; the default
+(fused=auto) runs them where they cover the run, and its runs are the public path's, bit for bit."""
 
 from __future__ import annotations
 
@@ -18,9 +19,15 @@ from torchrl.objectives import DQNLoss
 from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import trainer
-from torchrl_dqbs.train.fused import FusedEGreedyPolicy, FusedSteps
+from torchrl_dqbs.train.fused import (
+    FusedEGreedyPolicy,
+    FusedSteps,
+    uses_written_out,
+    written_out_refusal,
+)
+from torchrl_dqbs.train.lanes import train_lanes
 from torchrl_dqbs.train.steps import lane_network, loss_steps
-from torchrl_dqbs.train.trainer import make_target_update, train
+from torchrl_dqbs.train.trainer import ConfigError, make_target_update, train, validate
 
 
 def learner(
@@ -170,11 +177,87 @@ def test_fused_refuses_what_it_does_not_cover():
         FusedSteps(double, sarsa, net, optimizer)
 
 
+@pytest.mark.parametrize(
+    "overrides, written_out",
+    [
+        ((), True),  # fused=auto: the written-out steps and policy where they cover the run
+        (("algo=dqn", "buffer=prioritized", "env=acrobot"), True),
+        (("fused=false",), False),  # the public path, the oracle
+        (("buffer=paper_prioritized",), False),  # a weighted sum: the public path
+        (("buffer=paper_prioritized", "fused=false"), False),
+    ],
+)
+def test_the_default_picks_the_written_out_steps_where_they_cover_the_run(
+    overrides, written_out, tmp_path
+):
+    cfg = config(*overrides)
+    validate(cfg, tmp_path)
+    assert uses_written_out(cfg) is written_out
+    env, _ = trainer.make_env(cfg.env.id, 0, cfg.device)
+    actor = trainer.make_actor(env, cfg.network.num_cells)
+    *_, step = trainer.make_learner(cfg, actor, env.action_spec)
+    policy, _ = trainer.make_policy(actor, 0.5, uses_written_out(cfg))
+    assert isinstance(step, FusedSteps) is written_out
+    assert isinstance(policy.module, FusedEGreedyPolicy) is written_out
+    if written_out:  # the written-out backward pass, eagerly
+        assert step.layers is not None and step.compiled is None
+
+
+def test_the_written_out_steps_are_for_cpu_only():
+    assert written_out_refusal(config()) is None
+    for device in ("cuda", "cuda:1"):
+        cfg = config(f"device={device}")
+        assert written_out_refusal(cfg) == f"device={device!r}: their bits are tested on CPU only"
+        assert not uses_written_out(cfg)  # fused=auto runs the public path there
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        ("fused=true", "buffer=paper_prioritized"),
+        ("fused=true", "buffer=paper_prioritized", "seed=[1,2]"),  # lanes, alike
+    ],
+)
+def test_fused_true_is_refused_where_the_written_out_steps_do_not_cover_the_run(
+    overrides, tmp_path
+):
+    message = (
+        "fused=true is invalid with buffer=paper_prioritized: the paper code's loss is a "
+        "weighted sum, and the written-out steps cover mean-reduced losses; use fused=auto or "
+        "fused=false."
+    )
+    run = train_lanes if any(o.startswith("seed=[") for o in overrides) else train
+    with pytest.raises(ConfigError) as err:
+        run(config(*overrides), tmp_path)
+    assert str(err.value) == message
+    assert not any(tmp_path.rglob("eval.csv"))
+
+
+@pytest.mark.parametrize("env", ["cartpole", "acrobot"])
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_trainer_update_fused_equals_modules(buffer, tmp_path):
-    train(config("fused=false", f"buffer={buffer}", "episodes=6"), tmp_path / "modules")
-    train(config("fused=true", f"buffer={buffer}", "episodes=6"), tmp_path / "fused")
-    assert returns(tmp_path / "modules") == returns(tmp_path / "fused")
+@pytest.mark.parametrize("algo", ["dqn", "dqbs"])
+def test_the_default_run_is_the_public_paths_bitwise(algo, buffer, env, tmp_path):
+    """The default (written-out steps and policy) against the public path (the loss modules,
+    loss.backward(), optimizer.step(), QValueActor + EGreedyModule): the same eval.csv and the
+    same final parameters, Adam's state and target network, bit for bit."""
+    args = [f"algo={algo}", f"buffer={buffer}", f"env={env}", "episodes=6"]
+    if env == "acrobot":  # two 500-step episodes, one evaluation
+        args += ["frames=1000"]
+    train(config(*args, "fused=false"), tmp_path / "public")
+    train(config(*args), tmp_path / "default")
+    assert returns(tmp_path / "public") == returns(tmp_path / "default")
+    public, default = (
+        torch.load(tmp_path / run / "checkpoint" / "state.pt", weights_only=False)
+        for run in ("public", "default")
+    )
+    assert public["progress"]["iterations"] > 50  # it trained
+    targets = [dict(run["target_params"].flatten_keys().items()) for run in (public, default)]
+    for a, b in ((public["actor"], default["actor"]), targets):
+        assert a.keys() == b.keys() and all(torch.equal(a[name], b[name]) for name in a)
+    for a, b in zip(
+        public["optimizer"]["state"].values(), default["optimizer"]["state"].values(), strict=True
+    ):
+        assert all(torch.equal(a[k], b[k]) for k in a), a.keys()
 
 
 @pytest.mark.parametrize("batch_shape", [(), (5,)])
@@ -219,13 +302,13 @@ def test_fused_policy_refuses_what_it_does_not_cover():
         FusedEGreedyPolicy(net, EGreedyModule(Categorical(3), eps_init=0.5, eps_end=0.5))
 
 
-def test_a_fused_checkpoint_resumes_on_the_default_path(tmp_path, monkeypatch):
-    """A checkpoint written with fused=true (the default before the public path) resumes under
-    the default and ends as an uninterrupted default run: the same bits either way."""
+def test_a_written_out_checkpoint_resumes_on_the_public_path(tmp_path, monkeypatch):
+    """A checkpoint written by the default (written-out) steps resumes under fused=false and
+    ends as an uninterrupted default run: the same bits either way."""
     args = ["algo=dqbs", "buffer=prioritized", "episodes=6"]
     train(config(*args), tmp_path / "whole")
     interrupt_after_checkpoint(monkeypatch, trainer, 2)
     with pytest.raises(KeyboardInterrupt):
-        train(config(*args, "fused=true"), tmp_path / "resumed")
-    train(config(*args, "resume=true"), tmp_path / "resumed")
+        train(config(*args), tmp_path / "resumed")
+    train(config(*args, "resume=true", "fused=false"), tmp_path / "resumed")
     assert returns(tmp_path / "resumed") == returns(tmp_path / "whole")

@@ -61,15 +61,15 @@ def test_each_lane_is_its_single_run(overrides, tmp_path):
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_lanes_on_the_fused_path_equal_the_default_path(buffer, tmp_path):
-    """fused=true (train/fused.py's written-out steps) and the default (the loss modules,
-    loss.backward(), optimizer.step()) train the same lanes, bit for bit."""
+def test_lanes_on_the_written_out_path_equal_the_public_path(buffer, tmp_path):
+    """The default (fused=auto: train/fused.py's written-out steps) and fused=false (the loss
+    modules, loss.backward(), optimizer.step()) train the same lanes, bit for bit."""
     args = [f"seed={SEEDS}".replace(" ", ""), *LONGER, "algo=dqbs", f"buffer={buffer}"]
+    train_lanes(config(*args, "fused=false"), tmp_path / "public")
     train_lanes(config(*args), tmp_path / "default")
-    train_lanes(config(*args, "fused=true"), tmp_path / "fused")
     for seed in SEEDS:
-        assert returns(tmp_path / "default" / f"seed={seed}") == returns(
-            tmp_path / "fused" / f"seed={seed}"
+        assert returns(tmp_path / "public" / f"seed={seed}") == returns(
+            tmp_path / "default" / f"seed={seed}"
         )
 
 
@@ -159,7 +159,6 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path):
             "not fill the buffer, and a run may store 800 transitions",
         ),
         (["buffer.size=1999", "frames=1999", "frames_per_batch=2"], "a run may store 2000"),
-        (["fused=true"], "fused=true is invalid with buffer=paper_prioritized and lanes"),
     ],
 )
 def test_lanes_refuse_a_paper_buffer_that_could_fill(overrides, message, tmp_path):

@@ -1,8 +1,11 @@
-"""The opt-in fast path (``fused=true``, ``compile=true``): gradient steps and an exploration
-policy without the TensorDict plumbing, on private PyTorch and TorchRL members.
+"""The fast path (``fused=auto``, the default, where it covers a run; ``fused=true``,
+``compile=true``): gradient steps and an exploration policy without the TensorDict plumbing, on
+private PyTorch and TorchRL members.
 
-The default path is :mod:`torchrl_dqbs.train.steps` (the loss modules, ``loss.backward()``,
-``optimizer.step()``); this module is the only one that calls what follows.
+The public path is :mod:`torchrl_dqbs.train.steps` (the loss modules, ``loss.backward()``,
+``optimizer.step()``): the oracle the written-out steps are tested against, bit for bit, and
+``fused=auto``'s path wherever :func:`written_out_refusal` names a reason. This module is the
+only one that calls what follows.
 
 A tiny Q-network on CPU spends most of a ``DQNLoss`` call in TensorDict
 bookkeeping (cloning, swapping parameters in and out of the module, the
@@ -53,6 +56,29 @@ from torchrl_dqbs.train.steps import (  # noqa: F401 (loss_steps, lane_network: 
     module_free_forward,
 )
 from torchrl_dqbs.train.steps import linear_relu_layers as _linear_relu_layers
+
+
+def written_out_refusal(cfg) -> str | None:
+    """Why the written-out steps do not cover the trainer's ``cfg`` (the setting, then the
+    reason, for a one-line refusal of ``fused=true``), or None where they do: ``fused=auto``
+    runs them then. They cover what ``tests/test_fused.py`` and ``tests/test_lanes.py`` check
+    against the public path with the installed torch: the trainer's ``MLP`` of ``nn.Linear``
+    and ``nn.ReLU`` layers, mean-reduced losses and ``Adam(fused=True)``, on CPU."""
+    if cfg.device != "cpu":
+        return f"device={cfg.device!r}: their bits are tested on CPU only"
+    if cfg.buffer.name == "paper_prioritized":
+        return (
+            "buffer=paper_prioritized: the paper code's loss is a weighted sum, and the "
+            "written-out steps cover mean-reduced losses"
+        )
+    return None
+
+
+def uses_written_out(cfg) -> bool:
+    """Whether the trainer's ``cfg`` runs the written-out steps and policy: ``fused=true``, or
+    ``fused=auto`` where :func:`written_out_refusal` has no reason against them."""
+    return cfg.fused is True or (cfg.fused == "auto" and written_out_refusal(cfg) is None)
+
 
 # Backward kernels of the losses distance_loss builds (reduction "none"), as autograd calls them.
 _LOSS_BACKWARD = {

@@ -9,10 +9,11 @@ compares their ``eval.csv``), but TorchRL's per-step costs are paid once for all
   a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
   sampler and generator, so a lane reads the rows its single run would;
 - one batched gradient step over a network of :class:`~torchrl_dqbs.train.steps.LaneLinear`
-  layers, which holds the lanes' own parameters: by default the loss modules on ``[lanes, rows]``
-  batches, each lane's mean, ``loss.backward()`` and ``optimizer.step()``
-  (:func:`~torchrl_dqbs.train.steps.lane_loss_steps`); with ``fused=true``
-  :class:`~torchrl_dqbs.train.fused.FusedSteps`. Both give each lane its single run's bits.
+  layers, which holds the lanes' own parameters: by default (``fused=auto``, as a single run)
+  :class:`~torchrl_dqbs.train.fused.FusedSteps` where it covers the run, else (and with
+  ``fused=false``) the loss modules on ``[lanes, rows]`` batches, each lane's mean,
+  ``loss.backward()`` and ``optimizer.step()`` (:func:`~torchrl_dqbs.train.steps.lane_loss_steps`).
+  Both give each lane its single run's bits.
 
 Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``),
 a generator for its exploration draws (the global RNG's state after that initialisation, so
@@ -155,12 +156,6 @@ def _check_paper_buffer_never_fills(cfg: DictConfig) -> None:
     """Lanes run buffer=paper_prioritized without its writer (whose eviction and pointers act
     within one run's 1-D storage): exact only where a run cannot fill the buffer, so that the
     eviction never acts and the pointers are the ring's order."""
-    if cfg.fused:
-        raise ConfigError(
-            "fused=true is invalid with buffer=paper_prioritized and lanes (seed=[...]): the "
-            "paper code's loss is a sum, which the written-out lane steps do not cover; use "
-            "fused=false."
-        )
     max_steps = gym.spec(cfg.env.id).max_episode_steps
     if cfg.frames is not None:
         longest = cfg.frames

@@ -40,6 +40,12 @@ from torchrl.record.loggers import get_logger
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.schedule import ALGOS, CHAIN_ALGOS, dqbs_iteration
+from torchrl_dqbs.train.fused import (
+    FusedEGreedyPolicy,
+    FusedSteps,
+    uses_written_out,
+    written_out_refusal,
+)
 from torchrl_dqbs.train.paper_buffer import (
     LowestPriorityWriter,
     PaperPrioritizedSampler,
@@ -105,7 +111,7 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
         "seed",
         "an int, or a list of ints to train as lanes of one process",
     )
-    need(isinstance(cfg.fused, bool), "fused", "true or false")
+    need(isinstance(cfg.fused, bool) or cfg.fused == "auto", "fused", "auto, true or false")
     need(isinstance(cfg.compile, bool), "compile", "true or false")
     if cfg.compile and cfg.device != "cpu":
         raise ConfigError(
@@ -158,6 +164,8 @@ def validate(cfg: DictConfig, run_dir: Path) -> None:
             "mean-reduced losses, and that buffer's loss is a weighted sum; use compile=false."
         )
     need(cfg.device == "cpu" or str(cfg.device).startswith("cuda"), "device", "cpu or cuda[:N]")
+    if cfg.fused is True and (why := written_out_refusal(cfg)) is not None:
+        raise ConfigError(f"fused=true is invalid with {why}; use fused=auto or fused=false.")
     if str(cfg.device).startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError(f"device={cfg.device!r} is invalid: no CUDA device is available here.")
     if cfg.env.id not in gym.registry:
@@ -278,13 +286,15 @@ def make_actor(env: GymWrapper, num_cells) -> QValueActor:
 def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool = False):
     """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step.
 
-    By default the step calls the loss modules, ``loss.backward()`` and ``optimizer.step()``
+    Where :func:`~torchrl_dqbs.train.fused.uses_written_out` (``fused=auto``, the default, where
+    they cover the run; ``fused=true``) or with ``compile=true``: the written-out steps of
+    :mod:`~torchrl_dqbs.train.fused` (eagerly the public path's bits; compiled, to rounding).
+    Otherwise the public path: the loss modules, ``loss.backward()`` and ``optimizer.step()``
     (:mod:`~torchrl_dqbs.train.steps`; for ``lanes``, an actor over a
     :func:`~torchrl_dqbs.train.steps.lane_network`, the losses reduce nothing and each lane's
-    mean is taken there). ``fused=true`` or ``compile=true``: the opt-in written-out steps of
-    :mod:`~torchrl_dqbs.train.fused` (the same bits as the default eagerly; compiled, to rounding).
+    mean is taken there).
     """
-    written_out = cfg.fused or cfg.compile
+    written_out = uses_written_out(cfg) or cfg.compile
     # paper_prioritized: its sampler's weights carry the paper loss's 1 / n, so that
     # mean((w * delta) ** 2) is a sum
     run_reduction = "sum" if cfg.buffer.name == "paper_prioritized" else "mean"
@@ -296,8 +306,6 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
     if written_out:
-        from torchrl_dqbs.train.fused import FusedSteps  # the opt-in private path
-
         gradient_step = FusedSteps(
             bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile
         )
@@ -312,7 +320,7 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
     ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
 
-    ``fused`` (opt-in): the same actions from the same draws without its TensorDict writes
+    ``fused``: the same actions from the same draws without its TensorDict writes
     (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
     """
     exploration = EGreedyModule(
@@ -320,8 +328,6 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     )
     if not fused:
         return TensorDictSequential(actor, exploration), exploration
-    from torchrl_dqbs.train.fused import FusedEGreedyPolicy  # the opt-in private path
-
     policy = FusedEGreedyPolicy(actor[0].module, exploration)
     return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
 
@@ -844,7 +850,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> Progress:
     eval_env, eval_seeded = make_env(cfg.env.id, cfg.seed + 1_000_000, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     net = actor[0].module
-    policy, exploration = make_policy(actor, cfg.exploration.eps_init, cfg.fused)
+    policy, exploration = make_policy(actor, cfg.exploration.eps_init, uses_written_out(cfg))
     bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, env.action_spec)
     target_update = make_target_update(bellman_loss)
     rb = make_buffer(cfg, torch.Generator().manual_seed(cfg.seed))
