@@ -1,25 +1,33 @@
-"""Whole runs on the default (public) path against the opt-in fused path and another code tree.
+"""Whole runs by path and code tree: this tree's default, its public and written-out paths, another tree.
 
-Contenders, each a ``python train.py`` process (so two code trees can be compared: the package
-is imported from ``PYTHONPATH=<tree>``):
+Contenders (``--contenders``), each a ``python train.py`` process (so two code trees can be
+compared: the package is imported from ``PYTHONPATH=<tree>``):
 
-- ``before``: ``--before TREE`` (e.g. the main branch's checkout) with its defaults, and
-  ``before fused``: that tree with ``fused=true``, if given;
-- ``public``: this tree, ``fused=false`` (the default: loss modules, ``loss.backward()``,
-  ``Adam(fused=True).step()``);
-- ``fused``: this tree, ``fused=true`` (the opt-in written-out steps of ``train/fused.py``).
+- ``before``: ``--before TREE`` (e.g. a checkout of an earlier commit) with its defaults, and
+  ``before fused``: that tree with ``fused=true``;
+- ``default``: this tree with no ``fused`` override (``fused=auto``: the written-out steps
+  where they cover the run);
+- ``public``: this tree, ``fused=false`` (the loss modules, ``loss.backward()``,
+  ``Adam(fused=True).step()``, TorchRL's policy: the oracle);
+- ``fused``: this tree, ``fused=true`` (the written-out steps of ``train/fused.py``).
 
-Jobs: CartPole-v0 single runs of ``--algos`` (seed 227) and ``algo=dqbs`` lanes jobs of the
-first n seeds for each ``--lanes`` n, the paper's protocol (evaluation every 5 episodes),
-``progress=false``, with every ``--override`` (e.g. ``buffer=prioritized``). Rounds interleave
-the contenders job by job (the order rotates per round) so that the host's drift hits all of
-them alike. Reported per job and contender: the median over
-rounds of the process's wall time (imports and setup included) and of the training loop's
-time (the largest ``wall_s`` of its ``eval.csv`` files), and whether every ``eval.csv`` equals
-the first contender's in every column but ``wall_s``.
+Jobs: single runs (seed 227) of every ``--envs`` x ``--buffers`` x ``--algos`` cell, and
+``algo=dqbs`` lanes jobs of the first n seeds for each ``--lanes`` n in every env x buffer
+cell, the paper's protocol (evaluation every 5 episodes) for ``--episodes`` episodes
+(``ENV=N`` per env; a bare N for every env), ``progress=false``, with every ``--override``
+(last: it wins over a cell's own ``env``/``buffer``).
+Rounds interleave the contenders job by job (the order rotates per round) so that the host's
+drift hits all of them alike. Reported per job and contender: the median over rounds of the
+process's wall time (imports and setup included) and of the training loop's time (the largest
+``wall_s`` of its ``eval.csv`` files); each contender's frames/s against the first
+contender's (the first's loop time over its own: the runs have the same frames where their
+``eval.csv`` agree); and whether every ``eval.csv`` equals the first contender's in every
+column but ``wall_s``.
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/main] [--episodes 50]
-        [--rounds 2] [--algos dqn dqbs] [--lanes 4 16] [--rotate 0] [--override KEY=VALUE ...]
+    OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/tree]
+        [--contenders before default public] [--envs cartpole acrobot]
+        [--buffers random prioritized] [--algos dqn dqbs] [--episodes cartpole=60 acrobot=10]
+        [--rounds 2] [--lanes 4 16] [--rotate 0] [--override KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -81,14 +89,39 @@ def run(tree: Path, overrides: list[str], run_dir: Path) -> tuple[float, float, 
     return wall, loop, {k: [row[:4] for row in v] for k, v in found.items()}
 
 
+CONTENDERS = {  # name: (tree, overrides); "before": the --before tree
+    "before": ("before", []),
+    "before fused": ("before", ["fused=true"]),
+    "default": ("this", []),
+    "public": ("this", ["fused=false"]),
+    "fused": ("this", ["fused=true"]),
+}
+
+
+def episodes_per_env(values: list[str], envs: list[str]) -> dict[str, int]:
+    """``["60"]`` or ``["cartpole=60", "acrobot=10"]`` -> episodes per env of ``envs``."""
+    given = dict(v.split("=", 1) if "=" in v else ("*", v) for v in values)
+    missing = [e for e in envs if e not in given and "*" not in given]
+    if missing:
+        raise SystemExit(f"--episodes names no count for {', '.join(missing)}")
+    return {e: int(given.get(e, given.get("*"))) for e in envs}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--before", type=Path, help="another code tree, run with its defaults")
     parser.add_argument(
-        "--before", type=Path, help="another code tree: its defaults, and fused=true"
+        "--contenders",
+        nargs="*",
+        choices=list(CONTENDERS),
+        help="in this order; the first is the reference (default: before, before fused, public, "
+        "fused with --before; else default, public, fused)",
     )
-    parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--envs", nargs="*", default=["cartpole"], help="conf/env options")
+    parser.add_argument("--buffers", nargs="*", default=["random"], help="conf/buffer options")
     parser.add_argument("--algos", nargs="*", default=["dqn", "dqbs"], help="single runs")
+    parser.add_argument("--episodes", nargs="*", default=["50"], metavar="[ENV=]N")
+    parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--lanes", type=int, nargs="*", default=[4, 16])
     parser.add_argument("--rotate", type=int, default=0, help="start the contenders' rotation here")
     parser.add_argument(
@@ -96,26 +129,39 @@ def main() -> None:
     )
     args = parser.parse_args()
     before = args.before.resolve() if args.before else None
-    contenders = (
-        [("before", before, []), ("before fused", before, ["fused=true"])] if before else []
-    ) + [
-        ("public", ROOT, ["fused=false"]),
-        ("fused", ROOT, ["fused=true"]),
+    names = args.contenders or (
+        ["before", "before fused", "public", "fused"] if before else ["default", "public", "fused"]
+    )
+    if any(CONTENDERS[n][0] == "before" for n in names) and before is None:
+        raise SystemExit("the before contenders need --before TREE")
+    contenders = [
+        (n, before if CONTENDERS[n][0] == "before" else ROOT, CONTENDERS[n][1]) for n in names
     ]
-    common = ["env=cartpole", f"episodes={args.episodes}", *args.override]
-    jobs = [(f"{algo} single run", [*common, f"algo={algo}", "seed=227"]) for algo in args.algos]
-    jobs += [
-        (f"dqbs lanes x{n}", [*common, "algo=dqbs", "seed=[" + ",".join(map(str, SEEDS[:n])) + "]"])
-        for n in args.lanes
-    ]
+    episodes = episodes_per_env(args.episodes, args.envs)
+    jobs = []
+    for env in args.envs:
+        for buffer in args.buffers:
+            common = [f"env={env}", f"buffer={buffer}", f"episodes={episodes[env]}", *args.override]
+            cell = f"{env} {buffer}"
+            jobs += [
+                (f"{cell} {algo}", [*common, f"algo={algo}", "seed=227"]) for algo in args.algos
+            ]
+            jobs += [
+                (
+                    f"{cell} dqbs lanes x{n}",
+                    [*common, "algo=dqbs", "seed=[" + ",".join(map(str, SEEDS[:n])) + "]"],
+                )
+                for n in args.lanes
+            ]
     trees = ", ".join(f"{name}: {tree} @ {commit(tree)}" for name, tree, _ in contenders)
     print(
         f"# whole runs by path ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
         f"python {platform.python_version()} | {trees}"
     )
     print(
-        f"CartPole-v0, {args.episodes} episodes, {' '.join(args.override) or 'the defaults'}, "
-        f"{args.rounds} interleaved rounds; median seconds (process wall / training loop)\n"
+        f"episodes {', '.join(f'{e}={n}' for e, n in episodes.items())}, "
+        f"{' '.join(args.override) or 'no overrides'}, {args.rounds} interleaved rounds; "
+        "median seconds (process wall / training loop)\n"
     )
     walls = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
     loops = {(j, c): [] for j, _ in jobs for c, *_ in contenders}
@@ -141,24 +187,23 @@ def main() -> None:
                     )
                 first = results[contenders[0][0]]
                 same[job] &= all(found == first for found in results.values())
-    names = [c for c, *_ in contenders]
+    reference, others = names[0], names[1:]
     print(
         "\n| job | "
         + " | ".join(f"{c}, s" for c in names)
         + " | "
-        + ("public vs before | fused vs before fused | " if args.before else "")
-        + "fused vs public | eval.csv identical |"
+        + " | ".join(f"{c} vs {reference}, frames/s (process)" for c in others)
+        + " | eval.csv identical |"
     )
-    print("|---|" + "---:|" * (len(names) + 1 + 2 * bool(args.before)) + "---|")
+    print("|---|" + "---:|" * (len(names) + len(others)) + "---|")
     for job, _ in jobs:
         med = {
             c: (statistics.median(walls[job, c]), statistics.median(loops[job, c])) for c in names
         }
         cells = [f"{w:.1f} / {lp:.1f}" for w, lp in med.values()]
-        pairs = [("before", "public"), ("before fused", "fused")] if args.before else []
         ratios = [
-            f"{med[a][0] / med[b][0]:.2f}x / {med[a][1] / med[b][1]:.2f}x"
-            for a, b in [*pairs, ("public", "fused")]
+            f"{med[reference][1] / med[c][1]:.2f}x ({med[reference][0] / med[c][0]:.2f}x)"
+            for c in others
         ]
         print(
             f"| {job} | "
@@ -167,7 +212,10 @@ def main() -> None:
             + " | ".join(ratios)
             + f" | {'yes' if same[job] else 'NO'} |"
         )
-    print("\nratios: time of the first / time of the second (above 1: the second is faster)")
+    print(
+        f"\nratios: the time of {reference} / the contender's (above 1: the contender is faster); "
+        "the training loop's (frames/s), in brackets the process's"
+    )
 
 
 if __name__ == "__main__":
