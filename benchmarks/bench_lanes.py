@@ -10,7 +10,7 @@ microseconds over ``--steps`` steps once the buffer holds ``--fill`` steps:
   storage with its ``LaneSampler``);
 - a DQBS iteration: ``dqbs_iteration`` (a chain sample of 3 x 21 rows a lane, a Bellman and two
   SARSA steps, on one network or on the lane network; the trainer's default gradient steps,
-  or ``--override fused=true`` for the written-out ones the sweeps use).
+  ``fused=auto``: the written-out ones, or ``--override fused=false`` for the public path).
 
 Evaluation is not shared (each lane evaluates as its run does) and not counted here;
 ``benchmarks/bench_sweep.py`` times whole runs.
@@ -21,7 +21,7 @@ lanes and ``--checkpoint-episodes`` episodes (evaluation every 5, the protocol's
 at every evaluation, and with ``save_checkpoint`` a no-op; ``--rounds`` interleaved rounds.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_lanes.py [--lanes 4 8 16] [--steps 1000] [--fill 2000]
-        [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2] [--override fused=true]
+        [--checkpoint-lanes 4] [--checkpoint-episodes 100] [--rounds 2] [--override fused=false]
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def main() -> None:
         nargs="*",
         default=[],
         metavar="KEY=VALUE",
-        help="trainer config overrides for the per-part timings, e.g. fused=true (as the sweeps run)",
+        help="trainer config overrides for the per-part timings, e.g. fused=false (the public path)",
     )
     args = parser.parse_args()
     torch.set_num_threads(1)

@@ -21,7 +21,7 @@ Target 2: one ``dqbs_iteration`` with algo="dqbs", k=3 (a chain of 3 x 21 rows,
 Bellman + 2 SARSA steps) vs 3 calls of ``dqbs_iteration`` with algo="dqn",
 batch_size=21 (3 DQN steps of 21 rows), with networks, losses, optimizer and
 buffers built as the trainer builds them (its make_env / make_actor / make_learner /
-make_buffer, so the gradient step the config selects: the default path unless fused=true),
+make_buffer, so the gradient step the config selects: by default, fused=auto, the written-out one),
 on buffers holding the same 20,000 CartPole-like transitions (the collector's keys, episodes of 10-200 steps).
 Interleaved call by call, median time. Target: ratio <= 1.15.
 
