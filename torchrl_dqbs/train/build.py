@@ -49,6 +49,11 @@ from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.schedule import CHAIN_ALGOS
+from torchrl_dqbs.train.fused import (
+    FusedEGreedyPolicy,
+    FusedSteps,
+    uses_written_out,
+)
 from torchrl_dqbs.train.steps import (
     greedy_one_hot,
     lane_loss_steps,
@@ -244,13 +249,15 @@ def make_actor(env: GymWrapper, num_cells) -> QValueActor:
 def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool = False):
     """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step.
 
-    By default the step calls the loss modules, ``loss.backward()`` and ``optimizer.step()``
+    Where :func:`~torchrl_dqbs.train.fused.uses_written_out` (``fused=auto``, the default, where
+    they cover the run; ``fused=true``) or with ``compile=true``: the written-out steps of
+    :mod:`~torchrl_dqbs.train.fused` (eagerly the public path's bits; compiled, to rounding).
+    Otherwise the public path: the loss modules, ``loss.backward()`` and ``optimizer.step()``
     (:mod:`~torchrl_dqbs.train.steps`; for ``lanes``, an actor over a
     :func:`~torchrl_dqbs.train.steps.lane_network`, the losses reduce nothing and each lane's
-    mean is taken there). ``fused=true`` or ``compile=true``: the opt-in written-out steps of
-    :mod:`~torchrl_dqbs.train.fused` (the same bits as the default eagerly; compiled, to rounding).
+    mean is taken there).
     """
-    written_out = cfg.fused or cfg.compile
+    written_out = uses_written_out(cfg) or cfg.compile
     # buffer.loss_reduction: "sum" for the paper code's buffer, whose weights carry its 1 / n
     run_reduction = cfg.buffer.get("loss_reduction", "mean")
     reduction = "none" if lanes and not written_out else run_reduction
@@ -261,8 +268,6 @@ def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool =
     # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
     if written_out:
-        from torchrl_dqbs.train.fused import FusedSteps  # the opt-in private path
-
         gradient_step = FusedSteps(
             bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile
         )
@@ -277,7 +282,7 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
     ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
 
-    ``fused`` (opt-in): the same actions from the same draws without its TensorDict writes
+    ``fused``: the same actions from the same draws without its TensorDict writes
     (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
     """
     exploration = EGreedyModule(
@@ -285,8 +290,6 @@ def make_policy(actor: QValueActor, eps: float, fused: bool = False):
     )
     if not fused:
         return TensorDictSequential(actor, exploration), exploration
-    from torchrl_dqbs.train.fused import FusedEGreedyPolicy  # the opt-in private path
-
     policy = FusedEGreedyPolicy(actor[0].module, exploration)
     return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
 
@@ -529,7 +532,7 @@ def build(
         eval_envs = [make_env(cfg.env.id, seeds[0] + offset, cfg.device)]
         actor, generators, spec = make_actor(env, cfg.network.num_cells), None, env.action_spec
         nets = [actor[0].module]
-        policy, exploration = make_policy(actor, eps_init, cfg.fused)
+        policy, exploration = make_policy(actor, eps_init, uses_written_out(cfg))
         eps = exploration.eps.view(1)
     bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, spec, lanes=lanes)
     if lanes:

@@ -37,6 +37,7 @@ from omegaconf.errors import (
 )
 
 from torchrl_dqbs.schedule import ALGOS
+from torchrl_dqbs.train.fused import written_out_refusal
 
 
 class ConfigError(ValueError):
@@ -169,7 +170,7 @@ class Config:
     frames: Optional[Count] = key(AT_LEAST_1, note="null: a run is `episodes` long")
     device: str = MISSING  # cpu or cuda[:N]
     resume: TriState = key(choices=TRI_STATE)
-    fused: bool = MISSING
+    fused: TriState = key(choices=TRI_STATE)
     compile: bool = MISSING
     network: NetworkConfig = field(default_factory=NetworkConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
@@ -400,6 +401,8 @@ def _check_rules(cfg: DictConfig) -> None:
             f" with buffer={cfg.buffer.name}: the compiled step covers mean-reduced losses, "
             "and that buffer's loss is a weighted sum; use compile=false",
         )
+    if cfg.fused is True and (why := written_out_refusal(cfg)) is not None:
+        raise ConfigError(f"fused=true is invalid with {why}; use fused=auto or fused=false.")
     if lanes:
         _check_lanes(cfg, need)
 
@@ -425,12 +428,6 @@ def _check_lanes(cfg: DictConfig, need: Callable) -> None:
     # Lanes run a buffer without its writer (whose eviction and pointers act
     # within one run's 1-D storage): exact only where a run cannot fill the buffer, so that
     # the eviction never acts and the pointers are the ring's order.
-    need(
-        not cfg.fused,
-        "fused",
-        " with buffer=paper_prioritized and lanes (seed=[...]): the paper code's loss is a "
-        "sum, which the written-out lane steps do not cover; use fused=false",
-    )
     max_steps = gym.spec(cfg.env.id).max_episode_steps
     if cfg.frames is not None:
         longest = cfg.frames
