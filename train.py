@@ -79,6 +79,11 @@ def cli() -> None:
             err = config_error(err)
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except OSError as err:  # e.g. Hydra creating an unwritable run directory, before main
+        if traces or err.filename is None:
+            raise
+        print(f"error: could not write {err.filename}: {err.strerror}.", file=sys.stderr)
+        sys.exit(4)
 
 
 if __name__ == "__main__":

@@ -69,3 +69,10 @@ def test_unwritable_run_directory(tmp_path):
     blocker.write_text("")
     with pytest.raises(ConfigError, match="cannot write to the run directory"):
         train(config("episodes=2"), blocker / "run")
+    # through train.py: Hydra writes there before the trainer's own check can run
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={blocker / 'run'}"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 4 and "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines() == [
+        f"error: could not write {blocker / 'run'}: Not a directory."
+    ]
