@@ -105,7 +105,7 @@ def measure(collector, step_data, rb, iteration, steps: int, fill: int) -> dict[
 
 def single_run(steps: int, fill: int, *overrides: str) -> dict[str, float]:
     cfg = config(227, *overrides)
-    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+    env, _ = make_env(cfg.env, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, gradient_step = make_learner(cfg, actor, env.action_spec)
     keys = stored_keys(bellman, sarsa)

@@ -164,7 +164,7 @@ def trainer_parts(algo: str, seed: int, extra=()):
     """The trainer's parts for ``algo`` (and ``extra`` overrides), built by its make_* functions."""
     cfg = trainer_config(algo, 1, seed, extra)
     torch.manual_seed(seed)
-    env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+    env, _ = make_env(cfg.env, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     bellman, sarsa, _, step = make_learner(cfg, actor, env.action_spec)
     rb = make_buffer(cfg, [seed])
@@ -305,7 +305,7 @@ def bench_collector_step(seed: int, steps: int) -> dict:
     collectors = {}
     for name, (device, fused, clone) in COLLECTOR_CONTENDERS.items():
         torch.manual_seed(seed)
-        env, _ = make_env(cfg.env.id, cfg.seed, cfg.device)
+        env, _ = make_env(cfg.env, cfg.seed, cfg.device)
         if device is not None:  # the same gym env, wrapped as make_env did before
             env = GymWrapper(env._env, device=device)
         actor = make_actor(env, cfg.network.num_cells)
@@ -337,7 +337,7 @@ def collector_step_parts(seed: int, steps: int) -> dict:
     """
     cfg = trainer_config("dqn", 1, seed)
     torch.manual_seed(seed)
-    envs = [make_env(cfg.env.id, cfg.seed, cfg.device)[0] for _ in range(2)]
+    envs = [make_env(cfg.env, cfg.seed, cfg.device)[0] for _ in range(2)]
     actor = make_actor(envs[0], cfg.network.num_cells)
     policy = make_policy(actor, 0.1)[0]
     net = actor[0].module
@@ -408,7 +408,7 @@ def bench_evaluation(seed: int, rounds: int, episodes: int = 5) -> dict:
     """
     cfg = trainer_config("dqn", 1, seed, extra=("env=mountaincar",))
     torch.manual_seed(seed)
-    env, seeded = make_env(cfg.env.id, cfg.seed, cfg.device)
+    env, seeded = make_env(cfg.env, cfg.seed, cfg.device)
     actor = make_actor(env, cfg.network.num_cells)
     net = actor[0].module
 

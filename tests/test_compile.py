@@ -98,7 +98,7 @@ def test_compile_bad_config(overrides, message, tmp_path):
 def test_compile_alone_selects_the_compiled_fused_step(tmp_path):
     """compile=true works whatever fused says: it compiles train/fused.py's written-out step."""
     cfg = check(config("compile=true", "fused=false"))
-    env, _ = build.make_env(cfg.env.id, 0, "cpu")
+    env, _ = build.make_env(cfg.env, 0, "cpu")
     actor = build.make_actor(env, [8])
     *_, step = build.make_learner(cfg, actor, env.action_spec)
     assert isinstance(step, FusedSteps) and step.compiled is not None

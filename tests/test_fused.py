@@ -194,7 +194,7 @@ def test_the_default_picks_the_written_out_steps_where_they_cover_the_run(
     cfg = config(*overrides)
     cfg = check(cfg)
     assert uses_written_out(cfg) is written_out
-    env, _ = build.make_env(cfg.env.id, 0, cfg.device)
+    env, _ = build.make_env(cfg.env, 0, cfg.device)
     actor = build.make_actor(env, cfg.network.num_cells)
     *_, step = build.make_learner(cfg, actor, env.action_spec)
     policy, _ = build.make_policy(actor, 0.5, uses_written_out(cfg))

@@ -117,10 +117,10 @@ def test_same_seed_same_eval_csv(tmp_path):
     assert returns(tmp_path / "c") != returns(tmp_path / "a")
 
 
-@pytest.mark.parametrize("env_id", ["CartPole-v0", "Acrobot-v1", "MountainCar-v0"])
-def test_evaluate_equals_torchrl_greedy_rollout(env_id):
+@pytest.mark.parametrize("env", ["cartpole", "acrobot", "mountaincar"])
+def test_evaluate_equals_torchrl_greedy_rollout(env):
     """The direct-gym evaluation returns what TorchRL's greedy rollout of the actor returns."""
-    env, seeded = make_env(env_id, 11, "cpu")
+    env, seeded = make_env(config(f"env={env}").env, 11, "cpu")
     for net_seed in range(3):
         torch.manual_seed(net_seed)
         actor = make_actor(env, [8])

@@ -1,6 +1,11 @@
 name: cartpole
 id: CartPole-v0   # 200 steps per episode
 episodes: 200
+# The env, made for each seed's training and evaluation envs (a gymnasium env of your own,
+# or with arguments: its _target_ and keys here).
+make:
+  _target_: gymnasium.make
+  id: ${..id}
 # Facts for the report and torchrl_dqbs.train.stats (torchrl_dqbs/train/catalog.py), not
 # training settings. random_return: a uniformly random policy's evaluation return, mean and
 # 95% percentile-bootstrap CI (scipy, 9999 resamples, seed 0) over its episodes, measured with

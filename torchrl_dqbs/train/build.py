@@ -83,11 +83,12 @@ class EpisodeSeeds(gym.Wrapper):
         return self.env.reset(seed=seed, options=options)
 
 
-def seeded_env(env_id: str, seed: int) -> EpisodeSeeds:
-    """``gym.make(env_id)`` whose episode ``i`` starts from seed ``seed + i``."""
+def seeded_env(env: DictConfig, seed: int) -> EpisodeSeeds:
+    """The env group's ``make`` (``gymnasium.make(id)`` by default) whose episode ``i`` starts
+    from seed ``seed + i``."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date": the paper used it
-        return EpisodeSeeds(gym.make(env_id), seed)
+        return EpisodeSeeds(instantiate(env.make), seed)
 
 
 def wrap_env(env: gym.Env, device) -> GymWrapper:
@@ -97,8 +98,8 @@ def wrap_env(env: gym.Env, device) -> GymWrapper:
     return GymWrapper(env, device=None if on_cpu else device)
 
 
-def make_env(env_id: str, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
-    seeded = seeded_env(env_id, seed)
+def make_env(env: DictConfig, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
+    seeded = seeded_env(env, seed)
     return wrap_env(seeded, device), seeded
 
 
@@ -218,7 +219,7 @@ def load_env_state(env: gym.Env, state: list[dict]) -> None:
             vars(layer)[name] = _decode(value)
 
 
-def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[ResumableEnv]]:
+def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[ResumableEnv]]:
     """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env`
     does.
 
@@ -226,7 +227,7 @@ def make_lane_env(env_id: str, seeds: list[int]) -> tuple[GymWrapper, list[Resum
     single env, so each lane's transitions are its single run's.
     """
     envs = gym.vector.SyncVectorEnv(
-        [lambda s=s: ResumableEnv(seeded_env(env_id, s)) for s in seeds],
+        [lambda s=s: ResumableEnv(seeded_env(env, s)) for s in seeds],
         autoreset_mode=gym.vector.AutoresetMode.DISABLED,
     )
     return GymWrapper(envs, device=None), envs.envs
@@ -511,12 +512,12 @@ def build(
         # generator that continues the global RNG from there (its exploration draws)
         eval_envs, nets, generators = [], [], []
         for seed in seeds:
-            eval_envs.append(make_env(cfg.env.id, seed + offset, cfg.device))
+            eval_envs.append(make_env(cfg.env, seed + offset, cfg.device))
             torch.manual_seed(seed)
             nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
             generators.append(torch.Generator())
             generators[-1].set_state(torch.get_rng_state())
-        env, train_envs = make_lane_env(cfg.env.id, seeds)
+        env, train_envs = make_lane_env(cfg.env, seeds)
         spec = eval_envs[0][0].action_spec
         actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
         eps = torch.full((len(seeds),), eps_init, dtype=torch.float32)
@@ -527,9 +528,9 @@ def build(
         )
     else:  # the global RNG draws the network and then the exploration
         torch.manual_seed(seeds[0])
-        train_envs = [ResumableEnv(seeded_env(cfg.env.id, seeds[0]))]
+        train_envs = [ResumableEnv(seeded_env(cfg.env, seeds[0]))]
         env = wrap_env(train_envs[0], cfg.device)
-        eval_envs = [make_env(cfg.env.id, seeds[0] + offset, cfg.device)]
+        eval_envs = [make_env(cfg.env, seeds[0] + offset, cfg.device)]
         actor, generators, spec = make_actor(env, cfg.network.num_cells), None, env.action_spec
         nets = [actor[0].module]
         policy, exploration = make_policy(actor, eps_init, uses_written_out(cfg))

@@ -96,6 +96,7 @@ class EnvConfig:
     name: str = MISSING
     id: str = MISSING  # a registered gymnasium env (check() asks gymnasium)
     episodes: Count = key(AT_LEAST_1)
+    make: Any = MISSING  # a _target_ node: the env of each seed (gymnasium.make(id) in conf/)
 
 
 @dataclass
