@@ -421,7 +421,9 @@ class _ChainSampling:
         if not time.size:
             return
         self._chain = None  # a write may overwrite the rows of a chain being handed out
-        if self.backward_steps > 1 and self._unordered is None:
+        # the common write, one slot after the newest (a collector's step): in order, no check
+        continues = time.size == 1 and self._newest is not None and time[0] == self._newest + 1
+        if self.backward_steps > 1 and self._unordered is None and not continues:
             self._unordered = self._out_of_order(time)
         self._newest = int(time[-1])
 
