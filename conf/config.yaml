@@ -27,6 +27,13 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
+# How a list of seeds (seed=[...], one lane each) runs in one process. batched (the default,
+# sweeps run it): the policy forward, the optimizer, the uniform sampler's draws and the
+# evaluations batched across lanes; a lane is its single run in distribution, not in bits
+# (train/batched.py; not with buffer=paper_prioritized, fused or compile). exact: each lane
+# bit for bit its single run (the test oracle). Every run directory's provenance.json says which.
+lanes: batched
+
 # false (the default): gradient steps call DQNLoss / SARSALoss, loss.backward() and
 # Adam(fused=True).step(), and the collector's policy is TorchRL's QValueActor + EGreedyModule
 # (lanes: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).

@@ -32,7 +32,15 @@ from torchrl_dqbs.train.schema import ConfigError, validate
 from torchrl_dqbs.train.steps import loss_steps
 
 ROOT = Path(__file__).resolve().parents[1]
-FAST = ["episodes=4", "eval.interval=2", "eval.episodes=2", "batch_size=12", "progress=false"]
+# lanes=exact: the lanes tests check that a lane is its single run (batched: tests/test_batched.py)
+FAST = [
+    "episodes=4",
+    "eval.interval=2",
+    "eval.episodes=2",
+    "batch_size=12",
+    "progress=false",
+    "lanes=exact",
+]
 
 
 def config(*overrides):

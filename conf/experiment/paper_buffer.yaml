@@ -8,6 +8,7 @@ defaults:
   - override /buffer: paper_prioritized
   - override /hydra/launcher: joblib
 resume: auto
+lanes: exact  # batched lanes refuse this buffer: its sampler walks its writer's trajectories
 progress: false
 hydra:
   sweep:

@@ -18,6 +18,11 @@ generator for its exploration draws (the global RNG's state after that initialis
 replays the single run's draws), epsilon, episodes, the target copy at its episode ends, and
 evaluations.
 
+That is exact lanes (``lanes=exact``, the test oracle). Batched lanes (``lanes=batched``, the
+default) keep the per-lane initialisation, epsilon, episodes and target copies, and batch the
+rest across lanes (:mod:`~torchrl_dqbs.train.batched`): a lane is then its single run in
+distribution, not in bits.
+
 Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
 library never imports it.
 """
@@ -47,7 +52,9 @@ from torchrl.objectives import DQNLoss, HardUpdate, LossModule
 
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.schedule import CHAIN_ALGOS
+from torchrl_dqbs.train import batched as batched_lanes
 from torchrl_dqbs.train.paper_buffer import (
     LowestPriorityWriter,
     PaperPrioritizedSampler,
@@ -412,19 +419,27 @@ def make_sampler(cfg: DictConfig, lane: bool = False):
     return BackwardSampler(chain_steps) if chain_steps > 1 else RandomSampler()
 
 
-def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
+def make_buffer(
+    cfg: DictConfig, seeds: list[int], generator: torch.Generator | None = None
+) -> TensorDictReplayBuffer:
     """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler
     (``buffer=paper_prioritized``: once full, the lowest-priority transition is overwritten).
 
     Lanes: one ``[time, lanes]`` storage, each lane sampled by the sampler its single run would
-    use, with the generator its single run's buffer has."""
+    use, with the generator its single run's buffer has. ``generator`` (batched lanes): uniform
+    replay draws every lane at once from it (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`);
+    prioritized lanes keep their own draws."""
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     if len(seeds) > 1:
         samplers = [make_sampler(cfg, lane=True) for _ in seeds]
+        if generator is not None and cfg.buffer.name not in PRIORITIZED_BUFFERS:
+            sampler = BatchedLaneSampler(samplers, generator)
+        else:
+            sampler = LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds])
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
-            sampler=LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds]),
+            sampler=sampler,
             dim_extend=0,
         )
     sampler = make_sampler(cfg)
@@ -454,9 +469,11 @@ class Parts:
     seeds: list[int]
     train_envs: list[ResumableEnv]  # per lane: its training env (inside the batched one)
     eval_envs: list[tuple]  # per lane: (GymWrapper, EpisodeSeeds) of make_env
-    nets: list[nn.Module]  # per lane: its Q-network (its parameters train in place)
+    nets: list[nn.Module]  # per lane: its Q-network (its parameters train in place); batched
+    # lanes: one, the stacked network of all lanes
     eps: torch.Tensor  # per lane: its epsilon (the policy reads it at every step)
-    generators: list[torch.Generator] | None  # lanes: each lane's exploration draws
+    generators: list[torch.Generator] | None  # lanes: each lane's exploration draws; batched
+    # lanes: one, the job's
     bellman_loss: DQNLoss
     sarsa_loss: SARSALoss
     optimizer: torch.optim.Adam  # over every lane's parameters
@@ -466,6 +483,7 @@ class Parts:
     beta: LambdaScheduler | None  # prioritized replay's importance-sampling exponent
     keys: set
     collector: Collector
+    evaluations: batched_lanes.QueuedEvaluations | None = None  # batched lanes' queue
 
     @property
     def lanes(self) -> bool:
@@ -516,25 +534,41 @@ def build(
     (:func:`env_state`), which the collector built here starts from; else each training env
     starts at episode ``episode``. The caller then loads the rest of the checkpoint."""
     lanes, offset, eps_init = len(seeds) > 1, cfg.eval.seed_offset, cfg.exploration.eps_init
+    batched = lanes and cfg.lanes == "batched"
+    evaluations, sampler_generator = None, None
     if lanes:
-        # per lane, as its single run: the network from torch.manual_seed(seed), then a
-        # generator that continues the global RNG from there (its exploration draws)
+        # per lane, as its single run: the network from torch.manual_seed(seed), then (exact
+        # lanes) a generator that continues the global RNG from there (its exploration draws)
         eval_envs, nets, generators = [], [], []
         for seed in seeds:
             eval_envs.append(make_env(cfg.env.id, seed + offset, cfg.device))
             torch.manual_seed(seed)
             nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
-            generators.append(torch.Generator())
-            generators[-1].set_state(torch.get_rng_state())
+            if not batched:
+                generators.append(torch.Generator())
+                generators[-1].set_state(torch.get_rng_state())
         env, train_envs = make_lane_env(cfg.env.id, seeds)
         spec = eval_envs[0][0].action_spec
-        actor = QValueActor(lane_network(nets), in_keys=["observation"], spec=spec)
         eps = torch.full((len(seeds),), eps_init, dtype=torch.float32)
-        policy = TensorDictModule(
-            LaneEGreedyPolicy(nets, eps, generators, env.action_spec),
-            in_keys=["observation"],
-            out_keys=["action"],
-        )
+        if batched:  # one stacked network, one generator for the policy and one for the sampler
+            net = batched_lanes.stacked_network(nets)
+            policy_generator, sampler_generator = batched_lanes.job_generators(seeds, 2)
+            nets, generators = [net], [policy_generator]
+            lane_policy = batched_lanes.BatchedEGreedyPolicy(
+                net, eps, policy_generator, env.action_spec
+            )
+            evaluations = batched_lanes.QueuedEvaluations(
+                net,
+                eval_envs,
+                lambda lane: seeded_env(cfg.env.id, seeds[lane] + offset),
+                cfg.eval.episodes,
+                cfg.eval.gamma,
+            )
+        else:
+            net = lane_network(nets)
+            lane_policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
+        actor = QValueActor(net, in_keys=["observation"], spec=spec)
+        policy = TensorDictModule(lane_policy, in_keys=["observation"], out_keys=["action"])
     else:  # the global RNG draws the network and then the exploration
         torch.manual_seed(seeds[0])
         train_envs = [ResumableEnv(seeded_env(cfg.env.id, seeds[0]))]
@@ -545,12 +579,14 @@ def build(
         policy, exploration = make_policy(actor, eps_init, cfg.fused)
         eps = exploration.eps.view(1)
     bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, spec, lanes=lanes)
-    if lanes:
+    if batched:
+        copy_target = batched_lanes.StackedHardUpdate(bellman_loss).step
+    elif lanes:
         copy_target = LaneHardUpdate(bellman_loss).step
     else:
         target_update = make_target_update(bellman_loss)
         copy_target = lambda lane: target_update.step()  # noqa: E731
-    rb = make_buffer(cfg, seeds)
+    rb = make_buffer(cfg, seeds, sampler_generator)
     for train_env, state in zip(train_envs, env_states or ()):
         load_env_state(train_env, state)
         train_env.resume()  # the collector's first reset returns the observation it was at
@@ -576,6 +612,7 @@ def build(
             else None
         ),
         keys=stored_keys(bellman_loss, sarsa_loss),
+        evaluations=evaluations,
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
         collector=make_collector(env, policy, cfg.frames_per_batch),

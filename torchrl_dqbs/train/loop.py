@@ -8,7 +8,9 @@ the schema (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.t
 the run directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
 
 Lanes (``seed=[227,222,1003,1123]``): each lane is the single run of its seed, bit for bit on
-CPU, with its run directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
+CPU with ``lanes=exact``, in distribution with ``lanes=batched`` (the default,
+:mod:`~torchrl_dqbs.train.batched`: its evaluations are queued and run together), with its run
+directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
 which the report reads like any run). A lane that has finished its episodes keeps being stepped
 (its results are final) until the last lane finishes. A lanes job checkpoints in its own
 directory after its first evaluation and then at most once every ``CHECKPOINT_INTERVAL_S``
@@ -27,6 +29,7 @@ import os
 import sys
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +41,8 @@ from torch import nn
 from torchrl.envs import GymWrapper
 
 from torchrl_dqbs.schedule import dqbs_iteration
-from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train import batched, rundir
+from torchrl_dqbs.train.batched import EvalPoint, discounted_return
 from torchrl_dqbs.train.build import EpisodeSeeds, Parts, build, env_state
 from torchrl_dqbs.train.schema import (
     ConfigError,
@@ -108,16 +112,14 @@ def evaluate(
     for _ in range(episodes):
         observation, _ = seeded.reset()
         rewards = []
-        for _ in range(100_000):
+        for _ in range(batched.MAX_EVAL_STEPS):
             q = q_values(env.read_obs(observation)["observation"])
             action = action_spec.to_numpy(greedy_one_hot(q), safe=False)
             observation, reward, terminated, truncated, _ = seeded.step(action)
             rewards.append(env.read_reward(reward))
             if terminated or truncated:
                 break
-        reward = torch.stack(rewards).reshape(-1).double()
-        discount = gamma ** torch.arange(reward.numel(), dtype=torch.float64)
-        returns.append(float((reward * discount).sum()))
+        returns.append(discounted_return(torch.stack(rewards), gamma))
     return sum(returns) / len(returns)
 
 
@@ -140,10 +142,11 @@ class Job:
     cfg: DictConfig
     parts: Parts
     runs: list[Run]
-    checkpoint: Any  # called after a batch with an evaluation: writes one, or not
+    checkpoint: Any  # called after a batch with an evaluation when checkpoint_due: writes one
     describe: str  # the progress bar's label
     iterations: int = 0
     wall_s: float = 0.0  # training time so far, checkpoints included
+    checkpoint_due: Callable[[Job], bool] = lambda job: True  # noqa: E731
 
 
 def train_loop(job: Job) -> None:
@@ -153,8 +156,10 @@ def train_loop(job: Job) -> None:
     the target copied every ``target_update_interval`` of them if that is set; and then, for
     each episode end of the batch in time order, the lane's target copy (when no interval is
     set), its epsilon decay, and every ``eval.interval`` episodes its evaluation, its
-    ``eval.csv`` row, its scalars and the job's checkpoint (``job.checkpoint`` decides whether
-    to write one).
+    ``eval.csv`` row, its scalars and the job's checkpoint (when ``job.checkpoint_due``).
+    Batched lanes queue the evaluations (``parts.evaluations``) and run them together when
+    every running lane has one queued, before a checkpoint and at the end; the rows are
+    written then, each lane's in its order, with the episode and frames of its evaluation point.
     """
     cfg, runs, parts = job.cfg, job.runs, job.parts
     lanes, batch_size = len(runs), cfg.batch_size
@@ -164,21 +169,42 @@ def train_loop(job: Job) -> None:
     started = time.perf_counter() - job.wall_s
     frames_at_start = sum(r.progress.frames for r in runs)
     losses = None
+    queue = parts.evaluations
 
     def record(lane: int) -> None:
-        """Lane ``lane``'s evaluation: its ``eval.csv`` row and its scalars."""
-        run = runs[lane]
-        p = run.progress
-        eval_env, eval_seeded = parts.eval_envs[lane]
-        new = evaluate(
-            eval_env,
-            eval_seeded,
-            parts.nets[lane],
-            cfg.eval.episodes,
-            cfg.eval.gamma,
-            p.evaluations * cfg.eval.episodes,
+        """Lane ``lane``'s evaluation now (batched lanes: queued, of its network now)."""
+        p = runs[lane].progress
+        loss = (
+            float(losses.reshape(len(losses), -1)[:, lane].mean())
+            if losses is not None
+            else math.nan
         )
+        point = EvalPoint(lane, p.episode, p.frames, p.evaluations, float(parts.eps[lane]), loss)
         p.evaluations += 1
+        if queue is None:
+            eval_env, eval_seeded = parts.eval_envs[lane]
+            new = evaluate(
+                eval_env,
+                eval_seeded,
+                parts.nets[lane],
+                cfg.eval.episodes,
+                cfg.eval.gamma,
+                point.number * cfg.eval.episodes,
+            )
+            return write(point, new)
+        queue.add(point)
+        if {i for i, r in enumerate(runs) if r.running} <= queue.waiting():
+            flush()
+
+    def flush() -> None:
+        """The queued evaluations, run together; their rows and scalars."""
+        for point, new in queue.run() if queue is not None else ():
+            write(point, new)
+
+    def write(point: EvalPoint, new: float) -> None:
+        """An evaluation's ``eval.csv`` row and its scalars."""
+        run = runs[point.lane]
+        p = run.progress
         p.return_smoothed = (
             new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
         )
@@ -186,28 +212,23 @@ def train_loop(job: Job) -> None:
         rundir.append_eval_row(
             run.run_dir / "eval.csv",
             {
-                "episode": p.episode,
-                "frames": p.frames,
+                "episode": point.episode,
+                "frames": point.frames,
                 "return": new,
                 "return_smoothed": p.return_smoothed,
                 "wall_s": round(p.wall_s, 3),
             },
         )
         fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-        loss = (
-            float(losses.reshape(len(losses), -1)[:, lane].mean())
-            if losses is not None
-            else math.nan
-        )
         for name, value in (
             ("eval/return", new),
             ("eval/return_smoothed", p.return_smoothed),
-            ("train/epsilon", float(parts.eps[lane])),
+            ("train/epsilon", point.eps),
             ("train/fps", fps),
-            ("train/loss", loss),
+            ("train/loss", point.loss),
         ):
-            run.logger.log_scalar(name, value, step=p.frames)
-        bar.set_postfix(eval=f"{new:.1f}", eps=f"{float(parts.eps[lane]):.3f}", fps=f"{fps:.0f}")
+            run.logger.log_scalar(name, value, step=point.frames)
+        bar.set_postfix(eval=f"{new:.1f}", eps=f"{point.eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
         parts.store(data)
@@ -271,11 +292,13 @@ def train_loop(job: Job) -> None:
                 record(lane)
                 evaluated.add(lane)
             run.running = False
-        if evaluated:
+        if evaluated and job.checkpoint_due(job):
+            flush()  # a checkpoint holds no queued evaluation
             job.wall_s = time.perf_counter() - started
             job.checkpoint(job)
         if not any(r.running for r in runs):
             break
+    flush()
     parts.collector.shutdown()
     bar.close()
     for run in runs:
@@ -305,6 +328,8 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
     ``resume=auto`` skips the lanes whose ``eval.csv`` is complete and trains the others from
     their start: a lane is its seed's single run whichever lanes train beside it.
     """
+    if cfg.lanes == "batched":
+        batched.refuse(cfg)
     validate_lanes(cfg)
     return _train_job(cfg, Path(run_dir), lane_seeds(cfg))
 
@@ -415,7 +440,9 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     for lane, p in enumerate(progress):
         parts.eps[lane] = epsilon(cfg, p)
 
-    mode = "exact lanes" if lanes else "single"
+    mode = (
+        "batched lanes" if parts.evaluations is not None else "exact lanes" if lanes else "single"
+    )
     runs = []
     for seed, lane_cfg, lane_dir, p, on in zip(seeds, lane_cfgs, lane_dirs, progress, running):
         if lanes:
@@ -430,16 +457,18 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         )
     last_checkpoint = None  # lanes: the first evaluation checkpoints, then every interval
 
+    def due(job: Job) -> bool:
+        return can_checkpoint and not (
+            lanes
+            and (
+                not any(r.running for r in runs)
+                or last_checkpoint is not None
+                and time.perf_counter() - last_checkpoint < CHECKPOINT_INTERVAL_S
+            )
+        )
+
     def save(job: Job) -> None:
         nonlocal last_checkpoint
-        if not can_checkpoint:
-            return
-        if lanes and (
-            not any(r.running for r in runs)
-            or last_checkpoint is not None
-            and time.perf_counter() - last_checkpoint < CHECKPOINT_INTERVAL_S
-        ):
-            return
         rundir.save_checkpoint(
             run_dir,
             cfg,
@@ -459,7 +488,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     describe = f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} " + (
         f"{len(seeds)} lanes" if lanes else f"seed {cfg.seed}"
     )
-    train_loop(Job(cfg, parts, runs, save, describe, iterations, wall_s))
+    train_loop(Job(cfg, parts, runs, save, describe, iterations, wall_s, checkpoint_due=due))
     if lanes:
         rundir.remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
     return progress

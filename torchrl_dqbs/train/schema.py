@@ -57,6 +57,7 @@ def validate(cfg: DictConfig) -> None:
         "seed",
         "an int, or a list of ints to train as lanes of one process",
     )
+    need(cfg.lanes in ("batched", "exact"), "lanes", "batched or exact (how seed=[...] runs)")
     need(isinstance(cfg.fused, bool), "fused", "true or false")
     need(isinstance(cfg.compile, bool), "compile", "true or false")
     if cfg.compile and cfg.device != "cpu":
