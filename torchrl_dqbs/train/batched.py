@@ -80,6 +80,12 @@ class StackedLinear(nn.Module):
     Unlike :class:`~torchrl_dqbs.train.steps.LaneLinear`, which keeps each lane's parameters
     apart (for bitwise equality), it holds one ``weight`` ``[lanes, out, in]`` and one ``bias``
     ``[lanes, out]``, so the optimizer steps one tensor of each for all lanes.
+
+    Why not ``torch.func.vmap`` over ``functional_call`` of one lane's module: the loss modules
+    bind their parameters and the target's into the network with ``TensorDict.to_module``,
+    which a module whose parameters are the stacked tensors takes as it is, and a
+    ``[16, 21, 4]`` forward + backward of the 4-64-64-2 net costs 1.9x as much vmapped
+    (``torch.func.stack_module_state``'s parameters; measured on the 2-core dev machine).
     """
 
     def __init__(self, weight: torch.Tensor, bias: torch.Tensor):
