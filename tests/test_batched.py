@@ -280,6 +280,15 @@ def test_batched_chains_have_the_exact_samplers_distribution():
             assert stats.chi2_contingency(table.numpy()).pvalue > 1e-3, (lane, j)
 
 
+def test_batched_sampler_doctest():
+    import doctest
+
+    from torchrl_dqbs.samplers import batched
+
+    result = doctest.testmod(batched, optionflags=doctest.ELLIPSIS)
+    assert result.attempted > 0 and result.failed == 0
+
+
 def test_batched_sampler_refuses_prioritized_lanes():
     from torchrl_dqbs import PrioritizedBackwardSampler
 

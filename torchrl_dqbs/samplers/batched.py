@@ -65,7 +65,8 @@ class BatchedLaneSampler(LaneSampler):
         >>> chains = rb.sample(2 * 4).reshape(2, 2, 2)  # lanes x steps x rows
         >>> bool((chains[1]["action"] >= 100).all())  # lane 1 reads only its own column
         True
-        >>> bool((chains[:, 1]["next", "action"] == chains[:, 0]["action"]).all())  # predecessors
+        >>> # a backward row's next action is its successor's (here: its own action + 1)
+        >>> bool((chains[:, 1]["next", "action"] == chains[:, 1]["action"] + 1).all())
         True
     """
 
