@@ -66,6 +66,8 @@ def written_out_refusal(cfg) -> str | None:
     and ``nn.ReLU`` layers, mean-reduced losses and ``Adam(fused=True)``, on CPU."""
     if cfg.device != "cpu":
         return f"device={cfg.device!r}: their bits are tested on CPU only"
+    if not isinstance(cfg.seed, int) and cfg.lanes == "batched":
+        return "lanes=batched: its stacked network trains through the loss modules"
     if cfg.buffer.loss_reduction != "mean":
         return (
             f"buffer={cfg.buffer.name}: the paper code's loss is a weighted sum, and the "

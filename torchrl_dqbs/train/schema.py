@@ -172,6 +172,7 @@ class Config:
     device: str = MISSING  # cpu or cuda[:N]
     resume: TriState = key(choices=TRI_STATE)
     fused: TriState = key(choices=TRI_STATE)
+    lanes: str = key(choices=("batched", "exact"), note="how seed=[...] runs")
     compile: bool = MISSING
     network: NetworkConfig = field(default_factory=NetworkConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
@@ -417,6 +418,13 @@ def _check_lanes(cfg: DictConfig, need: Callable) -> None:
         "compiled step rounds differently; use compile=false",
     )
     need(cfg.device == "cpu", "device", " with lanes (seed=[...]): lanes run on cpu")
+    need(
+        cfg.lanes == "exact" or cfg.buffer.loss_reduction == "mean",
+        "lanes",
+        f" with buffer={cfg.buffer.name}: its sampler walks its writer's trajectories and "
+        "weighs each lane's batch apart; use lanes=exact",
+        shown="lanes=batched",
+    )
     need(
         cfg.logger.backend != "wandb",
         "logger",
