@@ -16,7 +16,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import MLP, EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss
 
-from tests.test_trainer import config, interrupt_after_checkpoint, returns
+from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import build, rundir
 from torchrl_dqbs.train.build import make_target_update
@@ -247,13 +247,12 @@ def test_the_default_run_is_the_public_paths_bitwise(algo, buffer, env, tmp_path
     train(config(*args, "fused=false"), tmp_path / "public")
     train(config(*args), tmp_path / "default")
     assert returns(tmp_path / "public") == returns(tmp_path / "default")
-    public, default = (
-        torch.load(tmp_path / run / "checkpoint" / "state.pt", weights_only=False)
-        for run in ("public", "default")
-    )
-    assert public["progress"]["iterations"] > 50  # it trained
-    targets = [dict(run["target_params"].flatten_keys().items()) for run in (public, default)]
-    for a, b in ((public["actor"], default["actor"]), targets):
+    public, default = (checkpoint_state(tmp_path / run) for run in ("public", "default"))
+    assert checkpoint_state(tmp_path / "public", "run")["iterations"] > 50  # it trained
+    for a, b in (
+        (public["nets"][0], default["nets"][0]),
+        (public["target_params"], default["target_params"]),
+    ):
         assert a.keys() == b.keys() and all(torch.equal(a[name], b[name]) for name in a)
     for a, b in zip(
         public["optimizer"]["state"].values(), default["optimizer"]["state"].values(), strict=True

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from tests.test_trainer import FAST, ROOT, config, eval_rows, returns
-from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train import loop, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
 
@@ -156,26 +156,52 @@ def scalar_steps(run_dir: Path, name: str) -> list[int]:
     return [int(line.split(",")[0]) for line in lines]
 
 
-def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(tmp_path, monkeypatch):
+def interrupt_at_row(monkeypatch, n: int) -> None:
+    """``rundir.append_eval_row`` raises KeyboardInterrupt instead of writing its ``n``-th row."""
+    append, rows = rundir.append_eval_row, []
+
+    def append_or_stop(*args, **kwargs):
+        rows.append(1)
+        if len(rows) == n:
+            monkeypatch.setattr(rundir, "append_eval_row", append)
+            raise KeyboardInterrupt
+        append(*args, **kwargs)
+
+    monkeypatch.setattr(rundir, "append_eval_row", append_or_stop)
+
+
+def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(tmp_path, monkeypatch):
+    """The checkpoint is written first and carries its evaluation's row: resume writes it."""
     args = ["episodes=6", "eval.interval=2"]
     train(config(*args), tmp_path / "whole")
-    save, saves = rundir.save_checkpoint, []
-
-    def second_is_lost(*a, **k):  # the process dies after its second evaluation's rows
-        saves.append(1)
-        if len(saves) == 2:
-            raise KeyboardInterrupt
-        save(*a, **k)
-
-    monkeypatch.setattr(rundir, "save_checkpoint", second_is_lost)
+    interrupt_at_row(monkeypatch, 2)  # the second evaluation is checkpointed, its row is not
     with pytest.raises(KeyboardInterrupt):
         train(config(*args), tmp_path / "cut")
-    assert len(scalar_steps(tmp_path / "cut", "eval/return")) == 2
-    monkeypatch.setattr(rundir, "save_checkpoint", save)
-    train(config(*args, "resume=true"), tmp_path / "cut")
-    for name in ("eval/return", "train/epsilon", "train/loss"):
-        assert scalar_steps(tmp_path / "cut", name) == scalar_steps(tmp_path / "whole", name)
+    assert len(eval_rows(tmp_path / "cut")) == 1
+    train(config(*args, "resume=auto"), tmp_path / "cut")
     assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
+    assert scalar_steps(tmp_path / "cut", "eval/return") == scalar_steps(
+        tmp_path / "whole", "eval/return"
+    )
+
+
+def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(tmp_path, monkeypatch):
+    """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the
+    last checkpoint are dropped on resume and written again."""
+    args = ["seed=[1,2]", "lanes=exact", "episodes=6", "eval.interval=2"]
+    train_lanes(config(*args), tmp_path / "whole")
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 1e9)  # the first evaluation's only
+    interrupt_at_row(monkeypatch, 4)
+    with pytest.raises(KeyboardInterrupt):
+        train_lanes(config(*args), tmp_path / "cut")
+    written = sum(len(scalar_steps(tmp_path / "cut" / f"seed={s}", "eval/return")) for s in (1, 2))
+    assert written == 3  # rows after the one checkpoint
+    train_lanes(config(*args, "resume=auto"), tmp_path / "cut")
+    for seed in (1, 2):
+        cut, whole = tmp_path / "cut" / f"seed={seed}", tmp_path / "whole" / f"seed={seed}"
+        for name in ("eval/return", "train/epsilon", "train/loss"):
+            assert scalar_steps(cut, name) == scalar_steps(whole, name)
+        assert returns(cut) == returns(whole)
 
 
 def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):

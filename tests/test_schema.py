@@ -38,7 +38,7 @@ def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess
     [
         # refused by the schema's types while Hydra composes
         ("lr=fast", "error: lr='fast' is invalid: it must be a finite number > 0."),
-        ("fused=maybe", "error: fused='maybe' is invalid: it must be true or false."),
+        ("fused=maybe", "error: fused='maybe' is invalid: it must be true, false or auto."),
         ("network.num_cells=abc", "error: network.num_cells='abc' is invalid: it must be a non-"),
         ("env=nope", "error: In 'config': Could not find 'env/nope' Available options in 'env':"),
         ("eval.intervall=3", "error: eval.intervall is not a config key (did you mean eval.int"),
@@ -156,8 +156,8 @@ def test_batch_size_fits_the_buffer():
 def test_unknown_keys_are_refused_and_group_keys_kept():
     with pytest.raises(ConfigError, match=r"^exploration.eps_int is not a config key \(did you"):
         check(config("+exploration.eps_int=0.5"))
-    cfg = check(config("+env.label=CartPole", "+buffer._target_=x.Y", "+algo.colour=red"))
-    assert (cfg.env.label, cfg.buffer._target_, cfg.algo.colour) == ("CartPole", "x.Y", "red")
+    cfg = check(config("+env.label=CartPole", "+buffer._target_=x.Y", "+algo.note=red"))
+    assert (cfg.env.label, cfg.buffer._target_, cfg.algo.note) == ("CartPole", "x.Y", "red")
 
 
 def test_a_broken_interpolation_is_one_line():
@@ -211,3 +211,13 @@ def test_every_job_of_every_experiment_passes_check(experiment):
 def test_every_preset_passes_check(overrides):
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         check(compose("config", overrides=overrides))
+
+
+def test_a_buffer_is_prioritized_by_its_samplers_class():
+    """conf/buffer/*.yaml choose the sampler by _target_: priorities follow its class, and a
+    name that is not a sampler class is refused with one line."""
+    assert check(config("buffer=prioritized")).buffer.alpha == 0.5
+    with pytest.raises(ConfigError, match=r"^buffer.alpha=0.5 is invalid with buffer=prioritized"):
+        check(config("buffer=prioritized", "buffer.sampler._target_=torchrl_dqbs.BackwardSampler"))
+    with pytest.raises(ConfigError, match=r"^buffer.sampler._target_='nope.Sampler' is invalid"):
+        check(config("buffer.sampler._target_=nope.Sampler"))

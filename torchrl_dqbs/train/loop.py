@@ -30,7 +30,7 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -142,6 +142,9 @@ class Job:
     iterations: int = 0
     wall_s: float = 0.0  # training time so far, checkpoints included
     checkpoint_due: Callable[[Job], bool] = lambda job: True  # noqa: E731
+    # this batch's evaluations, not yet in eval.csv: a checkpoint carries them, then they are
+    # written, so a kill in between loses none (resume writes the missing ones)
+    pending: list = field(default_factory=list)  # [lane, eval.csv row, {scalar: value}]
 
 
 def plain_config(cfg: DictConfig) -> SimpleNamespace:
@@ -217,25 +220,22 @@ def train_loop(job: Job) -> None:
             new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
         )
         p.wall_s = time.perf_counter() - started
-        rundir.append_eval_row(
-            run.run_dir / "eval.csv",
-            {
-                "episode": point.episode,
-                "frames": point.frames,
-                "return": new,
-                "return_smoothed": p.return_smoothed,
-                "wall_s": round(p.wall_s, 3),
-            },
-        )
+        row = {
+            "episode": point.episode,
+            "frames": point.frames,
+            "return": new,
+            "return_smoothed": p.return_smoothed,
+            "wall_s": round(p.wall_s, 3),
+        }
         fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-        for name, value in (
-            ("eval/return", new),
-            ("eval/return_smoothed", p.return_smoothed),
-            ("train/epsilon", point.eps),
-            ("train/fps", fps),
-            ("train/loss", point.loss),
-        ):
-            run.logger.log_scalar(name, value, step=point.frames)
+        scalars = {
+            "eval/return": new,
+            "eval/return_smoothed": p.return_smoothed,
+            "train/epsilon": point.eps,
+            "train/fps": fps,
+            "train/loss": point.loss,
+        }
+        job.pending.append([point.lane, row, scalars])
         bar.set_postfix(eval=f"{new:.1f}", eps=f"{point.eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
@@ -304,9 +304,11 @@ def train_loop(job: Job) -> None:
             flush()  # a checkpoint holds no queued evaluation
             job.wall_s = time.perf_counter() - started
             job.checkpoint(job)
+        emit(runs, job.pending)
         if not any(r.running for r in runs):
             break
     flush()
+    emit(runs, job.pending)
     parts.collector.shutdown()
     bar.close()
     for run in runs:
@@ -316,6 +318,16 @@ def train_loop(job: Job) -> None:
             f"wall={p.wall_s:.1f}s run_dir={run.run_dir}",
             file=sys.stderr,
         )
+
+
+def emit(runs: list[Run], pending: list) -> None:
+    """Writes the ``pending`` evaluations' ``eval.csv`` rows and scalars, and empties it."""
+    for lane, row, scalars in pending:
+        run = runs[lane]
+        rundir.append_eval_row(run.run_dir / "eval.csv", row)
+        for name, value in scalars.items():
+            run.logger.log_scalar(name, value, step=row["frames"])
+    pending.clear()
 
 
 # -- a job from a config --------------------------------------------------------------
@@ -471,6 +483,11 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         runs.append(
             Run(seed, lane_dir, p, logger, running=on and not finished(cfg, p.episode, p.frames))
         )
+    # the checkpoint's evaluations that a kill kept out of eval.csv
+    written = [rundir.last_episode(r.run_dir / "eval.csv") for r in runs]
+    emit(
+        runs, [e for e in (run_record or {}).get("pending", []) if e[1]["episode"] > written[e[0]]]
+    )
     last_checkpoint = None  # lanes: the first evaluation checkpoints, then every interval
 
     def due(job: Job) -> bool:
@@ -497,6 +514,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
                 "iterations": job.iterations,
                 "wall_s": job.wall_s,
                 "envs": [env_state(e) for e in parts.train_envs] if mid_episode else None,
+                "pending": job.pending,
             },
         )
         last_checkpoint = time.perf_counter()

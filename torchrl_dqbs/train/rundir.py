@@ -331,7 +331,9 @@ def read_run_record(cfg: DictConfig, run_dir: Path) -> dict | None:
     run: dict = {}
     try:
         Checkpoint(run=run).load(checkpoint)
-        if not {"seeds", "progress", "running", "iterations", "wall_s", "envs"} <= set(run):
+        if not {"seeds", "progress", "running", "iterations", "wall_s", "envs", "pending"} <= set(
+            run
+        ):
             raise ValueError("its run record is incomplete")
     except Exception as err:  # whatever a record that passed its checksums does not fit
         raise refuse(checkpoint, err) from None
@@ -360,6 +362,16 @@ def append_eval_row(path: Path, row: dict) -> None:
         writer.writerow(row)
         file.flush()
         os.fsync(file.fileno())
+
+
+def last_episode(path: Path) -> int:
+    """The episode of ``eval.csv``'s last row (0 without one)."""
+    try:
+        with open(path, newline="") as file:
+            rows = list(csv.DictReader(file))
+    except OSError:
+        return 0
+    return int(rows[-1]["episode"]) if rows else 0
 
 
 def _rewrite(path: Path, lines: list[str]) -> None:

@@ -16,6 +16,7 @@ Application module: imports the library, gymnasium, torch and Hydra; the library
 """
 
 import difflib
+import importlib
 import math
 import re
 import typing
@@ -35,6 +36,7 @@ from omegaconf.errors import (
     MissingMandatoryValue,
     OmegaConfBaseException,
 )
+from torchrl.data import PrioritizedSampler
 
 from torchrl_dqbs.schedule import ALGOS
 from torchrl_dqbs.train.fused import written_out_refusal
@@ -364,8 +366,20 @@ def _check_rules(cfg: DictConfig) -> None:
         "exploration.eps_init",
         f": it must be >= exploration.eps_end ({cfg.exploration.eps_end:g})",
     )
-    prioritized = cfg.buffer.alpha is not None  # a buffer with priorities declares alpha
-    for name in ("beta", "eps"):
+    # a buffer has priorities where its sampler is TorchRL's PrioritizedSampler (or a subclass)
+    target = cfg.buffer.sampler.get("_target_")
+    try:  # importlib, not hydra.utils.get_class: that one logs its own lines on a failure
+        module, _, name = str(target).rpartition(".")
+        sampler = getattr(importlib.import_module(module), name)
+    except Exception:  # whatever importing a user's name raises
+        sampler = None
+    need(
+        isinstance(sampler, type),
+        "buffer.sampler._target_",
+        ": the import path of a sampler class (e.g. torchrl_dqbs.samplers.BackwardSampler)",
+    )
+    prioritized = issubclass(sampler, PrioritizedSampler)
+    for name in ("alpha", "beta", "eps"):
         need(
             (cfg.buffer[name] is not None) == prioritized,
             f"buffer.{name}",
