@@ -17,7 +17,7 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from tests.test_fused import batch, learner
-from tests.test_trainer import config, returns
+from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import BackwardSampler, LaneSampler, SARSALoss
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import rundir
@@ -309,16 +309,9 @@ JOB = [*BATCHED, "episodes=6", "eval.interval=2"]
 def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, monkeypatch):
     args = [*JOB, f"buffer={buffer}", "algo=dqbs"]
     train_lanes(config(*args), tmp_path / "whole")
-    save = rundir.save_checkpoint
-
-    def save_then_stop(*a, **k):
-        save(*a, **k)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(rundir, "save_checkpoint", save_then_stop)
+    interrupt_after_checkpoint(monkeypatch, rundir, 1)
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), tmp_path / "cut")
-    monkeypatch.setattr(rundir, "save_checkpoint", save)
     written = [tmp_path / "cut" / f"seed={s}" for s in SEEDS]
     cut_rows = sum(len(returns(d)) for d in written if (d / "eval.csv").exists())
     assert 0 < cut_rows < 3 * len(SEEDS)  # stopped mid-job, its queued evaluations written

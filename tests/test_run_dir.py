@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.test_trainer import FAST, ROOT, config, eval_rows, returns
+from tests.test_trainer import FAST, ROOT, config, eval_rows, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import loop, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
@@ -40,16 +40,9 @@ class Payload:
 def interrupted(kind: str, run_dir: Path, monkeypatch) -> tuple:
     """A run of ``kind`` stopped right after its first checkpoint: (train function, args)."""
     fit, args = KINDS[kind]
-    save = rundir.save_checkpoint
-
-    def save_then_stop(*a, **k):
-        save(*a, **k)
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(rundir, "save_checkpoint", save_then_stop)
+    interrupt_after_checkpoint(monkeypatch, rundir, 1)
     with pytest.raises(KeyboardInterrupt):
         fit(config(*args), run_dir)
-    monkeypatch.setattr(rundir, "save_checkpoint", save)
     return fit, args
 
 

@@ -416,6 +416,20 @@ def _improvement_pairs(gkeys: Sequence[tuple], extra: Sequence[str], algo: str) 
     return pairs
 
 
+def _cell_pairs(df: pd.DataFrame, extra, algo: str):
+    """Per env x buffer cell, in the paper's order, each pair of :func:`_improvement_pairs`
+    with its two groups' runs: ``(env, buffer, a, b, runs of a, runs of b)``."""
+    runs = _complete_runs(df, extra)
+    cells = sorted(
+        {g[:2] for g in runs["_gkey"]},
+        key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)),
+    )
+    for env, buf in cells:
+        here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
+        for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
+            yield env, buf, a, b, here[here["_gkey"] == a], here[here["_gkey"] == b]
+
+
 def improvement(
     df: pd.DataFrame,
     group_by: Sequence[str] | None = None,
@@ -430,36 +444,28 @@ def improvement(
     from torchrl_dqbs.train import stats
 
     extra = _resolve_group_by(df, group_by)
-    runs = _complete_runs(df, extra)
     rows = []
-    cells = sorted(
-        {g[:2] for g in runs["_gkey"]},
-        key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)),
-    )
-    for env, buf in cells:
-        here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
-        for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
-            xa, xb = here[here["_gkey"] == a], here[here["_gkey"] == b]
-            for metric in METRICS:
-                p, lo, hi = stats.probability_of_improvement_ci(
-                    xa[metric].to_numpy(float), xb[metric].to_numpy(float), reps=reps
-                )
-                rows.append(
-                    {
-                        "env": env,
-                        "buffer": buf,
-                        "metric": metric,
-                        "algo": a[2],
-                        "algo_setting": _setting(a, extra),
-                        "baseline": b[2],
-                        "baseline_setting": _setting(b, extra),
-                        "n_algo": len(xa),
-                        "n_baseline": len(xb),
-                        "p_improvement": p,
-                        "ci_low": lo,
-                        "ci_high": hi,
-                    }
-                )
+    for env, buf, a, b, xa, xb in _cell_pairs(df, extra, algo):
+        for metric in METRICS:
+            p, lo, hi = stats.probability_of_improvement_ci(
+                xa[metric].to_numpy(float), xb[metric].to_numpy(float), reps=reps
+            )
+            rows.append(
+                {
+                    "env": env,
+                    "buffer": buf,
+                    "metric": metric,
+                    "algo": a[2],
+                    "algo_setting": _setting(a, extra),
+                    "baseline": b[2],
+                    "baseline_setting": _setting(b, extra),
+                    "n_algo": len(xa),
+                    "n_baseline": len(xb),
+                    "p_improvement": p,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                }
+            )
     return pd.DataFrame(
         rows,
         columns=[
@@ -487,22 +493,14 @@ def settings_versus(
     (difference of the means, its 95% bootstrap CI, p-value, P(improvement), verdict) with
     ``algo_setting`` and ``baseline_setting``."""
     extra = _resolve_group_by(df, group_by)
-    runs = _complete_runs(df, extra)
     rows = []
-    cells = sorted(
-        {g[:2] for g in runs["_gkey"]},
-        key=lambda c: (_order(c[0], _ENV_ORDER), _order(c[1], _BUFFER_ORDER)),
-    )
-    for env, buf in cells:
-        here = runs[(runs["env"] == env) & (runs["buffer"] == buf)]
-        for a, b in _improvement_pairs(list(here["_gkey"].unique()), extra, algo):
-            xa, xb = here[here["_gkey"] == a], here[here["_gkey"] == b]
-            for metric in METRICS:
-                x, y = xa[metric].to_numpy(float), xb[metric].to_numpy(float)
-                keys = {"env": env, "buffer": buf, "metric": metric, "algo": a[2]}
-                row = _comparison(x, y, **keys, baseline=b[2])
-                row.update(algo_setting=_setting(a, extra), baseline_setting=_setting(b, extra))
-                rows.append(row)
+    for env, buf, a, b, xa, xb in _cell_pairs(df, extra, algo):
+        for metric in METRICS:
+            x, y = xa[metric].to_numpy(float), xb[metric].to_numpy(float)
+            keys = {"env": env, "buffer": buf, "metric": metric, "algo": a[2]}
+            row = _comparison(x, y, **keys, baseline=b[2])
+            row.update(algo_setting=_setting(a, extra), baseline_setting=_setting(b, extra))
+            rows.append(row)
     return pd.DataFrame(rows, columns=[*VERSUS_COLUMNS, "algo_setting", "baseline_setting"])
 
 
