@@ -17,7 +17,7 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from tests.test_fused import batch, learner
-from tests.test_trainer import config, interrupt_after_checkpoint, returns
+from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import BackwardSampler, LaneSampler, SARSALoss
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import rundir
@@ -314,7 +314,9 @@ def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, m
         train_lanes(config(*args), tmp_path / "cut")
     written = [tmp_path / "cut" / f"seed={s}" for s in SEEDS]
     cut_rows = sum(len(returns(d)) for d in written if (d / "eval.csv").exists())
-    assert 0 < cut_rows < 3 * len(SEEDS)  # stopped mid-job, its queued evaluations written
+    # stopped between the first checkpoint and its rows: the checkpoint holds them (its queued
+    # evaluations run), eval.csv not yet
+    assert cut_rows == 0 < len(checkpoint_state(tmp_path / "cut", "run")["pending"])
     train_lanes(config(*args, "resume=auto"), tmp_path / "cut")
     for seed in SEEDS:
         whole = returns(tmp_path / "whole" / f"seed={seed}")

@@ -131,7 +131,7 @@ def test_compiled_run_is_deterministic_and_resumes(tmp_path, monkeypatch):
     interrupt_after_checkpoint(monkeypatch, rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*args), tmp_path / "resumed")
-    assert len(returns(tmp_path / "resumed")) == 2
+    assert len(returns(tmp_path / "resumed")) == 1  # the second row is in its checkpoint
     train(config(*args, "resume=true"), tmp_path / "resumed")
     assert returns(tmp_path / "resumed") == returns(tmp_path / "a")
     resumed, whole = actor_state(tmp_path / "resumed"), actor_state(tmp_path / "a")
