@@ -178,22 +178,32 @@ def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(tmp_path, monkeyp
     )
 
 
-def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(tmp_path, monkeypatch):
+def tensorboard_steps(run_dir: Path, name: str) -> list[int]:
+    """The steps TensorBoard shows for scalar ``name`` (orphaned events purged, as it does)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(run_dir / "train"), purge_orphaned_data=True).Reload()
+    return [event.step for event in events.Scalars(name)]
+
+
+@pytest.mark.parametrize("backend", ["csv", "tensorboard"])
+def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, monkeypatch):
     """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the
     last checkpoint are dropped on resume and written again."""
-    args = ["seed=[1,2]", "lanes=exact", "episodes=6", "eval.interval=2"]
+    steps = scalar_steps if backend == "csv" else tensorboard_steps
+    args = ["seed=[1,2]", "lanes=exact", "episodes=6", "eval.interval=2", f"logger={backend}"]
     train_lanes(config(*args), tmp_path / "whole")
     monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 1e9)  # the first evaluation's only
     interrupt_at_row(monkeypatch, 4)
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), tmp_path / "cut")
-    written = sum(len(scalar_steps(tmp_path / "cut" / f"seed={s}", "eval/return")) for s in (1, 2))
+    written = sum(len(returns(tmp_path / "cut" / f"seed={s}")) for s in (1, 2))
     assert written == 3  # rows after the one checkpoint
     train_lanes(config(*args, "resume=auto"), tmp_path / "cut")
     for seed in (1, 2):
         cut, whole = tmp_path / "cut" / f"seed={seed}", tmp_path / "whole" / f"seed={seed}"
         for name in ("eval/return", "train/epsilon", "train/loss"):
-            assert scalar_steps(cut, name) == scalar_steps(whole, name)
+            assert steps(cut, name) == steps(whole, name)
         assert returns(cut) == returns(whole)
 
 

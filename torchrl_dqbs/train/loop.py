@@ -479,7 +479,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         rundir.truncate_eval_csv(lane_dir / "eval.csv", p.episode)
         rundir.record_provenance(lane_dir, rundir.provenance(mode, p.episode))
         logger = rundir.make_logger(lane_cfg, lane_dir)
-        rundir.truncate_scalars(lane_dir, p.frames)
+        rundir.truncate_scalars(lane_dir, p.frames, logger)
         runs.append(
             Run(seed, lane_dir, p, logger, running=on and not finished(cfg, p.episode, p.frames))
         )

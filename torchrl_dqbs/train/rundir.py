@@ -395,13 +395,21 @@ def truncate_eval_csv(path: Path, last_episode: int) -> None:
     _rewrite(path, [header, *(r for r in rows if int(r.split(",", 1)[0]) <= last_episode)])
 
 
-def truncate_scalars(run_dir: Path, last_frame: int) -> None:
-    """Drops the CSV logger's scalars logged after the checkpoint (``step`` is the frame count),
-    as :func:`truncate_eval_csv` drops rows: a resumed run logs them again."""
+def truncate_scalars(run_dir: Path, last_frame: int, logger) -> None:
+    """Drops the logger's scalars logged after the checkpoint (``step`` is the frame count), as
+    :func:`truncate_eval_csv` drops rows: a resumed run logs them again. CSV: the rows go.
+    TensorBoard: a restart event at the next step, which TensorBoard reads as the purge of every
+    later event (what ``SummaryWriter(purge_step=...)`` writes). wandb keeps its history."""
     for path in (run_dir / "train" / "scalars").rglob("*.csv"):
         with open(path) as file:
             lines = [line for line in file if int(line.split(",", 1)[0]) <= last_frame]
         _rewrite(path, lines)
+    writer = getattr(logger, "experiment", None)  # TorchRL's TensorboardLogger: a SummaryWriter
+    if last_frame and getattr(writer, "file_writer", None) is not None:
+        from tensorboard.compat.proto.event_pb2 import Event, SessionLog
+
+        restart = SessionLog(status=SessionLog.START)
+        writer.file_writer.add_event(Event(step=last_frame + 1, session_log=restart))
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
