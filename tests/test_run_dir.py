@@ -37,10 +37,11 @@ class Payload:
         return (Path.touch, (self.marker,))
 
 
-def interrupted(kind: str, run_dir: Path, monkeypatch) -> tuple:
-    """A run of ``kind`` stopped right after its first checkpoint: (train function, args)."""
+def interrupted(kind: str, run_dir: Path, monkeypatch, checkpoints: int = 1) -> tuple:
+    """A run of ``kind`` stopped right after its ``checkpoints``-th checkpoint (whose row is in
+    it, not yet in eval.csv): (train function, args)."""
     fit, args = KINDS[kind]
-    interrupt_after_checkpoint(monkeypatch, rundir, 1)
+    interrupt_after_checkpoint(monkeypatch, rundir, checkpoints)
     with pytest.raises(KeyboardInterrupt):
         fit(config(*args), run_dir)
     return fit, args
@@ -103,11 +104,12 @@ def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
             target.unlink()
         with pytest.raises(ConfigError, match="damaged or not this trainer's"):
             fit(config(*args, "resume=auto"), run_dir)
-        assert len(eval_rows(run_dir)) == 1  # nothing was trained on it
+        assert not (run_dir / "eval.csv").exists()  # nothing was trained on it, nor written
 
 
 def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path, monkeypatch)
+    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+    assert len(eval_rows(tmp_path)) == 1
     rundir.remove_checkpoint(tmp_path)
     with pytest.raises(ConfigError, match="eval.csv rows but no checkpoint .* delete"):
         fit(config(*args, "resume=auto"), tmp_path)
