@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Copies a sweep's run files (composed config, overrides, eval.csv, FAILED) into results/
+# Copies a sweep's run files (composed config, overrides, eval.csv, FAILED, provenance.json) into results/
 # and builds the report from the copies, so that every figure and table here can be rebuilt
 # from committed files:  PYTHON=.venv/bin/python bash results/collect.sh multirun/comparison results/comparison/cartpole
 set -euo pipefail
@@ -11,7 +11,7 @@ find "$sweep" -mindepth 3 -maxdepth 4 -path '*/.hydra/config.yaml' | sort | whil
   name=${job#"$sweep"/}
   mkdir -p "$out/runs/$name/.hydra"
   cp "$job/.hydra/config.yaml" "$job/.hydra/overrides.yaml" "$out/runs/$name/.hydra/"
-  for file in eval.csv FAILED; do
+  for file in eval.csv FAILED provenance.json; do
     if [ -f "$job/$file" ]; then cp "$job/$file" "$out/runs/$name/"; fi
   done
 done
