@@ -167,3 +167,93 @@ def test_verdicts_command_corrects_each_family(tmp_path, capsys):
     (tmp_path / "none.yaml").write_text("grid: {comparisons: [{table: versus, runs: [abl]}]}\n")
     assert verdicts.main([str(tmp_path / "none.yaml")]) == 2
     assert "no versus comparison in" in capsys.readouterr().err
+
+
+def _cmp(root, dqbs, dqn, seeds):
+    """DQBS and DQN runs of the given finals, one per seed."""
+    for seed, q, d in zip(seeds, dqbs, dqn):
+        make_run(root / f"q{seed}", algo="dqbs", seed=seed, smoothed=curve(q))
+        make_run(root / f"d{seed}", algo="dqn", seed=seed, smoothed=curve(d))
+
+
+def test_replication_stands_only_where_sign_and_pooled_corrected_verdict_agree(tmp_path):
+    """One comparison sweep (DQBS +20 over DQN at 4 seeds, final and AUC: better), replicated
+    twice: at +15 (agrees: pooled over 8 seeds +17.5, better after Holm over the family) and
+    at -20 (the other sign: pooled 0). The ablation beside it has no replication."""
+    orig = [100, 101, 102, 103]
+    _cmp(tmp_path / "cmp", orig, [80, 81, 82, 83], SEEDS)
+    _cmp(tmp_path / "agrees", orig, [85, 86, 87, 88], (10, 11, 12, 13))
+    _cmp(tmp_path / "flips", [80, 81, 82, 83], orig, (10, 11, 12, 13))
+    _ablation(tmp_path / "abl")
+    result = {}
+    for rep in ("agrees", "flips"):
+        spec = {
+            "grid": {
+                "comparisons": [
+                    {"table": "versus", "runs": ["cmp"], "replication": [rep]},
+                    {"table": "settings", "runs": ["abl"]},
+                ]
+            }
+        }
+        (tmp_path / f"{rep}.yaml").write_text(yaml.safe_dump(spec))
+        out = tmp_path / f"v-{rep}"
+        assert verdicts.main([str(tmp_path / f"{rep}.yaml"), "--out", str(out)]) == 0
+        result[rep] = pd.read_csv(out / "replication.csv")
+        md = (out / "verdicts.md").read_text()
+        assert "### grid: replicated on fresh seeds" in md
+        original = pd.read_csv(out / "verdicts.csv")  # unchanged by the replication
+        assert list(original["n_algo"]) == [4] * 4
+    agrees, flips = result["agrees"], result["flips"]
+    # every better / worse of the family is listed: 2 replicated, 1 of the ablation's not
+    final = agrees[(agrees["table"] == "versus") & (agrees["metric"] == "final")].iloc[0]
+    assert final["verdict"] == "better" and final["difference_replication"] == 15.0
+    assert (final["n_algo_pooled"], final["n_baseline_pooled"]) == (8, 8)
+    assert final["difference_pooled"] == 17.5  # (101.5 + 101.5) / 2 - (81.5 + 86.5) / 2
+    assert final["verdict_holm_pooled"] == "better" and final["stands"] == "yes"
+    assert set(agrees.loc[agrees["table"] == "versus", "stands"]) == {"yes"}
+    assert set(agrees.loc[agrees["table"] == "settings", "stands"]) == {"not replicated"}
+    # the pooled family: the pooled versus rows and the ablation's original rows, Holm over 4
+    settings = agrees[agrees["table"] == "settings"]
+    assert settings["p_holm_pooled"].notna().all()
+    flipped = flips[flips["table"] == "versus"]
+    assert (flipped["difference_replication"] < 0).all()
+    assert (flipped["difference_pooled"] == 0).all()
+    assert set(flipped["stands"]) == {"no"}
+    assert set(flipped["verdict_holm_pooled"]) == {"not separated"}
+
+
+def test_replication_pooled_holm_is_over_the_whole_family(tmp_path):
+    """Overlapping seeds (p-values between 0 and 1): the pooled rows' Holm p is over the
+    pooled versus rows and the ablation's original rows (4), the replication's over its 2."""
+    _cmp(tmp_path / "cmp", [100, 90, 112, 96], [91, 99, 84, 90], SEEDS)
+    _cmp(tmp_path / "rep", [104, 93, 99, 110], [95, 101, 88, 97], (10, 11, 12, 13))
+    _ablation(tmp_path / "abl")
+    entry = {"setting": "", "about": ""}
+    families = {
+        "grid": {
+            "about": "",
+            "comparisons": [
+                {
+                    **entry,
+                    "table": "versus",
+                    "runs": [str(tmp_path / "cmp")],
+                    "replication": [str(tmp_path / "rep")],
+                },
+                {**entry, "table": "settings", "runs": [str(tmp_path / "abl")], "replication": []},
+            ],
+        }
+    }
+    table = verdicts.family_verdicts(families)
+    rep = verdicts.replication_verdicts(families, table).set_index(["table", "metric"])
+    pooled = report.versus(report.load_runs([tmp_path / "cmp", tmp_path / "rep"]), "dqbs", "dqn")
+    ablation = table[table["table"] == "settings"]
+    p = list(pooled["p_value"]) + list(ablation["p_value"])
+    assert 0 < min(p[:2]) and max(p[:2]) < 1  # not a degenerate family
+    expected = stats.holm(p)
+    for i, metric in enumerate(pooled["metric"]):
+        assert rep.loc[("versus", metric), "p_holm_pooled"] == pytest.approx(expected[i])
+    for i, metric in enumerate(ablation["metric"]):
+        assert rep.loc[("settings", metric), "p_holm_pooled"] == pytest.approx(expected[2 + i])
+    alone = report.versus(report.load_runs([tmp_path / "rep"]), "dqbs", "dqn")
+    for metric, q in zip(alone["metric"], stats.holm(alone["p_value"])):
+        assert rep.loc[("versus", metric), "p_holm_replication"] == pytest.approx(q)

@@ -221,3 +221,29 @@ def test_a_buffer_is_prioritized_by_its_samplers_class():
         check(config("buffer=prioritized", "buffer.sampler._target_=torchrl_dqbs.BackwardSampler"))
     with pytest.raises(ConfigError, match=r"^buffer.sampler._target_='nope.Sampler' is invalid"):
         check(config("buffer.sampler._target_=nope.Sampler"))
+
+
+@pytest.mark.parametrize("experiment", ["comparison_16_seeds", "torchrl_recipe", "lunarlander"])
+def test_replication_seeds_are_fresh_and_share_no_episode_seed(experiment):
+    """``+experiment=[X,replication]`` keeps X's grid and swaps in 16 new seeds: none of X's,
+    and no episode seed (seed + i, i < 1000) nor evaluation seed shared with X's runs."""
+
+    def seeds(points):
+        (value,) = {o.split("=", 1)[1] for p in points for o in p if o.startswith("seed=")}
+        return [int(s) for s in value.strip("[]").split(",")]
+
+    original = _sweep_points(experiment)
+    replication = _sweep_points(f"[{experiment},replication]")
+
+    def grid(points):
+        return [[o for o in p if not o.startswith("seed=")] for p in points]
+
+    assert grid(replication) == grid(original)
+    old, new = seeds(original), seeds(replication)
+    assert len(new) == 16 == len(set(new))
+    episodes = {s + i for s in old for i in range(1000)}
+    assert not episodes & {s + i for s in new for i in range(1000)}
+    offset = check(config()).eval.seed_offset
+    assert not {s + offset + i for s in old + new for i in range(1000)} & (
+        episodes | {s + i for s in new for i in range(1000)}
+    )
