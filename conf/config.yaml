@@ -34,8 +34,8 @@ resume: false
 # each lane bit for bit its single run (the test oracle). batched (opt-in): the policy forward,
 # the optimizer, the uniform sampler's draws and the evaluations batched across lanes; a lane
 # is its single run in distribution, not in bits (train/batched.py; not with
-# buffer=paper_prioritized or fused=true). It is not yet faster everywhere (docs/benchmarks.md),
-# so it is not the default. Every run directory's provenance.json says which mode made it.
+# buffer=paper_prioritized). It is not yet the default (docs/benchmarks.md says why).
+# Every run directory's provenance.json says which mode made it.
 lanes: exact
 
 # auto (the default): train/fused.py's written-out gradient steps and policy on private
@@ -43,7 +43,7 @@ lanes: exact
 # else the public path; the same bits either way (tests), faster on CPU (docs/benchmarks.md).
 # false: the public path, the oracle: gradient steps call DQNLoss / SARSALoss, loss.backward()
 # and Adam(fused=True).step(), the collector's policy is TorchRL's QValueActor + EGreedyModule
-# (lanes: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).
+# (lanes, either mode: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).
 # true: the written-out steps, refused with one line where they do not cover the run.
 # A checkpoint resumes under any of them.
 fused: auto

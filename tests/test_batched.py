@@ -28,8 +28,9 @@ from torchrl_dqbs.train.batched import (
     stacked_network,
 )
 from torchrl_dqbs.train.build import build, make_actor
+from torchrl_dqbs.train.fused import FusedSteps
 from torchrl_dqbs.train.loop import evaluate, train_lanes
-from torchrl_dqbs.train.schema import ConfigError
+from torchrl_dqbs.train.schema import ConfigError, check
 from torchrl_dqbs.train.steps import lane_loss_steps, loss_steps
 
 SEEDS = [227, 5, 11]
@@ -90,6 +91,59 @@ def test_stacked_steps_are_each_lanes_single_steps(weights, reduction):
                     torch.testing.assert_close(t_single, t_lane[lane])
     # the lanes really trained apart, and away from their start
     assert not torch.allclose(stacked[0].weight[0], stacked[0].weight[1])
+
+
+def stacked_learner(written_out: bool, loss_function: str = "l2"):
+    """A stacked network of the SEEDS' nets with both losses, Adam(fused=True), the slice
+    target copy and its gradient step: written out (``FusedSteps``) or the public one."""
+    stacked = stacked_network([learner(seed)[0] for seed in SEEDS])
+    spec = OneHot(3)
+    actor = QValueActor(stacked, in_keys=["observation"], spec=spec)
+    losses = {
+        "action_space": spec,
+        "loss_function": loss_function,
+        "reduction": "mean" if written_out else "none",
+    }
+    bellman = DQNLoss(actor, delay_value=True, **losses)
+    sarsa = SARSALoss(actor, **losses)
+    for loss in (bellman, sarsa):
+        loss.make_value_estimator(gamma=0.9)
+    optimizer = torch.optim.Adam(stacked.parameters(), lr=1e-2, fused=True)
+    step = (
+        FusedSteps(bellman, sarsa, stacked, optimizer)
+        if written_out
+        else lane_loss_steps(optimizer)
+    )
+    return stacked, bellman, sarsa, StackedHardUpdate(bellman), step
+
+
+@pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
+@pytest.mark.parametrize("weights", [False, True])
+def test_stacked_written_out_steps_are_the_public_steps_bits(weights, loss_function):
+    """The written-out steps on the stacked network (``fused=auto``'s batched lanes) against
+    the loss modules, one backward and ``Adam(fused=True).step()`` on it (the public batched
+    path, the one the distribution check ran): the same bits of every lane's loss, td_error,
+    parameters and target, over a dozen steps of both losses."""
+    public, written = stacked_learner(False, loss_function), stacked_learner(True, loss_function)
+    assert written[-1].layers is not None and written[-1].lanes  # the written-out path runs
+    for i in range(12):
+        kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
+        data = torch.stack([batch(21, 100 * i + lane, weights) for lane in range(len(SEEDS))])
+        out = []
+        for _, bellman, sarsa, _, step in (public, written):
+            lanes = data.clone()
+            out.append((step(sarsa if kind else bellman, lanes), lanes["td_error"]))
+        assert torch.equal(out[0][0], out[1][0]) and torch.equal(out[0][1], out[1][1])
+        if kind == 2:
+            for lane in range(len(SEEDS)):
+                public[3].step(lane)
+                written[3].step(lane)
+        for a, b in zip(public[0].parameters(), written[0].parameters(), strict=True):
+            assert torch.equal(a, b)
+        targets = [learner[1].target_value_network_params for learner in (public, written)]
+        for a, b in zip(targets[0].values(True, True), targets[1].values(True, True)):
+            assert torch.equal(a, b)
+    assert not torch.equal(public[0][0].weight, stacked_learner(False)[0][0].weight)  # trained
 
 
 def test_each_lane_starts_from_its_single_runs_network():
@@ -331,7 +385,6 @@ def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, m
     [
         ("buffer=paper_prioritized", "lanes=batched is invalid with buffer=paper_prioritized"),
         ("compile=true", "compile=true is invalid with lanes"),
-        ("fused=true", "fused=true is invalid with lanes=batched"),
         ("lanes=fast", "lanes='fast' is invalid: it must be batched or exact"),
     ],
 )
@@ -340,3 +393,19 @@ def test_batched_lanes_refuse_what_they_cannot_honour(override, message, tmp_pat
         train_lanes(config(*BATCHED, override), tmp_path)
     assert "\n" not in str(refused.value)
     assert not any(tmp_path.iterdir())  # before any work
+
+
+@pytest.mark.parametrize("buffer", ["random", "prioritized"])
+@pytest.mark.parametrize("algo", ["dqn", "dqbs"])
+def test_batched_jobs_on_the_written_out_steps_are_the_public_paths_bits(algo, buffer, tmp_path):
+    """fused=auto (the written-out steps on the stacked network) and fused=false (the loss
+    modules): the same eval.csv in every lane, so the distribution check of the public path's
+    batched lanes holds for the default's."""
+    args = [*JOB, f"buffer={buffer}", f"algo={algo}"]
+    for fused, written_out in (("auto", True), ("false", False)):
+        step = build(check(config(*args, f"fused={fused}")), SEEDS).gradient_step
+        assert isinstance(step, FusedSteps) is written_out
+        train_lanes(config(*args, f"fused={fused}"), tmp_path / fused)
+    for seed in SEEDS:
+        auto, public = (returns(tmp_path / f / f"seed={seed}") for f in ("auto", "false"))
+        assert auto == public and len(auto) == 3, seed

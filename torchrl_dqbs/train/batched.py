@@ -8,9 +8,10 @@ another. Batched lanes do each of these once for all lanes of a job:
 
 - the network is a stack: per layer one ``[lanes, out, in]`` weight and ``[lanes, out]`` bias
   (:class:`StackedLinear`, a ``baddbmm``), each lane initialised as its single run's network
-  from ``torch.manual_seed(seed)``, trained by the same loss modules and
-  :func:`~torchrl_dqbs.train.steps.lane_loss_steps` as exact lanes, with ``Adam(fused=True)``
-  over the stacked tensors; a lane's target copy is a slice copy (:class:`StackedHardUpdate`);
+  from ``torch.manual_seed(seed)``, trained with ``Adam(fused=True)`` over the stacked tensors
+  by :class:`~torchrl_dqbs.train.fused.FusedSteps`' written-out steps (``fused=auto``) or by the
+  loss modules and :func:`~torchrl_dqbs.train.steps.lane_loss_steps` (``fused=false``), the same
+  bits (``tests/test_batched.py``); a lane's target copy is a slice copy (:class:`StackedHardUpdate`);
 - the exploration policy (:class:`BatchedEGreedyPolicy`): one forward on ``[lanes, obs]``, the
   epsilon coins and random actions one draw each from one generator for the job;
 - uniform replay: :class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`, one draw for all
@@ -40,7 +41,7 @@ from torch.nn import functional as F
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.objectives import HardUpdate
 
-from torchrl_dqbs.train.steps import greedy_one_hot, linear_relu_layers
+from torchrl_dqbs.train.steps import StackedLinear, greedy_one_hot, linear_relu_layers
 
 # A greedy episode longer than this is cut (an env without a step limit).
 MAX_EVAL_STEPS = 100_000
@@ -54,29 +55,6 @@ def job_generators(seeds: list[int], n: int) -> list[torch.Generator]:
 
 
 # -- the stacked network -----------------------------------------------------------
-
-
-class StackedLinear(nn.Module):
-    """The ``nn.Linear`` layers of several networks (one per lane) stacked into one layer:
-    ``[lanes, rows, in]`` -> ``[lanes, rows, out]`` by ``baddbmm``.
-
-    Unlike :class:`~torchrl_dqbs.train.steps.LaneLinear`, which keeps each lane's parameters
-    apart (for bitwise equality), it holds one ``weight`` ``[lanes, out, in]`` and one ``bias``
-    ``[lanes, out]``, so the optimizer steps one tensor of each for all lanes.
-
-    Why not ``torch.func.vmap`` over ``functional_call`` of one lane's module: the loss modules
-    bind their parameters and the target's into the network with ``TensorDict.to_module``,
-    which a module whose parameters are the stacked tensors takes as it is, and a
-    ``[16, 21, 4]`` forward + backward of the 4-64-64-2 net costs 1.9x as much vmapped
-    (``torch.func.stack_module_state``'s parameters; measured on the 2-core dev machine).
-    """
-
-    def __init__(self, weight: torch.Tensor, bias: torch.Tensor):
-        super().__init__()
-        self.weight, self.bias = nn.Parameter(weight), nn.Parameter(bias)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
 
 
 def stacked_network(nets: list[nn.Module]) -> nn.Sequential:

@@ -51,6 +51,7 @@ from torchrl.objectives.value.functional import td0_return_estimate
 from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.train.steps import (  # noqa: F401 (loss_steps, lane_network: as before)
     LaneLinear,
+    StackedLinear,
     lane_network,
     loss_steps,
     module_free_forward,
@@ -61,13 +62,12 @@ from torchrl_dqbs.train.steps import linear_relu_layers as _linear_relu_layers
 def written_out_refusal(cfg) -> str | None:
     """Why the written-out steps do not cover the trainer's ``cfg`` (the setting, then the
     reason, for a one-line refusal of ``fused=true``), or None where they do: ``fused=auto``
-    runs them then. They cover what ``tests/test_fused.py`` and ``tests/test_lanes.py`` check
-    against the public path with the installed torch: the trainer's ``MLP`` of ``nn.Linear``
-    and ``nn.ReLU`` layers, mean-reduced losses and ``Adam(fused=True)``, on CPU."""
+    runs them then. They cover what ``tests/test_fused.py``, ``tests/test_lanes.py`` and
+    ``tests/test_batched.py`` check against the public path with the installed torch: the
+    trainer's ``MLP`` of ``nn.Linear`` and ``nn.ReLU`` layers (as lanes: ``LaneLinear``, or
+    batched lanes' ``StackedLinear``), mean-reduced losses and ``Adam(fused=True)``, on CPU."""
     if cfg.device != "cpu":
         return f"device={cfg.device!r}: their bits are tested on CPU only"
-    if not isinstance(cfg.seed, int) and cfg.lanes == "batched":
-        return "lanes=batched: its stacked network trains through the loss modules"
     if cfg.buffer.loss_reduction != "mean":
         return (
             f"buffer={cfg.buffer.name}: the paper code's loss is a weighted sum, and the "
@@ -127,7 +127,8 @@ def _backward(
     layers: list[nn.Module], kernels: list, outputs: list[torch.Tensor], grad: torch.Tensor
 ) -> list[tuple[torch.Tensor, torch.Tensor]]:
     """Every parameter with its gradient, by the kernels autograd runs for ``addmm``/``mm``
-    (``baddbmm``/``bmm`` for lanes) and ``relu``."""
+    (``baddbmm``/``bmm`` for lanes) and ``relu``: a ``LaneLinear``'s weights as ``grad^T @ x``
+    (its own backward's), a ``StackedLinear``'s as ``(x^T @ grad)^T`` (``baddbmm``'s)."""
     grads = []
     for i in range(len(layers) - 1, -1, -1):
         layer = layers[i]
@@ -139,6 +140,13 @@ def _backward(
             lane_weights, lane_biases = layer.lane_tensors()
             grads += zip(lane_weights, grad.transpose(1, 2).bmm(outputs[i]).unbind())
             grads += zip(lane_biases, grad.sum(1).unbind())
+            if i > 0:
+                grad = grad.bmm(weight)
+            continue
+        if type(layer) is StackedLinear:
+            # autograd's baddbmm backward, then AccumulateGrad's copy in the weight's layout
+            weight_grad = outputs[i].transpose(1, 2).bmm(grad).transpose(1, 2).contiguous()
+            grads += [(layer.weight, weight_grad), (layer.bias, grad.sum(1))]
             if i > 0:
                 grad = grad.bmm(weight)
             continue
@@ -209,11 +217,13 @@ class FusedSteps:
         ):
             self.layers = None
         self.target_layers = _linear_relu_layers(self.target_net)
-        # a network of lanes (LaneLinear layers) trains on [lanes, rows] batches, one loss per lane
-        self.lanes = any(type(m) is LaneLinear for m in net.modules())
+        # a network of lanes (LaneLinear or StackedLinear layers) trains on [lanes, rows]
+        # batches, one loss per lane
+        self.lanes = any(type(m) in (LaneLinear, StackedLinear) for m in net.modules())
         if self.lanes and (self.layers is None or {bellman.reduction, sarsa.reduction} != {"mean"}):
             raise ValueError(
-                "FusedSteps trains lanes for a LaneLinear/ReLU network with mean-reduced losses."
+                "FusedSteps trains lanes for a LaneLinear/StackedLinear and ReLU network with "
+                "mean-reduced losses."
             )
         self.compiled = None
         if compile:

@@ -104,6 +104,29 @@ class LaneLinear(nn.Module):
         return _LaneAffine.apply(x, *self.stacked())
 
 
+class StackedLinear(nn.Module):
+    """The ``nn.Linear`` layers of several networks (one per lane) stacked into one layer:
+    ``[lanes, rows, in]`` -> ``[lanes, rows, out]`` by ``baddbmm``.
+
+    Unlike :class:`~torchrl_dqbs.train.steps.LaneLinear`, which keeps each lane's parameters
+    apart (for bitwise equality), it holds one ``weight`` ``[lanes, out, in]`` and one ``bias``
+    ``[lanes, out]``, so the optimizer steps one tensor of each for all lanes.
+
+    Why not ``torch.func.vmap`` over ``functional_call`` of one lane's module: the loss modules
+    bind their parameters and the target's into the network with ``TensorDict.to_module``,
+    which a module whose parameters are the stacked tensors takes as it is, and a
+    ``[16, 21, 4]`` forward + backward of the 4-64-64-2 net costs 1.9x as much vmapped
+    (``torch.func.stack_module_state``'s parameters; measured on the 2-core dev machine).
+    """
+
+    def __init__(self, weight: torch.Tensor, bias: torch.Tensor):
+        super().__init__()
+        self.weight, self.bias = nn.Parameter(weight), nn.Parameter(bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias.unsqueeze(1), x, self.weight.transpose(1, 2))
+
+
 class _LaneAffine(torch.autograd.Function):
     """``baddbmm(bias, x, weight^T)`` over lanes, with the backward autograd runs for each lane's
     ``addmm(bias, x, weight^T)``: the weight's gradient as ``grad^T @ x``. (Autograd's own
@@ -145,12 +168,13 @@ def lane_network(nets: list[nn.Module]) -> nn.Sequential:
 
 
 def linear_relu_layers(net: nn.Module) -> list[nn.Module] | None:
-    """``net``'s layers when it is a plain stack of ``nn.Linear`` (or ``LaneLinear``) and
-    ``nn.ReLU`` (else None)."""
+    """``net``'s layers when it is a plain stack of ``nn.Linear`` (or ``LaneLinear`` or
+    ``StackedLinear``) and ``nn.ReLU`` (else None)."""
     if not isinstance(net, nn.Sequential) or getattr(net, "_reshape_out", False):  # MLP may reshape
         return None
     layers = list(net)
-    if not layers or any(type(m) not in (nn.Linear, LaneLinear, nn.ReLU) for m in layers):
+    linear = (nn.Linear, LaneLinear, StackedLinear, nn.ReLU)
+    if not layers or any(type(m) not in linear for m in layers):
         return None
     return layers
 
@@ -160,7 +184,7 @@ def module_free_forward(net: nn.Module):
     ``torch.relu``), without the module calls: the same kernels on the same tensors, so the same
     bits, at a fraction of the cost for one row. ``net`` itself for any other network."""
     layers = linear_relu_layers(net)
-    if layers is None or any(type(m) is LaneLinear for m in layers):
+    if layers is None or any(type(m) in (LaneLinear, StackedLinear) for m in layers):
         return net
     kernels = [None if type(m) is nn.ReLU else (m.weight, m.bias) for m in layers]
 
