@@ -30,13 +30,13 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
-# How a list of seeds (seed=[...], one lane each) runs in one process. exact (the default):
-# each lane bit for bit its single run (the test oracle). batched (opt-in): the policy forward,
-# the optimizer, the uniform sampler's draws and the evaluations batched across lanes; a lane
-# is its single run in distribution, not in bits (train/batched.py; not with
-# buffer=paper_prioritized). It is not yet the default (docs/benchmarks.md says why).
+# How a list of seeds (seed=[...], one lane each) runs in one process. batched: the policy
+# forward, the gradient steps, the uniform sampler's draws and the evaluations batched across
+# lanes; a lane is its single run in distribution, not in bits (train/batched.py; not with
+# buffer=paper_prioritized). exact: each lane bit for bit its single run (the test oracle; the
+# committed results). auto (the default): batched wherever it covers the job, else exact.
 # Every run directory's provenance.json says which mode made it.
-lanes: exact
+lanes: auto
 
 # auto (the default): train/fused.py's written-out gradient steps and policy on private
 # PyTorch/TorchRL members wherever they cover the run (device=cpu; not buffer=paper_prioritized),

@@ -385,7 +385,7 @@ def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, m
     [
         ("buffer=paper_prioritized", "lanes=batched is invalid with buffer=paper_prioritized"),
         ("compile=true", "compile=true is invalid with lanes"),
-        ("lanes=fast", "lanes='fast' is invalid: it must be batched or exact"),
+        ("lanes=fast", "lanes='fast' is invalid: it must be auto, batched or exact"),
     ],
 )
 def test_batched_lanes_refuse_what_they_cannot_honour(override, message, tmp_path):

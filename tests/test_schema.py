@@ -247,3 +247,14 @@ def test_replication_seeds_are_fresh_and_share_no_episode_seed(experiment):
     assert not {s + offset + i for s in old + new for i in range(1000)} & (
         episodes | {s + i for s in new for i in range(1000)}
     )
+
+
+def test_lanes_auto_runs_batched_lanes_wherever_they_cover_the_job():
+    """The default, lanes=auto: batched lanes for a list of seeds, exact lanes where batched
+    lanes refuse the job (the paper code's buffer), and nothing to choose for one seed."""
+    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):  # no FAST: the default
+        assert compose("config").lanes == "auto"
+    assert check(config("seed=[1,2]", "lanes=auto")).lanes == "batched"
+    paper = ["buffer=paper_prioritized", "buffer.size=800"]
+    assert check(config("seed=[1,2]", "lanes=auto", *paper)).lanes == "exact"
+    assert check(config("lanes=auto")).lanes == "exact"  # one seed: a single run

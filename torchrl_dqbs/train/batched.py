@@ -1,5 +1,5 @@
-"""Batched lanes (``lanes=batched``, the default for ``seed=[...]``): a lane is its single run in
-distribution, not in bits.
+"""Batched lanes (``lanes=batched``; ``lanes=auto``, the default, wherever they cover the job): a
+lane is its single run in distribution, not in bits.
 
 Exact lanes (``lanes=exact``, :mod:`~torchrl_dqbs.train.build`) keep every lane bitwise its single
 run by doing per lane what a single run does: one policy forward and one set of random draws

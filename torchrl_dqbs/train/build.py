@@ -18,8 +18,8 @@ generator for its exploration draws (the global RNG's state after that initialis
 replays the single run's draws), epsilon, episodes, the target copy at its episode ends, and
 evaluations.
 
-That is exact lanes (``lanes=exact``, the default and the test oracle). Batched lanes
-(``lanes=batched``, opt-in) keep the per-lane initialisation, epsilon, episodes and target copies, and batch the
+That is exact lanes (``lanes=exact``, the test oracle). Batched lanes (``lanes=batched``, what
+``lanes=auto``, the default, runs wherever it covers the job) keep the per-lane initialisation, epsilon, episodes and target copies, and batch the
 rest across lanes (:mod:`~torchrl_dqbs.train.batched`): a lane is then its single run in
 distribution, not in bits.
 

@@ -8,8 +8,9 @@ the schema (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.t
 the run directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
 
 Lanes (``seed=[227,222,1003,1123]``): each lane is the single run of its seed, bit for bit on
-CPU with ``lanes=exact`` (the default), in distribution with ``lanes=batched``
-(:mod:`~torchrl_dqbs.train.batched`: its evaluations are queued and run together), with its run
+CPU with ``lanes=exact``, in distribution with ``lanes=batched`` (what ``lanes=auto``, the default,
+runs wherever it covers the job; :mod:`~torchrl_dqbs.train.batched`: its evaluations are queued
+and run together), with its run
 directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
 which the report reads like any run). A lane that has finished its episodes keeps being stepped
 (its results are final) until the last lane finishes. A lanes job checkpoints in its own

@@ -174,7 +174,7 @@ class Config:
     device: str = MISSING  # cpu or cuda[:N]
     resume: TriState = key(choices=TRI_STATE)
     fused: TriState = key(choices=TRI_STATE)
-    lanes: str = key(choices=("batched", "exact"), note="how seed=[...] runs")
+    lanes: str = key(choices=("auto", "batched", "exact"), note="how seed=[...] runs")
     compile: bool = MISSING
     network: NetworkConfig = field(default_factory=NetworkConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
@@ -419,6 +419,8 @@ def _check_rules(cfg: DictConfig) -> None:
         )
     if cfg.fused is True and (why := written_out_refusal(cfg)) is not None:
         raise ConfigError(f"fused=true is invalid with {why}; use fused=auto or fused=false.")
+    if cfg.lanes == "auto":  # batched where batched lanes cover the job, else exact
+        cfg.lanes = "batched" if lanes and cfg.buffer.loss_reduction == "mean" else "exact"
     if lanes:
         _check_lanes(cfg, need)
 
