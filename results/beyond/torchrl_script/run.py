@@ -15,6 +15,8 @@ Variants:
                  ``loss.num_updates=99`` (a multiple of k = 3);
   port_k_chains  the port with ``loss.num_updates=300``: 100 chains (Bellman updates) per
                  1000 frames, as many as DQN's 100 updates.
+  port_k_chains_target51  the same with ``loss.hard_update_freq=152``: a target copy every 51
+                 chains, as DQN copies every 51 updates (an extra, beyond the brief).
 
 The driver changes nothing else in the algorithm. From outside the script it seeds torch, numpy,
 ``random`` and every env the script builds, and records diagnostics with a global forward hook
@@ -59,6 +61,11 @@ VARIANTS = {
     "stock": {"port": False, "overrides": []},
     "port": {"port": True, "overrides": ["loss.num_updates=99"]},
     "port_k_chains": {"port": True, "overrides": ["loss.num_updates=300"]},
+    # Extra: also DQN's 51 Bellman updates per target copy (port.md: M * k - 1, M = 51).
+    "port_k_chains_target51": {
+        "port": True,
+        "overrides": ["loss.num_updates=300", "loss.hard_update_freq=152"],
+    },
 }
 K = 3
 # docs/port.md, "The change": the sampler and the loss (and their import). Each old line must
@@ -255,7 +262,15 @@ def queue(variants: list[str], seeds: list[int], stop_after: str | None, args) -
             if stop_after and now >= stop_after:
                 print(f"{now} UTC: past {stop_after}, not starting {variant} seed={seed}")
                 return
-            cmd = [sys.executable, __file__, "run", "--variant", variant, "--seed", str(seed)]
+            cmd = [
+                sys.executable,
+                __file__,
+                "run",
+                "--variant",
+                variant,
+                "--seed",
+                str(seed),
+            ]
             cmd += ["--repo", args.repo, "--commit", args.commit]
             subprocess.run(cmd, check=True)
 
@@ -279,7 +294,10 @@ def ci(values: list[float]) -> tuple[float, float]:
     if len(values) < 2 or len(set(values)) == 1:
         return (values[0], values[0]) if len(set(values)) == 1 else (math.nan, math.nan)
     res = bootstrap(
-        (values,), lambda x, axis: x.mean(axis=axis), method="percentile", random_state=0
+        (values,),
+        lambda x, axis: x.mean(axis=axis),
+        method="percentile",
+        random_state=0,
     )
     return res.confidence_interval.low, res.confidence_interval.high
 
@@ -296,6 +314,7 @@ def summary() -> None:
         seeds = [int(p.name.split("=")[1]) for p in runs]
         evals = [read_scalar(p, "eval/reward") for p in runs]
         qs = [read_scalar(p, "train/q_values") for p in runs]
+        train_returns = [read_scalar(p, "train/episode_reward") for p in runs]
         diags = []
         for p in runs:
             with open(p / "diagnostics.csv") as f:
@@ -326,8 +345,8 @@ def summary() -> None:
             sel = [r for d in diags for r in d if lo_f <= r["frames"] <= hi_f]
             return sum(r[td] for r in sel) / max(sum(r[rows] for r in sel), 1)
 
-        def mean_q(lo_f, hi_f, qs=qs):
-            sel = [v for q in qs for f, v in q.items() if lo_f <= f <= hi_f]
+        def mean_of(lo_f, hi_f, series):
+            sel = [v for q in series for f, v in q.items() if lo_f <= f <= hi_f]
             return sum(sel) / len(sel)
 
         backward_rows = tot("backward_rows")
@@ -345,8 +364,10 @@ def summary() -> None:
                 "grad_steps_per_frame": tot("grad_steps") / sum(total_frames),
                 "bellman_steps_per_seed": tot("bellman_steps") / len(runs),
                 "grad_steps_per_seed": tot("grad_steps") / len(runs),
-                "q_early": mean_q(10_000, 30_000),
-                "q_late": mean_q(80_000, 100_000),
+                "q_early": mean_of(10_000, 30_000, qs),
+                "q_late": mean_of(80_000, 100_000, qs),
+                "train_return_early": mean_of(10_000, 30_000, train_returns),
+                "train_return_late": mean_of(80_000, 100_000, train_returns),
                 "abs_td_early": mean_td(10_000, 30_000),
                 "abs_td_late": mean_td(80_000, 100_000),
                 "bellman_abs_td_early": mean_td(
@@ -371,24 +392,41 @@ def summary() -> None:
     lines = [
         "# TorchRL's dqn_cartpole.py: stock against the DQBS port (written by `run.py summary`)",
         "",
-        "Eval return: mean of the script's 5 greedy test episodes; mean over seeds, 95% "
-        "percentile bootstrap CI (scipy.stats.bootstrap, random_state=0). Early = frames "
-        "10k-30k, late = 80k-100k; |TD| over all update rows (Bellman rows in brackets); Q = the "
-        "script's train/q_values (mean Q of the taken actions of the collected batch).",
+        "Eval return: the script's eval/reward, the mean of 5 greedy test episodes. Mean over "
+        "seeds with a 95% percentile bootstrap CI (scipy.stats.bootstrap, random_state=0). "
+        "Per frame: counts over all frames of all seeds (100,000 a seed). Restart share: the "
+        "share of backward-step rows (backward_step > 0) that BackwardSampler flags in "
+        "chain_restart.",
         "",
-        "| variant | seeds | final eval (frames) | 95% CI | per seed | Bellman upd./frame | "
-        "grad steps/frame | Q early | Q late | abs TD early | abs TD late | restart share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| variant | seeds | final eval (at frames) | 95% CI | per seed | Bellman updates "
+        "/ frame | gradient steps / frame | restart share |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for v in per_variant:
         lines.append(
-            f"| {v['variant']} | {v['n_seeds']} | {v['final_mean']:.1f} ({v['final_frames']}) | "
+            f"| {v['variant']} | {v['seeds']} | {v['final_mean']:.1f} ({v['final_frames']}) | "
             f"[{v['final_ci_low']:.1f}, {v['final_ci_high']:.1f}] | {v['final_per_seed']} | "
             f"{v['bellman_per_frame']:.4f} | {v['grad_steps_per_frame']:.4f} | "
-            f"{v['q_early']:.2f} | {v['q_late']:.2f} | "
-            f"{v['abs_td_early']:.3f} ({v['bellman_abs_td_early']:.3f}) | "
-            f"{v['abs_td_late']:.3f} ({v['bellman_abs_td_late']:.3f}) | "
             f"{v['restart_share']:.4f} |"
+        )
+    lines += [
+        "",
+        "Diagnostics, means over seeds and logged batches: early = frames 10k-30k, late = "
+        "80k-100k. Q: the script's train/q_values (mean Q of the taken actions of the "
+        "collected batch). Train return: the script's train/episode_reward (undiscounted, "
+        "exploring policy). |TD|: mean absolute TD error of the update rows, all rows "
+        "(Bellman rows only).",
+        "",
+        "| variant | Q early | Q late | train return early | train return late "
+        "| abs TD early | abs TD late |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for v in per_variant:
+        lines.append(
+            f"| {v['variant']} | {v['q_early']:.2f} | {v['q_late']:.2f} | "
+            f"{v['train_return_early']:.1f} | {v['train_return_late']:.1f} | "
+            f"{v['abs_td_early']:.3f} ({v['bellman_abs_td_early']:.3f}) | "
+            f"{v['abs_td_late']:.3f} ({v['bellman_abs_td_late']:.3f}) |"
         )
     lines += [
         "",
