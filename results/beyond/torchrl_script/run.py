@@ -15,7 +15,9 @@ Variants:
                  ``loss.num_updates=99`` (a multiple of k = 3);
   port_k_chains  the port with ``loss.num_updates=300``: 100 chains (Bellman updates) per
                  1000 frames, as many as DQN's 100 updates.
-  port_k_chains_target51  the same with ``loss.hard_update_freq=152``: a target copy every 51
+  stock_updates300  DQN with ``loss.num_updates=300``: as many gradient steps as
+                 port_k_chains (an extra, beyond the brief).
+  port_k_chains_target51  port_k_chains with ``loss.hard_update_freq=152``: a target copy every 51
                  chains, as DQN copies every 51 updates (an extra, beyond the brief).
 
 The driver changes nothing else in the algorithm. From outside the script it seeds torch, numpy,
@@ -61,7 +63,9 @@ VARIANTS = {
     "stock": {"port": False, "overrides": []},
     "port": {"port": True, "overrides": ["loss.num_updates=99"]},
     "port_k_chains": {"port": True, "overrides": ["loss.num_updates=300"]},
-    # Extra: also DQN's 51 Bellman updates per target copy (port.md: M * k - 1, M = 51).
+    # Extras, beyond the brief. DQN with as many gradient steps as port_k_chains:
+    "stock_updates300": {"port": False, "overrides": ["loss.num_updates=300"]},
+    # port_k_chains with DQN's 51 Bellman updates per target copy (port.md: M * k - 1, M = 51):
     "port_k_chains_target51": {
         "port": True,
         "overrides": ["loss.num_updates=300", "loss.hard_update_freq=152"],
