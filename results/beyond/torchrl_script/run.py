@@ -307,7 +307,7 @@ def ci(values: list[float]) -> tuple[float, float]:
 
 
 def summary() -> None:
-    per_point, per_variant = [], []
+    per_point, per_variant, per_batch = [], [], []
     for variant in VARIANTS:
         runs = sorted(
             (p for p in (RUNS / variant).glob("seed=*") if (p / "run.json").exists()),
@@ -336,6 +336,27 @@ def summary() -> None:
                     "ci_low": lo,
                     "ci_high": hi,
                     "per_seed": " ".join(f"{v:.1f}" for v in vals),
+                }
+            )
+        for frames in sorted(set.intersection(*(set(q) for q in qs))):
+            rows = [next(r for r in d if r["frames"] == frames) for d in diags]
+            backward = sum(r["backward_rows"] for r in rows)
+            returns = [t[frames] for t in train_returns if frames in t]
+            per_batch.append(
+                {
+                    "variant": variant,
+                    "frames": frames,
+                    "q": sum(q[frames] for q in qs) / len(qs),
+                    "train_return": sum(returns) / len(returns) if returns else math.nan,
+                    "bellman_abs_td": sum(r["bellman_abs_td_sum"] for r in rows)
+                    / sum(r["bellman_rows"] for r in rows),
+                    "sarsa_abs_td": sum(r["abs_td_sum"] - r["bellman_abs_td_sum"] for r in rows)
+                    / backward
+                    if backward
+                    else math.nan,
+                    "restart_share": sum(r["restart_rows"] for r in rows) / backward
+                    if backward
+                    else math.nan,
                 }
             )
         final = [e[points[-1]] for e in evals]
@@ -389,6 +410,10 @@ def summary() -> None:
         writer = csv.DictWriter(f, list(per_variant[0]))
         writer.writeheader()
         writer.writerows(per_variant)
+    with open(HERE / "summary_batches.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(per_batch[0]))
+        writer.writeheader()
+        writer.writerows(per_batch)
     with open(HERE / "summary_curve.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, list(per_point[0]))
         writer.writeheader()
@@ -449,6 +474,20 @@ def summary() -> None:
                 "" if p is None else f"{p['eval_mean']:.1f} [{p['ci_low']:.1f}, {p['ci_high']:.1f}]"
             )
         lines.append(f"| {frames} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "## Along training (means over seeds of the logged batch at these frames; all "
+        "batches in summary_batches.csv)",
+        "",
+        "| variant | frames | Q | train return | abs TD Bellman rows | abs TD SARSA rows |",
+        "|---|---|---|---|---|---|",
+    ]
+    for b in per_batch:
+        if b["frames"] in (13_000, 15_000, 17_000, 20_000, 25_000, 30_000, 50_000, 70_000, 90_000):
+            lines.append(
+                f"| {b['variant']} | {b['frames']} | {b['q']:.1f} | {b['train_return']:.1f} | "
+                f"{b['bellman_abs_td']:.2f} | {b['sarsa_abs_td']:.2f} |"
+            )
     (HERE / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 
