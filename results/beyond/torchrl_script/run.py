@@ -295,8 +295,10 @@ def read_scalar(run_dir: Path, name: str) -> dict[int, float]:
 def ci(values: list[float]) -> tuple[float, float]:
     from scipy.stats import bootstrap
 
-    if len(values) < 2 or len(set(values)) == 1:
-        return (values[0], values[0]) if len(set(values)) == 1 else (math.nan, math.nan)
+    if len(values) < 2:
+        return math.nan, math.nan
+    if len(set(values)) == 1:  # every resample has the same mean
+        return values[0], values[0]
     res = bootstrap(
         (values,),
         lambda x, axis: x.mean(axis=axis),
