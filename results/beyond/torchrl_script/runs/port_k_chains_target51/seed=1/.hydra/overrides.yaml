@@ -1,0 +1,7 @@
+- collector.total_frames=100000
+- collector.annealing_frames=50000
+- logger.test_interval=10000
+- logger.backend=csv
+- checkpoint.path=null
+- loss.num_updates=300
+- loss.hard_update_freq=152
