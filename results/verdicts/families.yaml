@@ -10,6 +10,8 @@ figure2:
   comparisons:
     - table: versus
       runs: [../comparison_16_seeds/cartpole/runs, ../comparison_16_seeds/acrobot/runs]
+      # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
+      replication: [../replication/cartpole/runs]
     - table: versus
       runs: [../comparison_16_seeds/mountaincar/runs]
     - table: versus

@@ -1,0 +1,5 @@
+- algo=backward_dqn
+- buffer=prioritized
+- +experiment=[comparison_16_seeds,replication]
+- env=cartpole
+- seed=16000

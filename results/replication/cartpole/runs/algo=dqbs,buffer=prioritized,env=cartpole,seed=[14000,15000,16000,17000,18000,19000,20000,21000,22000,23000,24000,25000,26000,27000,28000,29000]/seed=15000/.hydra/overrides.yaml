@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=prioritized
+- +experiment=[comparison_16_seeds,replication]
+- env=cartpole
+- seed=15000

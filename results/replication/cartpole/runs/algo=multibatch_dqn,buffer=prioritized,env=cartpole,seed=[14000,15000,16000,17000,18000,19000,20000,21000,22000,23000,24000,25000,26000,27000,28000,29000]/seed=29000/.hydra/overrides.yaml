@@ -1,0 +1,5 @@
+- algo=multibatch_dqn
+- buffer=prioritized
+- +experiment=[comparison_16_seeds,replication]
+- env=cartpole
+- seed=29000
