@@ -70,7 +70,14 @@ def config(seed, *overrides):
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
         return compose(
             "config",
-            overrides=["env=cartpole", "algo=dqbs", f"seed={seed}".replace(" ", ""), *overrides],
+            # exact lanes: this script times their per-lane parts (bench_batched.py: batched lanes)
+            overrides=[
+                "env=cartpole",
+                "algo=dqbs",
+                "lanes=exact",
+                f"seed={seed}".replace(" ", ""),
+                *overrides,
+            ],
         )
 
 
