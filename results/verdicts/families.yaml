@@ -11,7 +11,7 @@ figure2:
     - table: versus
       runs: [../comparison_16_seeds/cartpole/runs, ../comparison_16_seeds/acrobot/runs]
       # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
-      replication: [../replication/cartpole/runs]
+      replication: [../replication/cartpole/runs, ../replication/acrobot/runs]
     - table: versus
       runs: [../comparison_16_seeds/mountaincar/runs]
     - table: versus

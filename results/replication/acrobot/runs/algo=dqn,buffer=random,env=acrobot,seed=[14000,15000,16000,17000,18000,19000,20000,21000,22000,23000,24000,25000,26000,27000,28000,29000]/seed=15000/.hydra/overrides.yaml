@@ -1,0 +1,5 @@
+- algo=dqn
+- buffer=random
+- +experiment=[comparison_16_seeds,replication]
+- env=acrobot
+- seed=15000
