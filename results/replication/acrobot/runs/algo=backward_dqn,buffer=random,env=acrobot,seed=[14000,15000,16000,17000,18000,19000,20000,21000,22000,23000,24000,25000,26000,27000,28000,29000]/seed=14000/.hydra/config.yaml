@@ -1,0 +1,63 @@
+env:
+  name: acrobot
+  id: Acrobot-v1
+  episodes: 200
+  make:
+    _target_: gymnasium.make
+    id: Acrobot-v1
+  random_return:
+    mean: -392.489
+    ci:
+    - -393.467
+    - -391.202
+    episodes: 100
+  best_return: null
+algo:
+  name: backward_dqn
+  label: BackwardDQN
+  colour: tab:orange
+buffer:
+  name: random
+  size: 100000
+  alpha: null
+  beta: null
+  eps: null
+  loss_reduction: mean
+  sampler:
+    _target_: torchrl_dqbs.samplers.BackwardSampler
+  lane_sampler: null
+  writer: null
+logger:
+  backend: csv
+  project: null
+seed: 14000
+backward_steps: 3
+batch_size: 64
+lr: 0.002
+frames_per_batch: 1
+updates_per_batch: 1
+target_update_interval: null
+gamma: 0.99
+episodes: 200
+frames: null
+device: cpu
+resume: auto
+fused: auto
+lanes: batched
+compile: false
+network:
+  num_cells:
+  - 64
+  - 64
+exploration:
+  eps_init: 0.8
+  eps_decay: 0.95
+  eps_end: 0.05
+  annealing_frames: null
+eval:
+  interval: 5
+  episodes: 5
+  gamma: 0.999
+  seed_offset: 1000000
+progress: false
+paper_best: null

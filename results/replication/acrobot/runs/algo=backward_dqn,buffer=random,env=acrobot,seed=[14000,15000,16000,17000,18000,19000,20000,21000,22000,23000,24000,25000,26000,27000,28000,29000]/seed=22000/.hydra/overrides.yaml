@@ -1,0 +1,5 @@
+- algo=backward_dqn
+- buffer=random
+- +experiment=[comparison_16_seeds,replication]
+- env=acrobot
+- seed=22000
