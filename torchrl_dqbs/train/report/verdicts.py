@@ -222,6 +222,25 @@ def _who(algo: Any, setting: str, table: str) -> str:
     return name + (f" {setting}" if setting else "")
 
 
+def _labels(r: pd.Series, sizes: bool = False) -> list[str]:
+    """A comparison row's env, buffer, setting, X, Y (with their seed counts: ``sizes``) and
+    metric, as ``verdicts.md`` shows them."""
+    paper = r["table"] == "paper_buffer"
+    x = _who(r["algo"], r["algo_setting"], r["table"])
+    y = _who(r["baseline"], r["baseline_setting"], r["table"])
+    if sizes:
+        x, y = f"{x} (n={r['n_algo']})", f"{y} (n={r['n_baseline']})"
+    return [
+        env_label(r["env"]),
+        # paper_buffer rows: the buffer column holds the algorithm
+        algo_label(r["buffer"]) if paper else _fmt_value(r["buffer"]),
+        r["setting"] or "-",
+        x,
+        y,
+        "AUC" if r["metric"] == "auc" else r["metric"],
+    ]
+
+
 def verdicts_markdown(
     table: pd.DataFrame,
     families: dict[str, dict[str, Any]],
@@ -263,15 +282,8 @@ def verdicts_markdown(
             "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for _, r in rows.iterrows():
-            paper = r["table"] == "paper_buffer"
             cells = [
-                env_label(r["env"]),
-                # paper_buffer rows: the buffer column holds the algorithm
-                algo_label(r["buffer"]) if paper else _fmt_value(r["buffer"]),
-                r["setting"] or "-",
-                f"{_who(r['algo'], r['algo_setting'], r['table'])} (n={r['n_algo']})",
-                f"{_who(r['baseline'], r['baseline_setting'], r['table'])} (n={r['n_baseline']})",
-                "AUC" if r["metric"] == "auc" else r["metric"],
+                *_labels(r, sizes=True),
                 f"{r['difference']:+.1f}",
                 _fmt_ci(r["ci_low"], r["ci_high"]),
                 f"{r['p_improvement']:.2f}",
@@ -319,15 +331,9 @@ def _replication_markdown(rows: pd.DataFrame) -> list[str]:
         return [f"{r['difference' + s]:+.1f} {_fmt_ci(r['ci_low' + s], r['ci_high' + s])}", n]
 
     for _, r in rows.iterrows():
-        paper = r["table"] == "paper_buffer"
         pooled = np.isfinite(r["difference_pooled"])
         cells = [
-            env_label(r["env"]),
-            algo_label(r["buffer"]) if paper else _fmt_value(r["buffer"]),
-            r["setting"] or "-",
-            _who(r["algo"], r["algo_setting"], r["table"]),
-            _who(r["baseline"], r["baseline_setting"], r["table"]),
-            "AUC" if r["metric"] == "auc" else r["metric"],
+            *_labels(r),
             f"{r['difference']:+.1f} {_fmt_ci(r['ci_low'], r['ci_high'])}",
             r["verdict"],
             *part(r, "_replication"),
