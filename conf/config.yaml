@@ -31,7 +31,7 @@ device: cpu
 resume: false
 
 # How a list of seeds (seed=[...], one lane each) runs in one process. batched: the policy
-# forward, the gradient steps, the uniform sampler's draws and the evaluations batched across
+# forward, the gradient steps, the replay draws (priorities included) and the evaluations batched across
 # lanes; a lane is its single run in distribution, not in bits (train/batched.py; not with
 # buffer=paper_prioritized). exact: each lane bit for bit its single run (the test oracle; the
 # committed results). auto (the default): batched wherever it covers the job, else exact.

@@ -18,7 +18,7 @@ from torchrl.objectives import DQNLoss
 
 from tests.test_fused import batch, learner
 from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
-from torchrl_dqbs import BackwardSampler, LaneSampler, SARSALoss
+from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler, SARSALoss
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.batched import (
@@ -347,11 +347,140 @@ def test_batched_sampler_doctest():
     assert result.attempted > 0 and result.failed == 0
 
 
-def test_batched_sampler_refuses_prioritized_lanes():
-    from torchrl_dqbs import PrioritizedBackwardSampler
+def prioritized_lanes(batched: bool, k: int, lanes: int = 3, seed: int = 6):
+    """A lane storage of prioritized lanes (batched, or LaneSampler's per-lane samplers), every
+    stored row's priority then set by one update: its squared TD error from its action."""
+    samplers = [
+        PrioritizedBackwardSampler(30, alpha=0.7, beta=0.4, backward_steps=k) for _ in range(lanes)
+    ]
+    sampler = (
+        BatchedLaneSampler(samplers, torch.Generator().manual_seed(seed))
+        if batched
+        else LaneSampler(samplers, [torch.Generator().manual_seed(seed + i) for i in range(lanes)])
+    )
+    rb = lane_storage(sampler, lanes=lanes)
+    time, lane = torch.meshgrid(torch.arange(30), torch.arange(lanes), indexing="ij")
+    index = torch.stack([time.reshape(-1), lane.reshape(-1)], -1)
+    actions = rb.storage[index.unbind(-1)]["action"]
+    # |delta| from 1 to 64 (a restart drawn otherwise than by priority shows), and each lane's
+    # minimum its own (lane + 1)
+    rb.update_priority(index, (4.0 ** (actions % 4) + index[:, 1]) ** 2)
+    return rb
 
-    with pytest.raises(ValueError, match="prioritized lanes: LaneSampler"):
-        BatchedLaneSampler([PrioritizedBackwardSampler(10, 0.5, 1.0) for _ in range(2)])
+
+def lane_priorities(rb, lanes: int = 3) -> list[torch.Tensor]:
+    """Each lane's tree values ``(p + eps) ** alpha`` over its 30 slots, and its minimum."""
+    sampler = rb.sampler
+    if isinstance(sampler, BatchedLaneSampler):
+        time = torch.arange(30)
+        return [sampler._tree_values(torch.full_like(time, lane), time) for lane in range(lanes)]
+    return [torch.as_tensor(s._sum_tree[torch.arange(30)]) for s in sampler.samplers]
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_batched_priorities_are_each_lanes_own(k):
+    """Every update (Algorithm 4's sums for chains) and every new write (the lane's maximum
+    priority so far) sets the priorities each lane's own sampler sets, to the bit."""
+    batched, exact = prioritized_lanes(True, k), prioritized_lanes(False, k)
+    # the same arithmetic, but pow's vectorized and scalar loops round alike only within 1 ulp:
+    # a lane's rows fall elsewhere in one update of all lanes than in one of its own
+    for got, expected in zip(lane_priorities(batched), lane_priorities(exact), strict=True):
+        torch.testing.assert_close(got, expected, rtol=1e-6, atol=0)
+    # one lane's priorities raised above the rest: its new rows get its maximum, not another's
+    for rb in (batched, exact):
+        rb.update_priority(torch.tensor([[3, 1], [4, 1]]), torch.tensor([1e6, 4e5]))
+        for step in range(5):
+            rb.extend(rb.storage[torch.tensor([step]), torch.arange(3)].unsqueeze(0).clone())
+    new = lane_priorities(batched)
+    for got, expected in zip(new, lane_priorities(exact), strict=True):
+        torch.testing.assert_close(got, expected, rtol=1e-6, atol=0)
+    assert new[1][10:15].unique().numel() == 1 and new[1][10] > new[0][10]
+    exact_max = [s._max_priority[0] for s in exact.sampler.samplers]
+    torch.testing.assert_close(batched.sampler._max_priority, torch.stack(exact_max))
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_batched_prioritized_draws_have_the_exact_samplers_distribution(k):
+    """Rows of every step (restarts included) are distributed as LaneSampler's per-lane draws
+    (chi-square test of homogeneity per lane and step), and step 0 as the priorities say
+    (goodness of fit); each row's weight is (p_i / p_min) ** -beta with its lane's minimum."""
+    b, lanes = 8, 3
+
+    def counts(rb):
+        total = torch.zeros(lanes, k, 30)
+        for _ in range(500):
+            sample = rb.sample(lanes * k * b)
+            time = sample["index"][:, 0].reshape(lanes, k, b)
+            for lane in range(lanes):
+                for j in range(k):
+                    total[lane, j] += torch.bincount(time[lane, j], minlength=30)
+        return total, sample
+
+    (batched, sample), (exact, _) = (counts(prioritized_lanes(flag, k)) for flag in (True, False))
+    values = lane_priorities(prioritized_lanes(True, k))
+    for lane in range(lanes):
+        for j in range(k):
+            table = torch.stack([batched[lane, j], exact[lane, j]])
+            table = table[:, table.sum(0) > 0]
+            assert stats.chi2_contingency(table.numpy()).pvalue > 1e-3, (lane, j)
+        p = values[lane].double() / values[lane].double().sum()
+        fit = stats.chisquare(batched[lane, 0].numpy(), (p * batched[lane, 0].sum()).numpy())
+        assert fit.pvalue > 1e-3, lane
+    time, lane = sample["index"].unbind(-1)
+    lowest = torch.stack([v.min() for v in values])
+    expected = torch.stack([values[lane_][t] for t, lane_ in zip(time, lane)]) / lowest[lane]
+    torch.testing.assert_close(sample["priority_weight"], expected.pow(-0.4))
+
+
+def test_batched_priorities_survive_state_dict_and_dumps(tmp_path):
+    rb = prioritized_lanes(True, 3)
+    rb.sampler.beta = 0.25  # as an annealing scheduler left it
+    reloaded = [prioritized_lanes(True, 3, seed=99) for _ in range(2)]
+    reloaded[0].sampler.load_state_dict(rb.sampler.state_dict())
+    rb.sampler.dumps(tmp_path)
+    reloaded[1].sampler.loads(tmp_path)
+    expected = rb.sample(18)
+    for other in reloaded:
+        assert all(torch.equal(a, b) for a, b in zip(lane_priorities(other), lane_priorities(rb)))
+        got = other.sample(18)
+        assert torch.equal(got["index"], expected["index"])
+        assert torch.equal(got["priority_weight"], expected["priority_weight"])
+        assert torch.equal(other.sampler._delta, rb.sampler._delta)
+
+
+@pytest.mark.parametrize(
+    "samplers, message",
+    [
+        ([RandomSampler(), BackwardSampler(backward_steps=2)], "lanes of one sampler class"),
+        (
+            [PrioritizedBackwardSampler(10, 0.5, 1.0), PrioritizedBackwardSampler(10, 0.6, 1.0)],
+            "the same settings",
+        ),
+        (
+            [
+                PrioritizedBackwardSampler(10, 0.5, 1.0, max_priority_within_buffer=True)
+                for _ in range(2)
+            ],
+            "max_priority_within_buffer=False",
+        ),
+        ([], "lanes of one sampler class"),
+    ],
+)
+def test_batched_sampler_refuses_lanes_it_cannot_batch(samplers, message):
+    with pytest.raises(ValueError, match=message) as refused:
+        BatchedLaneSampler(samplers)
+    assert "\n" not in str(refused.value)
+
+
+def test_batched_priorities_refuse_a_storage_longer_than_the_lane_samplers():
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(2 * 50, ndim=2),
+        sampler=BatchedLaneSampler([PrioritizedBackwardSampler(30, 0.5, 1.0) for _ in range(2)]),
+        dim_extend=0,
+    )
+    rb.extend(TensorDict({"action": torch.zeros(4, 2)}, batch_size=[4, 2]))
+    with pytest.raises(ValueError, match="pass max_capacity=50"):
+        rb.sample(4)
 
 
 # -- whole jobs -----------------------------------------------------------------------

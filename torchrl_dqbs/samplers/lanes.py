@@ -324,7 +324,7 @@ class LaneSampler(Sampler):
     def loads(self, path) -> None:
         for lane, sampler in enumerate(self.samplers):
             sampler.loads(Path(path) / f"lane_{lane}")
-        self._set_generator_states(torch.load(Path(path) / "generators.pt"))
+        self._set_generator_states(torch.load(Path(path) / "generators.pt", weights_only=True))
 
     def __getstate__(self) -> dict[str, Any]:
         state = super().__getstate__()

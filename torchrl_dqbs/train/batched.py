@@ -14,10 +14,10 @@ another. Batched lanes do each of these once for all lanes of a job:
   bits (``tests/test_batched.py``); a lane's target copy is a slice copy (:class:`StackedHardUpdate`);
 - the exploration policy (:class:`BatchedEGreedyPolicy`): one forward on ``[lanes, obs]``, the
   epsilon coins and random actions one draw each from one generator for the job;
-- uniform replay: :class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`, one draw for all
-  lanes and the chains walked and restarted for all at once. Prioritized replay keeps
-  :class:`~torchrl_dqbs.samplers.LaneSampler`'s per-lane draws (its priority updates are
-  already one pass over all lanes);
+- replay: :class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`, one draw for all lanes
+  and the chains walked and restarted for all at once; with prioritized replay all lanes'
+  priorities in one sum tree, each lane drawn from its own segment of it, and every priority
+  update one pass over all lanes;
 - evaluation (:class:`QueuedEvaluations`): an evaluation is of the lane's network at its
   evaluation point (its parameters are copied then); queued ones run together, one forward
   per step for all their greedy episodes, when every running lane has one queued, before a

@@ -407,14 +407,14 @@ def make_buffer(
     ``buffer.writer``, built with it, where the buffer has one).
 
     Lanes: one ``[time, lanes]`` storage, each lane sampled by the sampler its single run would
-    use, with the generator its single run's buffer has. ``generator`` (batched lanes): uniform
-    replay draws every lane at once from it (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`);
-    prioritized lanes keep their own draws."""
+    use, with the generator its single run's buffer has. ``generator`` (batched lanes): every
+    lane drawn at once from it, priorities included
+    (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`)."""
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     if len(seeds) > 1:
         samplers = [make_sampler(cfg, lane=True) for _ in seeds]
-        if generator is not None and not any(isinstance(s, PrioritizedSampler) for s in samplers):
+        if generator is not None:
             sampler = BatchedLaneSampler(samplers, generator)
         else:
             sampler = LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds])
