@@ -66,7 +66,7 @@ class BatchedLaneSampler(LaneSampler):
     Args:
         samplers (list of Sampler): one per lane, all ``RandomSampler``, all
             :class:`BackwardSampler` or all :class:`PrioritizedBackwardSampler`, of the same
-            settings; they record each lane's writes.
+            settings; the first records the writes, which are the same slots in every lane.
         generator (torch.Generator, optional): the generator of every lane's draws. Defaults
             to the global RNG.
 
@@ -140,6 +140,27 @@ class BatchedLaneSampler(LaneSampler):
                     f"on the CPU (got device={first.device}), or use LaneSampler."
                 )
             self._init_trees()
+
+    # -- writes ------------------------------------------------------------------------
+
+    # A [time, lanes] storage is written a whole time row at a time (its writer extends along
+    # time), so every lane's writes are the same slots: the first lane's sampler records them
+    # for all (the write seam and the time order that chains need).
+    @property
+    def _recorders(self) -> list[Sampler]:
+        return self.samplers[:1]
+
+    def extend(self, index) -> None:
+        time, lane = _positions(index, 2)
+        self.samplers[0].extend(time[lane == 0])
+
+    def mark_update(self, index, *, storage: Storage | None = None) -> None:
+        if self._priorities:  # new transitions: their lane's maximum priority
+            time, lane, _ = self._valid(index)
+            if self.samplers[0].backward_steps > 1:  # no known delta yet
+                self._delta[self._tree_positions(lane, time)] = 0.0
+            self._set_priorities(lane, time, self._max_priority[lane.cpu()])
+        # uniform lanes' samplers (RandomSampler, BackwardSampler) mark nothing
 
     # -- draws -----------------------------------------------------------------------
 
@@ -323,14 +344,6 @@ class BatchedLaneSampler(LaneSampler):
         valid = (time >= 0) & (lane >= 0)  # MaxValueWriter marks skipped rows with -1
         return time[valid], lane[valid], valid
 
-    def mark_update(self, index, *, storage: Storage | None = None) -> None:
-        if not self._priorities:
-            return super().mark_update(index, storage=storage)
-        time, lane, _ = self._valid(index)
-        if self.samplers[0].backward_steps > 1:  # new transitions: no known delta yet
-            self._delta[self._tree_positions(lane, time)] = 0.0
-        self._set_priorities(lane, time, self._max_priority[lane.cpu()])
-
     @torch.no_grad()
     def update_priority(self, index, priority, *, storage: Storage | None = None) -> None:
         if not self._priorities:
@@ -396,7 +409,7 @@ class BatchedLaneSampler(LaneSampler):
         if not self._priorities:
             return super().state_dict()
         return {
-            "newest": [sampler._newest for sampler in self.samplers],
+            "newest": self.samplers[0]._newest,  # every lane's (see _recorders)
             "beta": self.beta,  # e.g. annealed by a scheduler: the weights' exponent now
             "generators": self._generator_states(),
             "priorities": self._priority_state(),
@@ -405,13 +418,9 @@ class BatchedLaneSampler(LaneSampler):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if not self._priorities:
             return super().load_state_dict(state_dict)
-        if len(state_dict["newest"]) != self.lanes:
-            raise ValueError(
-                f"the saved sampler has {len(state_dict['newest'])} lanes, this one {self.lanes}."
-            )
         self._load_priority_state(state_dict["priorities"])
-        for sampler, newest in zip(self.samplers, state_dict["newest"]):
-            sampler._newest = newest
+        for sampler in self.samplers:
+            sampler._newest = state_dict["newest"]
             sampler._forget_writes()
         self.beta = state_dict["beta"]
         self._set_generator_states(state_dict["generators"])

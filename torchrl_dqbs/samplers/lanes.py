@@ -142,6 +142,11 @@ class LaneSampler(Sampler):
         return len(self.samplers)
 
     @property
+    def _recorders(self) -> list[Sampler]:
+        """The lane samplers whose write records (newest slot, time order) are checked."""
+        return self.samplers
+
+    @property
     def prioritized(self) -> bool:
         return all(isinstance(s, PrioritizedSampler) for s in self.samplers)
 
@@ -212,7 +217,7 @@ class LaneSampler(Sampler):
         (the lanes' samplers are alike, so the first one's columns serve them all)."""
         first = self.samplers[0]
         joint = _Trajectories(storage, first._columns(storage, action_key), newest=first._newest)
-        for sampler in self.samplers:
+        for sampler in self._recorders:
             sampler._check_writes(joint)
         return joint
 
