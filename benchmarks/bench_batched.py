@@ -12,9 +12,14 @@ and 0.28x (DQBS) of ``benchmarks/minimal_dqn.py``'s frames/s (issue 25), measure
 same run on each env (``--minimal-episodes`` episodes), so a seed-run of F frames takes it
 F / (ratio x the minimal loop's frames/s), F the mean frames of the cell's lanes (both modes).
 
+``--parts``: where each batched job's time went, as shares of the whole job, by wrapping the
+trainer's parts with timers (a few microseconds a call): the collector's rollout (the policy's
+forward and the envs' steps), storing each step, the replay draws, the gradient steps, the
+priority updates, the evaluations, and the rest (setup, checkpoints, the loop's bookkeeping).
+
     OMP_NUM_THREADS=1 python benchmarks/bench_batched.py [--lanes 16 64] [--envs cartpole acrobot]
         [--algos dqn dqbs] [--buffers random prioritized] [--episodes cartpole=20 acrobot=3]
-        [--minimal-episodes 30]
+        [--minimal-episodes 30] [--parts]
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
+from torchrl.collectors import Collector  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # measure the tree this file sits in
@@ -43,7 +49,51 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import minimal_dqn  # noqa: E402
 from bench_train import commit  # noqa: E402
 
+from torchrl_dqbs import schedule  # noqa: E402
+from torchrl_dqbs.train.batched import QueuedEvaluations  # noqa: E402
+from torchrl_dqbs.train.build import Parts  # noqa: E402
+from torchrl_dqbs.train.fused import FusedSteps  # noqa: E402
 from torchrl_dqbs.train.loop import train_lanes  # noqa: E402
+
+# (label, owner, attribute): the parts --parts times, none calling another
+PARTS = [
+    ("collector (policy, envs)", Collector, "rollout"),
+    ("store", Parts, "store"),
+    ("replay draws", schedule, "_draw"),
+    ("gradient steps", FusedSteps, "__call__"),
+    ("priority updates", schedule, "update_priorities"),
+    ("evaluations", QueuedEvaluations, "run"),
+]
+
+
+class PartTimers:
+    """Wraps each of :data:`PARTS` with a timer for the ``with`` block; ``seconds`` per label."""
+
+    def __init__(self):
+        self.seconds = dict.fromkeys([label for label, *_ in PARTS], 0.0)
+
+    def __enter__(self):
+        self.saved = []
+        for label, owner, name in PARTS:
+            original = getattr(owner, name)
+            self.saved.append((owner, name, original))
+            setattr(owner, name, self._timed(label, original))
+        return self
+
+    def _timed(self, label, function):
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return function(*args, **kwargs)
+            finally:
+                self.seconds[label] += time.perf_counter() - start
+
+        return timed
+
+    def __exit__(self, *exc):
+        for owner, name, original in self.saved:
+            setattr(owner, name, original)
+
 
 PAPER_CODE = {"dqn": 0.50, "dqbs": 0.28}  # its frames/s over the minimal loop's (issue 25)
 ENV_IDS = {"cartpole": "CartPole-v0", "acrobot": "Acrobot-v1"}
@@ -63,13 +113,23 @@ def config(env: str, algo: str, buffer: str, episodes: int, lanes: int, mode: st
         return compose("config", overrides=overrides)
 
 
-def job(cfg) -> tuple[float, float]:
-    """One whole lanes job: (seconds, mean frames of its lanes)."""
+def job(cfg, timers: PartTimers | None = None) -> tuple[float, float]:
+    """One whole lanes job: (seconds, mean frames of its lanes), its parts timed by ``timers``."""
     with tempfile.TemporaryDirectory() as run_dir:
         start = time.perf_counter()
-        progress = train_lanes(cfg, run_dir)
+        if timers is None:
+            progress = train_lanes(cfg, run_dir)
+        else:
+            with timers:
+                progress = train_lanes(cfg, run_dir)
         seconds = time.perf_counter() - start
     return seconds, statistics.mean(p.frames for p in progress)
+
+
+def shares(timers: PartTimers, seconds: float) -> str:
+    parts = [f"{label} {100 * t / seconds:.0f}%" for label, t in timers.seconds.items()]
+    rest = seconds - sum(timers.seconds.values())
+    return ", ".join([*parts, f"rest {100 * rest / seconds:.0f}%"])
 
 
 def minimal_fps(env: str, episodes: int) -> float:
@@ -88,6 +148,7 @@ def main() -> None:
         "--episodes", nargs="+", default=["cartpole=20", "acrobot=3"], help="env=episodes"
     )
     parser.add_argument("--minimal-episodes", type=int, default=30)
+    parser.add_argument("--parts", action="store_true", help="time each batched job's parts")
     args = parser.parse_args()
     episodes = dict((e.split("=")[0], int(e.split("=")[1])) for e in args.episodes)
     logging.getLogger("torchrl").setLevel(logging.WARNING)
@@ -116,9 +177,10 @@ def main() -> None:
                     modes = ("batched", "exact") if cell % 2 == 0 else ("exact", "batched")
                     cell += 1
                     seconds, frames = {}, []
+                    timers = PartTimers() if args.parts else None
                     for mode in modes:
                         cfg = config(env, algo, buffer, episodes[env], lanes, mode)
-                        seconds[mode], lane_frames = job(cfg)
+                        seconds[mode], lane_frames = job(cfg, timers if mode == "batched" else None)
                         frames.append(lane_frames)
                     rate = {m: lanes * 3600 / s for m, s in seconds.items()}
                     paper = 3600 / (statistics.mean(frames) / (PAPER_CODE[algo] * fps))
@@ -130,6 +192,8 @@ def main() -> None:
                         f"| {rate['batched'] / paper:.1f}x | {rate['exact'] / paper:.1f}x |",
                         flush=True,
                     )
+                    if timers is not None:
+                        print(f"#   batched job's time: {shares(timers, seconds['batched'])}")
 
 
 if __name__ == "__main__":
