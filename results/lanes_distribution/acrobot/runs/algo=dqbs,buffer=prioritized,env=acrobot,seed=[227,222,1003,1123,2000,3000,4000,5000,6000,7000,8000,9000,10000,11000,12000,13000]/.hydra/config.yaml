@@ -63,7 +63,7 @@ frames: null
 device: cpu
 resume: auto
 fused: auto
-lanes: batched
+lanes: auto
 compile: false
 network:
   num_cells:
