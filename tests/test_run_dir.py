@@ -188,6 +188,30 @@ def tensorboard_steps(run_dir: Path, name: str) -> list[int]:
     return [event.step for event in events.Scalars(name)]
 
 
+def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_its_end(
+    tmp_path, monkeypatch
+):
+    """A checkpoint is fsynced (tens of milliseconds): a run writes one after its first
+    evaluation, then at most every CHECKPOINT_INTERVAL_S, and after its last (which says the run
+    is complete), not after every evaluation."""
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 1e9)
+    save, episodes = rundir.save_checkpoint, []
+
+    def counted(run_dir, cfg, learner, rb, run):
+        episodes.append(run["progress"][0]["episode"])
+        return save(run_dir, cfg, learner, rb, run)
+
+    monkeypatch.setattr(rundir, "save_checkpoint", counted)
+    args = [*FAST, "episodes=6"]  # evaluations after episodes 2, 4 and 6
+    train(config(*args), tmp_path / "run")
+    assert episodes == [2, 6] and len(returns(tmp_path / "run")) == 3
+    train(config(*args, "resume=true"), tmp_path / "run")  # complete: nothing more to train
+    assert episodes == [2, 6] and len(returns(tmp_path / "run")) == 3
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)
+    train(config(*args), tmp_path / "every")
+    assert episodes == [2, 6, 2, 4, 6]
+
+
 @pytest.mark.parametrize("backend", ["csv", "tensorboard"])
 def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, monkeypatch):
     """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the

@@ -26,6 +26,7 @@ from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
 from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
+from torchrl_dqbs.train import loop
 from torchrl_dqbs.train.build import make_actor, make_env
 from torchrl_dqbs.train.loop import evaluate, train
 from torchrl_dqbs.train.schema import ConfigError, check
@@ -77,7 +78,9 @@ def elapsed_steps(env_state: list[dict]) -> int:
 
 def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
     """``module.save_checkpoint`` raises KeyboardInterrupt once it has written its ``n``-th
-    checkpoint (and is itself again from then on)."""
+    checkpoint (and is itself again from then on); runs checkpoint at every evaluation (not at
+    most every ``CHECKPOINT_INTERVAL_S``), so that the ``n``-th falls at the ``n``-th."""
+    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)
     save, saves = module.save_checkpoint, []
 
     def save_then_interrupt(*args, **kwargs):

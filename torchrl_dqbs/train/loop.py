@@ -3,7 +3,8 @@
 Read :func:`train_loop` next to the paper's Algorithm 1: one env step through the collector,
 store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`), and at every
 episode end the target copy, the epsilon decay, and every ``eval.interval`` episodes an
-evaluation, a row of ``eval.csv`` and a checkpoint. :func:`train` and :func:`train_lanes` put
+evaluation and a row of ``eval.csv``; a checkpoint after the first evaluation, then after an
+evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and (one seed) after the last. :func:`train` and :func:`train_lanes` put
 the schema (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and
 the run directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
 
@@ -14,8 +15,7 @@ and run together), with its run
 directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
 which the report reads like any run). A lane that has finished its episodes keeps being stepped
 (its results are final) until the last lane finishes. A lanes job checkpoints in its own
-directory after its first evaluation and then at most once every ``CHECKPOINT_INTERVAL_S``
-seconds; ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
+directory; ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
 uninterrupted run, and a job without one skips its complete lanes.
 
 Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
@@ -49,7 +49,9 @@ from torchrl_dqbs.train.build import EpisodeSeeds, Parts, build, env_state
 from torchrl_dqbs.train.schema import ConfigError, check, lane_config, lane_seeds
 from torchrl_dqbs.train.steps import greedy_one_hot, module_free_forward
 
-CHECKPOINT_INTERVAL_S = 30.0  # an interrupted lanes job loses at most this much training
+# An interrupted run or lanes job loses at most this much training; a checkpoint costs tens of
+# milliseconds (it is fsynced), too much to write at every evaluation of a short run.
+CHECKPOINT_INTERVAL_S = 30.0
 
 
 class Diverged(RuntimeError):
@@ -489,16 +491,16 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     emit(
         runs, [e for e in (run_record or {}).get("pending", []) if e[1]["episode"] > written[e[0]]]
     )
-    last_checkpoint = None  # lanes: the first evaluation checkpoints, then every interval
+    last_checkpoint = None  # the first evaluation checkpoints, then every interval
 
     def due(job: Job) -> bool:
-        return can_checkpoint and not (
-            lanes
-            and (
-                not any(r.running for r in runs)
-                or last_checkpoint is not None
-                and time.perf_counter() - last_checkpoint < CHECKPOINT_INTERVAL_S
-            )
+        if not can_checkpoint:
+            return False
+        if not any(r.running for r in runs):  # the end: a single run's last checkpoint says it
+            return not lanes  # is complete; a lanes job's lanes are by their eval.csv
+        return (
+            last_checkpoint is None
+            or time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S
         )
 
     def save(job: Job) -> None:
