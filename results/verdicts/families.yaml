@@ -49,10 +49,15 @@ beyond:
     Beyond the paper, does DQBS beat DQN: LunarLander-v3 (both buffers) and TorchRL's DQN
     recipe schedule on CartPole-v1, final return and area.
   comparisons:
-    - {table: versus, runs: [../beyond/lunarlander/runs]}
+    - table: versus
+      runs: [../beyond/lunarlander/runs]
+      # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
+      replication: [../replication/lunarlander/runs]
     - table: versus
       runs: [../beyond/torchrl_recipe/runs]
       setting: "+preset=torchrl_recipe"
+      # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
+      replication: [../replication/torchrl_recipe/runs]
 paper_buffer:
   about: >-
     Why the paper's prioritized Acrobot panel does not reproduce: each algorithm with the paper

@@ -1,0 +1,4 @@
+- algo=dqbs
+- buffer=prioritized
+- +experiment=[lunarlander,replication]
+- seed=14000

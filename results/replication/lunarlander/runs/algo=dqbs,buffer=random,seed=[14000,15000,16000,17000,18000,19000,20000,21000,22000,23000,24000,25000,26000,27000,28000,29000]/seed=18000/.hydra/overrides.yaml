@@ -1,0 +1,4 @@
+- algo=dqbs
+- buffer=random
+- +experiment=[lunarlander,replication]
+- seed=18000

@@ -1,0 +1,4 @@
+- algo=dqn
+- buffer=prioritized
+- +experiment=[lunarlander,replication]
+- seed=25000

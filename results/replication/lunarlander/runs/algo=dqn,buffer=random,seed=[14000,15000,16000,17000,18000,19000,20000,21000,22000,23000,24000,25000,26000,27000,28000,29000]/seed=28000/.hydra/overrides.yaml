@@ -1,0 +1,4 @@
+- algo=dqn
+- buffer=random
+- +experiment=[lunarlander,replication]
+- seed=28000

@@ -1,0 +1,4 @@
+- algo=dqbs
+- buffer=random
+- +experiment=[torchrl_recipe,replication]
+- seed=16000

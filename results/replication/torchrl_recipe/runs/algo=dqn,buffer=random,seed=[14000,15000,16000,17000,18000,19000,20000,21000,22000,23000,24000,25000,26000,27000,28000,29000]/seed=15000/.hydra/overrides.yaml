@@ -1,0 +1,4 @@
+- algo=dqn
+- buffer=random
+- +experiment=[torchrl_recipe,replication]
+- seed=15000
