@@ -478,7 +478,9 @@ def test_batched_priorities_refuse_a_storage_longer_than_the_lane_samplers():
         sampler=BatchedLaneSampler([PrioritizedBackwardSampler(30, 0.5, 1.0) for _ in range(2)]),
         dim_extend=0,
     )
-    rb.extend(TensorDict({"action": torch.zeros(4, 2)}, batch_size=[4, 2]))
+    # at the first write, before a slot past max_capacity gets a priority in another lane's
+    with pytest.raises(ValueError, match="pass max_capacity=50"):
+        rb.extend(TensorDict({"action": torch.zeros(4, 2)}, batch_size=[4, 2]))
     with pytest.raises(ValueError, match="pass max_capacity=50"):
         rb.sample(4)
 

@@ -60,8 +60,8 @@ class BatchedLaneSampler(LaneSampler):
       sampler's would have. The lane samplers' own trees are not used. Their settings must be
       alike, on the CPU, with ``max_priority_within_buffer=False``.
 
-    Writes, checkpoints (the generator's state, and the trees, included) and the lanes'
-    samplers' own state are :class:`LaneSampler`'s.
+    Uniform lanes' checkpoints are :class:`LaneSampler`'s (the generator's state included);
+    prioritized lanes' hold this sampler's trees, deltas, maxima, beta and generator instead.
 
     Args:
         samplers (list of Sampler): one per lane, all ``RandomSampler``, all
@@ -156,6 +156,8 @@ class BatchedLaneSampler(LaneSampler):
 
     def mark_update(self, index, *, storage: Storage | None = None) -> None:
         if self._priorities:  # new transitions: their lane's maximum priority
+            if storage is not None:  # before a slot past max_capacity reaches another lane's
+                self._check_slots(storage)
             time, lane, _ = self._valid(index)
             if self.samplers[0].backward_steps > 1:  # no known delta yet
                 self._delta[self._tree_positions(lane, time)] = 0.0
@@ -352,9 +354,10 @@ class BatchedLaneSampler(LaneSampler):
         first = self.samplers[0]
         time, lane, valid = self._valid(index)
         delta = first._new_deltas(priority, valid).cpu()  # |delta| (see the sampler's Convention)
+        if storage is not None:
+            self._check_slots(storage)
         if first.backward_steps == 1:
             return self._set_priorities(lane, time, delta.float())
-        self._check_slots(storage)
         self._delta[self._tree_positions(lane, time)] = delta  # all of them before any sum
         joint = self._joint_trajectories(storage, None)
         walk, ends = joint.walk(

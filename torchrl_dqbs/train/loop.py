@@ -4,9 +4,10 @@ Read :func:`train_loop` next to the paper's Algorithm 1: one env step through th
 store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`), and at every
 episode end the target copy, the epsilon decay, and every ``eval.interval`` episodes an
 evaluation and a row of ``eval.csv``; a checkpoint after the first evaluation, then after an
-evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and (one seed) after the last. :func:`train` and :func:`train_lanes` put
-the schema (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and
-the run directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
+evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and (one seed) after the last.
+:func:`train` and :func:`train_lanes` put the schema (:mod:`~torchrl_dqbs.train.schema`), the
+build (:mod:`~torchrl_dqbs.train.build`) and the run directory (:mod:`~torchrl_dqbs.train.rundir`)
+around it.
 
 Lanes (``seed=[227,222,1003,1123]``): each lane is the single run of its seed, bit for bit on
 CPU with ``lanes=exact``, in distribution with ``lanes=batched`` (what ``lanes=auto``, the default,
