@@ -17,8 +17,11 @@ dimension 0; further dimensions (``ndim=2`` storages, filled with
 
 Positions are int64 tensors on the storage's device, so a storage may live on
 any device: the index arithmetic runs where the data is, and a chain reads the
-host once (the list of the walks that break, which the restarts need). The
-storage's columns are read through views, never copied.
+host once (the list of the walks that break, which the restarts need). On the
+CPU it runs on numpy arrays that share the tensors' memory: at a chain's few
+hundred positions a numpy operation costs a fraction of a torch one's dispatch,
+and the integer arithmetic is the same. The storage's columns are read through
+views, never copied.
 
 Library module: imports torch, tensordict, torchrl and numpy only.
 """
@@ -78,9 +81,35 @@ def _normalize_key(key: NestedKey | None) -> NestedKey | None:
 
 
 @functools.lru_cache(maxsize=64)
-def _offsets(back: int, lanes: int, device: torch.device) -> torch.Tensor:
-    """Flat offsets of the ring slots ``0..back`` steps back, as a column (shared: read only)."""
+def _offsets(back: int, lanes: int, device: torch.device | None) -> torch.Tensor | np.ndarray:
+    """Flat offsets of the ring slots ``0..back`` steps back, as a column (shared: read only);
+    a numpy array for ``device=None``."""
+    if device is None:
+        return np.arange(back + 1)[:, None] * lanes
     return (torch.arange(back + 1, device=device) * lanes)[:, None]
+
+
+def _host(values: torch.Tensor) -> np.ndarray | None:
+    """A numpy array sharing ``values``' memory, or None where numpy cannot hold it (another
+    device, a dtype numpy lacks)."""
+    if values.device.type != "cpu":
+        return None
+    try:
+        return values.numpy()
+    except TypeError:
+        return None
+
+
+def _tensor(values: torch.Tensor | np.ndarray) -> torch.Tensor:
+    """A tensor of host positions or flags (sharing their memory), tensors as they are."""
+    return torch.from_numpy(values) if isinstance(values, np.ndarray) else values
+
+
+def _flags(like: torch.Tensor | np.ndarray, shape: tuple[int, ...], value: bool):
+    """A bool array of ``shape`` filled with ``value``, of ``like``'s kind (and device)."""
+    if isinstance(like, np.ndarray):
+        return np.full(shape, value)
+    return torch.full(shape, value, dtype=torch.bool, device=like.device)
 
 
 @functools.lru_cache(maxsize=64)
@@ -150,6 +179,11 @@ class _Columns:
         self.device = data.device or next(
             (c.device for c in read if c is not None), torch.device("cpu")
         )
+        # The end flags and trajectory ids as numpy views, where numpy can hold them all.
+        host = [_host(c) for c in self.ends] + ([] if self.traj is None else [_host(self.traj)])
+        self.host = None
+        if all(view is not None for view in host):
+            self.host = (host[: len(self.ends)], None if self.traj is None else host[-1])
 
 
 class _Trajectories:
@@ -206,8 +240,11 @@ class _Trajectories:
 
         self.ends, self.traj, self.action = columns.ends, columns.traj, columns.action
         self.unbounded, self.device = columns.unbounded, columns.device
+        # Whether chains over it run their index arithmetic on numpy arrays (module docstring).
+        self.host = columns.host is not None
+        self._host_columns = columns.host
 
-    def walk(self, pos: torch.Tensor, back: int) -> tuple[torch.Tensor, torch.Tensor]:
+    def walk(self, pos, back: int):
         """The ring positions from ``pos`` back ``back`` slots, and where they end.
 
         For flat positions ``pos`` of shape ``[..., n]``, returns ``walk``,
@@ -216,18 +253,28 @@ class _Trajectories:
         position does not hold its successor (the position is the newest slot,
         ended an episode, or the next slot holds another trajectory). So for
         ``r >= 1``, ``ends[r]`` tells where ``walk[r]`` is *not* the
-        predecessor of ``walk[r - 1]``.
+        predecessor of ``walk[r - 1]``. Tensors in, tensors out; numpy arrays
+        (``host`` trajectories) in, numpy arrays out.
         """
-        walk = (pos.unsqueeze(-2) - _offsets(back, self.lanes, pos.device)) % self.size
+        if isinstance(pos, np.ndarray):
+            end_columns, traj = self._host_columns
+            offsets = _offsets(back, self.lanes, None)
+        elif self.host and pos.device.type == "cpu":
+            walk, ends = self.walk(pos.numpy(), back)
+            return torch.from_numpy(walk), torch.from_numpy(ends)
+        else:
+            end_columns, traj = self.ends, self.traj
+            offsets = _offsets(back, self.lanes, pos.device)
+        walk = (pos[..., None, :] - offsets) % self.size
         time = walk if self.lanes == 1 else walk // self.lanes
         ends = time == self.last  # the write seam
-        for end in self.ends:
+        for end in end_columns:
             flag = end[walk]
-            ends |= flag if flag.dtype == torch.bool else flag != 0
-        if self.traj is not None:
-            ids = self.traj[walk]
+            ends |= flag if flag.dtype == bool or flag.dtype == torch.bool else flag != 0
+        if traj is not None:
+            ids = traj[walk]
             ends[..., 1:, :] |= ids[..., 1:, :] != ids[..., :-1, :]
-            ends[..., 0, :] |= ids[..., 0, :] != self.traj[(pos + self.lanes) % self.size]
+            ends[..., 0, :] |= ids[..., 0, :] != traj[(pos + self.lanes) % self.size]
         return walk, ends
 
     def before(self, anchors: list[int], backs: list[int]) -> list[int]:
@@ -235,7 +282,7 @@ class _Trajectories:
         return [(a - back * self.lanes) % self.size for a, back in zip(anchors, backs)]
 
     def action_at(self, flat: torch.Tensor) -> torch.Tensor:
-        """The actions stored at flat positions, as a new tensor."""
+        """The actions stored at flat positions (a tensor), as a new tensor."""
         return self.action.index_select(0, flat)
 
     def flat(self, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -276,7 +323,11 @@ def _lengths(ends: torch.Tensor) -> dict[int, int]:
     lengths = {}
     # Row-major order, so each walk's first break comes first. Row 0 would
     # only say that a walk's start has no successor.
-    for flat in ends.reshape(-1).nonzero().squeeze(-1).tolist():  # the chain's one host read
+    if isinstance(ends, np.ndarray):
+        broken = np.flatnonzero(ends)
+    else:
+        broken = ends.reshape(-1).nonzero().squeeze(-1)
+    for flat in broken.tolist():  # the chain's one host read
         block, step = divmod(flat, steps * n)
         step, column = divmod(step, n)
         if step:
@@ -300,13 +351,19 @@ def _sample_chains(
     # steps, b spare anchors for the chains that break (about one per episode length).
     blocks = 1 if k == 1 else 2
     start = [s._draw_base(storage, trajectories, blocks * b) for s, storage, trajectories in lanes]
-    start = start[0][None] if n == 1 else torch.stack(start)
-    anchors = start if n == 1 else start * n + torch.arange(n, device=start.device)[:, None]
+    if joint.host:  # the index arithmetic on numpy views (module docstring)
+        start = [drawn.numpy() for drawn in start]
+    if n == 1:
+        start = anchors = start[0][None]
+    else:
+        start = np.stack(start) if joint.host else torch.stack(start)
+        lane = np.arange(n) if joint.host else torch.arange(n, device=start.device)
+        anchors = start * n + lane[:, None]
     walk, ends = joint.walk(anchors.reshape(n * blocks, b), back=k - 1)
     # walk[lane * blocks] holds step j of the lane's chains in row j; the rest, its spares' walks.
     walk, ends = walk.reshape(n, blocks, k, b), ends.reshape(n, blocks, k, b)
     rows = walk[:, 0].reshape(n, k * b)
-    restart = torch.zeros((n, k * b), dtype=torch.bool, device=rows.device)
+    restart = _flags(rows, (n, k * b), False)
     per_lane = [{} for _ in lanes]  # lane -> {its walk number: length}, as _lengths numbers them
     for walk_number, length in _lengths(ends.reshape(n * blocks, k, b)).items():
         i, own = divmod(walk_number, blocks * b)
@@ -320,17 +377,18 @@ def _sample_chains(
             s._restart(storage, trajectories, start[i], own, broken_chains, own_rows, restart[i])
             rows[i] = own_rows * n + i
     # Step 0's successors are only read, never trained on by a backward step.
-    successor_valid = torch.ones((n, k * b), dtype=torch.bool, device=rows.device)
+    successor_valid = _flags(rows, (n, k * b), True)
     successor_valid[:, :b] = ~ends[:, 0, 0]
     # One slot later where the successor is valid; where step 0 has none,
     # its next action repeats its own.
     rows, successor_valid = rows.reshape(-1), successor_valid.reshape(-1)
-    following = (rows + successor_valid * joint.lanes) % joint.size
+    following = _tensor((rows + successor_valid * joint.lanes) % joint.size)
+    rows = _tensor(rows)
     info = {("next", sampler.action_key): joint.action_at(following)}
     if sampler.chain_keys:
         info["backward_step"] = _step_numbers(n, k, b, rows.device).clone()
-        info["successor_valid"] = successor_valid
-        info["chain_restart"] = restart.reshape(-1)
+        info["successor_valid"] = _tensor(successor_valid)
+        info["chain_restart"] = _tensor(restart.reshape(-1))
     return rows, info
 
 
@@ -551,11 +609,11 @@ class _ChainSampling:
         self,
         storage: Storage,
         trajectories: _Trajectories,
-        start: torch.Tensor,
+        start: torch.Tensor | np.ndarray,
         lengths: dict[int, int],
         broken_chains: list[int],
-        rows: torch.Tensor,
-        restart: torch.Tensor,
+        rows: torch.Tensor | np.ndarray,
+        restart: torch.Tensor | np.ndarray,
     ) -> None:
         """Restarts the chains that break (in place in ``rows`` and ``restart``).
 
@@ -565,7 +623,7 @@ class _ChainSampling:
         Breaks are rare, so this is plain Python on a few numbers, written in one go.
         """
         k = self.backward_steps
-        b = rows.numel() // k
+        b = len(rows) // k
         spares = self._spares(storage, trajectories, start, lengths, first=b)
         restarted, moved, anchors, backs = [], [], [], []
         for chain in broken_chains:
@@ -580,7 +638,10 @@ class _ChainSampling:
                     backs.append(back)
                 step += length - 1
         positions = trajectories.before(anchors, backs)
-        if rows.is_cpu:  # a numpy write through the same memory costs a fraction of torch's
+        if isinstance(rows, np.ndarray):
+            restart[restarted] = True
+            rows[moved] = positions
+        elif rows.is_cpu:  # a numpy write through the same memory costs a fraction of torch's
             restart.numpy()[restarted] = True
             rows.numpy()[moved] = positions
         else:

@@ -37,6 +37,7 @@ class _LaneTrajectories:
     def __init__(self, joint: _Trajectories, lane: int):
         self.joint, self.lane = joint, lane
         self.size, self.lanes, self.device = joint.size // joint.lanes, 1, joint.device
+        self.host = joint.host
 
     @staticmethod
     def flat(pos: tuple[torch.Tensor, ...]) -> torch.Tensor:

@@ -328,6 +328,7 @@ class _PointerTrajectories:
     lanes = 1
     ndim = 1
     unbounded = False
+    host = False  # its walks follow pointers with torch ops
 
     def __init__(self, storage: Storage, columns, pointers: dict):
         self.size = len(storage)

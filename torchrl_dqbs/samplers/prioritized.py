@@ -10,12 +10,19 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
-from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _positions, _ravel
+from torchrl_dqbs.samplers._chains import (
+    DEFAULT_END_KEY,
+    _ChainSampling,
+    _positions,
+    _ravel,
+    _tensor,
+)
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
@@ -44,18 +51,23 @@ def _check_index(owner: str, index) -> None:
             )
 
 
-def _chain_sums(deltas: torch.Tensor, ends: torch.Tensor | None) -> torch.Tensor:
+def _chain_sums(deltas, ends) -> torch.Tensor:
     """Algorithm 4's priorities: each walk's first delta plus those of its predecessors until
-    the walk back first leaves the episode (``walk``'s ``[back + 1, n]`` deltas and ends),
-    summed in order, one step back at a time; as float, the trees' dtype."""
+    the walk back first leaves the episode (``walk``'s ``[back + 1, n]`` deltas and ends, as
+    tensors or as numpy arrays), summed in order, one step back at a time; a float tensor, the
+    trees' dtype."""
+    xp = np if isinstance(deltas, np.ndarray) else torch
     total = deltas[0]
     if ends is not None:
-        inside = torch.cumsum(ends[1:], 0) == 0
-        behind = torch.where(inside[0], deltas[1], 0.0)
+        if xp is np:
+            inside = ~np.logical_or.accumulate(ends[1:], axis=0)
+        else:
+            inside = torch.cumsum(ends[1:], 0) == 0
+        behind = xp.where(inside[0], deltas[1], 0.0)
         for back in range(2, len(deltas)):
-            behind = behind + torch.where(inside[back - 1], deltas[back], 0.0)
+            behind = behind + xp.where(inside[back - 1], deltas[back], 0.0)
         total = total + behind
-    return total.float()
+    return _tensor(total).float()
 
 
 class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
@@ -238,7 +250,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         valid = coordinates[0] >= 0  # MaxValueWriter marks skipped rows with -1
         for c in coordinates[1:]:
             valid &= c >= 0
-        coordinates = [c[valid] for c in coordinates]
+        if not bool(valid.all()):  # (a boolean mask costs more than the check)
+            coordinates = [c[valid] for c in coordinates]
         # the numbering of TorchRL's priority trees and of _Trajectories.flat
         flat = (
             coordinates[0] if len(coordinates) == 1 else _ravel(coordinates, tuple(storage.shape))
@@ -284,8 +297,14 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         if not flat.numel():
             return
         self._store_deltas(flat, delta)
-        walk, ends = self._trajectories(storage).walk(flat, back=self.backward_steps - 1)
-        PrioritizedSampler.update_priority(self, flat, _chain_sums(self._delta[walk], ends))
+        trajectories = self._trajectories(storage)
+        if trajectories.host and flat.device.type == "cpu":  # numpy views, as chains are walked
+            walk, ends = trajectories.walk(flat.numpy(), back=self.backward_steps - 1)
+            deltas = self._delta.numpy()[walk]
+        else:
+            walk, ends = trajectories.walk(flat, back=self.backward_steps - 1)
+            deltas = self._delta[walk]
+        PrioritizedSampler.update_priority(self, flat, _chain_sums(deltas, ends))
 
     def _new_deltas(self, priority: float | torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         """The new :math:`|\\delta|` of the valid indices, from ``update_priority``'s ``priority``."""
@@ -296,7 +315,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             priority = priority.expand(valid.shape)
         if priority.numel() != valid.numel():
             raise ValueError(f"priority has {priority.numel()} values for {valid.numel()} indices.")
-        return self._magnitudes(priority[valid])
+        return self._magnitudes(priority if bool(valid.all()) else priority[valid])
 
     def _magnitudes(self, priority: torch.Tensor) -> torch.Tensor:
         """:math:`|\\delta|` from what ``update_priority`` received (see *Convention*)."""
@@ -382,7 +401,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 f"the saved sampler used backward_steps={saved}, this one "
                 f"{self.backward_steps}: priorities sum over backward_steps deltas."
             )
-        self._delta = torch.load(path / "delta.pt")
+        self._delta = torch.load(path / "delta.pt", weights_only=True)
 
     def __repr__(self) -> str:
         return (
