@@ -112,6 +112,9 @@ def _flags(like: torch.Tensor | np.ndarray, shape: tuple[int, ...], value: bool)
     return torch.full(shape, value, dtype=torch.bool, device=like.device)
 
 
+_HOST_BOOL = np.dtype(bool)  # one object: a dtype is compared by identity in walks
+
+
 @functools.lru_cache(maxsize=64)
 def _step_numbers(lanes: int, steps: int, rows: int, device: torch.device) -> torch.Tensor:
     # Cloned into each sample: a user may modify a sample in place.
@@ -179,11 +182,13 @@ class _Columns:
         self.device = data.device or next(
             (c.device for c in read if c is not None), torch.device("cpu")
         )
-        # The end flags and trajectory ids as numpy views, where numpy can hold them all.
+        # The end flags and trajectory ids as numpy views, where numpy can hold them all; the
+        # actions too, where it can (a torch gather otherwise).
         host = [_host(c) for c in self.ends] + ([] if self.traj is None else [_host(self.traj)])
         self.host = None
         if all(view is not None for view in host):
             self.host = (host[: len(self.ends)], None if self.traj is None else host[-1])
+        self.host_action = None if self.action is None else _host(self.action)
 
 
 class _Trajectories:
@@ -242,7 +247,7 @@ class _Trajectories:
         self.unbounded, self.device = columns.unbounded, columns.device
         # Whether chains over it run their index arithmetic on numpy arrays (module docstring).
         self.host = columns.host is not None
-        self._host_columns = columns.host
+        self._host_columns, self._host_action = columns.host, columns.host_action
 
     def walk(self, pos, back: int):
         """The ring positions from ``pos`` back ``back`` slots, and where they end.
@@ -258,19 +263,19 @@ class _Trajectories:
         """
         if isinstance(pos, np.ndarray):
             end_columns, traj = self._host_columns
-            offsets = _offsets(back, self.lanes, None)
+            offsets, flags = _offsets(back, self.lanes, None), _HOST_BOOL
         elif self.host and pos.device.type == "cpu":
             walk, ends = self.walk(pos.numpy(), back)
             return torch.from_numpy(walk), torch.from_numpy(ends)
         else:
             end_columns, traj = self.ends, self.traj
-            offsets = _offsets(back, self.lanes, pos.device)
+            offsets, flags = _offsets(back, self.lanes, pos.device), torch.bool
         walk = (pos[..., None, :] - offsets) % self.size
         time = walk if self.lanes == 1 else walk // self.lanes
         ends = time == self.last  # the write seam
         for end in end_columns:
             flag = end[walk]
-            ends |= flag if flag.dtype == bool or flag.dtype == torch.bool else flag != 0
+            ends |= flag if flag.dtype is flags else flag != 0
         if traj is not None:
             ids = traj[walk]
             ends[..., 1:, :] |= ids[..., 1:, :] != ids[..., :-1, :]
@@ -281,8 +286,13 @@ class _Trajectories:
         """The positions ``backs`` steps before ``anchors`` (walks known not to break there)."""
         return [(a - back * self.lanes) % self.size for a, back in zip(anchors, backs)]
 
-    def action_at(self, flat: torch.Tensor) -> torch.Tensor:
-        """The actions stored at flat positions (a tensor), as a new tensor."""
+    def action_at(self, flat) -> torch.Tensor:
+        """The actions stored at flat positions (a tensor, or a numpy array for ``host``
+        trajectories), as a new tensor."""
+        if isinstance(flat, np.ndarray):
+            if self._host_action is not None:
+                return torch.from_numpy(self._host_action[flat])
+            flat = torch.from_numpy(flat)
         return self.action.index_select(0, flat)
 
     def flat(self, pos: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -382,9 +392,9 @@ def _sample_chains(
     # One slot later where the successor is valid; where step 0 has none,
     # its next action repeats its own.
     rows, successor_valid = rows.reshape(-1), successor_valid.reshape(-1)
-    following = _tensor((rows + successor_valid * joint.lanes) % joint.size)
-    rows = _tensor(rows)
+    following = (rows + successor_valid * joint.lanes) % joint.size
     info = {("next", sampler.action_key): joint.action_at(following)}
+    rows = _tensor(rows)
     if sampler.chain_keys:
         info["backward_step"] = _step_numbers(n, k, b, rows.device).clone()
         info["successor_valid"] = _tensor(successor_valid)
