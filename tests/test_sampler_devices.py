@@ -17,7 +17,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
 from tests.test_sampler_contract import assert_true_predecessors, episodes
 from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
-from torchrl_dqbs.samplers import _chains
+from torchrl_dqbs.samplers import _chains, prioritized
 
 DEVICES = [
     "cpu",
@@ -37,7 +37,8 @@ def arithmetic(device):
         yield
         return
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr(_chains, "_host", lambda values: None)
+        for module in (_chains, prioritized):
+            patch.setattr(module, "_host", lambda values: None)
         yield
 
 

@@ -19,9 +19,9 @@ from torchrl.data.replay_buffers.storages import Storage
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _ChainSampling,
+    _host,
     _positions,
     _ravel,
-    _tensor,
 )
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
@@ -44,7 +44,7 @@ def _check_index(owner: str, index) -> None:
                 f"{owner}.update_priority: index must hold integers (storage positions), "
                 f"got {part.dtype}."
             )
-        if part.numel() and bool((part < -1).any()):
+        if part.numel() and int(part.min()) < -1:
             raise ValueError(
                 f"{owner}.update_priority: index must be >= 0 (or -1, a row the writer "
                 f"skipped), got {int(part.min())}."
@@ -67,7 +67,7 @@ def _chain_sums(deltas, ends) -> torch.Tensor:
         for back in range(2, len(deltas)):
             behind = behind + xp.where(inside[back - 1], deltas[back], 0.0)
         total = total + behind
-    return _tensor(total).float()
+    return torch.from_numpy(total.astype(np.float32)) if xp is np else total.float()
 
 
 class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
@@ -315,18 +315,31 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             priority = priority.expand(valid.shape)
         if priority.numel() != valid.numel():
             raise ValueError(f"priority has {priority.numel()} values for {valid.numel()} indices.")
-        return self._magnitudes(priority if bool(valid.all()) else priority[valid])
+        priority = priority if bool(valid.all()) else priority[valid]
+        host = _host(priority)  # on the CPU through numpy, as the chains' arithmetic
+        return (
+            self._magnitudes(priority) if host is None else torch.from_numpy(self._magnitudes(host))
+        )
 
-    def _magnitudes(self, priority: torch.Tensor) -> torch.Tensor:
-        """:math:`|\\delta|` from what ``update_priority`` received (see *Convention*)."""
-        if not torch.isfinite(priority).all():
+    def _magnitudes(self, priority):
+        """:math:`|\\delta|` from what ``update_priority`` received (see *Convention*), a
+        tensor or a numpy array."""
+        xp = np if isinstance(priority, np.ndarray) else torch
+        if not xp.isfinite(priority).all():
             raise ValueError(
                 "non-finite priority (NaN or inf TD error): the value estimates diverged."
             )
-        return priority.clamp_min(0).sqrt() if self.squared_td_error else priority.abs()
+        if not self.squared_td_error:
+            return abs(priority)
+        return np.sqrt(np.maximum(priority, 0)) if xp is np else priority.clamp_min(0).sqrt()
 
     def _store_deltas(self, flat: torch.Tensor, delta: torch.Tensor) -> None:
-        self._stored_deltas(flat.device)[flat] = delta  # a row sampled twice keeps its last delta
+        stored = self._stored_deltas(flat.device)
+        host = _host(stored)
+        if host is not None:  # a numpy write through the same memory, as the chains' arithmetic
+            host[flat.numpy()] = delta.numpy()  # a row sampled twice keeps its last delta
+        else:
+            stored[flat] = delta
 
     def _initial_priorities(self, index, storage: Storage | None) -> bool:
         """Whether this is the buffer giving every transition of a storage filled before this
