@@ -242,6 +242,18 @@ def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
     assert entries[0]["torch"] == torch.__version__
     assert entries[0]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert entries[0]["cpu"] and entries[0]["versions"]["torchrl"]
+    # the kernel features, as the kernel lists them (torch's own capability among them)
+    flags = next(
+        (
+            line.split(":", 1)[1].split()
+            for line in open("/proc/cpuinfo")
+            if line.startswith("flags")
+        ),
+        [],
+    )
+    assert entries[0]["cpu_features"] == [f for f in rundir._KERNEL_FEATURES if f in flags]
+    if torch.backends.cpu.get_cpu_capability() == "AVX512":
+        assert "avx512f" in entries[0]["cpu_features"]
 
 
 def test_report_facts_are_not_part_of_a_checkpoints_config():

@@ -425,14 +425,31 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         ) from None
 
 
-def _cpu_model() -> str:
+# The instruction-set features that torch's and MKL's CPU kernels are picked by.
+_KERNEL_FEATURES = (
+    "sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile"
+)  # fmt: skip
+
+
+def _cpu() -> dict:
+    """The CPU's model name, family/model/stepping and kernel features (/proc/cpuinfo's first
+    processor; a virtual machine's model name alone may not tell two hosts apart)."""
+    fields = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            if not line.strip() and fields:
+                break  # the end of the first processor's block
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    flags = set(fields.get("flags", "").split())
+    ids = [f"{key} {fields[key]}" for key in ("cpu family", "model", "stepping") if key in fields]
+    return {
+        "cpu": fields.get("model name") or platform.processor() or platform.machine(),
+        "cpu_id": " ".join(ids) or None,
+        "cpu_features": [feature for feature in _KERNEL_FEATURES if feature in flags],
+    }
 
 
 def provenance(mode: str, episode: int) -> dict:
@@ -448,7 +465,7 @@ def provenance(mode: str, episode: int) -> dict:
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "from_episode": episode,
         "mode": mode,
-        "cpu": _cpu_model(),
+        **_cpu(),
         "machine": platform.machine(),
         "cores": os.cpu_count(),
         "python": platform.python_version(),
