@@ -216,6 +216,9 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def _tree_values(self, rows: torch.Tensor) -> torch.Tensor:
         """The sum tree's values, ``(p + eps) ** alpha``, of flat positions."""
+        host = _host(rows) if self.device.type == "cpu" else None
+        if host is not None:  # a CPU tree reads numpy positions at a fraction of a tensor's cost
+            return torch.from_numpy(self._sum_tree[host.reshape(-1)])
         return torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
 
     def _query(self, tree, storage: Storage):
