@@ -19,8 +19,12 @@ figure2:
       setting: "+preset=paper_best"
     - table: versus
       runs: [../paper_buffer/cartpole/runs]
+      # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
+      replication: [../replication/paper_buffer/cartpole/runs]
     - table: versus
       runs: [../paper_buffer/acrobot/runs]
+      # 16 fresh seeds (conf/experiment/replication.yaml, committed in 010c9d2 before the runs)
+      replication: [../replication/paper_buffer/acrobot/runs]
 ablations:
   about: >-
     The paper's ablations (backward steps, alpha, beta, buffer size) on the three envs, 4 seeds

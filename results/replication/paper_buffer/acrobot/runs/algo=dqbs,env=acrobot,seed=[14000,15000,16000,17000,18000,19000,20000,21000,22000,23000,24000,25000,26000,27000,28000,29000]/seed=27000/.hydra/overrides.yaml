@@ -1,0 +1,4 @@
+- algo=dqbs
+- +experiment=[paper_buffer,replication]
+- env=acrobot
+- seed=27000

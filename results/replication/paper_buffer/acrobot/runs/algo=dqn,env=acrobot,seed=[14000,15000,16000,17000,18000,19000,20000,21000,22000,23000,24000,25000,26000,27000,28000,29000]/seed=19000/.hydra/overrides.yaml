@@ -1,0 +1,4 @@
+- algo=dqn
+- +experiment=[paper_buffer,replication]
+- env=acrobot
+- seed=19000

@@ -1,0 +1,4 @@
+- algo=dqbs
+- seed=[14000,15000,16000,17000,18000,19000,20000,21000,22000,23000,24000,25000,26000,27000,28000,29000]
+- +experiment=[paper_buffer,replication]
+- env=cartpole

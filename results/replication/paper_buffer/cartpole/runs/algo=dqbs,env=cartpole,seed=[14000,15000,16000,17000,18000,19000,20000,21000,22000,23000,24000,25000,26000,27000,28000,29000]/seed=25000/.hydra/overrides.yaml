@@ -1,0 +1,4 @@
+- algo=dqbs
+- +experiment=[paper_buffer,replication]
+- env=cartpole
+- seed=25000
