@@ -648,12 +648,11 @@ class _ChainSampling:
                     backs.append(back)
                 step += length - 1
         positions = trajectories.before(anchors, backs)
-        if isinstance(rows, np.ndarray):
+        if not isinstance(rows, np.ndarray) and rows.is_cpu:
+            rows, restart = rows.numpy(), restart.numpy()  # written through the same memory
+        if isinstance(rows, np.ndarray):  # a numpy write costs a fraction of torch's
             restart[restarted] = True
             rows[moved] = positions
-        elif rows.is_cpu:  # a numpy write through the same memory costs a fraction of torch's
-            restart.numpy()[restarted] = True
-            rows.numpy()[moved] = positions
         else:
             restart[torch.tensor(restarted, dtype=torch.long, device=restart.device)] = True
             rows[torch.tensor(moved, dtype=torch.long, device=rows.device)] = torch.tensor(
