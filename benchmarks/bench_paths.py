@@ -1,15 +1,13 @@
-"""Whole runs by path and code tree: this tree's default, its public and written-out paths, another tree.
+"""Whole runs of two code trees, interleaved: this tree (eager and compiled) against another.
 
 Contenders (``--contenders``), each a ``python train.py`` process (so two code trees can be
 compared: the package is imported from ``PYTHONPATH=<tree>``):
 
-- ``before``: ``--before TREE`` (e.g. a checkout of an earlier commit) with its defaults, and
-  ``before fused``: that tree with ``fused=true``;
-- ``default``: this tree with no ``fused`` override (``fused=auto``: the written-out steps
-  where they cover the run);
-- ``public``: this tree, ``fused=false`` (the loss modules, ``loss.backward()``,
-  ``Adam(fused=True).step()``, TorchRL's policy: the oracle);
-- ``fused``: this tree, ``fused=true`` (the written-out steps of ``train/fused.py``).
+- ``before``: ``--before TREE`` (e.g. a worktree of an earlier commit) with its defaults;
+- ``default``: this tree with its defaults;
+- ``eager``: this tree, ``compile=false``;
+- ``compiled``: this tree, ``compile=true`` (inductor's cache is warm after the first round:
+  the first round's times include the cold compile).
 
 Jobs: single runs (seed 227) of every ``--envs`` x ``--buffers`` x ``--algos`` cell, and
 ``algo=dqbs`` lanes jobs of the first n seeds for each ``--lanes`` n in every env x buffer
@@ -91,10 +89,9 @@ def run(tree: Path, overrides: list[str], run_dir: Path) -> tuple[float, float, 
 
 CONTENDERS = {  # name: (tree, overrides); "before": the --before tree
     "before": ("before", []),
-    "before fused": ("before", ["fused=true"]),
     "default": ("this", []),
-    "public": ("this", ["fused=false"]),
-    "fused": ("this", ["fused=true"]),
+    "eager": ("this", ["compile=false"]),
+    "compiled": ("this", ["compile=true"]),
 }
 
 
@@ -114,8 +111,8 @@ def main() -> None:
         "--contenders",
         nargs="*",
         choices=list(CONTENDERS),
-        help="in this order; the first is the reference (default: before, before fused, public, "
-        "fused with --before; else default, public, fused)",
+        help="in this order; the first is the reference (default: before, eager, compiled with "
+        "--before; else eager, compiled)",
     )
     parser.add_argument("--envs", nargs="*", default=["cartpole"], help="conf/env options")
     parser.add_argument("--buffers", nargs="*", default=["random"], help="conf/buffer options")
@@ -130,7 +127,7 @@ def main() -> None:
     args = parser.parse_args()
     before = args.before.resolve() if args.before else None
     names = args.contenders or (
-        ["before", "before fused", "public", "fused"] if before else ["default", "public", "fused"]
+        ["before", "eager", "compiled"] if before else ["eager", "compiled"]
     )
     if any(CONTENDERS[n][0] == "before" for n in names) and before is None:
         raise SystemExit("the before contenders need --before TREE")
@@ -155,7 +152,7 @@ def main() -> None:
             ]
     trees = ", ".join(f"{name}: {tree} @ {commit(tree)}" for name, tree, _ in contenders)
     print(
-        f"# whole runs by path ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
+        f"# whole runs ({time.strftime('%Y-%m-%dT%H:%M:%S')}) | {platform.platform()} | "
         f"python {platform.python_version()} | {trees}"
     )
     print(

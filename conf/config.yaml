@@ -6,14 +6,15 @@ defaults:
   - schema
   - env: cartpole
   - algo: dqbs
+  - network: mlp
   - buffer: random
   - logger: csv
   - _self_
 
 seed: 227
-# Gradient steps per iteration, the Bellman one included (1 = DQN). Ignored by algo=dqn.
+# Gradient steps per iteration, the Bellman one included (1 = DQN): the algo's steps (algo=dqn: 1).
 backward_steps: 3
-# Transitions one iteration consumes; each step gets batch_size // backward_steps rows.
+# Transitions one iteration consumes; each step gets batch_size // algo.steps rows.
 batch_size: 64
 lr: 2e-3
 # The update schedule. The defaults are the paper's: one env step (of each seed), one
@@ -30,31 +31,10 @@ device: cpu
 # Continue the run in this run directory from its last checkpoint.
 resume: false
 
-# How a list of seeds (seed=[...], one lane each) runs in one process. batched: the policy
-# forward, the gradient steps, the replay draws (priorities included) and the evaluations batched across
-# lanes; a lane is its single run in distribution, not in bits (train/batched.py; not with
-# buffer=paper_prioritized). exact: each lane bit for bit its single run (the test oracle; the
-# committed results). auto (the default): batched wherever it covers the job, else exact.
-# Every run directory's provenance.json says which mode made it.
-lanes: auto
-
-# auto (the default): train/fused.py's written-out gradient steps and policy on private
-# PyTorch/TorchRL members wherever they cover the run (device=cpu; not buffer=paper_prioritized),
-# else the public path; the same bits either way (tests), faster on CPU (docs/benchmarks.md).
-# false: the public path, the oracle: gradient steps call DQNLoss / SARSALoss, loss.backward()
-# and Adam(fused=True).step(), the collector's policy is TorchRL's QValueActor + EGreedyModule
-# (lanes, either mode: the loss modules on [lanes, rows] batches, each lane's mean; public APIs only).
-# true: the written-out steps, refused with one line where they do not cover the run.
-# A checkpoint resumes under any of them.
-fused: auto
-# true: each gradient step, Adam's update included, is train/fused.py's written-out step compiled
-# as one torch.compile'd graph (the same algorithm, not the same bits; 1.5x cheaper per step on
-# CPU, after a compilation of ~15 s, 2-3 s from inductor's cache, in the first steps: pays off in
-# long runs only; docs/training.md). Opt-in, device=cpu, one seed; whatever fused says.
+# true: the gradient step (loss module, backward, optimizer step) runs torch.compile'd, as
+# TorchRL's sota-implementations/dqn compiles its update (train/steps.py; docs/training.md).
 compile: false
 
-network:
-  num_cells: [64, 64]
 
 exploration:
   eps_init: 0.8

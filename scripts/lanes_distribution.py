@@ -1,13 +1,13 @@
-"""Batched lanes against exact lanes (or single runs), cell by cell: are they one distribution?
+"""Lanes against single runs of the same seeds, cell by cell: are they one distribution?
 
 For each env x buffer x algo cell that both sets of runs hold, and for the final smoothed return
 and the area under the curve (the mean smoothed return over the evaluations, the report's
-``auc``): each side's mean, the difference batched - exact with its 95% percentile-bootstrap CI
+``auc``): each side's mean, the difference lanes - single with its 95% percentile-bootstrap CI
 (the report's ``difference_ci``: each side's seeds resampled independently), and the two-sample
 Kolmogorov-Smirnov test (``scipy.stats.ks_2samp``). A cell is "separated" where the CI excludes 0
 or the KS test rejects at 5%.
 
-    python scripts/lanes_distribution.py --batched SWEEP_DIR --exact results/comparison_16_seeds/cartpole/runs \\
+    python scripts/lanes_distribution.py --lanes LANES_SWEEP --single SINGLE_RUNS_SWEEP \\
         [--out results/lanes_distribution/cartpole]
 """
 
@@ -26,12 +26,12 @@ from torchrl_dqbs.train.report.tables import difference_ci
 CELL = ["env", "buffer", "algo"]
 
 
-def compare(batched: pd.DataFrame, exact: pd.DataFrame) -> pd.DataFrame:
+def compare(lanes: pd.DataFrame, single: pd.DataFrame) -> pd.DataFrame:
     """One row per cell and metric (see the module's docstring)."""
     rows = []
     sides = {
         name: run_table(df).query("status == 'complete'")
-        for name, df in (("b", batched), ("e", exact))
+        for name, df in (("b", lanes), ("e", single))
     }
     cells = sorted(
         set(map(tuple, sides["b"][CELL].values)) & set(map(tuple, sides["e"][CELL].values))
@@ -46,10 +46,10 @@ def compare(batched: pd.DataFrame, exact: pd.DataFrame) -> pd.DataFrame:
                 {
                     **dict(zip(CELL, cell)),
                     "metric": metric,
-                    "n_batched": x.size,
-                    "n_exact": y.size,
-                    "batched_mean": x.mean(),
-                    "exact_mean": y.mean(),
+                    "n_lanes": x.size,
+                    "n_single": y.size,
+                    "lanes_mean": x.mean(),
+                    "single_mean": y.mean(),
                     "difference": x.mean() - y.mean(),
                     "ci_low": lo,
                     "ci_high": hi,
@@ -63,13 +63,13 @@ def compare(batched: pd.DataFrame, exact: pd.DataFrame) -> pd.DataFrame:
 
 def markdown(table: pd.DataFrame) -> str:
     lines = [
-        "| env | buffer | algo | metric | n | batched | exact | batched - exact [95% CI] | KS p | separated |",
+        "| env | buffer | algo | metric | n | lanes | single | lanes - single [95% CI] | KS p | separated |",
         "|---|---|---|---|---|---:|---:|---|---:|---|",
     ]
     for r in table.itertuples():
         lines.append(
-            f"| {r.env} | {r.buffer} | {r.algo} | {r.metric} | {r.n_batched} / {r.n_exact} | "
-            f"{r.batched_mean:.1f} | {r.exact_mean:.1f} | {r.difference:+.1f} "
+            f"| {r.env} | {r.buffer} | {r.algo} | {r.metric} | {r.n_lanes} / {r.n_single} | "
+            f"{r.lanes_mean:.1f} | {r.single_mean:.1f} | {r.difference:+.1f} "
             f"[{r.ci_low:.1f}, {r.ci_high:.1f}] | {r.ks_p:.2f} | {'yes' if r.separated else 'no'} |"
         )
     return "\n".join(lines) + "\n"
@@ -77,11 +77,11 @@ def markdown(table: pd.DataFrame) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--batched", nargs="+", required=True, help="run directories or sweeps")
-    parser.add_argument("--exact", nargs="+", required=True, help="run directories or sweeps")
+    parser.add_argument("--lanes", nargs="+", required=True, help="run directories or sweeps")
+    parser.add_argument("--single", nargs="+", required=True, help="run directories or sweeps")
     parser.add_argument("--out", type=Path, help="writes lanes_distribution.csv and .md there")
     args = parser.parse_args()
-    table = compare(report.load_runs(args.batched), report.load_runs(args.exact))
+    table = compare(report.load_runs(args.lanes), report.load_runs(args.single))
     text = markdown(table)
     print(text, end="")
     if args.out:

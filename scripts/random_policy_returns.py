@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """A uniformly random policy's evaluation return per env, with the trainer's evaluation
-protocol (torchrl_dqbs.train.stats.random_policy_returns: episodes seeded as the trainer's
+protocol (torchrl_dqbs.train.report.stats.random_policy_returns: episodes seeded as the trainer's
 evaluation env seeds them, returns discounted by 0.999). The report normalizes scores
 with the numbers this prints, kept as each env's random_return in conf/env/<env>.yaml.
 
@@ -15,8 +15,8 @@ import sys
 
 import numpy as np
 
-from torchrl_dqbs.train import catalog
-from torchrl_dqbs.train.stats import EVAL_GAMMA, random_policy_returns
+from torchrl_dqbs.train.report import catalog
+from torchrl_dqbs.train.report.stats import EVAL_GAMMA, random_policy_returns
 
 ENV_IDS = {name: env.id for name, env in catalog.envs().items()}
 

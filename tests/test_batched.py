@@ -1,233 +1,316 @@
-"""Batched lanes (``lanes=batched``): each batched part against its per-lane form (values within
-float tolerance, random draws in distribution), and whole batched jobs."""
+"""Batched lanes (``seed=[...]``): each batched part against its per-lane form (values within
+float tolerance, random draws in distribution), and whole lanes jobs."""
 
 from __future__ import annotations
 
-import copy
 import json
 
 import pytest
 import torch
+from hydra.errors import HydraException
 from scipy import stats
 from tensordict import TensorDict
 from torch import nn
 from torchrl.data import LazyTensorStorage, OneHot, RandomSampler, TensorDictReplayBuffer
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import QValueActor
-from torchrl.objectives import DQNLoss
+from torchrl.modules import EGreedyModule, QValueActor
+from torchrl.objectives import DQNLoss, HardUpdate
 
-from tests.test_fused import batch, learner
 from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler, SARSALoss
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import rundir
-from torchrl_dqbs.train.batched import (
-    BatchedEGreedyPolicy,
-    EvalPoint,
-    StackedHardUpdate,
-    stacked_network,
-)
-from torchrl_dqbs.train.build import build, make_actor
-from torchrl_dqbs.train.fused import FusedSteps
+from torchrl_dqbs.train.build import build
+from torchrl_dqbs.train.lanes import LaneHardUpdate, StackedLinear, stacked_network
 from torchrl_dqbs.train.loop import evaluate, train_lanes
-from torchrl_dqbs.train.schema import ConfigError, check
-from torchrl_dqbs.train.steps import lane_loss_steps, loss_steps
+from torchrl_dqbs.train.schema import ConfigError, check, config_error
+from torchrl_dqbs.train.steps import gradient_step
 
 SEEDS = [227, 5, 11]
-BATCHED = ["lanes=batched", f"seed={SEEDS}".replace(" ", "")]
+LANES = [f"seed={SEEDS}".replace(" ", "")]
 
 
-def lane_net(stacked: nn.Sequential, lane: int, like: nn.Module) -> nn.Module:
-    """Lane ``lane`` of a stacked network as a network of its own (a copy of ``like``)."""
-    net = copy.deepcopy(like)
-    linears = [m for m in net if isinstance(m, nn.Linear)]
-    stacked_linears = [m for m in stacked if hasattr(m, "weight")]
-    with torch.no_grad():
-        for single, layer in zip(linears, stacked_linears, strict=True):
-            single.weight.copy_(layer.weight[lane])
-            single.bias.copy_(layer.bias[lane])
-    return net
+def lane_parameters(module: nn.Module, lane: int) -> list[torch.Tensor]:
+    """Lane ``lane``'s slices of a stacked network's parameters, in the order of its single
+    network's ``parameters()`` (each layer's weight, then its bias)."""
+    layers = [m for m in module.modules() if isinstance(m, StackedLinear)]
+    assert layers
+    return [t[lane] for layer in layers for t in (layer.weight, layer.bias)]
+
+
+def mlp(seed: int) -> nn.Sequential:
+    """A single run's network of plain ``nn.Linear`` layers, initialised from
+    ``torch.manual_seed(seed)``."""
+    torch.manual_seed(seed)
+    return nn.Sequential(
+        nn.Linear(4, 16), nn.ReLU(), nn.Linear(16, 16), nn.ReLU(), nn.Linear(16, 3)
+    )
+
+
+def loss_modules(net: nn.Module, loss_function: str) -> tuple[DQNLoss, SARSALoss]:
+    """DQNLoss (with its target network) and SARSALoss on ``net``'s QValueActor, built as the
+    trainer builds them: reduction="none", TD(0)."""
+    spec = OneHot(3)
+    actor = QValueActor(net, in_keys=["observation"], spec=spec)
+    kwargs = {"action_space": spec, "loss_function": loss_function, "reduction": "none"}
+    bellman = DQNLoss(actor, delay_value=True, **kwargs)
+    sarsa = SARSALoss(actor, **kwargs)
+    for loss in (bellman, sarsa):
+        loss.make_value_estimator(gamma=0.9)
+    return bellman, sarsa
+
+
+def batch(b: int, seed: int, weights: bool) -> TensorDict:
+    """``b`` random transitions of a 4-feature, 3-action MDP (with importance weights)."""
+    g = torch.Generator().manual_seed(seed)
+    action = nn.functional.one_hot(torch.randint(3, (b,), generator=g), 3)
+    next_action = nn.functional.one_hot(torch.randint(3, (b,), generator=g), 3)
+    terminated = torch.rand(b, 1, generator=g) < 0.3
+    data = TensorDict(
+        {
+            "observation": torch.randn(b, 4, generator=g),
+            "action": action,
+            ("next", "observation"): torch.randn(b, 4, generator=g),
+            ("next", "action"): next_action,
+            ("next", "reward"): torch.randn(b, 1, generator=g),
+            ("next", "terminated"): terminated,
+            ("next", "done"): terminated | (torch.rand(b, 1, generator=g) < 0.2),
+        },
+        batch_size=[b],
+    )
+    if weights:
+        data["priority_weight"] = 0.1 + torch.rand(b, generator=g)
+    return data
+
+
+def own_reduction(loss_module, data: TensorDict, reduction: str) -> torch.Tensor:
+    """The loss of ``data`` as ``loss_module`` reduces it itself with ``reduction`` (TorchRL's
+    reduction, importance weights included), without a step."""
+    loss_module.reduction = reduction
+    try:
+        with torch.no_grad():
+            return loss_module(data.clone())["loss"]
+    finally:
+        loss_module.reduction = "none"
+
+
+def flat(params) -> dict[str, torch.Tensor]:
+    """A loss module's parameters (or target) as ``{key: a copy}``."""
+    return {k: v.detach().clone() for k, v in params.flatten_keys("/").items()}
 
 
 @pytest.mark.parametrize("reduction", ["mean", "sum"])
+@pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
 @pytest.mark.parametrize("weights", [False, True])
-def test_stacked_steps_are_each_lanes_single_steps(weights, reduction):
-    """The stacked network through the loss modules (reduction="none" on [lanes, rows], each
-    lane's mean or sum, one backward), Adam(fused=True) over the stacked tensors and the slice
-    target copy: every lane's loss, td_error and parameters are its own single run's steps on
-    its rows alone, within float tolerance, over a dozen steps of both losses."""
-    singles = [learner(seed, adam="fused", reduction=reduction) for seed in SEEDS]
-    stacked = stacked_network([net for net, *_ in singles])
-    spec = OneHot(3)
-    actor = QValueActor(stacked, in_keys=["observation"], spec=spec)
-    bellman = DQNLoss(actor, delay_value=True, action_space=spec, reduction="none")
-    sarsa = SARSALoss(actor, action_space=spec, reduction="none")
-    for loss in (bellman, sarsa):
-        loss.make_value_estimator(gamma=0.9)
-    update = StackedHardUpdate(bellman)
-    step = lane_loss_steps(torch.optim.Adam(stacked.parameters(), lr=1e-2, fused=True), reduction)
-    single_steps = [loss_steps(opt) for _, _, _, opt, _ in singles]
+def test_stacked_steps_are_each_lanes_single_steps(weights, loss_function, reduction):
+    """The stacked network through the loss modules (reduction="none" on [lanes, rows]) and
+    ``gradient_step`` (each lane's mean, weighted mean or sum; one backward; Adam(fused=True)
+    over the stacked tensors), and ``LaneHardUpdate``'s slice copies at each lane's own
+    episode ends: every lane's loss, td_error, parameters and target are its own single run's
+    (plain ``nn.Linear`` network, ``gradient_step`` on ``[rows]``, ``HardUpdate``) on its rows
+    alone, within float tolerance, over a dozen steps of both losses."""
+    nets = [mlp(seed) for seed in SEEDS]
+    singles = []
+    for net in nets:
+        bellman, sarsa = loss_modules(net, loss_function)
+        optimizer = torch.optim.Adam(net.parameters(), lr=1e-2, fused=True)
+        update = HardUpdate(bellman, value_network_update_interval=0)
+        singles.append((net, bellman, sarsa, gradient_step(optimizer, reduction), update))
+    stacked = stacked_network(nets)
+    assert stacked is not None
+    bellman, sarsa = loss_modules(stacked, loss_function)
+    update = LaneHardUpdate(bellman)
+    step = gradient_step(torch.optim.Adam(stacked.parameters(), lr=1e-2, fused=True), reduction)
     for i in range(12):
         kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
         data = [batch(21, 100 * i + lane, weights) for lane in range(len(SEEDS))]
-        lanes = torch.stack([d.clone() for d in data])
+        lanes = torch.stack([d.clone() for d in data])  # [lanes, rows]
         lane_loss = step(sarsa if kind else bellman, lanes)
-        for lane, ((net, b, s, _, single_update), single_step) in enumerate(
-            zip(singles, single_steps)
-        ):
-            torch.testing.assert_close(single_step(s if kind else b, data[lane]), lane_loss[lane])
+        assert lane_loss.shape == (len(SEEDS),)
+        for lane, (net, b, s, single_step, single_update) in enumerate(singles):
+            module = s if kind else b
+            expected = own_reduction(module, data[lane], reduction)
+            loss = single_step(module, data[lane])
+            assert loss.shape == ()  # a [rows] batch: a scalar
+            torch.testing.assert_close(loss, expected)  # the loss module's own reduction
+            torch.testing.assert_close(loss, lane_loss[lane])
             torch.testing.assert_close(data[lane]["td_error"], lanes[lane]["td_error"])
             for p_single, p_lane in zip(
-                net.parameters(), lane_net(stacked, lane, net).parameters(), strict=True
+                net.parameters(), lane_parameters(stacked, lane), strict=True
             ):
                 torch.testing.assert_close(p_single, p_lane)
-            if kind == 2:  # an episode end of every lane: the target copies
+            if (i + lane) % 4 == 3:  # the lanes' episodes end apart: each copies its own target
                 single_update.step()
-                update.step(lane)
-                for t_single, t_lane in zip(
-                    b.target_value_network_params.values(True, True),
-                    bellman.target_value_network_params.values(True, True),
-                ):
-                    torch.testing.assert_close(t_single, t_lane[lane])
+                update.step([lane])
+        for lane, (_, b, *_) in enumerate(singles):
+            single_target = flat(b.target_value_network_params)
+            lane_target = flat(bellman.target_value_network_params)
+            assert single_target.keys() == lane_target.keys()
+            for key, value in single_target.items():
+                torch.testing.assert_close(value, lane_target[key][lane])
     # the lanes really trained apart, and away from their start
     assert not torch.allclose(stacked[0].weight[0], stacked[0].weight[1])
+    assert not torch.allclose(stacked[0].weight[0], mlp(SEEDS[0])[0].weight)
 
 
-def stacked_learner(written_out: bool, loss_function: str = "l2"):
-    """A stacked network of the SEEDS' nets with both losses, Adam(fused=True), the slice
-    target copy and its gradient step: written out (``FusedSteps``) or the public one."""
-    stacked = stacked_network([learner(seed)[0] for seed in SEEDS])
-    spec = OneHot(3)
-    actor = QValueActor(stacked, in_keys=["observation"], spec=spec)
-    losses = {
-        "action_space": spec,
-        "loss_function": loss_function,
-        "reduction": "mean" if written_out else "none",
-    }
-    bellman = DQNLoss(actor, delay_value=True, **losses)
-    sarsa = SARSALoss(actor, **losses)
-    for loss in (bellman, sarsa):
-        loss.make_value_estimator(gamma=0.9)
-    optimizer = torch.optim.Adam(stacked.parameters(), lr=1e-2, fused=True)
-    step = (
-        FusedSteps(bellman, sarsa, stacked, optimizer)
-        if written_out
-        else lane_loss_steps(optimizer)
-    )
-    return stacked, bellman, sarsa, StackedHardUpdate(bellman), step
+def test_lane_target_copy_copies_its_lanes_only():
+    """``LaneHardUpdate.step([i])`` (``Parts.copy_target([i])``) copies lane i's slice of every
+    parameter to the target and leaves the other lanes' targets; ``step()`` copies them all;
+    the target is a copy, not the online tensors."""
+    parts = build(check(config(*LANES)), SEEDS)
+    (update,) = parts.target_updates
+    assert isinstance(update, LaneHardUpdate)
+    loss = update.loss_module
+    online = lambda: flat(loss.value_network_params)  # noqa: E731
+    target = lambda: flat(loss.target_value_network_params)  # noqa: E731
+    initial = target()
+    assert initial.keys() == online().keys() and len(initial) == 6
+    for key, value in online().items():  # the target starts as the network
+        assert torch.equal(initial[key], value)
 
+    def train_on():
+        with torch.no_grad():
+            for p in parts.actor.parameters():
+                p.add_(1.0)
 
-@pytest.mark.parametrize("loss_function", ["l2", "smooth_l1"])
-@pytest.mark.parametrize("weights", [False, True])
-def test_stacked_written_out_steps_are_the_public_steps_bits(weights, loss_function):
-    """The written-out steps on the stacked network (``fused=auto``'s batched lanes) against
-    the loss modules, one backward and ``Adam(fused=True).step()`` on it (the public batched
-    path, the one the distribution check ran): the same bits of every lane's loss, td_error,
-    parameters and target, over a dozen steps of both losses."""
-    public, written = stacked_learner(False, loss_function), stacked_learner(True, loss_function)
-    assert written[-1].layers is not None and written[-1].lanes  # the written-out path runs
-    for i in range(12):
-        kind = i % 3  # Bellman, SARSA, SARSA: one DQBS iteration
-        data = torch.stack([batch(21, 100 * i + lane, weights) for lane in range(len(SEEDS))])
-        out = []
-        for _, bellman, sarsa, _, step in (public, written):
-            lanes = data.clone()
-            out.append((step(sarsa if kind else bellman, lanes), lanes["td_error"]))
-        assert torch.equal(out[0][0], out[1][0]) and torch.equal(out[0][1], out[1][1])
-        if kind == 2:
-            for lane in range(len(SEEDS)):
-                public[3].step(lane)
-                written[3].step(lane)
-        for a, b in zip(public[0].parameters(), written[0].parameters(), strict=True):
-            assert torch.equal(a, b)
-        targets = [learner[1].target_value_network_params for learner in (public, written)]
-        for a, b in zip(targets[0].values(True, True), targets[1].values(True, True)):
-            assert torch.equal(a, b)
-    assert not torch.equal(public[0][0].weight, stacked_learner(False)[0][0].weight)  # trained
+    train_on()
+    parts.copy_target([1])
+    now = online()
+    for key, value in target().items():
+        assert torch.equal(value[1], now[key][1]), key
+        for lane in (0, 2):
+            assert torch.equal(value[lane], initial[key][lane]), (key, lane)
+            assert not torch.equal(value[lane], now[key][lane]), (key, lane)
+    train_on()  # the network trains on: lane 1's target stays what was copied
+    for key, value in target().items():
+        assert torch.equal(value[1], now[key][1]), key
+    update.step([0, 2])
+    latest = online()
+    for key, value in target().items():
+        assert torch.equal(value[[0, 2]], latest[key][[0, 2]]), key
+        assert torch.equal(value[1], now[key][1]), key
+    train_on()
+    parts.copy_target()
+    for key, value in target().items():
+        assert torch.equal(value, online()[key]), key
 
 
 def test_each_lane_starts_from_its_single_runs_network():
-    parts = build(config(*BATCHED), SEEDS)
-    (stacked,) = parts.nets
+    parts = build(check(config(*LANES)), SEEDS)
     for lane, seed in enumerate(SEEDS):
-        single = build(config(f"seed={seed}"), [seed]).nets[0]
-        own = lane_net(stacked, lane, single)
-        for p_single, p_lane in zip(single.parameters(), own.parameters(), strict=True):
-            assert torch.equal(p_single, p_lane)
+        single = build(check(config(f"seed={seed}")), [seed]).actor
+        own = lane_parameters(parts.actor, lane)
+        for p_single, p_lane in zip(single.parameters(), own, strict=True):
+            assert torch.equal(p_single, p_lane), seed
+    first_layers = [lane_parameters(parts.actor, lane)[0] for lane in range(len(SEEDS))]
+    assert not torch.equal(first_layers[0], first_layers[1])  # each lane its own seed's
 
 
-def policy_of(seeds, eps):
-    nets = []
-    for seed in seeds:
-        torch.manual_seed(seed)
-        nets.append(nn.Sequential(nn.Linear(4, 8), nn.ReLU(), nn.Linear(8, 3)))
-    stacked = stacked_network(nets)
-    eps = torch.tensor(eps, dtype=torch.float32)
-    policy = BatchedEGreedyPolicy(stacked, eps, torch.Generator().manual_seed(0), OneHot(3))
-    return nets, policy
+def exploration(parts) -> EGreedyModule:
+    """The lanes' ``EGreedyModule``, in the collector's policy."""
+    (module,) = [m for m in parts.collector.policy.modules() if isinstance(m, EGreedyModule)]
+    return module
 
 
-def test_batched_policy_acts_greedily_as_each_lane():
-    nets, policy = policy_of(range(5), [0.5] * 5)
-    observation = torch.randn(5, 4, generator=torch.Generator().manual_seed(1))
+def test_lanes_policy_acts_greedily_as_each_lane():
+    """The lanes' policy is TorchRL's QValueActor + EGreedyModule, with one epsilon per lane
+    (``Parts.eps``, which the loop decays, is that tensor); its greedy actions are each lane's
+    single run's network's argmax."""
+    parts = build(check(config(*LANES)), SEEDS)
+    module = exploration(parts)
+    assert module.eps.shape == (len(SEEDS),)
+    torch.testing.assert_close(module.eps, torch.full((len(SEEDS),), 0.8))  # eps_init
+    parts.eps[1] = 0.25
+    assert module.eps.tolist() == pytest.approx([0.8, 0.25, 0.8])
+    singles = [build(check(config(f"seed={seed}")), [seed]).actor for seed in SEEDS]
+    g = torch.Generator().manual_seed(1)
+    disagreements = 0
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        actions = policy(observation)
-    for lane, net in enumerate(nets):
-        actor = QValueActor(net, in_keys=["observation"], spec=OneHot(3))
-        td = actor(TensorDict({"observation": observation[lane]}, []))
-        assert torch.equal(actions[lane], td["action"]), lane
-    assert actions.sum(-1).eq(1).all()
+        for _ in range(64):
+            observation = 2 * torch.randn(len(SEEDS), 4, generator=g)
+            td = TensorDict(observation=observation, batch_size=[len(SEEDS)])
+            actions = parts.collector.policy(td)["action"]
+            assert actions.shape == (len(SEEDS), 2) and actions.sum(-1).eq(1).all()
+            for lane, actor in enumerate(singles):
+                own = actor(TensorDict(observation=observation[lane], batch_size=[]))["action"]
+                assert torch.equal(actions[lane], own), lane
+            # the lanes' networks tell apart: a lane acting by another's would show
+            first = [
+                a(TensorDict(observation=observation[0], batch_size=[]))["action"] for a in singles
+            ]
+            disagreements += len({tuple(a.tolist()) for a in first}) > 1
+    assert disagreements > 0
 
 
-def test_batched_policy_explores_with_each_lanes_epsilon():
+def test_lanes_policy_explores_with_each_lanes_epsilon():
     """Each lane's action frequencies are EGreedyModule's: (1 - eps) on the greedy action plus
-    eps spread uniformly, with that lane's eps (chi-square, one fixed seed)."""
-    eps = [0.0, 0.3, 0.8, 1.0]
-    nets, policy = policy_of(range(4), eps)
+    eps spread uniformly over CartPole's 2 actions, with that lane's eps (chi-square, one fixed
+    seed); the lanes' coins are independent."""
+    seeds, eps = [1, 2, 3, 4], [0.0, 0.3, 0.8, 1.0]
+    parts = build(check(config("seed=[1,2,3,4]")), seeds)
+    parts.eps.copy_(torch.tensor(eps))
+    policy = parts.collector.policy
     observation = torch.randn(4, 4, generator=torch.Generator().manual_seed(1))
+
+    def act() -> torch.Tensor:
+        return policy(TensorDict(observation=observation, batch_size=[4]))["action"].argmax(-1)
+
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        greedy = policy(observation).argmax(-1)
-    draws = 6000
+        greedy = act()
+    torch.manual_seed(0)
+    draws = 4000
     with set_exploration_type(ExplorationType.RANDOM):
-        actions = torch.stack([policy(observation).argmax(-1) for _ in range(draws)])
+        actions = torch.stack([act() for _ in range(draws)])
     for lane, e in enumerate(eps):
-        counts = torch.bincount(actions[:, lane], minlength=3).double()
-        expected = torch.full((3,), e / 3 * draws, dtype=torch.float64)
+        counts = torch.bincount(actions[:, lane], minlength=2).double()
+        expected = torch.full((2,), e / 2 * draws, dtype=torch.float64)
         expected[greedy[lane]] += (1 - e) * draws
         if e == 0.0:
             assert counts[greedy[lane]] == draws
             continue
         assert stats.chisquare(counts, expected).pvalue > 1e-3, (lane, counts, expected)
-    # the lanes' coins are independent draws, not one coin for all
     explored = actions != greedy
     assert 0 < (explored[:, 1] & explored[:, 2]).float().mean() < explored[:, 1].float().mean()
 
 
-def test_batched_evaluations_return_each_lanes_evaluate():
-    """Queued evaluations, run together (several of one lane among them), return what
-    evaluate() returns for each lane's network at its point, with the same episode seeds."""
-    cfg = config(*BATCHED, "eval.episodes=3")
+def test_lanes_evaluations_are_each_lanes_single_evaluation():
+    """``evaluate`` of lanes (every lane's greedy episodes played at once through the stacked
+    actor) returns, for each lane and evaluation number, what a single run's ``evaluate``
+    returns with that lane's network, on the same episode seeds; a subset of lanes in another
+    order gets each its own."""
+    cfg = check(config(*LANES, "eval.episodes=3"))
     parts = build(cfg, SEEDS)
-    (stacked,) = parts.nets
-    queue = parts.evaluations
-    generator = torch.Generator().manual_seed(3)
-    singles = {}
-    for lane, number in [(0, 0), (1, 2), (0, 1), (2, 0)]:
-        with torch.no_grad():  # a network that balances for a while
-            for p in stacked.parameters():
-                p.add_(0.3 * torch.randn(p.shape, generator=generator))
-        queue.add(EvalPoint(lane, 5 * (number + 1), 100, number, 0.5, 0.0))
-        singles[(lane, number)] = lane_net(
-            stacked, lane, make_actor(parts.eval_envs[0][0], [64, 64])[0].module
-        )
-    results = queue.run()
-    assert len(queue) == 0 and [(p.lane, p.number) for p, _ in results] == list(singles)
-    got = {(p.lane, p.number): r for p, r in results}
-    for (lane, number), net in singles.items():
-        env, seeded = parts.eval_envs[lane]
-        expected = evaluate(env, seeded, net, 3, cfg.eval.gamma, number * 3)
-        assert got[(lane, number)] == pytest.approx(expected, rel=1e-12), (lane, number)
-    assert len(set(got.values())) > 1
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():  # networks that balance for a while, and apart
+        for p in parts.actor.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+    numbers = [0, 2, 1]
+    got = evaluate(parts, [0, 1, 2], numbers, cfg.eval.gamma)
+    subset = evaluate(parts, [2, 0], [numbers[2], numbers[0]], cfg.eval.gamma)
+    assert subset == [got[2], got[0]]
+    for lane, seed in enumerate(SEEDS):
+        single = build(check(config(f"seed={seed}", "eval.episodes=3")), [seed])
+        with torch.no_grad():
+            own = lane_parameters(parts.actor, lane)
+            for p_single, p_lane in zip(single.actor.parameters(), own, strict=True):
+                p_single.copy_(p_lane)
+        (expected,) = evaluate(single, [0], [numbers[lane]], cfg.eval.gamma)
+        assert got[lane] == pytest.approx(expected, rel=1e-12), seed
+    assert len(set(got)) > 1
+
+
+@pytest.mark.parametrize("key", ["lanes", "fused"])
+def test_removed_lane_keys_are_refused_in_one_line(key, tmp_path):
+    """``lanes`` and ``fused`` are no longer keys: one line says so, before any work (as an
+    added key, and through Hydra's refusal of an override of an absent key)."""
+    value = {"lanes": "batched", "fused": "false"}[key]
+    with pytest.raises(ConfigError, match=f"^{key} is no longer a config key: ") as refused:
+        train_lanes(config(*LANES, f"+{key}={value}"), tmp_path / "run")
+    assert "\n" not in str(refused.value)
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(HydraException) as composed:
+        config(*LANES, f"{key}={value}")
+    assert str(config_error(composed.value)) == str(refused.value)
 
 
 # -- the batched sampler -----------------------------------------------------------
@@ -487,11 +570,14 @@ def test_batched_priorities_refuse_a_storage_longer_than_the_lane_samplers():
 
 # -- whole jobs -----------------------------------------------------------------------
 
-JOB = [*BATCHED, "episodes=6", "eval.interval=2"]
+JOB = [*LANES, "episodes=6", "eval.interval=2"]
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, monkeypatch):
+def test_a_lanes_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, monkeypatch):
+    """Killed between its first checkpoint and that batch's eval.csv rows: the checkpoint holds
+    the rows, and resume=auto writes them and trains on to the uninterrupted job's eval.csv
+    (lanes in distribution are deterministic on one host: same config, same rows)."""
     args = [*JOB, f"buffer={buffer}", "algo=dqbs"]
     train_lanes(config(*args), tmp_path / "whole")
     interrupt_after_checkpoint(monkeypatch, rundir, 1)
@@ -499,8 +585,7 @@ def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, m
         train_lanes(config(*args), tmp_path / "cut")
     written = [tmp_path / "cut" / f"seed={s}" for s in SEEDS]
     cut_rows = sum(len(returns(d)) for d in written if (d / "eval.csv").exists())
-    # stopped between the first checkpoint and its rows: the checkpoint holds them (its queued
-    # evaluations run), eval.csv not yet
+    # stopped between the first checkpoint and its rows: the checkpoint holds them, eval.csv not
     assert cut_rows == 0 < len(checkpoint_state(tmp_path / "cut", "run")["pending"])
     train_lanes(config(*args, "resume=auto"), tmp_path / "cut")
     for seed in SEEDS:
@@ -508,35 +593,5 @@ def test_a_batched_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, m
         assert returns(tmp_path / "cut" / f"seed={seed}") == whole, seed
         assert [int(r[0]) for r in whole] == [2, 4, 6]
         entries = json.loads((tmp_path / "cut" / f"seed={seed}" / "provenance.json").read_text())
-        assert [e["mode"] for e in entries] == ["batched lanes"] * 2
-
-
-@pytest.mark.parametrize(
-    "override, message",
-    [
-        ("buffer=paper_prioritized", "lanes=batched is invalid with buffer=paper_prioritized"),
-        ("compile=true", "compile=true is invalid with lanes"),
-        ("lanes=fast", "lanes='fast' is invalid: it must be auto, batched or exact"),
-    ],
-)
-def test_batched_lanes_refuse_what_they_cannot_honour(override, message, tmp_path):
-    with pytest.raises(ConfigError, match=message) as refused:
-        train_lanes(config(*BATCHED, override), tmp_path)
-    assert "\n" not in str(refused.value)
-    assert not any(tmp_path.iterdir())  # before any work
-
-
-@pytest.mark.parametrize("buffer", ["random", "prioritized"])
-@pytest.mark.parametrize("algo", ["dqn", "dqbs"])
-def test_batched_jobs_on_the_written_out_steps_are_the_public_paths_bits(algo, buffer, tmp_path):
-    """fused=auto (the written-out steps on the stacked network) and fused=false (the loss
-    modules): the same eval.csv in every lane, so the distribution check of the public path's
-    batched lanes holds for the default's."""
-    args = [*JOB, f"buffer={buffer}", f"algo={algo}"]
-    for fused, written_out in (("auto", True), ("false", False)):
-        step = build(check(config(*args, f"fused={fused}")), SEEDS).gradient_step
-        assert isinstance(step, FusedSteps) is written_out
-        train_lanes(config(*args, f"fused={fused}"), tmp_path / fused)
-    for seed in SEEDS:
-        auto, public = (returns(tmp_path / f / f"seed={seed}") for f in ("auto", "false"))
-        assert auto == public and len(auto) == 3, seed
+        assert [e["mode"] for e in entries] == ["lanes"] * 2
+    assert not (tmp_path / "cut" / "checkpoint").exists()  # complete: nothing to resume

@@ -20,8 +20,9 @@ from torchrl_dqbs.samplers.paper import (
     PaperPrioritizedSampler,
     PaperWeightedSampler,
 )
-from torchrl_dqbs.train.build import make_learner
-from torchrl_dqbs.train.schema import ConfigError, check
+from torchrl_dqbs.train.build import make_losses
+from torchrl_dqbs.train.schema import check
+from torchrl_dqbs.train.steps import gradient_step
 
 
 def paper_buffer(size, backward_steps=1, *, alpha=1.0, seed=0, **kwargs):
@@ -264,13 +265,13 @@ def test_weights_are_the_paper_codes(k, buffer):
 
 
 def test_loss_is_the_paper_codes():
-    """The trainer's Bellman loss on a paper_prioritized sample is the paper code's
-    mean((w * delta) ** 2), delta worked out by hand from the network."""
-    cfg = config("buffer=paper_prioritized", "algo=dqn")
+    """The trainer's gradient step of its Bellman loss on a paper_prioritized sample takes the
+    paper code's mean((w * delta) ** 2), delta worked out by hand from the network."""
+    cfg = check(config("buffer=paper_prioritized", "algo=dqn"))
     torch.manual_seed(0)
     actor = QValueActor(torch.nn.Linear(1, 2), in_keys=["observation"], spec=OneHot(2))
-    bellman, _, _, _ = make_learner(cfg, actor, actor.spec)
-    assert bellman.reduction == "sum"
+    (bellman,) = make_losses(cfg, actor)
+    step = gradient_step(torch.optim.SGD(actor.parameters(), lr=0.0), cfg.buffer.loss_reduction)
     rb = paper_buffer(50, 1, seed=2, alpha=0.5)
     data = episodes([10, 15])
     data["action"] = torch.nn.functional.one_hot(data["action"], 2)
@@ -288,7 +289,7 @@ def test_loss_is_the_paper_codes():
         delta = q - (batch["next", "reward"].reshape(-1) + cfg.gamma * not_done * next_max)
     factors = paper_code_factors(priorities, batch["index"], 0.8, 1, alpha=0.5)
     paper_loss = (factors * delta.double() ** 2).sum()
-    loss = bellman(batch)["loss"]
+    loss = step(bellman, batch)
     torch.testing.assert_close(loss.double(), paper_loss, rtol=1e-5, atol=0)
 
 
@@ -340,10 +341,3 @@ def test_refusals():
     with pytest.raises(ValueError, match="LaneSampler walks each lane's ring order"):
         LaneSampler([PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2) for _ in range(2)])
     LaneSampler([PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=1) for _ in range(2)])
-
-
-def test_compile_is_refused_with_a_one_line_error(tmp_path):
-    with pytest.raises(
-        ConfigError, match=r"^compile=true is invalid with buffer=paper_prioritized"
-    ):
-        check(config("buffer=paper_prioritized", "compile=true"))

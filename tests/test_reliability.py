@@ -59,9 +59,7 @@ def test_checkpoint_from_another_config(tmp_path):
     with pytest.raises(ConfigError, match=r"different config \(lr differ\)"):
         train(config("episodes=2", "resume=true", "lr=1e-4"), tmp_path)
     # settings that do not change the computation may differ
-    # (fused: the same bits either way, so a checkpoint of the default path resumes under
-    # fused=false, the public path)
-    train(config("episodes=2", "resume=true", "fused=false", "progress=true"), tmp_path)
+    train(config("episodes=2", "resume=true", "progress=true", "logger=tensorboard"), tmp_path)
 
 
 def test_unwritable_run_directory(tmp_path):

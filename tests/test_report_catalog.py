@@ -1,4 +1,4 @@
-"""torchrl_dqbs.train.catalog: the env and algorithm facts in conf/, one source for the trainer
+"""torchrl_dqbs.train.report.catalog: the env and algorithm facts in conf/, one source for the trainer
 (through its composed Hydra config) and for the report and stats (by config name)."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from tests.test_report import SEEDS, curve, make_run
-from torchrl_dqbs.train import catalog, report
+from torchrl_dqbs.train import report
+from torchrl_dqbs.train.report import catalog
 
 STEPS_200 = sum(0.999**t for t in range(200))  # by hand
 

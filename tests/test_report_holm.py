@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from tests.test_report import SEEDS, curve, make_run
-from torchrl_dqbs.train import report, stats
-from torchrl_dqbs.train.report import verdicts
+from torchrl_dqbs.train import report
+from torchrl_dqbs.train.report import stats, verdicts
 from torchrl_dqbs.train.report.tables import difference_test, settings_versus, with_holm
 
 

@@ -1,4 +1,4 @@
-"""torchrl_dqbs.train.stats (Agarwal et al. 2021's statistics through rliable) and the report
+"""torchrl_dqbs.train.report.stats (Agarwal et al. 2021's statistics through rliable) and the report
 tables and figure built with them, against numbers computed by hand on tiny made-up data."""
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ pytest.importorskip("rliable")
 from rliable import metrics
 
 from tests.test_report import PNG_MAGIC, SEEDS, curve, make_run
-from torchrl_dqbs.train import catalog, report, stats
+from torchrl_dqbs.train import report
+from torchrl_dqbs.train.report import catalog, stats
 
 REPS = 500  # enough for the checks below, cheap on 2 cores
 #: 200 steps of +1 at gamma 0.999, by hand: CartPole-v0's best return, MountainCar-v0's floor

@@ -217,7 +217,7 @@ def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, m
     """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the
     last checkpoint are dropped on resume and written again."""
     steps = scalar_steps if backend == "csv" else tensorboard_steps
-    args = ["seed=[1,2]", "lanes=exact", "episodes=6", "eval.interval=2", f"logger={backend}"]
+    args = ["seed=[1,2]", "episodes=6", "eval.interval=2", f"logger={backend}"]
     train_lanes(config(*args), tmp_path / "whole")
     monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 1e9)  # the first evaluation's only
     interrupt_at_row(monkeypatch, 4)
@@ -238,7 +238,7 @@ def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
     fit(config(*args, "resume=auto"), tmp_path)
     entries = json.loads((tmp_path / "seed=1" / "provenance.json").read_text())
     assert len(entries) == 2 and entries[0]["from_episode"] == 0 < entries[1]["from_episode"]
-    assert {e["mode"] for e in entries} == {"exact lanes"}
+    assert {e["mode"] for e in entries} == {"lanes"}
     assert entries[0]["torch"] == torch.__version__
     assert entries[0]["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert entries[0]["cpu"] and entries[0]["versions"]["torchrl"]

@@ -38,7 +38,9 @@ def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess
     [
         # refused by the schema's types while Hydra composes
         ("lr=fast", "error: lr='fast' is invalid: it must be a finite number > 0."),
-        ("fused=maybe", "error: fused='maybe' is invalid: it must be true, false or auto."),
+        ("compile=maybe", "error: compile='maybe' is invalid: it must be true or false."),
+        ("fused=true", "error: fused is no longer a config key: the trainer has one gradient"),
+        ("lanes=exact", "error: lanes is no longer a config key: a list of seeds always trains"),
         ("network.num_cells=abc", "error: network.num_cells='abc' is invalid: it must be a non-"),
         ("env=nope", "error: In 'config': Could not find 'env/nope' Available options in 'env':"),
         ("eval.intervall=3", "error: eval.intervall is not a config key (did you mean eval.int"),
@@ -49,6 +51,26 @@ def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess
         ("seed=1e20", "error: seed=1e+20 is invalid: an int, or a list of distinct ints"),
         ("network.num_cells=[0]", "error: network.num_cells=[0] is invalid: it must be a non-"),
         ("batch_size=100001", "error: batch_size=100001 is invalid: it must be <= buffer.size"),
+        (
+            "algo.loss._target_=builtins.dict",
+            "error: algo.loss._target_='builtins.dict' is invalid: the import path of a "
+            "LossModule class (e.g. torchrl.objectives.DQNLoss).",
+        ),
+        (
+            "algo.backward_loss._target_=torchrl.objectives.HardUpdate",
+            "error: algo.backward_loss._target_='torchrl.objectives.HardUpdate' is invalid: the "
+            "import path of a LossModule class",
+        ),
+        (
+            "buffer.sampler._target_=builtins.dict",
+            "error: buffer.sampler._target_='builtins.dict' is invalid: the import path of a "
+            "Sampler class",
+        ),
+        (
+            "network._target_=torchrl.objectives.HardUpdate",
+            "error: network._target_='torchrl.objectives.HardUpdate' is invalid: the import path of "
+            "a network class",
+        ),
     ],
 )
 def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path):
@@ -247,14 +269,3 @@ def test_replication_seeds_are_fresh_and_share_no_episode_seed(experiment):
     assert not {s + offset + i for s in old + new for i in range(1000)} & (
         episodes | {s + i for s in new for i in range(1000)}
     )
-
-
-def test_lanes_auto_runs_batched_lanes_wherever_they_cover_the_job():
-    """The default, lanes=auto: batched lanes for a list of seeds, exact lanes where batched
-    lanes refuse the job (the paper code's buffer), and nothing to choose for one seed."""
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):  # no FAST: the default
-        assert compose("config").lanes == "auto"
-    assert check(config("seed=[1,2]", "lanes=auto")).lanes == "batched"
-    paper = ["buffer=paper_prioritized", "buffer.size=800"]
-    assert check(config("seed=[1,2]", "lanes=auto", *paper)).lanes == "exact"
-    assert check(config("lanes=auto")).lanes == "exact"  # one seed: a single run

@@ -25,22 +25,21 @@ from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
-from torchrl_dqbs.schedule import ALGOS, dqbs_iteration, iteration_batches
+from torchrl_dqbs.schedule import dqbs_iteration, iteration_batches
 from torchrl_dqbs.train import loop
-from torchrl_dqbs.train.build import make_actor, make_env
+from torchrl_dqbs.train.build import build, seeded_env, wrap_env
 from torchrl_dqbs.train.loop import evaluate, train
 from torchrl_dqbs.train.schema import ConfigError, check
-from torchrl_dqbs.train.steps import loss_steps
+from torchrl_dqbs.train.steps import gradient_step
 
 ROOT = Path(__file__).resolve().parents[1]
-# lanes=exact: the lanes tests check that a lane is its single run (batched: tests/test_batched.py)
+ALGOS = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
 FAST = [
     "episodes=4",
     "eval.interval=2",
     "eval.episodes=2",
     "batch_size=12",
     "progress=false",
-    "lanes=exact",
 ]
 
 
@@ -130,27 +129,28 @@ def test_same_seed_same_eval_csv(tmp_path):
 
 @pytest.mark.parametrize("env", ["cartpole", "acrobot", "mountaincar"])
 def test_evaluate_equals_torchrl_greedy_rollout(env):
-    """The direct-gym evaluation returns what TorchRL's greedy rollout of the actor returns."""
-    env, seeded = make_env(config(f"env={env}").env, 11, "cpu")
+    """An evaluation's return is the mean over its episodes of TorchRL's greedy rollout of the
+    actor, each episode seeded as the evaluation's (evaluation n, episode i: n * episodes + i)."""
+    cfg = check(config(f"env={env}", "network.num_cells=[8]", "eval.episodes=2"))
     for net_seed in range(3):
-        torch.manual_seed(net_seed)
-        actor = make_actor(env, [8])
-        net = actor[0].module
+        parts = build(cfg, [net_seed])
+        seeded = seeded_env(cfg.env, net_seed + cfg.eval.seed_offset)
+        oracle_env = wrap_env(seeded, "cpu")
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-            seeded.episode = 4
+            seeded.episode = 4  # evaluation 2 of 2 episodes each
             oracle = []
             for _ in range(2):
-                reward = env.rollout(100_000, actor, break_when_any_done=True)["next", "reward"]
-                reward = reward.reshape(-1).double()
+                rollout = oracle_env.rollout(100_000, parts.actor, break_when_any_done=True)
+                reward = rollout["next", "reward"].reshape(-1).double()
                 oracle.append(
                     float(
                         (reward * 0.999 ** torch.arange(reward.numel(), dtype=torch.float64)).sum()
                     )
                 )
         rng = torch.get_rng_state()
-        assert evaluate(env, seeded, net, 2, 0.999, first_episode=4) == sum(oracle) / 2
+        assert evaluate(parts, [0], [2], 0.999) == [pytest.approx(sum(oracle) / 2, rel=1e-12)]
         assert torch.equal(torch.get_rng_state(), rng)  # evaluation leaves training's RNG alone
-        assert seeded.episode == 6
+        parts.collector.shutdown()
 
 
 def test_backward_steps_1_is_dqn(tmp_path):
@@ -228,16 +228,16 @@ def tabular_q():
     nn.init.zeros_(net.weight)
     spec = OneHot(2)
     actor = QValueActor(TensorDictModule(net, ["observation"], ["action_value"]), spec=spec)
-    bellman = DQNLoss(actor, delay_value=True, action_space=spec)
+    bellman = DQNLoss(actor, delay_value=True, action_space=spec, reduction="none")
     bellman.make_value_estimator(gamma=0.9)
-    sarsa = SARSALoss(actor, action_space=spec)
+    sarsa = SARSALoss(actor, action_space=spec, reduction="none")
     sarsa.make_value_estimator(gamma=0.9)
     return net, bellman, sarsa, torch.optim.SGD(net.parameters(), lr=0.5)
 
 
 def test_chain_rows_are_the_known_transitions():
     rb = chain_mdp_buffer(BackwardSampler(backward_steps=3), episodes=2)
-    batches = list(iteration_batches(rb, "dqbs", 3, 30))
+    batches = list(iteration_batches(rb, 3, 10, chain=True))
     assert [b.shape[0] for b in batches] == [10, 10, 10]
     for j in (1, 2):
         for c in range(10):
@@ -263,7 +263,11 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         )
         rb = chain_mdp_buffer(sampler)
         net, bellman, sarsa, optimizer = tabular_q()
-        dqbs_iteration(rb, name, 3, 90, bellman, sarsa, loss_steps(optimizer))
+        losses = (
+            [bellman] if name == "dqn" else [bellman] + [sarsa if name == "dqbs" else bellman] * 2
+        )
+        rows = 90 // len(losses)
+        dqbs_iteration(rb, losses, rows, gradient_step(optimizer), chain=name != "dqn")
         moved[name] = float(net.weight[0, 0].detach())  # Q(start, its action)
     # one DQN / BackwardDQN iteration cannot reach the start state: its target
     # max Q_target(s1) is still 0; SARSA carries the fresh Q(s2) back two steps
@@ -302,7 +306,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         ("exploration.annealing_frames=0", "exploration.annealing_frames"),
         ("env.id=NoSuchEnv-v0", "env.id"),
         ("logger.backend=stdout", "logger.backend"),
-        # a value of the wrong type (lr=fast, fused=maybe) is refused while Hydra composes:
+        # a value of the wrong type (lr=fast, compile=maybe) is refused while Hydra composes:
         # tests/test_schema.py
     ],
 )

@@ -4,9 +4,9 @@
 # priority is below its own); new transitions get the largest priority stored; importance
 # weights are the paper code's, (N P(i))^-beta over the batch's largest, entering its loss
 # squared and unnormalized: mean((w * delta) ** 2); predecessors for backward chains follow
-# per-transition pointers. See torchrl_dqbs/samplers/paper.py. Not with compile=true;
-# lanes (seed=[...]) only where a run cannot fill the buffer (then the eviction never acts),
-# and with fused=false.
+# per-transition pointers. See torchrl_dqbs/samplers/paper.py. A list of seeds (seed=[...])
+# trains its seeds one by one, each as its single run: the writer acts within one run's storage,
+# which lanes cannot batch.
 name: paper_prioritized
 size: 100000
 alpha: 0.5      # priority exponent (> 0: eviction reads p ** alpha from the sum tree)
@@ -16,14 +16,6 @@ eps: 1e-6       # added to |delta|
 loss_reduction: sum
 sampler:  # chains walk the writer's predecessor pointers
   _target_: torchrl_dqbs.samplers.paper.PaperPrioritizedSampler
-  max_capacity: ${..size}
-  alpha: ${..alpha}
-  beta: 1.0
-  eps: ${..eps}
-# A lane has no writer's pointers to walk: its buffer never fills (lanes check), so they are the
-# ring's order.
-lane_sampler:
-  _target_: torchrl_dqbs.samplers.paper.PaperWeightedSampler
   max_capacity: ${..size}
   alpha: ${..alpha}
   beta: 1.0

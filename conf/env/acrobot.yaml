@@ -6,7 +6,7 @@ episodes: 200
 make:
   _target_: gymnasium.make
   id: ${..id}
-# Facts for the report and torchrl_dqbs.train.stats (torchrl_dqbs/train/catalog.py), not
+# Facts for the report and torchrl_dqbs.train.report.stats (torchrl_dqbs/train/report/catalog.py), not
 # training settings. random_return: a uniformly random policy's evaluation return, mean and
 # 95% percentile-bootstrap CI (scipy, 9999 resamples, seed 0) over its episodes, measured with
 # scripts/random_policy_returns.py --episodes 25 (seeds 227, 222, 1003, 1123; episodes seeded

@@ -1,14 +1,12 @@
 # @package _global_
 # The paper code's prioritized replay (its eviction, weights and loss), reproduced to test whether it
 # explains the paper's DQN results; DQN and DQBS at the 16 seeds of comparison_16_seeds, each
-# cell one job of 16 lanes. Lanes run it without the eviction, which never acts at the paper's
-# settings (Acrobot-v1: 200 episodes x 500 steps <= buffer.size 100000; lanes check it).
+# cell one job whose 16 seeds train one by one (lanes cannot batch this buffer's writer).
 #   python train.py -m +experiment=paper_buffer env=acrobot hydra.launcher.n_jobs=2
 defaults:
   - override /buffer: paper_prioritized
   - override /hydra/launcher: joblib
 resume: auto
-lanes: exact  # batched lanes refuse this buffer: its sampler walks its writer's trajectories
 progress: false
 hydra:
   sweep:

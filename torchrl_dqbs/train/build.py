@@ -1,27 +1,19 @@
 """The build: one path from a config to env, collector, buffer, losses and optimizer.
 
 :func:`build` makes the :class:`Parts` of a job, for one seed or for several as lanes of one
-process (``seed=[...]``), each part from the functions below. A lane is the run its seed would
-be, bit for bit on CPU (``tests/test_lanes.py``), but TorchRL's per-step costs are paid once for
-all lanes:
+process (``seed=[...]``, :mod:`~torchrl_dqbs.train.lanes`), each part from the config's groups:
 
-- one collector steps a gymnasium ``SyncVectorEnv`` of the lanes' envs (each seeding its
-  episodes as a single run's does) with :class:`LaneEGreedyPolicy`;
-- one ``ndim=2`` replay storage, ``[time, lanes]``, takes a step of every lane per ``extend``;
-  a :class:`~torchrl_dqbs.samplers.LaneSampler` draws each lane's rows with that lane's own
-  sampler and generator, so a lane reads the rows its single run would;
-- one batched gradient step over a network of :class:`~torchrl_dqbs.train.steps.LaneLinear`
-  layers, which holds the lanes' own parameters.
-
-Per lane, as in its single run: the network's initialisation (``torch.manual_seed(seed)``), a
-generator for its exploration draws (the global RNG's state after that initialisation, so it
-replays the single run's draws), epsilon, episodes, the target copy at its episode ends, and
-evaluations.
-
-That is exact lanes (``lanes=exact``, the test oracle). Batched lanes (``lanes=batched``, what
-``lanes=auto``, the default, runs wherever it covers the job) keep the per-lane initialisation, epsilon, episodes and target copies, and batch the
-rest across lanes (:mod:`~torchrl_dqbs.train.batched`): a lane is then its single run in
-distribution, not in bits.
+- ``env``: the gymnasium env of each seed (``env.make``), through TorchRL's ``GymWrapper``;
+  lanes step one gymnasium ``SyncVectorEnv`` of their envs;
+- ``network``: the Q-network, ``network._target_`` (TorchRL's ``MLP`` or ``ConvNet``) built
+  with ``in_features`` and ``out_features`` from the env's specs, in TorchRL's ``QValueActor``;
+- ``algo``: the loss module of each gradient step of an iteration (``algo.loss``, and
+  ``algo.backward_loss`` for steps 2..k), each built on the actor by its ``_target_``, and
+  which batches the steps train on (``algo.steps``, ``algo.chain``);
+- ``buffer``: the replay buffer's sampler (``algo.sampler`` where the algorithm names one) and
+  writer;
+- the exploration policy is TorchRL's ``QValueActor`` + ``EGreedyModule``, the target copy
+  TorchRL's ``HardUpdate``, the optimizer ``torch.optim.Adam``.
 
 Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
 library never imports it.
@@ -31,7 +23,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -40,34 +31,19 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 from tensordict import TensorDict
-from tensordict.nn import TensorDictModule, TensorDictSequential
+from tensordict.nn import TensorDictSequential
 from torch import nn
-from torch.nn import functional as F
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
-from torchrl.envs.utils import ExplorationType, exploration_type
-from torchrl.modules import MLP, EGreedyModule, QValueActor
-from torchrl.objectives import DQNLoss, HardUpdate, LossModule
+from torchrl.modules import MLP, ConvNet, EGreedyModule, QValueActor
+from torchrl.objectives import HardUpdate, LossModule
 
-from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
-from torchrl_dqbs.schedule import CHAIN_ALGOS
-from torchrl_dqbs.train import batched as batched_lanes
-from torchrl_dqbs.train.fused import (
-    FusedEGreedyPolicy,
-    FusedSteps,
-    uses_written_out,
-)
-from torchrl_dqbs.train.steps import (
-    greedy_one_hot,
-    lane_loss_steps,
-    lane_network,
-    loss_steps,
-    module_free_forward,
-)
+from torchrl_dqbs.train import lanes as stacked
+from torchrl_dqbs.train.steps import GradientStep, gradient_step
 
 # -- envs ----------------------------------------------------------------------
 
@@ -103,11 +79,6 @@ def wrap_env(env: gym.Env, device) -> GymWrapper:
     # and every tensor is on the CPU all the same.
     on_cpu = torch.device(device).type == "cpu"
     return GymWrapper(env, device=None if on_cpu else device)
-
-
-def make_env(env: DictConfig, seed: int, device) -> tuple[GymWrapper, EpisodeSeeds]:
-    seeded = seeded_env(env, seed)
-    return wrap_env(seeded, device), seeded
 
 
 class ResumableEnv(gym.Wrapper):
@@ -227,7 +198,7 @@ def load_env_state(env: gym.Env, state: list[dict]) -> None:
 
 
 def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[ResumableEnv]]:
-    """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`make_env`
+    """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`seeded_env`
     does.
 
     ``AutoresetMode.DISABLED``: TorchRL resets each lane when its episode ends, as it resets a
@@ -240,98 +211,112 @@ def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[R
     return GymWrapper(envs, device=None), envs.envs
 
 
-# -- networks, policies, losses ---------------------------------------------------
+# -- networks and losses -----------------------------------------------------------
 
 
-def make_actor(env: GymWrapper, num_cells) -> QValueActor:
-    net = MLP(
-        in_features=env.observation_spec["observation"].shape[-1],
-        out_features=env.action_spec.shape[-1],
-        num_cells=list(num_cells),
-        activation_class=nn.ReLU,
-        device=env.device,
-    )
-    return QValueActor(net, in_keys=["observation"], spec=env.action_spec)
-
-
-def make_learner(cfg: DictConfig, actor: QValueActor, action_spec, lanes: bool = False):
-    """The Bellman and SARSA losses on one actor, Adam over it, and the gradient step.
-
-    Where :func:`~torchrl_dqbs.train.fused.uses_written_out` (``fused=auto``, the default, where
-    they cover the run; ``fused=true``) or with ``compile=true``: the written-out steps of
-    :mod:`~torchrl_dqbs.train.fused` (eagerly the public path's bits; compiled, to rounding).
-    Otherwise the public path: the loss modules, ``loss.backward()`` and ``optimizer.step()``
-    (:mod:`~torchrl_dqbs.train.steps`; for ``lanes``, an actor over a
-    :func:`~torchrl_dqbs.train.steps.lane_network`, the losses reduce nothing and each lane's
-    mean is taken there).
-    """
-    written_out = uses_written_out(cfg) or cfg.compile
-    # buffer.loss_reduction: "sum" for the paper code's buffer, whose weights carry its 1 / n
-    run_reduction = cfg.buffer.get("loss_reduction", "mean")
-    reduction = "none" if lanes and not written_out else run_reduction
-    bellman_loss = DQNLoss(actor, delay_value=True, action_space=action_spec, reduction=reduction)
-    bellman_loss.make_value_estimator(gamma=cfg.gamma)
-    sarsa_loss = SARSALoss(actor, delay_value=False, action_space=action_spec, reduction=reduction)
-    sarsa_loss.make_value_estimator(gamma=cfg.gamma)
-    # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
-    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=True)
-    if written_out:
-        gradient_step = FusedSteps(
-            bellman_loss, sarsa_loss, actor[0].module, optimizer, cfg.compile
-        )
-    else:
-        gradient_step = (
-            lane_loss_steps(optimizer, run_reduction) if lanes else loss_steps(optimizer)
-        )
-    return bellman_loss, sarsa_loss, optimizer, gradient_step
-
-
-def make_policy(actor: QValueActor, eps: float, fused: bool = False):
-    """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
-    ``EGreedyModule`` (``exploration.eps.fill_`` sets epsilon).
-
-    ``fused``: the same actions from the same draws without its TensorDict writes
-    (:class:`~torchrl_dqbs.train.fused.FusedEGreedyPolicy`).
-    """
-    exploration = EGreedyModule(
-        actor.spec["action"], eps_init=eps, eps_end=eps, annealing_num_steps=1
-    )
-    if not fused:
-        return TensorDictSequential(actor, exploration), exploration
-    policy = FusedEGreedyPolicy(actor[0].module, exploration)
-    return TensorDictModule(policy, in_keys=actor.in_keys, out_keys=["action"]), exploration
-
-
-class LaneEGreedyPolicy(nn.Module):
-    """Observations ``[lanes, obs]`` -> one-hot actions: each lane's ``TensorDictSequential(QValueActor, EGreedyModule)``.
-
-    Lane ``i`` acts greedily on ``nets[i]`` (through :func:`~torchrl_dqbs.train.steps.module_free_forward`,
-    on one row, as its single run's policy does: the same bits), then draws the
-    epsilon coin and the random action from ``generators[i]``, in ``EGreedyModule``'s order,
-    with ``eps[i]`` (set it in place).
-    """
+class ConvQNetwork(nn.Sequential):
+    """TorchRL's ``ConvNet`` on channels-last image observations ``[..., H, W, C]`` (MinAtar's),
+    then an ``MLP`` head to one value per action: the MinAtar paper's DQN with its defaults
+    (Young and Tian 2019: a 16-channel 3x3 convolution, a 128-unit layer)."""
 
     def __init__(
-        self, nets: list[nn.Module], eps: torch.Tensor, generators: list[torch.Generator], spec
+        self,
+        in_features: int,
+        out_features: int,
+        num_cells=(16,),
+        kernel_sizes=(3,),
+        strides=(1,),
+        head_cells=(128,),
+        device=None,
     ):
-        super().__init__()
-        self.eps, self.generators = eps, generators
-        self.q = [module_free_forward(net) for net in nets]
-        self.actions, self.dtype = spec.shape[-1], spec.dtype
+        super().__init__(
+            ChannelsFirst(),
+            ConvNet(
+                in_features=in_features,
+                num_cells=list(num_cells),
+                kernel_sizes=list(kernel_sizes),
+                strides=list(strides),
+                activation_class=nn.ReLU,
+                device=device,
+            ),
+            MLP(
+                out_features=out_features,
+                num_cells=list(head_cells),
+                activation_class=nn.ReLU,
+                device=device,
+            ),  # in_features: found at the first forward (make_actor makes one)
+        )
 
-    def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        explore = exploration_type() in (ExplorationType.RANDOM, None)
-        actions = []
-        for q, eps, generator, x in zip(self.q, self.eps, self.generators, observation):
-            action = greedy_one_hot(q(x))
-            if explore:
-                coin = torch.rand((), generator=generator) < eps
-                random = F.one_hot(
-                    torch.randint(self.actions, (), generator=generator), self.actions
-                ).to(self.dtype)
-                action = torch.where(coin.unsqueeze(-1), random, action)
-            actions.append(action)
-        return torch.stack(actions)
+
+class ChannelsFirst(nn.Module):
+    """``[..., H, W, C]`` -> ``[..., C, H, W]`` as floats, the layout ``ConvNet`` takes."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x.movedim(-1, -3).to(torch.get_default_dtype())
+
+
+def make_network(cfg: DictConfig, env: GymWrapper) -> nn.Module:
+    """``network._target_`` with ``in_features`` (the observation's last dimension: its size,
+    or an image's channels) and ``out_features`` (one value per action), its lazy layers
+    initialised by one forward of a zero observation."""
+    spec = env.observation_spec["observation"]
+    shape = spec.shape[len(env.batch_size) :]
+    net = instantiate(
+        cfg.network,
+        in_features=shape[-1],
+        out_features=env.action_spec.shape[-1],
+        device=env.device,
+    )
+    with torch.no_grad():
+        net(torch.zeros(shape, dtype=spec.dtype, device=env.device))
+    return net
+
+
+def make_actor(cfg: DictConfig, env: GymWrapper, net: nn.Module | None = None) -> QValueActor:
+    """TorchRL's ``QValueActor`` over ``net`` (default: :func:`make_network`'s)."""
+    spec = env.action_spec[(0,) * len(env.batch_size)] if env.batch_size else env.action_spec
+    net = make_network(cfg, env) if net is None else net
+    return QValueActor(net, in_keys=["observation"], spec=spec)
+
+
+def make_losses(cfg: DictConfig, actor: QValueActor) -> list[LossModule]:
+    """The loss module of each gradient step of an iteration (``algo.steps`` of them): step 0's
+    ``algo.loss``, the others ``algo.backward_loss`` (the same module where that is null), each
+    built on ``actor`` with ``action_space`` and ``reduction="none"``
+    (:func:`~torchrl_dqbs.train.steps.gradient_step` reduces) and TD(0) at ``gamma``."""
+
+    def build_loss(node) -> LossModule:
+        make = instantiate(node, _partial_=True)  # its arguments are objects: call it directly
+        loss = make(actor, action_space=actor.spec["action"], reduction="none")
+        loss.make_value_estimator(gamma=cfg.gamma)
+        return loss
+
+    first = build_loss(cfg.algo.loss)
+    later = first if cfg.algo.backward_loss is None else build_loss(cfg.algo.backward_loss)
+    return [first] + [later] * (cfg.algo.steps - 1)
+
+
+def target_updates(losses: list[LossModule], lanes: bool) -> list[HardUpdate]:
+    """A hard copy at every ``step()`` for each loss module with a target network
+    (``delay_value=True``), one lane at a time for lanes.
+
+    TorchRL 0.14's HardUpdate copies when its counter equals the interval and counts
+    0..interval, so interval=1 would copy every *other* call; 0 copies every call.
+    """
+    unique = list({id(loss): loss for loss in losses}.values())
+    with_target = [loss for loss in unique if getattr(loss, "delay_value", False)]
+    if lanes:
+        return [stacked.LaneHardUpdate(loss) for loss in with_target]
+    return [HardUpdate(loss, value_network_update_interval=0) for loss in with_target]
+
+
+def make_policy(actor: QValueActor, eps: float, lanes: int | None = None):
+    """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
+    ``EGreedyModule``, whose ``eps`` (one per lane for lanes) the loop sets in place."""
+    exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps)
+    if lanes is not None:
+        exploration.eps = torch.full((lanes,), eps)
+    return TensorDictSequential(actor, exploration), exploration
 
 
 def make_collector(env: GymWrapper, policy, frames_per_batch: int = 1) -> Collector:
@@ -355,72 +340,36 @@ def make_collector(env: GymWrapper, policy, frames_per_batch: int = 1) -> Collec
     )
 
 
-def stored_keys(*losses: LossModule) -> set:
+def stored_keys(losses: list[LossModule]) -> set:
     """What the losses and the sampler read; the sampler supplies ``("next", "action")``."""
     keys = {("next", "done")}.union(*(loss.in_keys for loss in losses))
     return keys - {("next", "action")}
 
 
-def make_target_update(bellman_loss: DQNLoss) -> HardUpdate:
-    """A hard copy at every ``step()`` (called at every episode end, or every
-    ``target_update_interval`` iterations).
-
-    TorchRL 0.14's HardUpdate copies when its counter equals the interval and
-    counts 0..interval, so interval=1 would copy every *other* call; 0 copies every call.
-    """
-    return HardUpdate(bellman_loss, value_network_update_interval=0)
-
-
-class LaneHardUpdate(HardUpdate):
-    """TorchRL's ``HardUpdate`` one lane at a time: ``step(lane)`` copies that lane's parameters
-    of a :class:`~torchrl_dqbs.train.steps.LaneLinear` network to its target, as the lane's single run
-    copies its network at each of its episode ends."""
-
-    def __init__(self, loss_module):
-        super().__init__(loss_module, value_network_update_interval=0)
-        self._pairs: dict[int, list] = {}  # lane -> [(source, target)]
-        for key, source in self._sources.items(True, True):
-            if key[-2] in ("weights", "biases"):  # LaneLinear's ParameterLists, one entry per lane
-                target = self._targets.get(("target_" + key[0], *key[1:]))
-                self._pairs.setdefault(int(key[-1]), []).append((source, target))
-
-    def step(self, lane: int) -> None:
-        for source, target in self._pairs[lane]:
-            target.data.copy_(source.data)
-
-
 # -- replay --------------------------------------------------------------------
 
 
-def make_sampler(cfg: DictConfig, lane: bool = False):
-    """``buffer.sampler`` (``buffer.lane_sampler`` for a lane, where the buffer has one),
-    instantiated with the algorithm's chain length: chains for the backward algorithms."""
-    chain_steps = cfg.backward_steps if cfg.algo.name in CHAIN_ALGOS else 1
-    node = cfg.buffer.get("lane_sampler") if lane else None
-    return instantiate(node or cfg.buffer.sampler, backward_steps=chain_steps)
+def make_sampler(cfg: DictConfig):
+    """The algorithm's sampler (``algo.sampler``; null: the buffer's ``buffer.sampler``),
+    instantiated with ``backward_steps``: the iteration's steps for a chain, else 1."""
+    node = cfg.algo.sampler if cfg.algo.sampler is not None else cfg.buffer.sampler
+    return instantiate(node, backward_steps=cfg.algo.steps if cfg.algo.chain else 1)
 
 
-def make_buffer(
-    cfg: DictConfig, seeds: list[int], generator: torch.Generator | None = None
-) -> TensorDictReplayBuffer:
+def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
     """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler (and
     ``buffer.writer``, built with it, where the buffer has one).
 
-    Lanes: one ``[time, lanes]`` storage, each lane sampled by the sampler its single run would
-    use, with the generator its single run's buffer has. ``generator`` (batched lanes): every
-    lane drawn at once from it, priorities included
+    Lanes: one ``[time, lanes]`` storage, every lane drawn at once from one generator, each
+    with the sampler its single run would use, priorities included
     (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`)."""
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     if len(seeds) > 1:
-        samplers = [make_sampler(cfg, lane=True) for _ in seeds]
-        if generator is not None:
-            sampler = BatchedLaneSampler(samplers, generator)
-        else:
-            sampler = LaneSampler(samplers, [torch.Generator().manual_seed(s) for s in seeds])
+        _, generator = stacked.job_generators(seeds, 2)
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
-            sampler=sampler,
+            sampler=BatchedLaneSampler([make_sampler(cfg) for _ in seeds], generator),
             dim_extend=0,
         )
     sampler = make_sampler(cfg)
@@ -436,11 +385,9 @@ def make_buffer(
 def prioritized(rb: TensorDictReplayBuffer) -> bool:
     """Whether ``rb`` draws by priority (every lane's sampler, for lanes)."""
     sampler = rb.sampler
-    return (
-        sampler.prioritized
-        if isinstance(sampler, LaneSampler)
-        else (isinstance(sampler, PrioritizedSampler))
-    )
+    if isinstance(sampler, LaneSampler):
+        return sampler.prioritized
+    return isinstance(sampler, PrioritizedSampler)
 
 
 def make_beta_scheduler(rb: TensorDictReplayBuffer, rate: float) -> LambdaScheduler:
@@ -459,26 +406,27 @@ class Parts:
 
     seeds: list[int]
     train_envs: list[ResumableEnv]  # per lane: its training env (inside the batched one)
-    eval_envs: list[tuple]  # per lane: (GymWrapper, EpisodeSeeds) of make_env
-    nets: list[nn.Module]  # per lane: its Q-network (its parameters train in place); batched
-    # lanes: one, the stacked network of all lanes
+    eval_envs: list[list[EpisodeSeeds]]  # per lane: one env per greedy episode of an evaluation
+    eval_wrapper: GymWrapper  # the evaluation env's specs and conversions
+    actor: QValueActor  # the Q-network (lanes: stacked); its parameters train in place
     eps: torch.Tensor  # per lane: its epsilon (the policy reads it at every step)
-    generators: list[torch.Generator] | None  # lanes: each lane's exploration draws; batched
-    # lanes: one, the job's
-    bellman_loss: DQNLoss
-    sarsa_loss: SARSALoss
-    optimizer: torch.optim.Adam  # over every lane's parameters
-    gradient_step: Callable
-    copy_target: Callable[[int], None]  # the target copy at an episode end of lane i
+    losses: list[LossModule]  # per gradient step of an iteration
+    optimizer: torch.optim.Optimizer
+    gradient_step: GradientStep
+    target_updates: list[HardUpdate]
     rb: TensorDictReplayBuffer
     beta: LambdaScheduler | None  # prioritized replay's importance-sampling exponent
     keys: set
     collector: Collector
-    evaluations: batched_lanes.QueuedEvaluations | None = None  # batched lanes' queue
 
     @property
     def lanes(self) -> bool:
-        return self.generators is not None
+        return len(self.seeds) > 1
+
+    def copy_target(self, lanes: list[int] | None = None) -> None:
+        """The target copy: of every lane, or of ``lanes`` only."""
+        for update in self.target_updates:
+            update.step(lanes) if self.lanes else update.step()
 
     def store(self, data) -> None:
         """One collected batch of every lane into the buffer."""
@@ -490,94 +438,66 @@ class Parts:
     def state_dict(self) -> dict:
         """The learning state as state_dicts and tensors (``torch.load(weights_only=True)``);
         the buffer and the envs are saved apart."""
-        target = self.bellman_loss.target_value_network_params.data
+        targets = [u.loss_module.target_value_network_params.data for u in self.target_updates]
         return {
-            "nets": [net.state_dict() for net in self.nets],
-            "target_params": dict(target.flatten_keys("/").items()),
+            "net": self.actor.state_dict(),
+            "targets": [dict(t.flatten_keys("/").items()) for t in targets],
             "optimizer": self.optimizer.state_dict(),
             "beta_steps": self.beta._step_cnt if self.beta is not None else None,
-            "generators": [g.get_state() for g in self.generators or ()],
             "torch_rng": torch.get_rng_state(),
         }
 
     def load_state_dict(self, state: dict) -> None:
-        for net, net_state in zip(self.nets, state["nets"], strict=True):
-            net.load_state_dict(net_state)
+        self.actor.load_state_dict(state["net"])
         # in place: loading the loss's state dict would unshare its parameters from the network
-        target = TensorDict(state["target_params"], []).unflatten_keys("/")
-        self.bellman_loss.target_value_network_params.data.update_(target)
+        for update, saved in zip(self.target_updates, state["targets"], strict=True):
+            target = TensorDict(saved, []).unflatten_keys("/")
+            update.loss_module.target_value_network_params.data.update_(target)
         self.optimizer.load_state_dict(state["optimizer"])
         if self.beta is not None:
             # LambdaScheduler's state is its step count; its state_dict also holds its lambda
             self.beta.load_state_dict({"_step_cnt": state["beta_steps"]})
-        for generator, generator_state in zip(
-            self.generators or (), state["generators"], strict=True
-        ):
-            generator.set_state(generator_state)
         torch.set_rng_state(state["torch_rng"])
+
+
+def lane_networks(cfg: DictConfig, seeds: list[int], env: GymWrapper) -> list[nn.Module]:
+    """Each seed's network as its single run initialises it, from ``torch.manual_seed(seed)``."""
+    nets = []
+    for seed in seeds:
+        torch.manual_seed(seed)
+        nets.append(make_network(cfg, env))
+    return nets
 
 
 def build(
     cfg: DictConfig, seeds: list[int], env_states: list | None = None, episode: int = 0
 ) -> Parts:
-    """The parts of a job of ``seeds`` (one: a single run), ready to collect: every random draw
-    so far each lane's single run's. ``env_states``: the training envs' states of a checkpoint
-    (:func:`env_state`), which the collector built here starts from; else each training env
-    starts at episode ``episode``. The caller then loads the rest of the checkpoint."""
-    lanes, offset, eps_init = len(seeds) > 1, cfg.eval.seed_offset, cfg.exploration.eps_init
-    batched = lanes and cfg.lanes == "batched"
-    evaluations, sampler_generator = None, None
+    """The parts of a job of ``seeds`` (one: a single run), ready to collect. ``env_states``:
+    the training envs' states of a checkpoint (:func:`env_state`), which the collector built
+    here starts from; else each training env starts at episode ``episode``. The caller then
+    loads the rest of the checkpoint."""
+    offset, eps_init, lanes = cfg.eval.seed_offset, cfg.exploration.eps_init, len(seeds) > 1
+    eval_envs = [
+        [seeded_env(cfg.env, seed + offset) for _ in range(cfg.eval.episodes)] for seed in seeds
+    ]
+    eval_wrapper = wrap_env(seeded_env(cfg.env, seeds[0] + offset), cfg.device)
     if lanes:
-        # per lane, as its single run: the network from torch.manual_seed(seed), then (exact
-        # lanes) a generator that continues the global RNG from there (its exploration draws)
-        eval_envs, nets, generators = [], [], []
-        for seed in seeds:
-            eval_envs.append(make_env(cfg.env, seed + offset, cfg.device))
-            torch.manual_seed(seed)
-            nets.append(make_actor(eval_envs[-1][0], cfg.network.num_cells)[0].module)
-            if not batched:
-                generators.append(torch.Generator())
-                generators[-1].set_state(torch.get_rng_state())
         env, train_envs = make_lane_env(cfg.env, seeds)
-        spec = eval_envs[0][0].action_spec
-        eps = torch.full((len(seeds),), eps_init, dtype=torch.float32)
-        if batched:  # one stacked network, one generator for the policy and one for the sampler
-            net = batched_lanes.stacked_network(nets)
-            policy_generator, sampler_generator = batched_lanes.job_generators(seeds, 2)
-            nets, generators = [net], [policy_generator]
-            lane_policy = batched_lanes.BatchedEGreedyPolicy(
-                net, eps, policy_generator, env.action_spec
-            )
-            evaluations = batched_lanes.QueuedEvaluations(
-                net,
-                eval_envs,
-                lambda lane: seeded_env(cfg.env, seeds[lane] + offset),
-                cfg.eval.episodes,
-                cfg.eval.gamma,
-            )
-        else:
-            net = lane_network(nets)
-            lane_policy = LaneEGreedyPolicy(nets, eps, generators, env.action_spec)
-        actor = QValueActor(net, in_keys=["observation"], spec=spec)
-        policy = TensorDictModule(lane_policy, in_keys=["observation"], out_keys=["action"])
+        net = stacked.stacked_network(lane_networks(cfg, seeds, eval_wrapper))
+        if net is None:
+            raise ValueError(f"network={cfg.network._target_} cannot be stacked into lanes")
+        torch.manual_seed(stacked.job_generators(seeds, 1)[0].initial_seed())  # exploration
     else:  # the global RNG draws the network and then the exploration
         torch.manual_seed(seeds[0])
         train_envs = [ResumableEnv(seeded_env(cfg.env, seeds[0]))]
         env = wrap_env(train_envs[0], cfg.device)
-        eval_envs = [make_env(cfg.env, seeds[0] + offset, cfg.device)]
-        actor, generators, spec = make_actor(env, cfg.network.num_cells), None, env.action_spec
-        nets = [actor[0].module]
-        policy, exploration = make_policy(actor, eps_init, uses_written_out(cfg))
-        eps = exploration.eps.view(1)
-    bellman_loss, sarsa_loss, optimizer, gradient_step = make_learner(cfg, actor, spec, lanes=lanes)
-    if batched:
-        copy_target = batched_lanes.StackedHardUpdate(bellman_loss).step
-    elif lanes:
-        copy_target = LaneHardUpdate(bellman_loss).step
-    else:
-        target_update = make_target_update(bellman_loss)
-        copy_target = lambda lane: target_update.step()  # noqa: E731
-    rb = make_buffer(cfg, seeds, sampler_generator)
+        net = None
+    actor = make_actor(cfg, env if not lanes else eval_wrapper, net)
+    policy, exploration = make_policy(actor, eps_init, len(seeds) if lanes else None)
+    losses = make_losses(cfg, actor)
+    # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=cfg.device == "cpu")
+    rb = make_buffer(cfg, seeds)
     for train_env, state in zip(train_envs, env_states or ()):
         load_env_state(train_env, state)
         train_env.resume()  # the collector's first reset returns the observation it was at
@@ -588,18 +508,16 @@ def build(
         seeds=list(seeds),
         train_envs=train_envs,
         eval_envs=eval_envs,
-        nets=nets,
-        eps=eps,
-        generators=generators,
-        bellman_loss=bellman_loss,
-        sarsa_loss=sarsa_loss,
+        eval_wrapper=eval_wrapper,
+        actor=actor,
+        eps=exploration.eps.view(-1),
+        losses=losses,
         optimizer=optimizer,
-        gradient_step=gradient_step,
-        copy_target=copy_target,
+        gradient_step=gradient_step(optimizer, cfg.buffer.loss_reduction, cfg.compile),
+        target_updates=target_updates(losses, lanes),
         rb=rb,
         beta=(make_beta_scheduler(rb, cfg.buffer.beta) if prioritized(rb) else None),
-        keys=stored_keys(bellman_loss, sarsa_loss),
-        evaluations=evaluations,
+        keys=stored_keys(losses),
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
         collector=make_collector(env, policy, cfg.frames_per_batch),

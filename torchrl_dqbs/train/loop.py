@@ -3,21 +3,20 @@
 Read :func:`train_loop` next to the paper's Algorithm 1: one env step through the collector,
 store it, one DQBS iteration (:func:`~torchrl_dqbs.schedule.dqbs_iteration`), and at every
 episode end the target copy, the epsilon decay, and every ``eval.interval`` episodes an
-evaluation and a row of ``eval.csv``; a checkpoint after the first evaluation, then after an
-evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and (one seed) after the last.
-:func:`train` and :func:`train_lanes` put the schema (:mod:`~torchrl_dqbs.train.schema`), the
-build (:mod:`~torchrl_dqbs.train.build`) and the run directory (:mod:`~torchrl_dqbs.train.rundir`)
-around it.
+evaluation (:func:`evaluate`) and a row of ``eval.csv``; a checkpoint after the first
+evaluation, then after an evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and
+(one seed) after the last. :func:`train` and :func:`train_lanes` put the schema
+(:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and the run
+directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
 
-Lanes (``seed=[227,222,1003,1123]``): each lane is the single run of its seed, bit for bit on
-CPU with ``lanes=exact``, in distribution with ``lanes=batched`` (what ``lanes=auto``, the default,
-runs wherever it covers the job; :mod:`~torchrl_dqbs.train.batched`: its evaluations are queued
-and run together), with its run
-directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml`` and ``eval.csv``,
-which the report reads like any run). A lane that has finished its episodes keeps being stepped
-(its results are final) until the last lane finishes. A lanes job checkpoints in its own
-directory; ``resume=auto`` (or ``true``) continues from it, each lane bit for bit its
-uninterrupted run, and a job without one skips its complete lanes.
+Lanes (``seed=[227,222,1003,1123]``, :mod:`~torchrl_dqbs.train.lanes`): each lane is its seed's
+run in distribution, with its run directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml``
+and ``eval.csv``, which the report reads like any run). A lane that has finished its episodes
+keeps being stepped (its results are final) until the last lane finishes. A lanes job
+checkpoints in its own directory; ``resume=auto`` (or ``true``) continues from it, and a job
+without one skips its complete lanes. A job that lanes cannot batch (a buffer with a writer,
+``buffer=paper_prioritized``; a network that does not stack) trains its seeds one after another
+as single runs, each in its ``seed=<s>/`` directory.
 
 Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
 library never imports it.
@@ -40,19 +39,29 @@ from typing import Any
 import torch
 import yaml
 from omegaconf import DictConfig, OmegaConf
-from torch import nn
-from torchrl.envs import GymWrapper
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
-from torchrl_dqbs.train import batched, rundir
-from torchrl_dqbs.train.batched import EvalPoint, discounted_return
-from torchrl_dqbs.train.build import EpisodeSeeds, Parts, build, env_state
+from torchrl_dqbs.train import rundir
+from torchrl_dqbs.train.build import (
+    Parts,
+    build,
+    env_state,
+    make_network,
+    make_sampler,
+    seeded_env,
+    wrap_env,
+)
+from torchrl_dqbs.train.lanes import stacked_network
 from torchrl_dqbs.train.schema import ConfigError, check, lane_config, lane_seeds
-from torchrl_dqbs.train.steps import greedy_one_hot, module_free_forward
 
 # An interrupted run or lanes job loses at most this much training; a checkpoint costs tens of
 # milliseconds (it is fsynced), too much to write at every evaluation of a short run.
 CHECKPOINT_INTERVAL_S = 30.0
+# A greedy episode longer than this is cut (an env without a step limit).
+MAX_EVAL_STEPS = 100_000
 
 
 class Diverged(RuntimeError):
@@ -86,40 +95,53 @@ def epsilon(cfg: DictConfig, progress: Progress) -> float:
     return e.eps_init + (e.eps_end - e.eps_init) * min(1.0, progress.frames / e.annealing_frames)
 
 
-@torch.no_grad()
-def evaluate(
-    env: GymWrapper,
-    seeded: EpisodeSeeds,
-    net: nn.Module,
-    episodes: int,
-    gamma: float,
-    first_episode: int,
-) -> float:
-    """Mean discounted return of ``episodes`` greedy episodes.
+def discounted_return(rewards: torch.Tensor, gamma: float) -> float:
+    """``sum_t gamma^t r_t`` of one episode's rewards, in float64."""
+    reward = rewards.reshape(-1).double()
+    return float((reward * gamma ** torch.arange(reward.numel(), dtype=torch.float64)).sum())
 
-    Steps the gym env under ``env`` directly: ``env.rollout`` spends about three
-    times as long per step in TensorDict bookkeeping (``benchmarks/bench_train.py``),
-    and greedy episodes need none of it. Observations, rewards and actions still go through
-    ``env``'s own conversions and ``QValueModule``'s greedy rule, and ``net`` through the functions
-    its modules call (:func:`~torchrl_dqbs.train.steps.module_free_forward`), so the returns
-    are those of ``env.rollout(..., QValueActor(net), break_when_any_done=True)``
-    under ``ExplorationType.DETERMINISTIC`` (``tests/test_trainer.py`` checks it).
+
+@torch.no_grad()
+def evaluate(parts: Parts, lanes: list[int], numbers: list[int], gamma: float) -> list[float]:
+    """The mean discounted return of evaluation ``numbers[i]`` of lane ``lanes[i]``, for each i.
+
+    An evaluation is one greedy episode in each of the lane's evaluation envs
+    (``parts.eval_envs[lane]``), seeded by the evaluation's number, so that evaluation ``n`` of
+    a run meets the same starts, resumed or not. Every episode of every evaluation is played at
+    once: one call of the actor (``QValueActor`` under ``ExplorationType.DETERMINISTIC``) per
+    step on ``[episodes, *obs]`` observations (lanes: ``[lanes, episodes, *obs]``), each env
+    stepped until its episode ends; observations, rewards and actions pass through the
+    evaluation env's ``GymWrapper`` conversions.
     """
-    seeded.episode = first_episode  # evaluation i meets the same starts, resumed or not
-    q_values, action_spec = module_free_forward(net), env.action_spec  # a spec lookup costs ~20 us
-    returns = []
-    for _ in range(episodes):
-        observation, _ = seeded.reset()
-        rewards = []
-        for _ in range(batched.MAX_EVAL_STEPS):
-            q = q_values(env.read_obs(observation)["observation"])
-            action = action_spec.to_numpy(greedy_one_hot(q), safe=False)
-            observation, reward, terminated, truncated, _ = seeded.step(action)
-            rewards.append(env.read_reward(reward))
-            if terminated or truncated:
+    wrapper, episodes = parts.eval_wrapper, len(parts.eval_envs[0])
+    spec = wrapper.observation_spec["observation"]
+    observation = torch.zeros((len(parts.seeds), episodes, *spec.shape), dtype=spec.dtype)
+    playing = {}  # (lane, episode) -> its env
+    for lane, number in zip(lanes, numbers):
+        for i, env in enumerate(parts.eval_envs[lane]):
+            env.episode = number * episodes + i
+            observation[lane, i] = wrapper.read_obs(env.reset()[0])["observation"]
+            playing[lane, i] = env
+    rewards = {key: [] for key in playing}
+    x = observation if parts.lanes else observation[0]
+    batch = x.shape[: x.dim() - len(spec.shape)]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(MAX_EVAL_STEPS):
+            action = parts.actor(TensorDict(observation=x, batch_size=batch))["action"]
+            action = action if parts.lanes else action.unsqueeze(0)
+            for (lane, i), env in list(playing.items()):
+                step = env.step(wrapper.action_spec.to_numpy(action[lane, i], safe=False))
+                observation[lane, i] = wrapper.read_obs(step[0])["observation"]
+                rewards[lane, i].append(wrapper.read_reward(step[1]))
+                if step[2] or step[3]:  # terminated or truncated
+                    del playing[lane, i]
+            if not playing:
                 break
-        returns.append(discounted_return(torch.stack(rewards), gamma))
-    return sum(returns) / len(returns)
+    return [
+        sum(discounted_return(torch.stack(rewards[lane, i]), gamma) for i in range(episodes))
+        / episodes
+        for lane in lanes
+    ]
 
 
 @dataclass
@@ -170,63 +192,46 @@ def train_loop(job: Job) -> None:
     (:func:`~torchrl_dqbs.schedule.dqbs_iteration`, every lane's batches at once; 1 by default),
     the target copied every ``target_update_interval`` of them if that is set; and then, for
     each episode end of the batch in time order, the lane's target copy (when no interval is
-    set), its epsilon decay, and every ``eval.interval`` episodes its evaluation, its
-    ``eval.csv`` row, its scalars and the job's checkpoint (when ``job.checkpoint_due``).
-    Batched lanes queue the evaluations (``parts.evaluations``) and run them together when
-    every running lane has one queued, before a checkpoint and at the end; the rows are
-    written then, each lane's in its order, with the episode and frames of its evaluation point.
+    set), its epsilon decay, and every ``eval.interval`` episodes its evaluation; the batch's
+    evaluations run together (:func:`evaluate`: no gradient step comes between them), then
+    their ``eval.csv`` rows, scalars and the job's checkpoint (when ``job.checkpoint_due``).
     """
     cfg, runs, parts = plain_config(job.cfg), job.runs, job.parts
-    lanes, batch_size = len(runs), cfg.batch_size
+    lanes, rows = len(runs), cfg.batch_size // cfg.algo.steps
     frames_per_batch, interval = cfg.frames_per_batch, cfg.target_update_interval
     annealing = cfg.exploration.annealing_frames is not None  # epsilon moves with frames
     bar = _progress_bar(cfg, job.describe, lanes, sum(r.progress.episode for r in runs))
     started = time.perf_counter() - job.wall_s
     frames_at_start = sum(r.progress.frames for r in runs)
     losses = None
-    queue = parts.evaluations
 
-    def record(lane: int) -> None:
-        """Lane ``lane``'s evaluation now (batched lanes: queued, of its network now)."""
-        p = runs[lane].progress
-        loss = (
-            float(losses.reshape(len(losses), -1)[:, lane].mean())
-            if losses is not None
-            else math.nan
-        )
-        point = EvalPoint(lane, p.episode, p.frames, p.evaluations, float(parts.eps[lane]), loss)
-        p.evaluations += 1
-        if queue is None:
-            eval_env, eval_seeded = parts.eval_envs[lane]
-            new = evaluate(
-                eval_env,
-                eval_seeded,
-                parts.nets[lane],
-                cfg.eval.episodes,
-                cfg.eval.gamma,
-                point.number * cfg.eval.episodes,
+    def evaluations(lanes_now: list[int]) -> None:
+        """The evaluations of ``lanes_now``, of their networks now: rows and scalars."""
+        points = []
+        for lane in lanes_now:
+            p = runs[lane].progress
+            loss = (
+                float(losses.reshape(len(losses), -1)[:, lane].mean())
+                if losses is not None
+                else math.nan
             )
-            return write(point, new)
-        queue.add(point)
-        if {i for i, r in enumerate(runs) if r.running} <= queue.waiting():
-            flush()
+            points.append((lane, p.episode, p.frames, float(parts.eps[lane]), loss))
+        numbers = [runs[lane].progress.evaluations for lane in lanes_now]
+        returns = evaluate(parts, lanes_now, numbers, cfg.eval.gamma)
+        for (lane, episode, frames, eps, loss), new in zip(points, returns):
+            runs[lane].progress.evaluations += 1
+            write(lane, episode, frames, eps, loss, new)
 
-    def flush() -> None:
-        """The queued evaluations, run together; their rows and scalars."""
-        for point, new in queue.run() if queue is not None else ():
-            write(point, new)
-
-    def write(point: EvalPoint, new: float) -> None:
+    def write(lane: int, episode: int, frames: int, eps: float, loss: float, new: float) -> None:
         """An evaluation's ``eval.csv`` row and its scalars."""
-        run = runs[point.lane]
-        p = run.progress
+        p = runs[lane].progress
         p.return_smoothed = (
             new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
         )
         p.wall_s = time.perf_counter() - started
         row = {
-            "episode": point.episode,
-            "frames": point.frames,
+            "episode": episode,
+            "frames": frames,
             "return": new,
             "return_smoothed": p.return_smoothed,
             "wall_s": round(p.wall_s, 3),
@@ -235,12 +240,12 @@ def train_loop(job: Job) -> None:
         scalars = {
             "eval/return": new,
             "eval/return_smoothed": p.return_smoothed,
-            "train/epsilon": point.eps,
+            "train/epsilon": eps,
             "train/fps": fps,
-            "train/loss": point.loss,
+            "train/loss": loss,
         }
-        job.pending.append([point.lane, row, scalars])
-        bar.set_postfix(eval=f"{new:.1f}", eps=f"{point.eps:.3f}", fps=f"{fps:.0f}")
+        job.pending.append([lane, row, scalars])
+        bar.set_postfix(eval=f"{new:.1f}", eps=f"{eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
         parts.store(data)
@@ -249,17 +254,11 @@ def train_loop(job: Job) -> None:
             if annealing:
                 parts.eps[lane] = epsilon(cfg, run.progress)
         for _ in range(cfg.updates_per_batch):
-            if len(parts.rb) < batch_size * lanes:
+            if len(parts.rb) < cfg.batch_size * lanes:
                 break
             try:
                 losses = dqbs_iteration(
-                    parts.rb,
-                    cfg.algo.name,
-                    cfg.backward_steps,
-                    batch_size,
-                    parts.bellman_loss,
-                    parts.sarsa_loss,
-                    parts.gradient_step,
+                    parts.rb, parts.losses, rows, parts.gradient_step, chain=cfg.algo.chain
                 )
             except FloatingPointError as err:
                 p = runs[0].progress
@@ -276,9 +275,8 @@ def train_loop(job: Job) -> None:
             if parts.beta is not None:
                 parts.beta.step()
             if interval is not None and job.iterations % interval == 0:
-                for lane in range(lanes):
-                    parts.copy_target(lane)
-        evaluated = set()
+                parts.copy_target()
+        evaluated = []
         # (step, lane) of every episode end, in time order: data is [lanes, frames_per_batch]
         ends = data["next", "done"].reshape(lanes, -1).T.nonzero().tolist()
         for _, lane in ends:
@@ -289,29 +287,27 @@ def train_loop(job: Job) -> None:
             p.iterations = job.iterations
             p.episode += 1
             if interval is None:
-                parts.copy_target(lane)
+                parts.copy_target([lane])
             parts.eps[lane] = epsilon(cfg, p)
             bar.update(1)
             if p.episode % cfg.eval.interval == 0 or p.episode >= cfg.episodes:
-                record(lane)
-                evaluated.add(lane)
+                evaluated.append(lane)
             run.running = p.episode < cfg.episodes
         for lane, run in enumerate(runs):  # a frame budget ends a run at the end of a batch
             if not run.running or not finished(cfg, run.progress.episode, run.progress.frames):
                 continue
             if lane not in evaluated:  # its last evaluation, of the network the batch left
                 run.progress.iterations = job.iterations
-                record(lane)
-                evaluated.add(lane)
+                evaluated.append(lane)
             run.running = False
-        if evaluated and job.checkpoint_due(job):
-            flush()  # a checkpoint holds no queued evaluation
-            job.wall_s = time.perf_counter() - started
-            job.checkpoint(job)
+        if evaluated:
+            evaluations(evaluated)
+            if job.checkpoint_due(job):
+                job.wall_s = time.perf_counter() - started
+                job.checkpoint(job)
         emit(runs, job.pending)
         if not any(r.running for r in runs):
             break
-    flush()
     emit(runs, job.pending)
     parts.collector.shutdown()
     bar.close()
@@ -355,7 +351,7 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
 
     With ``resume=auto`` (or ``true``) a job continues from its checkpoint. Without one,
     ``resume=auto`` skips the lanes whose ``eval.csv`` is complete and trains the others from
-    their start: a lane is its seed's single run whichever lanes train beside it.
+    their start, as a job of those seeds.
     """
     cfg = check(cfg)
     if lane_seeds(cfg) is None:
@@ -389,12 +385,35 @@ def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
     (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
 
 
+def unbatched(cfg: DictConfig) -> str | None:
+    """Why the seeds of ``cfg`` cannot train as batched lanes, or None where they can."""
+    if cfg.buffer.writer is not None:
+        return f"buffer={cfg.buffer.name}'s writer acts within one run's storage"
+    try:  # the samplers it batches: TorchRL's RandomSampler and the chain samplers
+        BatchedLaneSampler([make_sampler(cfg), make_sampler(cfg)], torch.Generator())
+    except ValueError as err:
+        return str(err).rstrip(".")
+    net = make_network(cfg, wrap_env(seeded_env(cfg.env, 0), cfg.device))
+    if stacked_network([net]) is None:
+        return f"network {cfg.network._target_} is not a stack of nn.Linear and nn.ReLU layers"
+    return None
+
+
 def _train_job(cfg: DictConfig, run_dir: Path, seeds: list[int]) -> list[Progress]:
     """One seed (``run_dir`` is its run directory) or lanes (each in ``run_dir/seed=<s>``)."""
     lanes = len(seeds) > 1 or lane_seeds(cfg) is not None
+    why = unbatched(cfg) if lanes else None
     lock = rundir.open_run_dir(run_dir)  # held to the end of this process, or of this job
     try:
-        return _train_locked(cfg, run_dir, seeds, lanes)
+        if why is None:
+            return _train_locked(cfg, run_dir, seeds, lanes)
+        print(f"lanes: {why}; training seeds {seeds} one by one", file=sys.stderr)
+        progress = []
+        for seed in seeds:
+            lane_cfg, lane_dir = lane_config(cfg, seed), run_dir / f"seed={seed}"
+            _write_lane_dir(lane_cfg, lane_dir, run_dir)
+            progress += _train_job(lane_cfg, lane_dir, [seed])
+        return progress
     finally:
         os.close(lock)
 
@@ -472,9 +491,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     for lane, p in enumerate(progress):
         parts.eps[lane] = epsilon(cfg, p)
 
-    mode = (
-        "batched lanes" if parts.evaluations is not None else "exact lanes" if lanes else "single"
-    )
+    mode = "lanes" if lanes else "single"
     runs = []
     for seed, lane_cfg, lane_dir, p, on in zip(seeds, lane_cfgs, lane_dirs, progress, running):
         if lanes:

@@ -119,8 +119,8 @@ def remove_checkpoint(run_dir: Path) -> None:
 
 
 # Settings that do not change what a run computes: a checkpoint may resume under others. The
-# env's and algo's facts for the report (torchrl_dqbs/train/catalog.py) are not settings either.
-_RUN_ONLY_KEYS = ("resume", "progress", "logger", "fused")
+# env's and algo's facts for the report (torchrl_dqbs/train/report/catalog.py) are not settings either.
+_RUN_ONLY_KEYS = ("resume", "progress", "logger")
 _FACT_KEYS = (
     ("env", "random_return"),
     ("env", "best_return"),

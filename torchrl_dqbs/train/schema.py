@@ -36,10 +36,10 @@ from omegaconf.errors import (
     MissingMandatoryValue,
     OmegaConfBaseException,
 )
+from torch import nn
 from torchrl.data import PrioritizedSampler
-
-from torchrl_dqbs.schedule import ALGOS
-from torchrl_dqbs.train.fused import written_out_refusal
+from torchrl.data.replay_buffers import Sampler
+from torchrl.objectives import LossModule
 
 
 class ConfigError(ValueError):
@@ -47,6 +47,12 @@ class ConfigError(ValueError):
 
 
 LOGGERS = ("csv", "tensorboard", "wandb")
+# Keys of earlier trainers, each refused with what replaced it.
+REMOVED_KEYS = {
+    "fused": "the trainer has one gradient step, the loss modules' (compile=true compiles it)",
+    "lanes": "a list of seeds always trains as batched lanes, in distribution; the committed "
+    "results' exact lanes rerun at the commits results/README.md names (docs/training.md)",
+}
 SEEDS = 2**32  # seeds are in [0, SEEDS): derived seeds (seed + eval.seed_offset + episode) are
 # non-negative ints, which gymnasium's reset(seed=) takes at any size, far below torch's 2**64
 SEED_RULE = "an int, or a list of distinct ints (one lane each), in [0, 2**32)"
@@ -89,8 +95,8 @@ def key(range: Range | None = None, choices: tuple = (), note: str = "", default
 
 
 # The groups are open: conf/<group>/*.yaml may hold keys besides these (facts the report reads,
-# a ``_target_``); check() types the ones declared here.
-OPEN_GROUPS = ("env", "algo", "buffer")
+# a ``_target_``'s arguments); check() types the ones declared here.
+OPEN_GROUPS = ("env", "algo", "buffer", "network")
 
 
 @dataclass
@@ -103,7 +109,13 @@ class EnvConfig:
 
 @dataclass
 class AlgoConfig:
-    name: str = key(choices=ALGOS)
+    name: str = MISSING  # a file of conf/algo/: a new algorithm is a new file
+    steps: Count = key(AT_LEAST_1, note="gradient steps per iteration")
+    chain: bool = MISSING  # one chain of `steps` steps, or a fresh batch for each step
+    # _target_ nodes of LossModule classes: step 0's, and steps 1..'s (null: step 0's module)
+    loss: Any = MISSING
+    backward_loss: Any = None
+    sampler: Any = None  # a _target_ node of a Sampler; null: the buffer's
 
 
 @dataclass
@@ -118,7 +130,6 @@ class BufferConfig:
     loss_reduction: str = key(choices=("mean", "sum"), default="mean")
     # _target_ nodes, instantiated by the build with backward_steps (the writer with the sampler)
     sampler: Any = MISSING
-    lane_sampler: Any = None  # a lane's sampler, where it differs from `sampler`
     writer: Any = None
 
 
@@ -130,6 +141,7 @@ class LoggerConfig:
 
 @dataclass
 class NetworkConfig:
+    _target_: str = MISSING  # built with in_features and out_features (train/build.py)
     num_cells: List[int] = key(AT_LEAST_1, note="the hidden layers' widths, at least one")
 
 
@@ -173,8 +185,6 @@ class Config:
     frames: Optional[Count] = key(AT_LEAST_1, note="null: a run is `episodes` long")
     device: str = MISSING  # cpu or cuda[:N]
     resume: TriState = key(choices=TRI_STATE)
-    fused: TriState = key(choices=TRI_STATE)
-    lanes: str = key(choices=("auto", "batched", "exact"), note="how seed=[...] runs")
     compile: bool = MISSING
     network: NetworkConfig = field(default_factory=NetworkConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
@@ -225,6 +235,8 @@ def config_error(err: HydraException | OmegaConfBaseException) -> ConfigError:
         return ConfigError(f"{key} cannot be resolved: {first}.")
     if isinstance(err, (ConfigKeyError, ConfigAttributeError)):  # a key the schema lacks
         parent, _, name = key.rpartition(".")
+        if not parent and name in REMOVED_KEYS:
+            return ConfigError(f"{name} is no longer a config key: {REMOVED_KEYS[name]}.")
         siblings = OmegaConf.select(schema(), parent) if parent else schema()
         keys = list(siblings) if isinstance(siblings, DictConfig) else []  # hydra.*: Hydra's
         near = difflib.get_close_matches(name, keys, n=1)
@@ -295,7 +307,8 @@ def _allowed(hint: Any, meta: dict) -> str:
 def _check_fields(node: DictConfig, cls: type, prefix: str) -> None:
     """Each field of ``node`` against its declaration in ``cls``, ints made of counts."""
     hints = typing.get_type_hints(cls)
-    for f in fields(cls):
+    # the keys before the groups: a group's key may interpolate one (algo.steps: ${backward_steps})
+    for f in sorted(fields(cls), key=lambda f: is_dataclass(hints[f.name])):
         name, hint, meta = f.name, hints[f.name], dict(f.metadata)
         if is_dataclass(hint):
             _check_fields(node[name], hint, f"{prefix}{name}.")
@@ -354,8 +367,8 @@ def _check_rules(cfg: DictConfig) -> None:
     )
     cfg.seed = seeds if lanes else seeds[0]
 
-    k = cfg.backward_steps
-    need(cfg.batch_size >= k, "batch_size", f": it must be >= backward_steps ({k})")
+    k = cfg.algo.steps
+    need(cfg.batch_size >= k, "batch_size", f": it must be >= algo.steps ({k}), its gradient steps")
     need(
         cfg.batch_size <= cfg.buffer.size,
         "batch_size",
@@ -366,18 +379,26 @@ def _check_rules(cfg: DictConfig) -> None:
         "exploration.eps_init",
         f": it must be >= exploration.eps_end ({cfg.exploration.eps_end:g})",
     )
+    for node, base, example in (
+        ("network", nn.Module, "torchrl.modules.MLP"),
+        ("algo.loss", LossModule, "torchrl.objectives.DQNLoss"),
+        ("algo.backward_loss", LossModule, "torchrl_dqbs.objectives.SARSALoss"),
+        ("algo.sampler", Sampler, "torchrl_dqbs.samplers.BackwardSampler"),
+        ("buffer.sampler", Sampler, "torchrl_dqbs.samplers.BackwardSampler"),
+    ):
+        value = OmegaConf.select(cfg, node)
+        if value is None and node in ("algo.backward_loss", "algo.sampler"):
+            continue  # null: step 0's loss module; the buffer's sampler
+        found = target_class(value) if isinstance(value, DictConfig) else None
+        need(
+            found is not None and issubclass(found, base),
+            f"{node}._target_",
+            f": the import path of a {'network' if base is nn.Module else base.__name__} class "
+            f"(e.g. {example})",
+            shown=f"{node}._target_={_show(value.get('_target_') if isinstance(value, DictConfig) else value)}",
+        )
     # a buffer has priorities where its sampler is TorchRL's PrioritizedSampler (or a subclass)
-    target = cfg.buffer.sampler.get("_target_")
-    try:  # importlib, not hydra.utils.get_class: that one logs its own lines on a failure
-        module, _, name = str(target).rpartition(".")
-        sampler = getattr(importlib.import_module(module), name)
-    except Exception:  # whatever importing a user's name raises
-        sampler = None
-    need(
-        isinstance(sampler, type),
-        "buffer.sampler._target_",
-        ": the import path of a sampler class (e.g. torchrl_dqbs.samplers.BackwardSampler)",
-    )
+    sampler = target_class(cfg.algo.sampler if cfg.algo.sampler is not None else cfg.buffer.sampler)
     prioritized = issubclass(sampler, PrioritizedSampler)
     for name in ("alpha", "beta", "eps"):
         need(
@@ -404,43 +425,13 @@ def _check_rules(cfg: DictConfig) -> None:
         ": no CUDA device is available here",
     )
     need(cfg.env.id in gym.registry, "env.id", ": not a registered gymnasium env")
-    if cfg.compile:
-        need(
-            cfg.device == "cpu",
-            "compile",
-            f" with device={cfg.device!r}: the compiled step is built and tested for CPU "
-            "only; use device=cpu or compile=false",
-        )
-        need(
-            cfg.buffer.loss_reduction == "mean",
-            "compile",
-            f" with buffer={cfg.buffer.name}: the compiled step covers mean-reduced losses, "
-            "and that buffer's loss is a weighted sum; use compile=false",
-        )
-    if cfg.fused is True and (why := written_out_refusal(cfg)) is not None:
-        raise ConfigError(f"fused=true is invalid with {why}; use fused=auto or fused=false.")
-    if cfg.lanes == "auto":  # batched where batched lanes cover the job, else exact
-        cfg.lanes = "batched" if lanes and cfg.buffer.loss_reduction == "mean" else "exact"
     if lanes:
         _check_lanes(cfg, need)
 
 
 def _check_lanes(cfg: DictConfig, need: Callable) -> None:
     """What lanes (``seed=[...]``) cannot do."""
-    need(
-        not cfg.compile,
-        "compile",
-        " with lanes (seed=[...]): a lane must be bit for bit its single run, and a "
-        "compiled step rounds differently; use compile=false",
-    )
     need(cfg.device == "cpu", "device", " with lanes (seed=[...]): lanes run on cpu")
-    need(
-        cfg.lanes == "exact" or cfg.buffer.loss_reduction == "mean",
-        "lanes",
-        f" with buffer={cfg.buffer.name}: its sampler walks its writer's trajectories and "
-        "weighs each lane's batch apart; use lanes=exact",
-        shown="lanes=batched",
-    )
     need(
         cfg.logger.backend != "wandb",
         "logger",
@@ -448,31 +439,16 @@ def _check_lanes(cfg: DictConfig, need: Callable) -> None:
         "logger=csv or logger=tensorboard",
         shown="logger=wandb",
     )
-    if cfg.buffer.writer is None:
-        return
-    # Lanes run a buffer without its writer (whose eviction and pointers act
-    # within one run's 1-D storage): exact only where a run cannot fill the buffer, so that
-    # the eviction never acts and the pointers are the ring's order.
-    max_steps = gym.spec(cfg.env.id).max_episode_steps
-    if cfg.frames is not None:
-        longest = cfg.frames
-    elif max_steps is not None:
-        longest = cfg.episodes * max_steps
-    else:
-        longest = None
-    stored = None if longest is None else longest + cfg.frames_per_batch - 1
-    reach = (
-        f"{cfg.env.id} has no episode step limit"
-        if stored is None
-        else f"a run may store {stored} transitions"
-    )
-    need(
-        stored is not None and stored <= cfg.buffer.size,
-        "buffer.size",
-        " with buffer=paper_prioritized and lanes (seed=[...]): lanes do not reproduce the "
-        f"paper code's eviction, so a run must not fill the buffer, and {reach}; raise "
-        "buffer.size or run the seeds one by one",
-    )
+
+
+def target_class(node: DictConfig) -> type | None:
+    """The class a ``_target_`` node names, or None where it names none."""
+    try:  # importlib, not hydra.utils.get_class: that one logs its own lines on a failure
+        module, _, name = str(node.get("_target_")).rpartition(".")
+        found = getattr(importlib.import_module(module), name)
+    except Exception:  # whatever importing a user's name raises
+        return None
+    return found if isinstance(found, type) else None
 
 
 def lane_seeds(cfg: DictConfig) -> list | None:

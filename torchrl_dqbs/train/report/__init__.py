@@ -43,7 +43,7 @@ Outputs (in ``--out``, default ``<first dir>/report``):
   that span several reports (:mod:`.verdicts`);
 - ``runs.csv``: one row per discovered run (status, reason, final, AUC);
 - the statistics of Agarwal et al., "Deep RL at the Edge of the Statistical Precipice"
-  (NeurIPS 2021), through rliable (:mod:`torchrl_dqbs.train.stats`; ``--reps`` bootstrap
+  (NeurIPS 2021), through rliable (:mod:`torchrl_dqbs.train.report.stats`; ``--reps`` bootstrap
   resamples, default 2000, seeded):
 
   - ``cell_stats.csv`` and a ``summary.md`` section: per group and metric (final, AUC) the

@@ -11,7 +11,7 @@ from typing import Any
 
 import pandas as pd
 
-from torchrl_dqbs.train.catalog import CatalogError
+from torchrl_dqbs.train.report.catalog import CatalogError
 
 from .figures import (
     _cells,

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from torchrl_dqbs.train import catalog
+from torchrl_dqbs.train.report import catalog
 
 from .runs import (
     _ALGO_ORDER,
@@ -204,7 +204,7 @@ def plot_performance_profile(
     stratified bootstrap band (rliable's ``create_performance_profile``)."""
     from matplotlib.figure import Figure
 
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     runs = normalized_runs(df, group_by, best)
     extra = runs.attrs["group_by"]

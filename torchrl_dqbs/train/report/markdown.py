@@ -345,7 +345,7 @@ def aggregate_markdown(
     """``aggregate.md``: the normalization constants, the across-env aggregates
     (:func:`aggregate`) and the average probability of improvement
     (:func:`aggregate_improvement`)."""
-    from torchrl_dqbs.train import catalog
+    from torchrl_dqbs.train.report import catalog
 
     extra = agg.attrs.get("group_by", [])
     lines = [

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from torchrl_dqbs.train import catalog
+from torchrl_dqbs.train.report import catalog
 
 #: Config keys (dotted) of the ablations; a sweep "swept" those that vary in a cell.
 #: ``episodes`` is included so that runs of different lengths are never averaged together.

@@ -1,6 +1,6 @@
 """The report's statistics on loaded runs: per-cell summaries with bootstrap CIs, DQBS
 against each baseline, and the rliable statistics (IQM, probability of improvement,
-normalized aggregates across envs; the estimators are in :mod:`torchrl_dqbs.train.stats`)."""
+normalized aggregates across envs; the estimators are in :mod:`torchrl_dqbs.train.report.stats`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from torchrl_dqbs.train import catalog
+from torchrl_dqbs.train.report import catalog
 
 from .runs import (
     _ALGO_ORDER,
@@ -157,10 +157,10 @@ def difference_test(
     n_resamples: int = 9999,
 ) -> tuple[float, float, float]:
     """(ci_low, ci_high, p): :func:`difference_ci` and the two-sided p-value of "the means
-    are equal" from the same resamples (:func:`torchrl_dqbs.train.stats.bootstrap_p_value`),
+    are equal" from the same resamples (:func:`torchrl_dqbs.train.report.stats.bootstrap_p_value`),
     so that p < 1 - ``confidence`` only where that CI excludes 0. Two constant samples: the
     CI is their difference and p is 0, or 1 if they are equal; NaN unless both have 2 values."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     x, y = (np.asarray(v, dtype=float) for v in (a, b))
     if x.size < 2 or y.size < 2:
@@ -271,11 +271,11 @@ def verdict(ci_low: float, ci_high: float) -> str:
 def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
     """The frames (each with ``p_value`` and ``verdict``) as ONE family of comparisons,
     corrected by Holm-Bonferroni: each gains ``p_holm`` (the Holm-adjusted p over the rows of
-    all frames, :func:`torchrl_dqbs.train.stats.holm`) and ``verdict_holm``, its ``verdict``
+    all frames, :func:`torchrl_dqbs.train.report.stats.holm`) and ``verdict_holm``, its ``verdict``
     where ``p_holm < alpha`` and ``not separated`` elsewhere (``-`` without a p-value). With
     alpha = 1 - the CIs' confidence, a raw p below alpha implies a better / worse verdict, so
     correction only ever turns better or worse into not separated."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     sizes = [len(f) for f in frames]
     raw = [q for f in frames if len(f) for q in f["p_value"].to_numpy(float)]
@@ -368,9 +368,9 @@ def cell_statistics(
 ) -> pd.DataFrame:
     """Per group (env, buffer, algo, the swept keys) and metric (final, auc): n_seeds, mean
     and IQM of the complete seeds with their 95% percentile bootstrap CIs over seeds
-    (:func:`torchrl_dqbs.train.stats.interval_estimates`, rliable; one task, so the
+    (:func:`torchrl_dqbs.train.report.stats.interval_estimates`, rliable; one task, so the
     stratified bootstrap is the plain one; NaN for one seed)."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     extra = _resolve_group_by(df, group_by)
     runs = _complete_runs(df, extra)
@@ -439,9 +439,9 @@ def improvement(
     """Probability of improvement per env x buffer and metric: P(a seed of ``algo`` (at each
     swept setting) ends above a seed of each other group of the cell) + 0.5 P(tie), over
     all seed pairs, with its 95% bootstrap CI (each side's seeds resampled independently;
-    :func:`torchrl_dqbs.train.stats.probability_of_improvement_ci`, rliable; NaN unless
+    :func:`torchrl_dqbs.train.report.stats.probability_of_improvement_ci`, rliable; NaN unless
     both sides have 2 seeds)."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     extra = _resolve_group_by(df, group_by)
     rows = []
@@ -562,7 +562,7 @@ def normalized_runs(
 ) -> pd.DataFrame:
     """The complete runs of the usable envs (:func:`normalization`) with ``final_norm`` and
     ``auc_norm``: (return - random) / (best - random)."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     extra = _resolve_group_by(df, group_by)
     runs = _complete_runs(df, extra)
@@ -609,7 +609,7 @@ def aggregate(
     all runs of all envs, with 95% stratified bootstrap CIs (runs resampled within each env;
     rliable). ``n_runs`` seeds per env enter (``n_runs_available`` lists each env's count:
     where they differ each env keeps its first ``n_runs`` seeds in sorted order)."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     runs = normalized_runs(df, group_by, best)
     extra = runs.attrs["group_by"]
@@ -653,7 +653,7 @@ def aggregate_improvement(
     """Across envs, per buffer and metric: P(``algo`` > each other group) averaged over the
     envs both ran (rliable's average probability of improvement), with its 95% stratified
     independent bootstrap CI. Scale-free: the same on raw and normalized returns."""
-    from torchrl_dqbs.train import stats
+    from torchrl_dqbs.train.report import stats
 
     runs = normalized_runs(df, group_by, best)
     extra = runs.attrs["group_by"]

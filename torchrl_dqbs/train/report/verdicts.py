@@ -54,7 +54,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from torchrl_dqbs.train.catalog import CatalogError
+from torchrl_dqbs.train.report.catalog import CatalogError
 
 from .runs import ReportError, _fmt_value, algo_label, env_label, load_runs
 from .tables import (

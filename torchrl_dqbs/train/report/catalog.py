@@ -2,7 +2,7 @@
 ``conf/`` (beside ``train.py``), the files the trainer composes its config from.
 
 The trainer reads them through its composed Hydra config (``cfg.env.id``, ``cfg.env.episodes``,
-``cfg.eval.seed_offset``); the report and :mod:`torchrl_dqbs.train.stats` read them here, by
+``cfg.eval.seed_offset``); the report and :mod:`torchrl_dqbs.train.report.stats` read them here, by
 config name, so that they also serve run directories whose saved config predates a fact:
 
 - ``conf/env/<name>.yaml``: ``id`` (the gymnasium id, also the env's label in tables and
@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 #: The repository's Hydra config directory, beside ``train.py``.
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
 
 
 class CatalogError(ValueError):

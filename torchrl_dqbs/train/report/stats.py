@@ -15,7 +15,7 @@ Statistical Precipice" (NeurIPS 2021), for the report, through their library ``r
   report's verdicts after correction for how many comparisons a family makes;
 - :func:`normalize`: returns scaled so that a uniformly random policy scores 0 and the best
   reachable return 1, with each env's measured ``random_return`` and its ``best_return``
-  (``conf/env/<name>.yaml``, read by :mod:`torchrl_dqbs.train.catalog`);
+  (``conf/env/<name>.yaml``, read by :mod:`torchrl_dqbs.train.report.catalog`);
   :func:`random_policy_returns` measures the former (``scripts/random_policy_returns.py``).
 
 IQM is ``rliable.metrics.aggregate_iqm``, i.e. ``scipy.stats.trim_mean(x, 0.25)`` over all
@@ -72,7 +72,7 @@ def random_policy_returns(
     import gymnasium as gym
 
     from torchrl_dqbs.train.build import EpisodeSeeds
-    from torchrl_dqbs.train.catalog import eval_seed_offset
+    from torchrl_dqbs.train.report.catalog import eval_seed_offset
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # CartPole-v0 is "out of date"
