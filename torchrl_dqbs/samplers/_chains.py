@@ -40,8 +40,9 @@ import numpy as np
 import torch
 from tensordict import is_tensor_collection
 from tensordict.utils import NestedKey
-from torchrl.data.replay_buffers.sample_units import Sequence
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+
+from torchrl_dqbs import _compat
 
 # Rounds of fresh draws for restart anchors before falling back to an exact draw
 # over all transitions that have a predecessor (an O(N) pass, only reached
@@ -206,7 +207,7 @@ class _Trajectories:
         if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
             raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
         if not isinstance(storage, TensorStorage) or not is_tensor_collection(
-            getattr(storage, "_storage", None)
+            _compat.storage_data(storage)
         ):
             raise TypeError(
                 "backward sampling needs a TensorStorage holding a TensorDict "
@@ -215,15 +216,10 @@ class _Trajectories:
             )
 
     def __init__(self, storage: Storage, columns: _Columns, newest: int | None = None):
-        # Private TorchRL members, for want of public ones: storage.shape and
-        # storage._is_full each call len(storage), which goes through torch.compile's
-        # disable wrapper (several us), so the length is read once (_len) and they are
-        # derived as TorchRL does; the TensorDict behind a TensorStorage (_storage) has no
-        # public accessor that returns views of the whole allocation; the write cursor
-        # (_last_cursor_index) and the newest slot it implies (Sequence._newest_index)
-        # are how TorchRL's own Sequence unit finds the write seam.
-        length = storage._len
-        data = storage._storage
+        # The length is read once and the shape and fullness derived from it as TorchRL does
+        # (storage.shape would read it twice more); the seam is found as TorchRL's Sequence finds it.
+        length = _compat.storage_len(storage)
+        data = _compat.storage_data(storage)
         self.ndim = storage.ndim
         lanes = data.batch_size[1 : self.ndim]
         self.lanes = math.prod(lanes)
@@ -232,13 +228,13 @@ class _Trajectories:
         self.size = written * self.lanes  # flat positions wrap modulo this
         full = length == storage.max_size
         if newest is None:
-            if full and storage._last_cursor_index is None:
+            if full and _compat.last_cursor(storage) is None:
                 raise RuntimeError(
                     "cannot locate the write seam of this full storage: it was loaded "
                     "without the sampler's state. Load the whole buffer (rb.loads / "
                     "rb.load_state_dict) so the sampler knows the newest slot."
                 )
-            newest = Sequence._newest_index(storage, written)
+            newest = _compat.newest_slot(storage, written)
         oldest = (newest + 1) % written if full else 0
         # The time slot that nothing follows: the ring slot after it is the oldest.
         self.last = (oldest - 1) % written
@@ -534,7 +530,7 @@ class _ChainSampling:
     def _columns(self, storage: Storage, action_key: NestedKey | None) -> _Columns:
         """The storage's columns, read again only when its TensorDict is another (a load)."""
         _Trajectories.check_storage(storage)
-        data = storage._storage
+        data = _compat.storage_data(storage)
         cached = self._columns_cache.get(action_key)
         if cached is None or cached[0] is not data:
             columns = _Columns(data, storage.ndim, self._end_key_groups, self.traj_key, action_key)

@@ -16,11 +16,11 @@ Library module: imports torch, tensordict, torchrl and numpy only.
 
 from __future__ import annotations
 
-import importlib
-
 import torch
 import torchrl
 from torchrl.data.replay_buffers.samplers import prioritized as _torchrl_prioritized
+
+from torchrl_dqbs import _compat
 
 __all__ = ["require_sum_trees", "sum_trees_available"]
 
@@ -48,10 +48,10 @@ def sum_trees_available() -> bool:
 
 def _load_error() -> ImportError | None:
     """The loader's own error, for the traceback (torchrl discards it)."""
-    # ``torchrl._torchrl`` is private; it is imported here only to recover the reason
-    # the load failed (e.g. an undefined symbol). Detection does not rely on it.
+    # Only to recover why the load failed (e.g. an undefined symbol): detection does not rely
+    # on the private module.
     try:
-        importlib.import_module("torchrl._torchrl")
+        _compat.load_extension()
     except ImportError as err:
         return err
     return None

@@ -13,6 +13,7 @@ import torch
 from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling
 
 __all__ = ["BackwardSampler"]
@@ -124,12 +125,12 @@ class BackwardSampler(_ChainSampling, Sampler):
 
     def _uniform_draw(self, high: int, n: int, device: torch.device) -> torch.Tensor:
         # On the generator's device (the global CPU one without a generator), moved to the data.
-        # _rng: the generator the buffer hands its sampler (Sampler has no public accessor).
+        generator = _compat.rng(self)
         drawn = torch.randint(
             high,
             (n,),
-            generator=self._rng,
-            device=self._rng.device if self._rng is not None else None,
+            generator=generator,
+            device=generator.device if generator is not None else None,
         )
         return drawn.to(device)
 

@@ -13,6 +13,7 @@ from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 from torchrl.data.replay_buffers.samplers import prioritized as _torchrl_prioritized
 from torchrl.data.replay_buffers.storages import Storage
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     _RESTART_ROUNDS,
     _positions,
@@ -129,7 +130,7 @@ class BatchedLaneSampler(LaneSampler):
             raise ValueError("BatchedLaneSampler needs lane samplers of the same settings.")
         self.generator = generator
         if self._priorities:
-            if first._max_priority_within_buffer:
+            if _compat.max_priority_within_buffer(first):
                 raise ValueError(
                     "BatchedLaneSampler sets new transitions to their lane's maximum priority "
                     "so far: pass lane samplers with max_priority_within_buffer=False."
@@ -216,8 +217,7 @@ class BatchedLaneSampler(LaneSampler):
         if len(storage) == 0:
             raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
         lane = torch.arange(self.lanes).repeat_interleave(rows)
-        # Private: the joint storage's time length without len()'s overhead (as LaneSampler)
-        time = self._draw_times(lane, storage._len_along_dim0)
+        time = self._draw_times(lane, _compat.storage_time_len(storage))
         info = {"priority_weight": self._weights(lane, time)} if self._priorities else {}
         return (time, lane), info
 
@@ -292,7 +292,7 @@ class BatchedLaneSampler(LaneSampler):
         each slot's stored |delta| (Algorithm 4) and each lane's maximum priority (1 before any:
         TorchRL's default priority)."""
         first = self.samplers[0]
-        self.slots = first._max_capacity  # Private: TorchRL's PrioritizedSampler has no getter
+        self.slots = first.max_size
         size = self.lanes * self.slots
         # float64 sums: a lane's draw searches the whole tree, offset by the lanes before it
         self._sum_tree = _torchrl_prioritized.SumSegmentTreeFp64(size)
@@ -336,7 +336,7 @@ class BatchedLaneSampler(LaneSampler):
         first = self.samplers[0]
         priority = priority.to(self._max_priority.dtype).cpu()
         self._max_priority.scatter_reduce_(0, lane.cpu(), priority, "amax")
-        value = torch.pow(priority + first._eps, first.alpha)
+        value = torch.pow(priority + _compat.priority_eps(first), first.alpha)
         position = self._tree_positions(lane, time)
         self._sum_tree[position] = value.double()
         self._min_tree[position] = value
@@ -448,12 +448,12 @@ def _priority_settings(sampler: PrioritizedBackwardSampler) -> tuple:
     return (
         sampler._chain_settings,
         sampler.alpha,
-        sampler._eps,
+        _compat.priority_eps(sampler),
         sampler.squared_td_error,
         sampler.dtype,
-        sampler._max_capacity,
+        sampler.max_size,
         sampler.reduction,
-        sampler._max_priority_within_buffer,
+        _compat.max_priority_within_buffer(sampler),
     )
 
 

@@ -14,6 +14,7 @@ from tensordict import is_tensor_collection
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     _ChainSampling,
     _check_batch_size,
@@ -109,7 +110,7 @@ class LaneSampler(Sampler):
         if len(self.generators) != len(self.samplers):
             raise ValueError(f"{len(self.generators)} generators for {len(self.samplers)} lanes.")
         for sampler, generator in zip(self.samplers, self.generators):
-            sampler._rng = generator  # where a buffer's set_rng puts it: there is no public setter
+            _compat.set_rng(sampler, generator)
         self._views, self._viewed = None, None
         if any(getattr(s, "stepwise", False) for s in self.samplers):
             raise ValueError(
@@ -162,7 +163,7 @@ class LaneSampler(Sampler):
 
     def _lane_views(self, storage: Storage) -> list[TensorStorage]:
         """Each lane's column as a storage of its own (views: nothing is copied)."""
-        data = getattr(storage, "_storage", None)
+        data = _compat.storage_data(storage)
         if storage.ndim != 2 or not is_tensor_collection(data) or data.batch_size[1] != self.lanes:
             raise ValueError(
                 f"LaneSampler reads an ndim=2 TensorStorage of [time, {self.lanes}] "
@@ -177,14 +178,12 @@ class LaneSampler(Sampler):
             self._views = []
             for lane, generator in enumerate(self.generators):
                 view = TensorStorage(data[:, lane], device="auto")
-                view._rng = generator  # RandomSampler draws with the storage's generator
+                _compat.set_rng(view, generator)  # RandomSampler draws with the storage's generator
                 self._views.append(view)
             self._viewed = data
-        # Private: a view storage's length is its own counter, which nothing public sets;
-        # _len_along_dim0 is the joint storage's time length without len()'s overhead.
-        length = storage._len_along_dim0
+        length = _compat.storage_time_len(storage)  # a view counts its length itself
         for view in self._views:
-            view._len = length
+            _compat.set_storage_len(view, length)
         return self._views
 
     def _per_lane(self, index) -> Iterator[tuple[Sampler, torch.Tensor]]:
@@ -340,7 +339,7 @@ class LaneSampler(Sampler):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         for sampler, generator in zip(self.samplers, self.generators):
-            sampler._rng = generator  # a pickled sampler drops its generator (TorchRL's rule)
+            _compat.set_rng(sampler, generator)  # a pickled sampler drops it (TorchRL's rule)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(lanes={self.lanes}, sampler={self.samplers[0]!r})"

@@ -58,6 +58,7 @@ from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 from torchrl.data.replay_buffers.writers import Writer
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _first_element,
@@ -85,11 +86,6 @@ PREDECESSOR_ID = ("paper_buffer", "predecessor_id")  # the write_id that slot ha
 SUCCESSOR = ("paper_buffer", "successor")  # slot of the next transition of its episode, or -1
 POINTER_KEYS = (WRITE_ID, PREDECESSOR, PREDECESSOR_ID, SUCCESSOR)
 _POINTERS = object()  # the sampler's cache entry for the pointer columns (beside its action keys')
-
-# Private TorchRL members read here, for want of public ones: PrioritizedSampler's _sum_tree
-# (the stored priorities, transformed: (p + eps) ** alpha), _alpha and _eps (to transform a
-# new transition's priority the same way), TensorStorage._storage (the TensorDict behind
-# the storage, to link a stored transition to its successor in place).
 
 
 class LowestPriorityWriter(Writer):
@@ -184,19 +180,20 @@ class LowestPriorityWriter(Writer):
     def _lowest(self, m: int) -> tuple[torch.Tensor, int]:
         """The ``m`` slots of the lowest priorities, ascending, and how many of them a new
         transition may take (those strictly below its priority)."""
-        sampler, n = self.sampler, len(self._storage)
+        sampler, n = self.sampler, len(_compat.writer_storage(self))
         if self._slots is None or self._slots.numel() != n or self._slots.device != sampler.device:
             self._slots = torch.arange(n, device=sampler.device)
         # O(n), as the paper's argmin: the tree's leaves, (p + eps) ** alpha, are monotone in p
-        values = torch.as_tensor(sampler._sum_tree[self._slots], device=sampler.device)
+        values = torch.as_tensor(_compat.sum_tree(sampler)[self._slots], device=sampler.device)
         if m == 1:
             lowest = values.argmin().reshape(1)  # the first minimum, as numpy's argmin
         else:
             lowest = torch.sort(values, stable=True).indices[:m]
         # the new transition's tree value, computed as PrioritizedSampler.update_priority does
         new = torch.pow(
-            torch.as_tensor(sampler.default_priority, device=sampler.device) + sampler._eps,
-            sampler._alpha,
+            torch.as_tensor(sampler.default_priority, device=sampler.device)
+            + _compat.priority_eps(sampler),
+            sampler.alpha,
         ).to(values.dtype)
         taken = int((values[lowest] < new).sum())  # ascending: a prefix
         return lowest[:taken], taken
@@ -218,9 +215,10 @@ class LowestPriorityWriter(Writer):
         device = data.device or torch.device("cpu")
         ends, trajectories = self._end_flags(data), self._trajectory_ids(data)
         index = torch.full((n,), -1, dtype=torch.long, device=device)
-        start, capacity = 0, self._storage.max_size
+        storage = _compat.writer_storage(self)
+        start, capacity = 0, storage.max_size
         while start < n:
-            length = len(self._storage)
+            length = len(storage)
             if length < capacity:  # fill in order
                 take = min(n - start, capacity - length)
                 slots, kept = torch.arange(length, length + take, device=device), take
@@ -272,9 +270,10 @@ class LowestPriorityWriter(Writer):
         rows.set(PREDECESSOR, predecessor)
         rows.set(PREDECESSOR_ID, predecessor_id)
         rows.set(SUCCESSOR, torch.full((kept,), -1, dtype=torch.long, device=device))
-        self._storage.set(slots, rows)
+        storage = _compat.writer_storage(self)
+        storage.set(slots, rows)
         # Link each predecessor that still holds its write (this write may have overwritten it).
-        stored = self._storage._storage
+        stored = _compat.storage_data(storage)
         write_id, successor = stored.get(WRITE_ID), stored.get(SUCCESSOR)
         linked = predecessor >= 0
         alive = linked.clone()
@@ -288,7 +287,7 @@ class LowestPriorityWriter(Writer):
             self._write_count = 0
 
     def _mark_update_entities(self, index: torch.Tensor) -> None:
-        for entity in self._storage._attached_entities_iter():
+        for entity in _compat.attached_entities(_compat.writer_storage(self)):
             entity.mark_update(index)
 
     def state_dict(self) -> dict[str, Any]:
@@ -422,7 +421,7 @@ class PaperWeightedSampler(PrioritizedBackwardSampler):
         """Each row's factor on its squared TD error in the paper code's loss, ``w ** 2 / n``:
         ``w = (N P(i)) ** -beta`` over its step's largest, ``n`` rows a step (step-major)."""
         values = self._tree_values(rows)
-        probability = values.double() / float(self._query(self._sum_tree, storage))
+        probability = values.double() / float(self._query(_compat.sum_tree(self), storage))
         weight = (len(storage) * probability).pow(-self.beta).reshape(steps, -1)
         weight = weight / weight.amax(-1, keepdim=True)
         return (weight.square() / weight.shape[-1]).reshape(-1).to(values.dtype)
@@ -430,7 +429,8 @@ class PaperWeightedSampler(PrioritizedBackwardSampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(backward_steps={self.backward_steps}, alpha={self.alpha}, "
-            f"beta={self.beta}, eps={self._eps}; the paper code's rule, a reproduction)"
+            f"beta={self.beta}, eps={_compat.priority_eps(self)}; the paper code's rule, "
+            "a reproduction)"
         )
 
 
@@ -502,7 +502,7 @@ class PaperPrioritizedSampler(PaperWeightedSampler):
 
     def _trajectories(self, storage: Storage, action_key=None) -> _PointerTrajectories:
         columns = self._columns(storage, action_key)  # checks the storage, reads the actions
-        data = storage._storage
+        data = _compat.storage_data(storage)
         cached = self._columns_cache.get(_POINTERS)
         if cached is None or cached[0] is not data:
             missing = [key for key in POINTER_KEYS if data.get(key, None) is None]

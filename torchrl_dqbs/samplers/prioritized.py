@@ -16,6 +16,7 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _ChainSampling,
@@ -26,12 +27,6 @@ from torchrl_dqbs.samplers._chains import (
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
-
-# Private members of TorchRL's PrioritizedSampler read here, for want of a public way:
-# _sum_tree / _min_tree (a transition's priority and the minimum, for the weights of rows
-# drawn by the chain rather than by PrioritizedSampler.sample), _max_priority (whether any
-# priority was set yet: default_priority reads 1.0 either way), _rng (the generator the
-# buffer hands its sampler), _eps (in repr).
 
 
 def _check_index(owner: str, index) -> None:
@@ -197,10 +192,12 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         return trajectories.flat(index if isinstance(index, tuple) else (index,))
 
     def _draw_exact(self, trajectories, candidates, n):
-        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64).reshape(-1)
-        if self._rng is not None:
-            weight = weight.to(self._rng.device)
-        drawn = torch.multinomial(weight, n, replacement=True, generator=self._rng)
+        weight = torch.as_tensor(_compat.sum_tree(self)[candidates], dtype=torch.float64)
+        weight = weight.reshape(-1)
+        generator = _compat.rng(self)
+        if generator is not None:
+            weight = weight.to(generator.device)
+        drawn = torch.multinomial(weight, n, replacement=True, generator=generator)
         return drawn.to(candidates.device)
 
     def _stock_sample(self, storage, batch_size):
@@ -212,14 +209,16 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
         """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
-        return torch.pow(self._tree_values(rows) / self._query(self._min_tree, storage), -self.beta)
+        lowest = self._query(_compat.min_tree(self), storage)
+        return torch.pow(self._tree_values(rows) / lowest, -self.beta)
 
     def _tree_values(self, rows: torch.Tensor) -> torch.Tensor:
         """The sum tree's values, ``(p + eps) ** alpha``, of flat positions."""
+        tree = _compat.sum_tree(self)
         host = _host(rows) if self.device.type == "cpu" else None
         if host is not None:  # a CPU tree reads numpy positions at a fraction of a tensor's cost
-            return torch.from_numpy(self._sum_tree[host.reshape(-1)])
-        return torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
+            return torch.from_numpy(tree[host.reshape(-1)])
+        return torch.as_tensor(tree[rows.to(self.device)], device=self.device).reshape(-1)
 
     def _query(self, tree, storage: Storage):
         """``tree``'s reduction (the sum, or the minimum) over the stored transitions."""
@@ -232,9 +231,9 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def _check_capacity(self, storage: Storage) -> None:
         """Chains reach every slot of the storage, so the trees must have one per slot."""
-        if storage.max_size > self._max_capacity:
+        if storage.max_size > self.max_size:
             raise ValueError(
-                f"{type(self).__name__}(max_capacity={self._max_capacity}) over a storage of "
+                f"{type(self).__name__}(max_capacity={self.max_size}) over a storage of "
                 f"max_size={storage.max_size}: with backward_steps > 1 max_capacity must be >= "
                 f"the storage's max_size; pass max_capacity={storage.max_size}."
             )
@@ -350,7 +349,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         this sampler yet. They are set as TorchRL's PrioritizedSampler sets them."""
         return (
             self._newest is None
-            and self._max_priority[0] is None
+            and _compat.max_priority(self) is None
             and storage is not None
             and torch.as_tensor(index).numel() == len(storage) > 0
         )
@@ -422,5 +421,5 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(backward_steps={self.backward_steps}, "
-            f"alpha={self.alpha}, beta={self.beta}, eps={self._eps})"
+            f"alpha={self.alpha}, beta={self.beta}, eps={_compat.priority_eps(self)})"
         )
