@@ -349,6 +349,19 @@ def test_keys_and_set_keys():
     assert "prio" in data.keys() and "td_error" not in data.keys()
 
 
+def test_set_keys_after_the_estimator_reaches_it():
+    # The estimator is built first: the new reward and terminated keys must reach it.
+    loss_mod = make_loss()
+    loss_mod.set_keys(reward="r", terminated="term")
+    data = make_data()
+    data.rename_key_(("next", "reward"), ("next", "r"))
+    data.rename_key_(("next", "terminated"), ("next", "term"))
+    out = loss_mod(data)["loss"]
+    q_sa, target, _ = hand_terms()
+    torch.testing.assert_close(out, ((q_sa - target) ** 2).mean().detach())
+    assert ("next", "r") in loss_mod.in_keys and ("next", "reward") not in loss_mod.in_keys
+
+
 def test_kwargs_call_without_tensordict():
     loss_mod = make_loss(space="categorical")
     out = loss_mod(

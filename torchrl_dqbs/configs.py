@@ -36,9 +36,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from omegaconf import MISSING
-from torchrl.trainers.algorithms.configs.common import _normalize_hydra_key
 from torchrl.trainers.algorithms.configs.data import SamplerConfig
 from torchrl.trainers.algorithms.configs.objectives import DQNLossConfig, LossConfig
+
+from torchrl_dqbs import _compat
 
 __all__ = [
     "BackwardSamplerConfig",
@@ -106,7 +107,7 @@ def _make_loss(loss_class, kwargs, key_names=_LOSS_KEYS):
     for key in key_names:
         value = kwargs.pop(key, None)
         if value is not None:
-            tensor_keys[key.removesuffix("_key")] = _normalize_hydra_key(value)
+            tensor_keys[key.removesuffix("_key")] = _compat.normalize_hydra_key(value)
     gamma = kwargs.pop("gamma", None)
     value_network = kwargs.get("value_network")
     if value_network is not None and hasattr(value_network, "_target_"):

@@ -14,24 +14,20 @@ from tensordict.nn import TensorDictModule, dispatch
 from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data.tensor_specs import TensorSpec
-from torchrl.data.utils import _find_action_space
 from torchrl.envs.utils import step_mdp
 from torchrl.modules.tensordict_module.actors import QValueActor
 from torchrl.modules.tensordict_module.common import ensure_tensordict_compatible
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import (
-    _GAMMA_LMBDA_DEPREC_ERROR,
-    ValueEstimators,
-    dispatch_value_estimator,
-    distance_loss,
-)
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import ValueEstimatorBase
+
+from torchrl_dqbs import _compat
 
 __all__ = ["SARSALoss", "sarsa_loss"]
 
 _LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 _REDUCTIONS = ("none", "mean", "sum")
-# Canonical names, as returned by torchrl's _find_action_space.
+# Canonical names, as returned by torchrl's action-space lookup (_compat.find_action_space).
 _ACTION_SPACES = ("one_hot", "categorical")
 
 
@@ -202,7 +198,7 @@ class SARSALoss(LossModule):
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
         if gamma is not None:
-            raise TypeError(_GAMMA_LMBDA_DEPREC_ERROR)
+            raise TypeError(_compat.GAMMA_DEPRECATION_ERROR)
         if reduction is None:
             reduction = "mean"
         if loss_function not in _LOSS_FUNCTIONS:
@@ -257,25 +253,13 @@ class SARSALoss(LossModule):
                 stacklevel=2,
             )
             action_space = "one-hot"
-        self.action_space = _find_action_space(action_space)
+        self.action_space = _compat.find_action_space(action_space)
         if self.action_space not in _ACTION_SPACES:
             raise ValueError(
                 "SARSALoss supports the action spaces 'one-hot' and 'categorical', "
                 f"got {self.action_space!r}."
             )
         self.reduction = reduction
-
-    def _forward_value_estimator_keys(self, **kwargs) -> None:
-        if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                advantage=self.tensor_keys.advantage,
-                value_target=self.tensor_keys.value_target,
-                value=self.tensor_keys.value,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
-        self._set_in_keys()
 
     def _set_in_keys(self):
         keys = [
@@ -423,9 +407,10 @@ def sarsa_loss(
                 f"{tuple(weights.shape)}, expected {tuple(value.shape)}."
             )
         weights = weights.to(value.dtype)
-    td_out = TensorDict(loss=loss._reduce_loss(value, tensordict=tensordict, weights=weights))
+    td_out = TensorDict(loss=_compat.reduce_loss(loss, value, tensordict, weights))
 
-    loss._clear_weakrefs(
+    _compat.clear_weakrefs(
+        loss,
         tensordict,
         td_out,
         "value_network_params",
