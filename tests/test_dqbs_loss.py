@@ -175,6 +175,27 @@ def test_mixed_batch_raises():
         loss(batch)
 
 
+@pytest.mark.parametrize("steps", [[-1] * 12, [0, -1] * 6, [1, -2] * 6])
+def test_negative_backward_step_is_refused(steps):
+    # -1 counted as a Bellman row: a batch of them trained as DQN without a word
+    actor, spec = make_actor("one-hot")
+    loss = DQBSLoss(actor, action_space=spec)
+    with pytest.raises(ValueError, match="'backward_step' holds -[12]") as refused:
+        loss(make_batch(spec, step=torch.tensor(steps)))
+    assert "\n" not in str(refused.value)
+
+
+def test_unknown_loss_function_is_refused_at_construction():
+    actor, spec = make_actor("one-hot")
+    with pytest.raises(ValueError, match=r"loss_function='l3'.*'l2', 'l1', 'smooth_l1'") as refused:
+        DQBSLoss(actor, action_space=spec, loss_function="l3")
+    assert "\n" not in str(refused.value)
+    for loss_function in ("l2", "l1", "smooth_l1"):
+        assert DQBSLoss(actor, action_space=spec, loss_function=loss_function).loss_function == (
+            loss_function
+        )
+
+
 def test_backward_batch_without_next_action_raises():
     actor, spec = make_actor("one-hot")
     loss = DQBSLoss(actor, action_space=spec)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import doctest
+import re
 import warnings
 
 import pytest
@@ -421,6 +422,39 @@ def test_bad_constructor_arguments():
         make_loss(reduction="max")
     with pytest.raises(ValueError, match="one-hot"):
         SARSALoss(make_linear(), action_space="binary")
+
+
+@pytest.mark.parametrize("key", ["action", ("next", "action")])
+@pytest.mark.parametrize("row", [[1, 1, 1], [0, 0, 0], [0.5, 0.5, 0.0], [2.0, 0.0, 0.0]])
+def test_one_hot_action_that_is_not_one_hot_is_refused(key, row):
+    # Each would weigh several (or no) action values into Q(s, a) without a word.
+    data = make_data()
+    data[key] = data[key].float()
+    data[key][1] = torch.tensor(row, dtype=torch.float32)
+    message = rf"{re.escape(repr(key))} has a row that is not one-hot"
+    with pytest.raises(ValueError, match=message) as refused:
+        make_loss()(data)
+    assert "\n" not in str(refused.value)
+
+
+def test_empty_batch_is_refused():
+    data = make_data()[:0]
+    with pytest.raises(ValueError, match="empty batch") as refused:
+        make_loss()(data)
+    assert "\n" not in str(refused.value)
+
+
+@pytest.mark.parametrize("reduction", ["mean", "sum"])
+def test_priority_weights_summing_to_zero_are_refused(reduction):
+    data = make_data(priority_weight=torch.zeros(3))
+    with pytest.raises(ValueError, match="'priority_weight' sums to 0") as refused:
+        make_loss(reduction=reduction)(data)
+    assert "\n" not in str(refused.value)
+    # one positive weight is a weighted mean of that row alone
+    w = torch.tensor([0.0, 2.0, 0.0])
+    out = make_loss()(make_data(priority_weight=w))["loss"]
+    q_sa, target, _ = hand_terms()
+    torch.testing.assert_close(out, ((q_sa - target)[1] ** 2).detach())
 
 
 def test_docstring_examples_run():

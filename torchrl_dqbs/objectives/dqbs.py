@@ -7,13 +7,19 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import dispatch
 from tensordict.utils import NestedKey
 from torchrl.objectives import DQNLoss
 from torchrl.objectives.utils import ValueEstimators
 
-from torchrl_dqbs.objectives.sarsa import _check_gamma, _key_str, sarsa_loss
+from torchrl_dqbs.objectives.sarsa import (
+    _check_gamma,
+    _check_loss_function,
+    _key_str,
+    sarsa_loss,
+)
 
 __all__ = ["DQBSLoss"]
 
@@ -43,6 +49,7 @@ class DQBSLoss(DQNLoss):
       only used by the Bellman step);
     - a batch that mixes both raises a :class:`ValueError`: sample one step per
       call with ``stepwise=True``;
+    - a row with a negative ``"backward_step"`` raises a :class:`ValueError`;
     - a batch without ``"backward_step"`` raises a :class:`ValueError`: it does not come
       from a chain sampler (e.g. TorchRL's ``RandomSampler``, a Hydra config whose
       ``replay_buffer.sampler`` is null, a plain ``ReplayBuffer``), and training on it
@@ -131,6 +138,11 @@ class DQBSLoss(DQNLoss):
     # A multi-step estimator would treat the batch as a trajectory; it is not one.
     SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
 
+    def __init__(self, value_network, *, loss_function: str = "l2", **kwargs) -> None:
+        # DQNLoss takes any loss_function, and its forward pass fails on an unknown one
+        _check_loss_function(type(self).__name__, loss_function)
+        super().__init__(value_network, loss_function=loss_function, **kwargs)
+
     def make_value_estimator(self, value_type=None, **hyperparams):
         _check_gamma(type(self).__name__, hyperparams)
         return super().make_value_estimator(value_type, **hyperparams)
@@ -148,7 +160,12 @@ class DQBSLoss(DQNLoss):
         if step.numel() == 0:
             return False
         # One host sync per batch.
-        backward = int((step > 0).sum())
+        backward, negative = torch.stack([(step > 0).sum(), (step < 0).sum()]).tolist()
+        if negative:
+            raise ValueError(
+                f"DQBSLoss: {_key_str(self.tensor_keys.backward_step)} holds {int(step.min())} "
+                f"({negative} rows): a row's step in its chain is 0 (Bellman) or more (SARSA)."
+            )
         if backward == 0:
             return False
         if backward == step.numel():

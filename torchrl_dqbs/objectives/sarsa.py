@@ -38,6 +38,15 @@ def _check_gamma(owner: str, hyperparams: dict) -> None:
         raise ValueError(f"{owner}: gamma must be in (0, 1], got gamma={gamma}.")
 
 
+def _check_loss_function(owner: str, loss_function: str) -> None:
+    """Refuses a loss function TorchRL's distance_loss would refuse only in the forward pass."""
+    if loss_function not in _LOSS_FUNCTIONS:
+        raise ValueError(
+            f"{owner}: unknown loss_function={loss_function!r}; "
+            f"allowed values are {', '.join(map(repr, _LOSS_FUNCTIONS))}."
+        )
+
+
 def _key_str(key: NestedKey) -> str:
     return repr(key if isinstance(key, str) else tuple(key))
 
@@ -201,11 +210,7 @@ class SARSALoss(LossModule):
             raise TypeError(_compat.GAMMA_DEPRECATION_ERROR)
         if reduction is None:
             reduction = "mean"
-        if loss_function not in _LOSS_FUNCTIONS:
-            raise ValueError(
-                f"SARSALoss: unknown loss_function={loss_function!r}; "
-                f"allowed values are {', '.join(map(repr, _LOSS_FUNCTIONS))}."
-            )
+        _check_loss_function("SARSALoss", loss_function)
         if reduction not in _REDUCTIONS:
             raise ValueError(
                 f"SARSALoss: unknown reduction={reduction!r}; "
@@ -363,6 +368,16 @@ def sarsa_loss(
             f"{tuple(next_action.shape)} but {_key_str(action_key)} has shape "
             f"{tuple(action.shape)}; they must match."
         )
+    if not action.numel():
+        raise ValueError(
+            f"{name}: empty batch: {_key_str(action_key)} has shape {tuple(action.shape)}, "
+            "and a batch of no rows has no loss (its mean is NaN)."
+        )
+    weight_key = loss.tensor_keys.priority_weight
+    weights = None
+    if loss.use_prioritized_weights in (True, "auto"):
+        weights = tensordict.get(weight_key, default=None)
+    _check_values(loss, action, next_action, weights)
 
     # The actor overwrites "action" with its greedy choice, hence the copy
     # and reading both actions from the original tensordict.
@@ -392,18 +407,13 @@ def sarsa_loss(
     tensordict.set(loss.tensor_keys.priority, priority_tensor, inplace=True)
 
     value = distance_loss(pred_val_index, target_value, loss.loss_function)
-    weights = None
-    if loss.use_prioritized_weights in (
-        True,
-        "auto",
-    ) and loss.tensor_keys.priority_weight in tensordict.keys(True):
-        weights = tensordict.get(loss.tensor_keys.priority_weight)
+    if weights is not None:
         # Accept [*batch, 1] weights as well as the samplers' [*batch].
         if weights.shape == (*value.shape, 1):
             weights = weights.squeeze(-1)
         if weights.shape != value.shape:
             raise ValueError(
-                f"{name}: {_key_str(loss.tensor_keys.priority_weight)} has shape "
+                f"{name}: {_key_str(weight_key)} has shape "
                 f"{tuple(weights.shape)}, expected {tuple(value.shape)}."
             )
         weights = weights.to(value.dtype)
@@ -417,6 +427,40 @@ def sarsa_loss(
         "target_value_network_params",
     )
     return td_out
+
+
+def _check_values(
+    loss: LossModule,
+    action: torch.Tensor,
+    next_action: torch.Tensor,
+    weights: torch.Tensor | None,
+) -> None:
+    """Refuses one-hot actions with a row that is not one-hot (Q(s, a) would sum several action
+    values, or none) and importance weights without a positive sum (the weighted mean divides
+    by it): two reductions, each read on the host (cheaper on the CPU than a third op)."""
+    name = type(loss).__name__
+    if loss.action_space == "one_hot" and not _one_hot(torch.stack([action, next_action])):
+        action_key = loss.tensor_keys.action
+        for key, value in ((action_key, action), (("next", action_key), next_action)):
+            if not _one_hot(value):
+                raise ValueError(
+                    f"{name}: {_key_str(key)} has a row that is not one-hot (shape "
+                    f"{tuple(value.shape)}): a one-hot action holds a single 1 per row, zeros "
+                    "elsewhere."
+                )
+    if weights is not None and (total := float(weights.sum())) <= 0:
+        raise ValueError(
+            f"{name}: {_key_str(loss.tensor_keys.priority_weight)} sums to {total:g} over the "
+            "batch; importance weights need a positive sum (the weighted mean divides by it)."
+        )
+
+
+def _one_hot(action: torch.Tensor) -> bool:
+    """Whether every row (the last dimension) of ``action`` is one-hot."""
+    ones = action.sum(-1) == 1
+    if action.dtype != torch.bool:  # a single nonzero entry, so that entry is 1
+        ones &= action.count_nonzero(-1) == 1
+    return bool(ones.all())
 
 
 def _chosen_value(
