@@ -13,6 +13,7 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, RandomSampler, TensorDictReplayBuffer
 
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 
 LANES, CAPACITY = 3, 40
 
@@ -129,3 +130,41 @@ def test_dumps_loads_round_trip(tmp_path):
     loaded.sampler.load_state_dict(state)  # ... which carries the generators too
     loaded.sample(6 * LANES)
     assert torch.equal(loaded.sample(6 * LANES)["index"], expected)
+
+
+def lane_samplers(kind: str, n: int) -> list:
+    if kind == "prioritized":  # max_capacity: the time slots of a 60-slot storage over 2 lanes
+        return [PrioritizedBackwardSampler(30, alpha=0.7, beta=0.4) for _ in range(n)]
+    return [make_sampler(kind) for _ in range(n)]
+
+
+@pytest.mark.parametrize("n", [2, 4])
+@pytest.mark.parametrize("kind", ["random", "backward", "prioritized"])
+@pytest.mark.parametrize("sampler_class", [LaneSampler, BatchedLaneSampler])
+def test_a_storage_of_other_lanes_is_refused(sampler_class, kind, n):
+    # BatchedLaneSampler: 2 uniform lanes over 3 never drew lane 2, chains of 2 or 4 lanes
+    # returned 36 rows for 24 or 48
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(20 * LANES, ndim=2),
+        sampler=sampler_class(lane_samplers(kind, n)),
+        dim_extend=0,
+    )
+    message = rf"ndim=2 TensorStorage of \[time, {n}\] .*batch size \(20, 3\)"
+    with pytest.raises(ValueError, match=message) as refused:  # at the first write
+        rb.extend(TensorDict({"action": torch.zeros(20, LANES)}, batch_size=[20, LANES]))
+    assert "\n" not in str(refused.value)
+    with pytest.raises(ValueError, match=message):
+        rb.sample(n * 6)
+
+
+@pytest.mark.parametrize("kind", ["random", "backward", "prioritized"])
+@pytest.mark.parametrize("sampler_class", [LaneSampler, BatchedLaneSampler])
+def test_an_ndim1_storage_is_refused(sampler_class, kind):
+    # BatchedLaneSampler: "not enough values to unpack (expected 2, got 1)"
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(60), sampler=sampler_class(lane_samplers(kind, LANES))
+    )
+    with pytest.raises(ValueError, match=r"ndim=2 TensorStorage of \[time, 3\].*got ndim=1"):
+        rb.extend(TensorDict({"action": torch.arange(20)}, [20]))
+    with pytest.raises(ValueError, match=r"ndim=2 TensorStorage of \[time, 3\].*got ndim=1"):
+        rb.sample(9)

@@ -156,6 +156,8 @@ class BatchedLaneSampler(LaneSampler):
         self.samplers[0].extend(time[lane == 0])
 
     def mark_update(self, index, *, storage: Storage | None = None) -> None:
+        if storage is not None:  # at the first write, before any of it is recorded
+            self._check_storage(storage)
         if self._priorities:  # new transitions: their lane's maximum priority
             if storage is not None:  # before a slot past max_capacity reaches another lane's
                 self._check_slots(storage)
@@ -205,6 +207,9 @@ class BatchedLaneSampler(LaneSampler):
                 f"batch_size ({batch_size}) must be a multiple of the lanes ({self.lanes})."
             )
         rows = batch_size // self.lanes
+        if len(storage) == 0:
+            raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
+        self._check_storage(storage)
         if self._priorities:
             self._check_slots(storage)
         if self._chains:
@@ -214,8 +219,6 @@ class BatchedLaneSampler(LaneSampler):
             if self._priorities:
                 info["priority_weight"] = self._weights(flat % self.lanes, flat // self.lanes)
             return joint.storage_index(flat), info
-        if len(storage) == 0:
-            raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
         lane = torch.arange(self.lanes).repeat_interleave(rows)
         time = self._draw_times(lane, _compat.storage_time_len(storage))
         info = {"priority_weight": self._weights(lane, time)} if self._priorities else {}

@@ -161,19 +161,25 @@ class LaneSampler(Sampler):
         for sampler in self.samplers:
             sampler.beta = value
 
-    def _lane_views(self, storage: Storage) -> list[TensorStorage]:
-        """Each lane's column as a storage of its own (views: nothing is copied)."""
+    def _check_storage(self, storage: Storage):
+        """The storage's TensorDict, refusing a storage that is not ``[time, lanes]`` data of as
+        many lanes as this sampler has samplers."""
         data = _compat.storage_data(storage)
         if storage.ndim != 2 or not is_tensor_collection(data) or data.batch_size[1] != self.lanes:
             raise ValueError(
-                f"LaneSampler reads an ndim=2 TensorStorage of [time, {self.lanes}] "
-                f"TensorDicts (one column per lane); got ndim={storage.ndim}"
+                f"{type(self).__name__} reads an ndim=2 TensorStorage of [time, {self.lanes}] "
+                f"TensorDicts (one column per lane sampler); got ndim={storage.ndim}"
                 + (
                     f" with batch size {tuple(data.batch_size)}."
                     if is_tensor_collection(data)
                     else "."
                 )
             )
+        return data
+
+    def _lane_views(self, storage: Storage) -> list[TensorStorage]:
+        """Each lane's column as a storage of its own (views: nothing is copied)."""
+        data = self._check_storage(storage)
         if self._viewed is not data:  # first use, or a buffer loaded into new memory
             self._views = []
             for lane, generator in enumerate(self.generators):
