@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import ast
 import importlib
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -123,7 +125,10 @@ _GETTERS = ("getattr", "hasattr", "setattr")
 
 def _module_uses(path: Path) -> list[str]:
     name = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts)
-    return _private_uses(path.read_text(), vars(importlib.import_module(name)), path.name)
+    # configs is not imported: that registers TorchRL's configs, which clash with the trainer's
+    # conf/ in other tests' compositions (its classes reach no TorchRL base's members anyway)
+    module = {} if path.name == "configs.py" else vars(importlib.import_module(name))
+    return _private_uses(path.read_text(), module, path.name)
 
 
 def test_library_reaches_private_members_only_through_compat():
@@ -239,10 +244,16 @@ def test_loss_entries():
 
 
 def test_normalize_hydra_key():
+    # In a process of its own: the import registers TorchRL's configs in Hydra's ConfigStore,
+    # which would clash with the trainer's conf/ in other tests' compositions.
     pytest.importorskip("omegaconf")
-    assert _compat.normalize_hydra_key(["next", "done"]) == ("next", "done")
-    assert _compat.normalize_hydra_key(["action"]) == "action"
-    assert _compat.normalize_hydra_key("action") == "action"
+    code = (
+        "from torchrl_dqbs import _compat\n"
+        "assert _compat.normalize_hydra_key(['next', 'done']) == ('next', 'done')\n"
+        "assert _compat.normalize_hydra_key(['action']) == 'action'\n"
+        "assert _compat.normalize_hydra_key('action') == 'action'\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
 
 
 def test_load_extension():
