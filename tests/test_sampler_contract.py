@@ -296,3 +296,43 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
     assert (stepwise.sample(5)["backward_step"] == 0).all()
     stepwise.extend(episodes([3]))
     assert (stepwise.sample(5)["backward_step"] == 0).all()
+
+
+@pytest.mark.parametrize("how", ["state_dict", "dumps"])
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path):
+    # the state dropped the chain in progress: the loaded buffer handed out a new step 0
+    def buffer():
+        sampler = (
+            PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=True)
+            if prioritized
+            else BackwardSampler(backward_steps=3, stepwise=True)
+        )
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(60),
+            sampler=sampler,
+            generator=torch.Generator().manual_seed(1),
+        )
+
+    rb, loaded = buffer(), buffer()
+    rb.extend(episodes([7, 9, 5, 8]))
+    assert (rb.sample(5)["backward_step"] == 0).all()
+    if how == "state_dict":
+        state = rb.state_dict()
+        # the chain is plain tensors and containers (a BackwardSampler's whole state is)
+        part = state["_sampler"] if not prioritized else state["_sampler"]["chain"]
+        buffer_file = tmp_path / "part.pt"
+        torch.save(part, buffer_file)
+        part = torch.load(buffer_file, weights_only=True)
+        state["_sampler"] = part if not prioritized else {**state["_sampler"], "chain": part}
+        loaded.load_state_dict(state)
+    else:
+        rb.dumps(tmp_path / "rb")
+        loaded.loads(tmp_path / "rb")
+    for step in [1, 2, 0, 1]:  # the chain's steps 1 and 2, then the next chain's
+        ours, theirs = rb.sample(5), loaded.sample(5)
+        assert (theirs["backward_step"] == step).all()
+        for key in ("index", ("next", "action"), "chain_restart", "successor_valid"):
+            assert torch.equal(theirs[key], ours[key])
+        if prioritized:
+            assert torch.equal(theirs["priority_weight"], ours["priority_weight"])

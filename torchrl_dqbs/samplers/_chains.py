@@ -34,6 +34,7 @@ import math
 import numbers
 import warnings
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -51,6 +52,7 @@ _RESTART_ROUNDS = 16
 
 
 DEFAULT_END_KEY = ("next", "done")
+_CHAIN_FILE = "chain.pt"  # a dump's chain in progress (tensors: torch.save, not JSON)
 
 
 def _last(key: NestedKey) -> str:
@@ -72,6 +74,17 @@ def _check_batch_size(owner: str, batch_size: Any) -> None:
         raise TypeError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size!r}.")
     if batch_size < 1:
         raise ValueError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size}.")
+
+
+def _copy_chain(chain: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A chain in progress (stepwise: its storage index, info and next step), tensors cloned."""
+    if chain is None:
+        return None
+    return {
+        "index": [part.clone() for part in chain["index"]],
+        "info": {key: value.clone() for key, value in chain["info"].items()},
+        "step": int(chain["step"]),
+    }
 
 
 def _normalize_key(key: NestedKey | None) -> NestedKey | None:
@@ -440,7 +453,7 @@ class _ChainSampling:
         # Why the writes so far are not in time order (None while they are), and the newest
         # slots at which they wrapped to slot 0 (checked against the capacity when sampling).
         self._unordered, self._wrap_points = None, set()
-        self._chain = None  # stepwise: the chain being handed out, and its next step
+        self._chain = None  # stepwise: the chain being handed out, and its next step (_copy_chain)
         self._columns_cache = {}  # action key -> (the storage's TensorDict, its _Columns)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -586,14 +599,27 @@ class _ChainSampling:
             rows, info, trajectories = self._sample_chain(storage, batch_size)
             return trajectories.storage_index(rows), info
         # One step a call: a new chain of batch_size rows a step, or the next step of this one.
-        if self._chain is None or self._chain[0].numel() != batch_size * self.backward_steps:
-            self._chain = [*self._sample_chain(storage, batch_size * self.backward_steps), 0]
-        rows, info, trajectories, step = self._chain
-        self._chain[3] = step + 1
+        chain = self._chain
+        if chain is None or chain["index"][0].numel() != batch_size * self.backward_steps:
+            rows, info, trajectories = self._sample_chain(storage, batch_size * self.backward_steps)
+            index = trajectories.storage_index(rows)  # kept as plain tensors: see state_dict
+            index = list(index) if isinstance(index, tuple) else [index]
+            self._chain = chain = {"index": index, "info": info, "step": 0}
+        step = chain["step"]
+        chain["step"] = step + 1
         if step + 1 == self.backward_steps:
             self._chain = None
         part = slice(step * batch_size, (step + 1) * batch_size)
-        return trajectories.storage_index(rows[part]), {key: v[part] for key, v in info.items()}
+        index = [coordinate[part] for coordinate in chain["index"]]
+        info = {key: v[part] for key, v in chain["info"].items()}
+        return (index[0] if len(index) == 1 else tuple(index)), info
+
+    def _dump_chain(self, path) -> None:
+        torch.save(self._chain, Path(path) / _CHAIN_FILE)
+
+    def _load_chain(self, path) -> None:
+        file = Path(path) / _CHAIN_FILE  # absent from dumps taken before chains were kept
+        self._chain = torch.load(file, weights_only=True) if file.exists() else None
 
     def _sample_chain(
         self, storage: Storage, batch_size: int

@@ -14,7 +14,7 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 
 from torchrl_dqbs import _compat
-from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling
+from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _copy_chain
 
 __all__ = ["BackwardSampler"]
 
@@ -72,8 +72,8 @@ class BackwardSampler(_ChainSampling, Sampler):
         chain_keys (bool, optional): write ``"backward_step"``, ``"successor_valid"`` and
             ``"chain_restart"`` into chains. Defaults to ``True``.
         stepwise (bool, optional): one step of ``batch_size`` rows per :meth:`sample` call
-            (see above); a write to the buffer ends the chain being handed out. Defaults
-            to ``False``.
+            (see above); a write to the buffer ends the chain being handed out, and a
+            ``state_dict`` or ``dumps`` carries it. Defaults to ``False``.
 
     Where the storage holds neither an end flag nor ``traj_key``, the sampler warns once
     and chains the storage as one trajectory bounded by the write seam.
@@ -152,22 +152,25 @@ class BackwardSampler(_ChainSampling, Sampler):
         self._forget_writes()
 
     def state_dict(self) -> dict[str, Any]:
-        return {"_newest": self._newest}
+        return {"_newest": self._newest, "chain": _copy_chain(self._chain)}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         # A RandomSampler's state is {}: the newest slot is then read from the storage's cursor.
         self._newest = state_dict.get("_newest")
         self._forget_writes()
+        self._chain = _copy_chain(state_dict.get("chain"))
 
     def dumps(self, path) -> None:
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         with open(path / "backward_sampler.json", "w") as file:
-            json.dump(self.state_dict(), file)
+            json.dump({"_newest": self._newest}, file)
+        self._dump_chain(path)
 
     def loads(self, path) -> None:
         with open(Path(path) / "backward_sampler.json") as file:
             self.load_state_dict(json.load(file))
+        self._load_chain(path)
 
     def __repr__(self) -> str:
         return (

@@ -20,6 +20,7 @@ from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _ChainSampling,
+    _copy_chain,
     _host,
     _positions,
     _ravel,
@@ -384,6 +385,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         state = super().state_dict()
         state["_delta"] = self._delta.clone()
         state["_newest"] = self._newest
+        state["chain"] = _copy_chain(self._chain)
         return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -396,6 +398,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         )
         self._newest = state_dict.get("_newest")
         self._forget_writes()
+        self._chain = _copy_chain(state_dict.get("chain"))
 
     def dumps(self, path) -> None:
         super().dumps(path)
@@ -403,6 +406,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         torch.save(self._delta, path / "delta.pt")
         with open(path / "backward_metadata.json", "w") as file:
             json.dump({"backward_steps": self.backward_steps, "_newest": self._newest}, file)
+        self._dump_chain(path)
 
     def loads(self, path) -> None:
         super().loads(path)
@@ -417,6 +421,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 f"{self.backward_steps}: priorities sum over backward_steps deltas."
             )
         self._delta = torch.load(path / "delta.pt", weights_only=True)
+        self._load_chain(path)
 
     def __repr__(self) -> str:
         return (
