@@ -336,3 +336,19 @@ def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_pa
             assert torch.equal(theirs[key], ours[key])
         if prioritized:
             assert torch.equal(theirs["priority_weight"], ours["priority_weight"])
+
+
+@pytest.mark.parametrize("end_key", [("next", "done"), ["next", "done"], "x", None])
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_end_key_and_end_keys_are_exclusive_whatever_the_end_key(prioritized, end_key):
+    # end_key=("next", "done") (its default, passed) beside end_keys was dropped without a word
+    sampler_class, args = (
+        (PrioritizedBackwardSampler, (20, 0.6, 0.4)) if prioritized else (BackwardSampler, ())
+    )
+    with pytest.raises(ValueError, match="end_key and end_keys are exclusive") as refused:
+        sampler_class(*args, end_key=end_key, end_keys=[("next", "crashed")])
+    assert "\n" not in str(refused.value)
+    assert sampler_class(*args, end_keys=[("next", "crashed")]).end_keys == (("next", "crashed"),)
+    assert sampler_class(*args, end_key=end_key).end_key == (
+        tuple(end_key) if isinstance(end_key, list) else end_key
+    )

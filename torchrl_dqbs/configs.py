@@ -56,10 +56,11 @@ class BackwardSamplerConfig(SamplerConfig):
 
     Every kwarg accepted by ``BackwardSampler.__init__`` is exposed as a field here.
     With TorchRL's trainers (one ``rb.sample()`` per optimization step) set
-    ``stepwise: true``.
+    ``stepwise: true``. With ``end_keys`` set, ``end_key`` at its default is not passed on
+    (the sampler refuses both).
     """
 
-    _target_: str = "torchrl_dqbs.samplers.BackwardSampler"
+    _target_: str = "torchrl_dqbs.configs._make_backward_sampler"
     backward_steps: int = 3
     end_key: Any = ("next", "done")
     end_keys: Any = None
@@ -77,7 +78,7 @@ class PrioritizedBackwardSamplerConfig(BackwardSamplerConfig):
     field here, but ``dtype`` (the priority trees' default is kept).
     """
 
-    _target_: str = "torchrl_dqbs.samplers.PrioritizedBackwardSampler"
+    _target_: str = "torchrl_dqbs.configs._make_prioritized_backward_sampler"
     max_capacity: int = MISSING
     alpha: float = MISSING
     beta: float = MISSING
@@ -86,6 +87,27 @@ class PrioritizedBackwardSamplerConfig(BackwardSamplerConfig):
     reduction: str = "max"
     max_priority_within_buffer: bool = False
     device: Any = None
+
+
+def _sampler_kwargs(kwargs: dict) -> dict:
+    """A config passes every field, ``end_key`` at its default too: dropped beside ``end_keys``,
+    which the samplers refuse with an ``end_key``."""
+    end_key = _compat.normalize_hydra_key(kwargs.get("end_key"))
+    if kwargs.get("end_keys") is not None and end_key == BackwardSamplerConfig.end_key:
+        kwargs.pop("end_key")
+    return kwargs
+
+
+def _make_backward_sampler(**kwargs):
+    from torchrl_dqbs.samplers import BackwardSampler
+
+    return BackwardSampler(**_sampler_kwargs(kwargs))
+
+
+def _make_prioritized_backward_sampler(**kwargs):
+    from torchrl_dqbs.samplers import PrioritizedBackwardSampler
+
+    return PrioritizedBackwardSampler(**_sampler_kwargs(kwargs))
 
 
 # The tensordict keys a loss config may set, as TorchRL's DQNLossConfig names them.

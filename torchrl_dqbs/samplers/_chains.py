@@ -51,7 +51,12 @@ from torchrl_dqbs import _compat
 _RESTART_ROUNDS = 16
 
 
-DEFAULT_END_KEY = ("next", "done")
+class _DefaultEndKey(tuple):
+    """``("next", "done")`` as the samplers' default ``end_key``: an object of its own, so that an
+    ``end_key`` passed beside ``end_keys``, even ``("next", "done")``, is told from it."""
+
+
+DEFAULT_END_KEY = _DefaultEndKey(("next", "done"))
 _CHAIN_FILE = "chain.pt"  # a dump's chain in progress (tensors: torch.save, not JSON)
 
 
@@ -434,7 +439,7 @@ class _ChainSampling:
             raise ValueError(
                 f"backward_steps must be >= 1 (1 is plain DQN sampling), got {backward_steps}."
             )
-        if end_keys is not None and _normalize_key(end_key) != DEFAULT_END_KEY:
+        if end_keys is not None and end_key is not DEFAULT_END_KEY:
             raise ValueError("end_key and end_keys are exclusive: pass one of them.")
         self.backward_steps = backward_steps
         # Time index of the newest write. TorchRL storages forget their cursor
