@@ -352,3 +352,24 @@ def test_end_key_and_end_keys_are_exclusive_whatever_the_end_key(prioritized, en
     assert sampler_class(*args, end_key=end_key).end_key == (
         tuple(end_key) if isinstance(end_key, list) else end_key
     )
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_chains_over_a_meta_storage_are_refused(prioritized):
+    # torch.nonzero's NotImplementedError; a chain reads the data, which "meta" does not hold
+    def buffer(k):
+        sampler = (
+            PrioritizedBackwardSampler(40, 0.6, 0.4, backward_steps=k)
+            if prioritized
+            else BackwardSampler(backward_steps=k)
+        )
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(40, device="meta"), sampler=sampler, batch_size=6
+        )
+        rb.extend(episodes([7, 9]))
+        return rb
+
+    with pytest.raises(ValueError, match="device 'meta'") as refused:
+        buffer(3).sample()
+    assert "\n" not in str(refused.value)
+    assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample

@@ -201,6 +201,12 @@ class _Columns:
         self.device = data.device or next(
             (c.device for c in read if c is not None), torch.device("cpu")
         )
+        if self.device.type == "meta":
+            raise ValueError(
+                "backward sampling reads the storage's episode ends and actions, which a storage "
+                "on device 'meta' does not hold (shapes, no data): store the data on a device "
+                "that holds it, or use backward_steps=1."
+            )
         # The end flags and trajectory ids as numpy views, where numpy can hold them all; the
         # actions too, where it can (a torch gather otherwise).
         host = [_host(c) for c in self.ends] + ([] if self.traj is None else [_host(self.traj)])
