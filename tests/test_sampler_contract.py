@@ -373,3 +373,16 @@ def test_chains_over_a_meta_storage_are_refused(prioritized):
         buffer(3).sample()
     assert "\n" not in str(refused.value)
     assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample
+
+
+def test_chains_refuse_a_storage_beyond_max_capacity_at_the_first_write():
+    # an IndexError from the write (a stored delta past max_capacity)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(20),
+        sampler=PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=3),
+        batch_size=6,
+    )
+    message = r"max_capacity=10\) over a storage of max_size=20"
+    with pytest.raises(ValueError, match=message) as refused:
+        rb.extend(episodes([7, 8]))  # 15 rows: past slot 9
+    assert "\n" not in str(refused.value)

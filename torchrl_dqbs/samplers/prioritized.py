@@ -281,6 +281,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         is TorchRL's update, of the square root with ``squared_td_error=True``.
         """
         _check_index(type(self).__name__, index)
+        if self.backward_steps > 1 and storage is not None:
+            self._check_capacity(storage)
         if self._initial_priorities(index, storage):
             return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
         if self.backward_steps == 1:  # TorchRL's update (nothing sums the stored deltas)
@@ -294,7 +296,6 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "predecessors; call it through the replay buffer "
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
-        self._check_capacity(storage)
         flat, valid = self._flat_valid(index, storage)
         delta = self._new_deltas(priority, valid)
         if not flat.numel():
@@ -375,6 +376,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             return PrioritizedSampler.update_priority(
                 self, index, self.default_priority, storage=storage
             )
+        if storage is not None:  # at the first write, before a slot past max_capacity is set
+            self._check_capacity(storage)
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
         self._stored_deltas(flat.device)[flat] = 0.0
