@@ -23,7 +23,8 @@ from torchrl.data import (
 )
 from torchrl.envs.transforms import MultiStepTransform
 
-from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
+from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 
 
 def episodes(lengths, *, ends=("done",)):
@@ -386,3 +387,38 @@ def test_chains_refuse_a_storage_beyond_max_capacity_at_the_first_write():
     with pytest.raises(ValueError, match=message) as refused:
         rb.extend(episodes([7, 8]))  # 15 rows: past slot 9
     assert "\n" not in str(refused.value)
+
+
+SAMPLERS = {
+    "BackwardSampler": lambda: BackwardSampler(backward_steps=3, stepwise=True),
+    "PrioritizedBackwardSampler": lambda: PrioritizedBackwardSampler(40, 0.6, 0.4),
+    "LaneSampler": lambda: LaneSampler([BackwardSampler() for _ in range(2)]),
+    "BatchedLaneSampler": lambda: BatchedLaneSampler(
+        [PrioritizedBackwardSampler(20, 0.6, 0.4) for _ in range(2)]
+    ),
+}
+
+
+@pytest.mark.parametrize("loader, source", [(a, b) for a in SAMPLERS for b in SAMPLERS if a != b])
+def test_a_state_of_another_sampler_type_is_refused(loader, source):
+    # KeyError '_alpha' / 'lanes', or (BackwardSampler) a state loaded that is not its own
+    with pytest.raises(ValueError, match=f"{loader}.load_state_dict: the state is of another"):
+        SAMPLERS[loader]().load_state_dict(SAMPLERS[source]().state_dict())
+    with pytest.raises(ValueError) as refused:
+        SAMPLERS[loader]().load_state_dict(SAMPLERS[source]().state_dict())
+    assert "\n" not in str(refused.value)
+    SAMPLERS[loader]().load_state_dict(SAMPLERS[loader]().state_dict())  # its own loads
+
+
+@pytest.mark.parametrize(
+    "sampler, stock",
+    [
+        (lambda: BackwardSampler(), RandomSampler),
+        (
+            lambda: PrioritizedBackwardSampler(40, 0.6, 0.4),
+            lambda: PrioritizedSampler(40, 0.6, 0.4),
+        ),
+    ],
+)
+def test_the_stock_samplers_state_still_loads(sampler, stock):
+    sampler().load_state_dict(stock().state_dict())

@@ -81,6 +81,14 @@ def _check_batch_size(owner: str, batch_size: Any) -> None:
         raise ValueError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size}.")
 
 
+def _state_of_another_type(owner: str, state_dict: dict, reads: Iterable[str]) -> ValueError:
+    """The error for a state_dict that another sampler type wrote (its keys are not ``owner``'s)."""
+    return ValueError(
+        f"{owner}.load_state_dict: the state is of another sampler type: it holds "
+        f"{sorted(map(str, state_dict))}, where {owner} reads {sorted(reads)}."
+    )
+
+
 def _copy_chain(chain: dict[str, Any] | None) -> dict[str, Any] | None:
     """A chain in progress (stepwise: its storage index, info and next step), tensors cloned."""
     if chain is None:

@@ -14,7 +14,12 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import RandomSampler, Sampler
 
 from torchrl_dqbs import _compat
-from torchrl_dqbs.samplers._chains import DEFAULT_END_KEY, _ChainSampling, _copy_chain
+from torchrl_dqbs.samplers._chains import (
+    DEFAULT_END_KEY,
+    _ChainSampling,
+    _copy_chain,
+    _state_of_another_type,
+)
 
 __all__ = ["BackwardSampler"]
 
@@ -155,6 +160,8 @@ class BackwardSampler(_ChainSampling, Sampler):
         return {"_newest": self._newest, "chain": _copy_chain(self._chain)}
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not set(state_dict) <= {"_newest", "chain"}:
+            raise _state_of_another_type(type(self).__name__, state_dict, ("_newest", "chain"))
         # A RandomSampler's state is {}: the newest slot is then read from the storage's cursor.
         self._newest = state_dict.get("_newest")
         self._forget_writes()

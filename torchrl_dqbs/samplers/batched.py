@@ -17,6 +17,7 @@ from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     _RESTART_ROUNDS,
     _positions,
+    _state_of_another_type,
     _step_numbers,
     _Trajectories,
 )
@@ -29,6 +30,8 @@ from torchrl_dqbs.samplers.prioritized import (
 )
 
 __all__ = ["BatchedLaneSampler"]
+
+_PRIORITY_STATE = ("newest", "beta", "generators", "priorities")  # prioritized lanes' state_dict
 
 
 class BatchedLaneSampler(LaneSampler):
@@ -424,6 +427,8 @@ class BatchedLaneSampler(LaneSampler):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if not self._priorities:
             return super().load_state_dict(state_dict)
+        if set(state_dict) != set(_PRIORITY_STATE):
+            raise _state_of_another_type(type(self).__name__, state_dict, _PRIORITY_STATE)
         self._load_priority_state(state_dict["priorities"])
         for sampler in self.samplers:
             sampler._newest = state_dict["newest"]

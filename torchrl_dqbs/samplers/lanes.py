@@ -20,6 +20,7 @@ from torchrl_dqbs.samplers._chains import (
     _check_batch_size,
     _positions,
     _sample_chains,
+    _state_of_another_type,
     _Trajectories,
 )
 from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler, _chain_sums
@@ -322,6 +323,8 @@ class LaneSampler(Sampler):
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if set(state_dict) != {"lanes", "generators"}:
+            raise _state_of_another_type(type(self).__name__, state_dict, ("lanes", "generators"))
         for sampler, state in zip(self.samplers, state_dict["lanes"], strict=True):
             sampler.load_state_dict(state)
         self._set_generator_states(state_dict["generators"])

@@ -24,10 +24,14 @@ from torchrl_dqbs.samplers._chains import (
     _host,
     _positions,
     _ravel,
+    _state_of_another_type,
 )
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
+
+# What TorchRL's PrioritizedSampler.load_state_dict reads: a state without it is another type's.
+_PRIORITIZED_STATE = ("_alpha", "_beta", "_eps", "_max_priority", "_sum_tree", "_min_tree")
 
 
 def _check_index(owner: str, index) -> None:
@@ -392,6 +396,9 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not set(_PRIORITIZED_STATE) <= set(state_dict):
+            reads = (*_PRIORITIZED_STATE, "_delta", "_newest", "chain")
+            raise _state_of_another_type(type(self).__name__, state_dict, reads)
         super().load_state_dict(state_dict)
         # A PrioritizedSampler's state has neither: its transitions get a stored delta of 0, as
         # new writes do, and the newest slot is read from the storage's cursor.
