@@ -376,16 +376,17 @@ def test_chains_over_a_meta_storage_are_refused(prioritized):
     assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample
 
 
-def test_chains_refuse_a_storage_beyond_max_capacity_at_the_first_write():
+def test_chains_refuse_a_write_past_max_capacity():
     # an IndexError from the write (a stored delta past max_capacity)
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(20),
         sampler=PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=3),
         batch_size=6,
     )
-    message = r"max_capacity=10\) over a storage of max_size=20"
+    rb.extend(episodes([4, 4]))  # within max_capacity: written (sampling refuses it)
+    message = r"max_capacity=10\) over a storage of max_size=20 \(15 transitions written\)"
     with pytest.raises(ValueError, match=message) as refused:
-        rb.extend(episodes([7, 8]))  # 15 rows: past slot 9
+        rb.extend(episodes([7]))  # 15 rows: past slot 9
     assert "\n" not in str(refused.value)
 
 

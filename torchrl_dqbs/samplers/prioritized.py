@@ -234,13 +234,15 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             )
         return tree.query(0, len(storage))
 
-    def _check_capacity(self, storage: Storage) -> None:
-        """Chains reach every slot of the storage, so the trees must have one per slot."""
-        if storage.max_size > self.max_size:
+    def _check_capacity(self, storage: Storage, written: bool = False) -> None:
+        """Chains reach every slot of the storage, so the trees must have one per slot; a write
+        (``written``) is refused once the storage holds more transitions than the trees."""
+        if (len(storage) if written else storage.max_size) > self.max_size:
             raise ValueError(
                 f"{type(self).__name__}(max_capacity={self.max_size}) over a storage of "
-                f"max_size={storage.max_size}: with backward_steps > 1 max_capacity must be >= "
-                f"the storage's max_size; pass max_capacity={storage.max_size}."
+                f"max_size={storage.max_size} ({len(storage)} transitions written): with "
+                "backward_steps > 1 max_capacity must be >= the storage's max_size; pass "
+                f"max_capacity={storage.max_size}."
             )
 
     # -- priorities (Algorithm 4) -------------------------------------------
@@ -380,8 +382,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             return PrioritizedSampler.update_priority(
                 self, index, self.default_priority, storage=storage
             )
-        if storage is not None:  # at the first write, before a slot past max_capacity is set
-            self._check_capacity(storage)
+        if storage is not None:  # at the write past max_capacity, before its slots are set
+            self._check_capacity(storage, written=True)
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
         self._stored_deltas(flat.device)[flat] = 0.0
