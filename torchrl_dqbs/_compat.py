@@ -21,13 +21,13 @@ from torchrl.data.replay_buffers.sample_units import Sequence
 from torchrl.data.utils import _find_action_space
 from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR
 
-# == torch ==========================================================================================
+# == torch =========================================================================================
 # (none)
 
-# == tensordict =====================================================================================
+# == tensordict ====================================================================================
 # (none)
 
-# == torchrl ========================================================================================
+# == torchrl =======================================================================================
 
 # -- the compiled extension ------------------------------------------------------------------------
 
@@ -38,7 +38,7 @@ def load_extension() -> None:
     importlib.import_module("torchrl._torchrl")
 
 
-# -- Storage, TensorStorage --------------------------------------------------------------------------
+# -- Storage, TensorStorage ------------------------------------------------------------------------
 
 
 def storage_data(storage) -> Any:
@@ -83,7 +83,7 @@ def attached_entities(storage):
     return storage._attached_entities_iter()
 
 
-# -- Sampler, Storage, Writer: the buffer's generator -------------------------------------------------
+# -- Sampler, Storage, Writer: the buffer's generator ----------------------------------------------
 
 
 def rng(component) -> torch.Generator | None:
@@ -98,7 +98,7 @@ def set_rng(component, generator: torch.Generator | None) -> None:
     component._rng = generator
 
 
-# -- Writer ------------------------------------------------------------------------------------------
+# -- Writer ----------------------------------------------------------------------------------------
 
 
 def writer_storage(writer) -> Any:
@@ -107,7 +107,7 @@ def writer_storage(writer) -> Any:
     return writer._storage
 
 
-# -- PrioritizedSampler ------------------------------------------------------------------------------
+# -- PrioritizedSampler ----------------------------------------------------------------------------
 
 
 def sum_tree(sampler):
@@ -140,7 +140,7 @@ def max_priority_within_buffer(sampler) -> bool:
     return sampler._max_priority_within_buffer
 
 
-# -- LossModule, torchrl.objectives ------------------------------------------------------------------
+# -- LossModule, torchrl.objectives ----------------------------------------------------------------
 
 
 def reduce_loss(
@@ -164,7 +164,7 @@ GAMMA_DEPRECATION_ERROR: str = _GAMMA_LMBDA_DEPREC_ERROR
 find_action_space = _find_action_space
 
 
-# -- torchrl.trainers (hydra configs) -----------------------------------------------------------------
+# -- torchrl.trainers (hydra configs) --------------------------------------------------------------
 
 
 def normalize_hydra_key(key: Any) -> NestedKey:

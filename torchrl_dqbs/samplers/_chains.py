@@ -249,7 +249,8 @@ class _Trajectories:
 
     def __init__(self, storage: Storage, columns: _Columns, newest: int | None = None):
         # The length is read once and the shape and fullness derived from it as TorchRL does
-        # (storage.shape would read it twice more); the seam is found as TorchRL's Sequence finds it.
+        # (storage.shape would read it twice more); the seam is found as TorchRL's Sequence
+        # finds it.
         length = _compat.storage_len(storage)
         data = _compat.storage_data(storage)
         self.ndim = storage.ndim
