@@ -23,7 +23,8 @@ from torchrl.data import (
 )
 from torchrl.envs.transforms import MultiStepTransform
 
-from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
+from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
+from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 
 
 def episodes(lengths, *, ends=("done",)):
@@ -296,3 +297,129 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
     assert (stepwise.sample(5)["backward_step"] == 0).all()
     stepwise.extend(episodes([3]))
     assert (stepwise.sample(5)["backward_step"] == 0).all()
+
+
+@pytest.mark.parametrize("how", ["state_dict", "dumps"])
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path):
+    # the state dropped the chain in progress: the loaded buffer handed out a new step 0
+    def buffer():
+        sampler = (
+            PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=True)
+            if prioritized
+            else BackwardSampler(backward_steps=3, stepwise=True)
+        )
+        return TensorDictReplayBuffer(
+            storage=LazyTensorStorage(60),
+            sampler=sampler,
+            generator=torch.Generator().manual_seed(1),
+        )
+
+    rb, loaded = buffer(), buffer()
+    rb.extend(episodes([7, 9, 5, 8]))
+    assert (rb.sample(5)["backward_step"] == 0).all()
+    if how == "state_dict":
+        state = rb.state_dict()
+        # the chain is plain tensors and containers (a BackwardSampler's whole state is)
+        part = state["_sampler"] if not prioritized else state["_sampler"]["chain"]
+        buffer_file = tmp_path / "part.pt"
+        torch.save(part, buffer_file)
+        part = torch.load(buffer_file, weights_only=True)
+        state["_sampler"] = part if not prioritized else {**state["_sampler"], "chain": part}
+        loaded.load_state_dict(state)
+    else:
+        rb.dumps(tmp_path / "rb")
+        loaded.loads(tmp_path / "rb")
+    for step in [1, 2, 0, 1]:  # the chain's steps 1 and 2, then the next chain's
+        ours, theirs = rb.sample(5), loaded.sample(5)
+        assert (theirs["backward_step"] == step).all()
+        for key in ("index", ("next", "action"), "chain_restart", "successor_valid"):
+            assert torch.equal(theirs[key], ours[key])
+        if prioritized:
+            assert torch.equal(theirs["priority_weight"], ours["priority_weight"])
+
+
+@pytest.mark.parametrize("end_key", [("next", "done"), ["next", "done"], "x", None])
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_end_key_and_end_keys_are_exclusive_whatever_the_end_key(prioritized, end_key):
+    # end_key=("next", "done") (its default, passed) beside end_keys was dropped without a word
+    sampler_class, args = (
+        (PrioritizedBackwardSampler, (20, 0.6, 0.4)) if prioritized else (BackwardSampler, ())
+    )
+    with pytest.raises(ValueError, match="end_key and end_keys are exclusive") as refused:
+        sampler_class(*args, end_key=end_key, end_keys=[("next", "crashed")])
+    assert "\n" not in str(refused.value)
+    assert sampler_class(*args, end_keys=[("next", "crashed")]).end_keys == (("next", "crashed"),)
+    assert sampler_class(*args, end_key=end_key).end_key == (
+        tuple(end_key) if isinstance(end_key, list) else end_key
+    )
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_chains_over_a_meta_storage_are_refused(prioritized):
+    # torch.nonzero's NotImplementedError; a chain reads the data, which "meta" does not hold
+    def buffer(k):
+        sampler = (
+            PrioritizedBackwardSampler(40, 0.6, 0.4, backward_steps=k)
+            if prioritized
+            else BackwardSampler(backward_steps=k)
+        )
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(40, device="meta"), sampler=sampler, batch_size=6
+        )
+        rb.extend(episodes([7, 9]))
+        return rb
+
+    with pytest.raises(ValueError, match="device 'meta'") as refused:
+        buffer(3).sample()
+    assert "\n" not in str(refused.value)
+    assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample
+
+
+def test_chains_refuse_a_write_past_max_capacity():
+    # an IndexError from the write (a stored delta past max_capacity)
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(20),
+        sampler=PrioritizedBackwardSampler(10, 0.6, 0.4, backward_steps=3),
+        batch_size=6,
+    )
+    rb.extend(episodes([4, 4]))  # within max_capacity: written (sampling refuses it)
+    message = r"max_capacity=10\) over a storage of max_size=20 \(15 transitions written\)"
+    with pytest.raises(ValueError, match=message) as refused:
+        rb.extend(episodes([7]))  # 15 rows: past slot 9
+    assert "\n" not in str(refused.value)
+
+
+SAMPLERS = {
+    "BackwardSampler": lambda: BackwardSampler(backward_steps=3, stepwise=True),
+    "PrioritizedBackwardSampler": lambda: PrioritizedBackwardSampler(40, 0.6, 0.4),
+    "LaneSampler": lambda: LaneSampler([BackwardSampler() for _ in range(2)]),
+    "BatchedLaneSampler": lambda: BatchedLaneSampler(
+        [PrioritizedBackwardSampler(20, 0.6, 0.4) for _ in range(2)]
+    ),
+}
+
+
+@pytest.mark.parametrize("loader, source", [(a, b) for a in SAMPLERS for b in SAMPLERS if a != b])
+def test_a_state_of_another_sampler_type_is_refused(loader, source):
+    # KeyError '_alpha' / 'lanes', or (BackwardSampler) a state loaded that is not its own
+    with pytest.raises(ValueError, match=f"{loader}.load_state_dict: the state is of another"):
+        SAMPLERS[loader]().load_state_dict(SAMPLERS[source]().state_dict())
+    with pytest.raises(ValueError) as refused:
+        SAMPLERS[loader]().load_state_dict(SAMPLERS[source]().state_dict())
+    assert "\n" not in str(refused.value)
+    SAMPLERS[loader]().load_state_dict(SAMPLERS[loader]().state_dict())  # its own loads
+
+
+@pytest.mark.parametrize(
+    "sampler, stock",
+    [
+        (lambda: BackwardSampler(), RandomSampler),
+        (
+            lambda: PrioritizedBackwardSampler(40, 0.6, 0.4),
+            lambda: PrioritizedSampler(40, 0.6, 0.4),
+        ),
+    ],
+)
+def test_the_stock_samplers_state_still_loads(sampler, stock):
+    sampler().load_state_dict(stock().state_dict())

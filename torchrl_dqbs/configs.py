@@ -36,9 +36,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from omegaconf import MISSING
-from torchrl.trainers.algorithms.configs.common import _normalize_hydra_key
 from torchrl.trainers.algorithms.configs.data import SamplerConfig
 from torchrl.trainers.algorithms.configs.objectives import DQNLossConfig, LossConfig
+
+from torchrl_dqbs import _compat
 
 __all__ = [
     "BackwardSamplerConfig",
@@ -55,10 +56,11 @@ class BackwardSamplerConfig(SamplerConfig):
 
     Every kwarg accepted by ``BackwardSampler.__init__`` is exposed as a field here.
     With TorchRL's trainers (one ``rb.sample()`` per optimization step) set
-    ``stepwise: true``.
+    ``stepwise: true``. With ``end_keys`` set, ``end_key`` at its default is not passed on
+    (the sampler refuses both).
     """
 
-    _target_: str = "torchrl_dqbs.samplers.BackwardSampler"
+    _target_: str = "torchrl_dqbs.configs._make_backward_sampler"
     backward_steps: int = 3
     end_key: Any = ("next", "done")
     end_keys: Any = None
@@ -76,7 +78,7 @@ class PrioritizedBackwardSamplerConfig(BackwardSamplerConfig):
     field here, but ``dtype`` (the priority trees' default is kept).
     """
 
-    _target_: str = "torchrl_dqbs.samplers.PrioritizedBackwardSampler"
+    _target_: str = "torchrl_dqbs.configs._make_prioritized_backward_sampler"
     max_capacity: int = MISSING
     alpha: float = MISSING
     beta: float = MISSING
@@ -85,6 +87,27 @@ class PrioritizedBackwardSamplerConfig(BackwardSamplerConfig):
     reduction: str = "max"
     max_priority_within_buffer: bool = False
     device: Any = None
+
+
+def _sampler_kwargs(kwargs: dict) -> dict:
+    """A config passes every field, ``end_key`` at its default too: dropped beside ``end_keys``,
+    which the samplers refuse with an ``end_key``."""
+    end_key = _compat.normalize_hydra_key(kwargs.get("end_key"))
+    if kwargs.get("end_keys") is not None and end_key == BackwardSamplerConfig.end_key:
+        kwargs.pop("end_key")
+    return kwargs
+
+
+def _make_backward_sampler(**kwargs):
+    from torchrl_dqbs.samplers import BackwardSampler
+
+    return BackwardSampler(**_sampler_kwargs(kwargs))
+
+
+def _make_prioritized_backward_sampler(**kwargs):
+    from torchrl_dqbs.samplers import PrioritizedBackwardSampler
+
+    return PrioritizedBackwardSampler(**_sampler_kwargs(kwargs))
 
 
 # The tensordict keys a loss config may set, as TorchRL's DQNLossConfig names them.
@@ -106,7 +129,7 @@ def _make_loss(loss_class, kwargs, key_names=_LOSS_KEYS):
     for key in key_names:
         value = kwargs.pop(key, None)
         if value is not None:
-            tensor_keys[key.removesuffix("_key")] = _normalize_hydra_key(value)
+            tensor_keys[key.removesuffix("_key")] = _compat.normalize_hydra_key(value)
     gamma = kwargs.pop("gamma", None)
     value_network = kwargs.get("value_network")
     if value_network is not None and hasattr(value_network, "_target_"):

@@ -34,14 +34,16 @@ import math
 import numbers
 import warnings
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 from tensordict import is_tensor_collection
 from tensordict.utils import NestedKey
-from torchrl.data.replay_buffers.sample_units import Sequence
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
+
+from torchrl_dqbs import _compat
 
 # Rounds of fresh draws for restart anchors before falling back to an exact draw
 # over all transitions that have a predecessor (an O(N) pass, only reached
@@ -49,7 +51,13 @@ from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 _RESTART_ROUNDS = 16
 
 
-DEFAULT_END_KEY = ("next", "done")
+class _DefaultEndKey(tuple):
+    """``("next", "done")`` as the samplers' default ``end_key``: an object of its own, so that an
+    ``end_key`` passed beside ``end_keys``, even ``("next", "done")``, is told from it."""
+
+
+DEFAULT_END_KEY = _DefaultEndKey(("next", "done"))
+_CHAIN_FILE = "chain.pt"  # a dump's chain in progress (tensors: torch.save, not JSON)
 
 
 def _last(key: NestedKey) -> str:
@@ -71,6 +79,25 @@ def _check_batch_size(owner: str, batch_size: Any) -> None:
         raise TypeError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size!r}.")
     if batch_size < 1:
         raise ValueError(f"{owner}.sample: batch_size must be an int >= 1, got {batch_size}.")
+
+
+def _state_of_another_type(owner: str, state_dict: dict, reads: Iterable[str]) -> ValueError:
+    """The error for a state_dict that another sampler type wrote (its keys are not ``owner``'s)."""
+    return ValueError(
+        f"{owner}.load_state_dict: the state is of another sampler type: it holds "
+        f"{sorted(map(str, state_dict))}, where {owner} reads {sorted(reads)}."
+    )
+
+
+def _copy_chain(chain: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A chain in progress (stepwise: its storage index, info and next step), tensors cloned."""
+    if chain is None:
+        return None
+    return {
+        "index": [part.clone() for part in chain["index"]],
+        "info": {key: value.clone() for key, value in chain["info"].items()},
+        "step": int(chain["step"]),
+    }
 
 
 def _normalize_key(key: NestedKey | None) -> NestedKey | None:
@@ -182,6 +209,12 @@ class _Columns:
         self.device = data.device or next(
             (c.device for c in read if c is not None), torch.device("cpu")
         )
+        if self.device.type == "meta":
+            raise ValueError(
+                "backward sampling reads the storage's episode ends and actions, which a storage "
+                "on device 'meta' does not hold (shapes, no data): store the data on a device "
+                "that holds it, or use backward_steps=1."
+            )
         # The end flags and trajectory ids as numpy views, where numpy can hold them all; the
         # actions too, where it can (a torch gather otherwise).
         host = [_host(c) for c in self.ends] + ([] if self.traj is None else [_host(self.traj)])
@@ -206,7 +239,7 @@ class _Trajectories:
         if len(storage) == 0:  # first: a lazy storage allocates nothing before its first write
             raise RuntimeError("Cannot sample from an empty storage: extend the buffer first.")
         if not isinstance(storage, TensorStorage) or not is_tensor_collection(
-            getattr(storage, "_storage", None)
+            _compat.storage_data(storage)
         ):
             raise TypeError(
                 "backward sampling needs a TensorStorage holding a TensorDict "
@@ -215,15 +248,11 @@ class _Trajectories:
             )
 
     def __init__(self, storage: Storage, columns: _Columns, newest: int | None = None):
-        # Private TorchRL members, for want of public ones: storage.shape and
-        # storage._is_full each call len(storage), which goes through torch.compile's
-        # disable wrapper (several us), so the length is read once (_len) and they are
-        # derived as TorchRL does; the TensorDict behind a TensorStorage (_storage) has no
-        # public accessor that returns views of the whole allocation; the write cursor
-        # (_last_cursor_index) and the newest slot it implies (Sequence._newest_index)
-        # are how TorchRL's own Sequence unit finds the write seam.
-        length = storage._len
-        data = storage._storage
+        # The length is read once and the shape and fullness derived from it as TorchRL does
+        # (storage.shape would read it twice more); the seam is found as TorchRL's Sequence
+        # finds it.
+        length = _compat.storage_len(storage)
+        data = _compat.storage_data(storage)
         self.ndim = storage.ndim
         lanes = data.batch_size[1 : self.ndim]
         self.lanes = math.prod(lanes)
@@ -232,13 +261,13 @@ class _Trajectories:
         self.size = written * self.lanes  # flat positions wrap modulo this
         full = length == storage.max_size
         if newest is None:
-            if full and storage._last_cursor_index is None:
+            if full and _compat.last_cursor(storage) is None:
                 raise RuntimeError(
                     "cannot locate the write seam of this full storage: it was loaded "
                     "without the sampler's state. Load the whole buffer (rb.loads / "
                     "rb.load_state_dict) so the sampler knows the newest slot."
                 )
-            newest = Sequence._newest_index(storage, written)
+            newest = _compat.newest_slot(storage, written)
         oldest = (newest + 1) % written if full else 0
         # The time slot that nothing follows: the ring slot after it is the oldest.
         self.last = (oldest - 1) % written
@@ -425,7 +454,7 @@ class _ChainSampling:
             raise ValueError(
                 f"backward_steps must be >= 1 (1 is plain DQN sampling), got {backward_steps}."
             )
-        if end_keys is not None and _normalize_key(end_key) != DEFAULT_END_KEY:
+        if end_keys is not None and end_key is not DEFAULT_END_KEY:
             raise ValueError("end_key and end_keys are exclusive: pass one of them.")
         self.backward_steps = backward_steps
         # Time index of the newest write. TorchRL storages forget their cursor
@@ -444,7 +473,7 @@ class _ChainSampling:
         # Why the writes so far are not in time order (None while they are), and the newest
         # slots at which they wrapped to slot 0 (checked against the capacity when sampling).
         self._unordered, self._wrap_points = None, set()
-        self._chain = None  # stepwise: the chain being handed out, and its next step
+        self._chain = None  # stepwise: the chain being handed out, and its next step (_copy_chain)
         self._columns_cache = {}  # action key -> (the storage's TensorDict, its _Columns)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -534,7 +563,7 @@ class _ChainSampling:
     def _columns(self, storage: Storage, action_key: NestedKey | None) -> _Columns:
         """The storage's columns, read again only when its TensorDict is another (a load)."""
         _Trajectories.check_storage(storage)
-        data = storage._storage
+        data = _compat.storage_data(storage)
         cached = self._columns_cache.get(action_key)
         if cached is None or cached[0] is not data:
             columns = _Columns(data, storage.ndim, self._end_key_groups, self.traj_key, action_key)
@@ -590,14 +619,27 @@ class _ChainSampling:
             rows, info, trajectories = self._sample_chain(storage, batch_size)
             return trajectories.storage_index(rows), info
         # One step a call: a new chain of batch_size rows a step, or the next step of this one.
-        if self._chain is None or self._chain[0].numel() != batch_size * self.backward_steps:
-            self._chain = [*self._sample_chain(storage, batch_size * self.backward_steps), 0]
-        rows, info, trajectories, step = self._chain
-        self._chain[3] = step + 1
+        chain = self._chain
+        if chain is None or chain["index"][0].numel() != batch_size * self.backward_steps:
+            rows, info, trajectories = self._sample_chain(storage, batch_size * self.backward_steps)
+            index = trajectories.storage_index(rows)  # kept as plain tensors: see state_dict
+            index = list(index) if isinstance(index, tuple) else [index]
+            self._chain = chain = {"index": index, "info": info, "step": 0}
+        step = chain["step"]
+        chain["step"] = step + 1
         if step + 1 == self.backward_steps:
             self._chain = None
         part = slice(step * batch_size, (step + 1) * batch_size)
-        return trajectories.storage_index(rows[part]), {key: v[part] for key, v in info.items()}
+        index = [coordinate[part] for coordinate in chain["index"]]
+        info = {key: v[part] for key, v in chain["info"].items()}
+        return (index[0] if len(index) == 1 else tuple(index)), info
+
+    def _dump_chain(self, path) -> None:
+        torch.save(self._chain, Path(path) / _CHAIN_FILE)
+
+    def _load_chain(self, path) -> None:
+        file = Path(path) / _CHAIN_FILE  # absent from dumps taken before chains were kept
+        self._chain = torch.load(file, weights_only=True) if file.exists() else None
 
     def _sample_chain(
         self, storage: Storage, batch_size: int

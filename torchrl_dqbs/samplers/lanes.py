@@ -14,11 +14,13 @@ from tensordict import is_tensor_collection
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler, Sampler
 from torchrl.data.replay_buffers.storages import Storage, TensorStorage
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     _ChainSampling,
     _check_batch_size,
     _positions,
     _sample_chains,
+    _state_of_another_type,
     _Trajectories,
 )
 from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler, _chain_sums
@@ -109,7 +111,7 @@ class LaneSampler(Sampler):
         if len(self.generators) != len(self.samplers):
             raise ValueError(f"{len(self.generators)} generators for {len(self.samplers)} lanes.")
         for sampler, generator in zip(self.samplers, self.generators):
-            sampler._rng = generator  # where a buffer's set_rng puts it: there is no public setter
+            _compat.set_rng(sampler, generator)
         self._views, self._viewed = None, None
         if any(getattr(s, "stepwise", False) for s in self.samplers):
             raise ValueError(
@@ -160,31 +162,35 @@ class LaneSampler(Sampler):
         for sampler in self.samplers:
             sampler.beta = value
 
-    def _lane_views(self, storage: Storage) -> list[TensorStorage]:
-        """Each lane's column as a storage of its own (views: nothing is copied)."""
-        data = getattr(storage, "_storage", None)
+    def _check_storage(self, storage: Storage):
+        """The storage's TensorDict, refusing a storage that is not ``[time, lanes]`` data of as
+        many lanes as this sampler has samplers."""
+        data = _compat.storage_data(storage)
         if storage.ndim != 2 or not is_tensor_collection(data) or data.batch_size[1] != self.lanes:
             raise ValueError(
-                f"LaneSampler reads an ndim=2 TensorStorage of [time, {self.lanes}] "
-                f"TensorDicts (one column per lane); got ndim={storage.ndim}"
+                f"{type(self).__name__} reads an ndim=2 TensorStorage of [time, {self.lanes}] "
+                f"TensorDicts (one column per lane sampler); got ndim={storage.ndim}"
                 + (
                     f" with batch size {tuple(data.batch_size)}."
                     if is_tensor_collection(data)
                     else "."
                 )
             )
+        return data
+
+    def _lane_views(self, storage: Storage) -> list[TensorStorage]:
+        """Each lane's column as a storage of its own (views: nothing is copied)."""
+        data = self._check_storage(storage)
         if self._viewed is not data:  # first use, or a buffer loaded into new memory
             self._views = []
             for lane, generator in enumerate(self.generators):
                 view = TensorStorage(data[:, lane], device="auto")
-                view._rng = generator  # RandomSampler draws with the storage's generator
+                _compat.set_rng(view, generator)  # RandomSampler draws with the storage's generator
                 self._views.append(view)
             self._viewed = data
-        # Private: a view storage's length is its own counter, which nothing public sets;
-        # _len_along_dim0 is the joint storage's time length without len()'s overhead.
-        length = storage._len_along_dim0
+        length = _compat.storage_time_len(storage)  # a view counts its length itself
         for view in self._views:
-            view._len = length
+            _compat.set_storage_len(view, length)
         return self._views
 
     def _per_lane(self, index) -> Iterator[tuple[Sampler, torch.Tensor]]:
@@ -317,6 +323,8 @@ class LaneSampler(Sampler):
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if set(state_dict) != {"lanes", "generators"}:
+            raise _state_of_another_type(type(self).__name__, state_dict, ("lanes", "generators"))
         for sampler, state in zip(self.samplers, state_dict["lanes"], strict=True):
             sampler.load_state_dict(state)
         self._set_generator_states(state_dict["generators"])
@@ -340,7 +348,7 @@ class LaneSampler(Sampler):
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
         for sampler, generator in zip(self.samplers, self.generators):
-            sampler._rng = generator  # a pickled sampler drops its generator (TorchRL's rule)
+            _compat.set_rng(sampler, generator)  # a pickled sampler drops it (TorchRL's rule)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(lanes={self.lanes}, sampler={self.samplers[0]!r})"

@@ -16,22 +16,22 @@ from tensordict.utils import NestedKey
 from torchrl.data.replay_buffers.samplers import PrioritizedSampler
 from torchrl.data.replay_buffers.storages import Storage
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers._chains import (
     DEFAULT_END_KEY,
     _ChainSampling,
+    _copy_chain,
     _host,
     _positions,
     _ravel,
+    _state_of_another_type,
 )
 from torchrl_dqbs.samplers._extension import require_sum_trees
 
 __all__ = ["PrioritizedBackwardSampler"]
 
-# Private members of TorchRL's PrioritizedSampler read here, for want of a public way:
-# _sum_tree / _min_tree (a transition's priority and the minimum, for the weights of rows
-# drawn by the chain rather than by PrioritizedSampler.sample), _max_priority (whether any
-# priority was set yet: default_priority reads 1.0 either way), _rng (the generator the
-# buffer hands its sampler), _eps (in repr).
+# What TorchRL's PrioritizedSampler.load_state_dict reads: a state without it is another type's.
+_PRIORITIZED_STATE = ("_alpha", "_beta", "_eps", "_max_priority", "_sum_tree", "_min_tree")
 
 
 def _check_index(owner: str, index) -> None:
@@ -197,10 +197,12 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         return trajectories.flat(index if isinstance(index, tuple) else (index,))
 
     def _draw_exact(self, trajectories, candidates, n):
-        weight = torch.as_tensor(self._sum_tree[candidates], dtype=torch.float64).reshape(-1)
-        if self._rng is not None:
-            weight = weight.to(self._rng.device)
-        drawn = torch.multinomial(weight, n, replacement=True, generator=self._rng)
+        weight = torch.as_tensor(_compat.sum_tree(self)[candidates], dtype=torch.float64)
+        weight = weight.reshape(-1)
+        generator = _compat.rng(self)
+        if generator is not None:
+            weight = weight.to(generator.device)
+        drawn = torch.multinomial(weight, n, replacement=True, generator=generator)
         return drawn.to(candidates.device)
 
     def _stock_sample(self, storage, batch_size):
@@ -212,14 +214,16 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
 
     def _weights(self, storage: Storage, rows: torch.Tensor) -> torch.Tensor:
         """Importance weights of flat positions: ``(p_i / p_min) ** -beta``."""
-        return torch.pow(self._tree_values(rows) / self._query(self._min_tree, storage), -self.beta)
+        lowest = self._query(_compat.min_tree(self), storage)
+        return torch.pow(self._tree_values(rows) / lowest, -self.beta)
 
     def _tree_values(self, rows: torch.Tensor) -> torch.Tensor:
         """The sum tree's values, ``(p + eps) ** alpha``, of flat positions."""
+        tree = _compat.sum_tree(self)
         host = _host(rows) if self.device.type == "cpu" else None
         if host is not None:  # a CPU tree reads numpy positions at a fraction of a tensor's cost
-            return torch.from_numpy(self._sum_tree[host.reshape(-1)])
-        return torch.as_tensor(self._sum_tree[rows.to(self.device)], device=self.device).reshape(-1)
+            return torch.from_numpy(tree[host.reshape(-1)])
+        return torch.as_tensor(tree[rows.to(self.device)], device=self.device).reshape(-1)
 
     def _query(self, tree, storage: Storage):
         """``tree``'s reduction (the sum, or the minimum) over the stored transitions."""
@@ -230,13 +234,15 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             )
         return tree.query(0, len(storage))
 
-    def _check_capacity(self, storage: Storage) -> None:
-        """Chains reach every slot of the storage, so the trees must have one per slot."""
-        if storage.max_size > self._max_capacity:
+    def _check_capacity(self, storage: Storage, written: bool = False) -> None:
+        """Chains reach every slot of the storage, so the trees must have one per slot; a write
+        (``written``) is refused once the storage holds more transitions than the trees."""
+        if (len(storage) if written else storage.max_size) > self.max_size:
             raise ValueError(
-                f"{type(self).__name__}(max_capacity={self._max_capacity}) over a storage of "
-                f"max_size={storage.max_size}: with backward_steps > 1 max_capacity must be >= "
-                f"the storage's max_size; pass max_capacity={storage.max_size}."
+                f"{type(self).__name__}(max_capacity={self.max_size}) over a storage of "
+                f"max_size={storage.max_size} ({len(storage)} transitions written): with "
+                "backward_steps > 1 max_capacity must be >= the storage's max_size; pass "
+                f"max_capacity={storage.max_size}."
             )
 
     # -- priorities (Algorithm 4) -------------------------------------------
@@ -281,6 +287,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         is TorchRL's update, of the square root with ``squared_td_error=True``.
         """
         _check_index(type(self).__name__, index)
+        if self.backward_steps > 1 and storage is not None:
+            self._check_capacity(storage)
         if self._initial_priorities(index, storage):
             return PrioritizedSampler.update_priority(self, index, priority, storage=storage)
         if self.backward_steps == 1:  # TorchRL's update (nothing sums the stored deltas)
@@ -294,7 +302,6 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 "predecessors; call it through the replay buffer "
                 "(rb.update_priority / rb.update_tensordict_priority)."
             )
-        self._check_capacity(storage)
         flat, valid = self._flat_valid(index, storage)
         delta = self._new_deltas(priority, valid)
         if not flat.numel():
@@ -350,7 +357,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         this sampler yet. They are set as TorchRL's PrioritizedSampler sets them."""
         return (
             self._newest is None
-            and self._max_priority[0] is None
+            and _compat.max_priority(self) is None
             and storage is not None
             and torch.as_tensor(index).numel() == len(storage) > 0
         )
@@ -375,6 +382,8 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
             return PrioritizedSampler.update_priority(
                 self, index, self.default_priority, storage=storage
             )
+        if storage is not None:  # at the write past max_capacity, before its slots are set
+            self._check_capacity(storage, written=True)
         # Newly written transitions: no known delta yet, maximum priority.
         flat, _ = self._flat_valid(index, storage)
         self._stored_deltas(flat.device)[flat] = 0.0
@@ -385,9 +394,13 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         state = super().state_dict()
         state["_delta"] = self._delta.clone()
         state["_newest"] = self._newest
+        state["chain"] = _copy_chain(self._chain)
         return state
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not set(_PRIORITIZED_STATE) <= set(state_dict):
+            reads = (*_PRIORITIZED_STATE, "_delta", "_newest", "chain")
+            raise _state_of_another_type(type(self).__name__, state_dict, reads)
         super().load_state_dict(state_dict)
         # A PrioritizedSampler's state has neither: its transitions get a stored delta of 0, as
         # new writes do, and the newest slot is read from the storage's cursor.
@@ -397,6 +410,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         )
         self._newest = state_dict.get("_newest")
         self._forget_writes()
+        self._chain = _copy_chain(state_dict.get("chain"))
 
     def dumps(self, path) -> None:
         super().dumps(path)
@@ -404,6 +418,7 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
         torch.save(self._delta, path / "delta.pt")
         with open(path / "backward_metadata.json", "w") as file:
             json.dump({"backward_steps": self.backward_steps, "_newest": self._newest}, file)
+        self._dump_chain(path)
 
     def loads(self, path) -> None:
         super().loads(path)
@@ -418,9 +433,10 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
                 f"{self.backward_steps}: priorities sum over backward_steps deltas."
             )
         self._delta = torch.load(path / "delta.pt", weights_only=True)
+        self._load_chain(path)
 
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(backward_steps={self.backward_steps}, "
-            f"alpha={self.alpha}, beta={self.beta}, eps={self._eps})"
+            f"alpha={self.alpha}, beta={self.beta}, eps={_compat.priority_eps(self)})"
         )
