@@ -22,6 +22,7 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 from torchrl.data.replay_buffers.sample_units import Sequence
+from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.data.replay_buffers.writers import Writer
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
@@ -33,11 +34,8 @@ from torchrl_dqbs.objectives import SARSALoss
 from torchrl_dqbs.samplers import _extension
 
 PACKAGE = Path(torchrl_dqbs.__file__).parent
-LIBRARY = [
-    *sorted((PACKAGE / "samplers").glob("*.py")),
-    *sorted((PACKAGE / "objectives").glob("*.py")),
-    PACKAGE / "configs.py",
-]
+# every module of the package but _compat itself: the library and the application
+LIBRARY = sorted(p for p in PACKAGE.rglob("*.py") if p.name != "_compat.py")
 LIBS = {"torch", "torchrl", "tensordict"}
 # Hooks of TorchRL's contracts that a subclass overrides and calls (through super(), or on
 # the samplers a composite sampler holds): allowed outside _compat.
@@ -62,6 +60,9 @@ _INSTANCES = {
     PrioritizedSampler: lambda: PrioritizedSampler(4, 1.0, 1.0),
     Writer: _PlainWriter,
     LossModule: _PlainLoss,
+    LambdaScheduler: lambda: LambdaScheduler(
+        ReplayBuffer(sampler=PrioritizedSampler(4, 1.0, 1.0)), "beta", lambda n: 0.0
+    ),
 }
 
 
@@ -79,8 +80,9 @@ def _torchrl_names(cls: type) -> set[str]:
 
 
 # Those of any TorchRL object a library module holds (a storage, a sampler, a writer, a loss).
-_HELD = (PrioritizedSampler, LazyTensorStorage, Writer, DQNLoss, Sequence)
-TORCHRL_PRIVATE = set().union(*map(_torchrl_names, _HELD)) - HOOKS
+_HELD = (PrioritizedSampler, LazyTensorStorage, Writer, DQNLoss, Sequence, LambdaScheduler)
+# torch's private attribute of a state_dict mapping (an OrderedDict, not a torch class)
+TORCHRL_PRIVATE = (set().union(*map(_torchrl_names, _HELD)) | {"_metadata"}) - HOOKS
 
 
 def _private_uses(source: str, namespace: dict, name: str) -> list[str]:
@@ -124,14 +126,17 @@ _GETTERS = ("getattr", "hasattr", "setattr")
 
 
 def _module_uses(path: Path) -> list[str]:
-    name = ".".join(path.relative_to(PACKAGE.parent).with_suffix("").parts)
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
     # configs is not imported: that registers TorchRL's configs, which clash with the trainer's
     # conf/ in other tests' compositions (its classes reach no TorchRL base's members anyway)
-    module = {} if path.name == "configs.py" else vars(importlib.import_module(name))
+    # (__main__ runs the report's command line when imported)
+    skip = path.name in ("configs.py", "__main__.py")
+    module = {} if skip else vars(importlib.import_module(name))
     return _private_uses(path.read_text(), module, path.name)
 
 
-def test_library_reaches_private_members_only_through_compat():
+def test_the_package_reaches_private_members_only_through_compat():
     found = [use for path in LIBRARY for use in _module_uses(path)]
     assert not found, f"private torch/torchrl/tensordict members outside _compat: {found}"
 
@@ -262,3 +267,20 @@ def test_load_extension():
             _compat.load_extension()
     else:
         assert _compat.load_extension() is None
+
+
+def test_scheduler_and_state_dict_entries():
+    rb = ReplayBuffer(sampler=PrioritizedSampler(4, 1.0, 1.0))
+    scheduler = LambdaScheduler(rb, "beta", lambda n: 0.1 * n)
+    for _ in range(3):
+        scheduler.step()
+    assert _compat.scheduler_steps(scheduler) == 3
+    _compat.set_scheduler_steps(scheduler, 7)
+    assert _compat.scheduler_steps(scheduler) == 7
+    scheduler.step()
+    assert rb.sampler.beta == pytest.approx(0.8)  # the lambda of the loaded count, stepped
+    module_state = nn.Linear(2, 2).state_dict()
+    copy = type(module_state)(module_state.items())
+    _compat.copy_state_dict_metadata(module_state, copy)
+    assert copy._metadata == module_state._metadata
+    nn.Linear(2, 2).load_state_dict(copy)

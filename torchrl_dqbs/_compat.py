@@ -22,7 +22,17 @@ from torchrl.data.utils import _find_action_space
 from torchrl.objectives.utils import _GAMMA_LMBDA_DEPREC_ERROR
 
 # == torch =========================================================================================
-# (none)
+
+# -- state_dict --------------------------------------------------------------------------------------
+
+
+def copy_state_dict_metadata(source, target) -> None:
+    """Gives ``target`` (a rebuilt state_dict mapping) ``source``'s ``_metadata``, if it has one."""
+    # Module.state_dict() records each submodule's version in this private attribute, which
+    # load_state_dict reads; a copied mapping must carry it, and nothing public sets it
+    if hasattr(source, "_metadata"):
+        target._metadata = source._metadata
+
 
 # == tensordict ====================================================================================
 # (none)
@@ -162,6 +172,21 @@ GAMMA_DEPRECATION_ERROR: str = _GAMMA_LMBDA_DEPREC_ERROR
 
 # ``"one_hot"`` / ``"categorical"`` ... from a name or a spec, as TorchRL's losses read it; private.
 find_action_space = _find_action_space
+
+
+# -- LambdaScheduler (torchrl.data.replay_buffers.scheduler) ---------------------------------------
+
+
+def scheduler_steps(scheduler) -> int:
+    """The number of ``step()`` calls a parameter scheduler has made."""
+    # its state_dict holds the count beside its lambda (code): the count alone has no getter
+    return scheduler._step_cnt
+
+
+def set_scheduler_steps(scheduler, steps: int) -> None:
+    """Sets a parameter scheduler's count of ``step()`` calls (its whole state)."""
+    # load_state_dict takes the private key; there is no public setter
+    scheduler.load_state_dict({"_step_cnt": steps})
 
 
 # -- torchrl.trainers (hydra configs) --------------------------------------------------------------

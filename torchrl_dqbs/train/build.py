@@ -40,6 +40,7 @@ from torchrl.envs import GymWrapper
 from torchrl.modules import MLP, ConvNet, EGreedyModule, QValueActor
 from torchrl.objectives import HardUpdate, LossModule
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import lanes as stacked
@@ -443,7 +444,7 @@ class Parts:
             "net": self.actor.state_dict(),
             "targets": [dict(t.flatten_keys("/").items()) for t in targets],
             "optimizer": self.optimizer.state_dict(),
-            "beta_steps": self.beta._step_cnt if self.beta is not None else None,
+            "beta_steps": _compat.scheduler_steps(self.beta) if self.beta is not None else None,
             "torch_rng": torch.get_rng_state(),
         }
 
@@ -455,8 +456,7 @@ class Parts:
             update.loss_module.target_value_network_params.data.update_(target)
         self.optimizer.load_state_dict(state["optimizer"])
         if self.beta is not None:
-            # LambdaScheduler's state is its step count; its state_dict also holds its lambda
-            self.beta.load_state_dict({"_step_cnt": state["beta_steps"]})
+            _compat.set_scheduler_steps(self.beta, state["beta_steps"])
         torch.set_rng_state(state["torch_rng"])
 
 
@@ -495,8 +495,10 @@ def build(
     actor = make_actor(cfg, env if not lanes else eval_wrapper, net)
     policy, exploration = make_policy(actor, eps_init, len(seeds) if lanes else None)
     losses = make_losses(cfg, actor)
-    # fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for tiny nets on CPU
-    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=cfg.device == "cpu")
+    # eager on CPU, fused Adam: one kernel for all parameters, ~2.5x cheaper than foreach for
+    # tiny nets; compiled, the default (foreach) one, which torch.compile traces into the graph
+    fused = cfg.device == "cpu" and not cfg.compile
+    optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=fused)
     rb = make_buffer(cfg, seeds)
     for train_env, state in zip(train_envs, env_states or ()):
         load_env_state(train_env, state)

@@ -38,6 +38,7 @@ from torchrl.checkpoint import Checkpoint, CheckpointError, StateDictCheckpointA
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.record.loggers import get_logger
 
+from torchrl_dqbs import _compat
 from torchrl_dqbs.train.schema import ConfigError
 
 EVAL_COLUMNS = ["episode", "frames", "return", "return_smoothed", "wall_s"]
@@ -165,8 +166,7 @@ def _plain(state):
         return {"numpy_scalar": torch.from_numpy(np.asarray(state))}
     if isinstance(state, dict):
         out = type(state)((k, _plain(v)) for k, v in state.items())
-        if hasattr(state, "_metadata"):  # a module's or TensorDict's state_dict: keep it
-            out._metadata = state._metadata
+        _compat.copy_state_dict_metadata(state, out)  # a module's state_dict: keep it
         return out
     if isinstance(state, (list, tuple)):
         return type(state)(_plain(v) for v in state)
@@ -186,8 +186,7 @@ def _unplain(state, template):
     if isinstance(state, dict):
         get = template.get if isinstance(template, dict) else lambda key: None
         out = type(state)((k, _unplain(v, get(k))) for k, v in state.items())
-        if hasattr(state, "_metadata"):
-            out._metadata = state._metadata
+        _compat.copy_state_dict_metadata(state, out)
         return out
     if isinstance(state, (list, tuple)):
         templates = template if isinstance(template, (list, tuple)) else [None] * len(state)
@@ -210,7 +209,7 @@ class BufferState:
         self.rb.load_state_dict(_unplain(state, self.rb.state_dict()))
         storage = self.rb.storage
         if storage.device == "auto":  # TorchRL resolves "auto" at the first write only
-            storage.device = storage._storage.device  # no public view of the loaded data's device
+            storage.device = _compat.storage_data(storage).device
 
 
 # -- checkpoint ----------------------------------------------------------------------------
