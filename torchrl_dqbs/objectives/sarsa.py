@@ -377,7 +377,8 @@ def sarsa_loss(
     weights = None
     if loss.use_prioritized_weights in (True, "auto"):
         weights = tensordict.get(weight_key, default=None)
-    _check_values(loss, action, next_action, weights)
+    if not torch.compiler.is_compiling():  # compiled, their host reads would break the graph
+        _check_values(loss, action, next_action, weights)
 
     # The actor overwrites "action" with its greedy choice, hence the copy
     # and reading both actions from the original tensordict.
