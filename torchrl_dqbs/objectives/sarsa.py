@@ -313,12 +313,6 @@ class SARSALoss(LossModule):
             **hyperparams,
         )
 
-    def _chosen_value(
-        self, action_value: torch.Tensor, action: torch.Tensor, key: NestedKey
-    ) -> torch.Tensor:
-        """Q(s, a) of shape ``action_value.shape[:-1]`` (the trainer's fused steps read it)."""
-        return _chosen_value(self, action_value, action, key)
-
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDict:
         """Computes the SARSA loss given a tensordict sampled from the replay buffer.
