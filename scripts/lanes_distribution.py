@@ -5,7 +5,8 @@ and the area under the curve (the mean smoothed return over the evaluations, the
 ``auc``): each side's mean, the difference lanes - single with its 95% percentile-bootstrap CI
 (the report's ``difference_ci``: each side's seeds resampled independently), and the two-sample
 Kolmogorov-Smirnov test (``scipy.stats.ks_2samp``). A cell is "separated" where the CI excludes 0
-or the KS test rejects at 5%.
+or the KS test rejects at 5%; ``ks_p_holm`` is the KS p-value Holm-corrected over every
+comparison of the table (the report's ``stats.holm``), and "separated after Holm" reads it.
 
     python scripts/lanes_distribution.py --lanes LANES_SWEEP --single SINGLE_RUNS_SWEEP \\
         [--out results/lanes_distribution/cartpole]
@@ -21,6 +22,7 @@ from scipy import stats
 
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report.runs import run_table
+from torchrl_dqbs.train.report.stats import holm as stats_holm
 from torchrl_dqbs.train.report.tables import difference_ci
 
 CELL = ["env", "buffer", "algo"]
@@ -58,19 +60,23 @@ def compare(lanes: pd.DataFrame, single: pd.DataFrame) -> pd.DataFrame:
                     "separated": bool(lo > 0 or hi < 0 or ks.pvalue < 0.05),
                 }
             )
-    return pd.DataFrame(rows)
+    table = pd.DataFrame(rows)
+    if len(table):
+        table["ks_p_holm"] = stats_holm(table["ks_p"].to_numpy())
+    return table
 
 
 def markdown(table: pd.DataFrame) -> str:
     lines = [
-        "| env | buffer | algo | metric | n | lanes | single | lanes - single [95% CI] | KS p | separated |",
-        "|---|---|---|---|---|---:|---:|---|---:|---|",
+        "| env | buffer | algo | metric | n | lanes | single | lanes - single [95% CI] | KS p | separated | KS p, Holm | separated after Holm |",
+        "|---|---|---|---|---|---:|---:|---|---:|---|---:|---|",
     ]
     for r in table.itertuples():
         lines.append(
             f"| {r.env} | {r.buffer} | {r.algo} | {r.metric} | {r.n_lanes} / {r.n_single} | "
             f"{r.lanes_mean:.1f} | {r.single_mean:.1f} | {r.difference:+.1f} "
-            f"[{r.ci_low:.1f}, {r.ci_high:.1f}] | {r.ks_p:.2f} | {'yes' if r.separated else 'no'} |"
+            f"[{r.ci_low:.1f}, {r.ci_high:.1f}] | {r.ks_p:.2f} | {'yes' if r.separated else 'no'} | "
+            f"{r.ks_p_holm:.2f} | {'yes' if r.ks_p_holm < 0.05 else 'no'} |"
         )
     return "\n".join(lines) + "\n"
 

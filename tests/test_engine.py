@@ -170,3 +170,26 @@ def test_a_removed_key_is_refused_in_one_line(key, tmp_path):
     assert result.stderr.strip().splitlines() == [
         result.stderr.strip().splitlines()[0]
     ] and result.stderr.startswith(f"error: {name} is no longer a config key: ")
+
+
+@pytest.mark.parametrize("seeds", [[3], [3, 4]])
+def test_a_tied_greedy_action_is_stored_one_hot(seeds):
+    """Q-values that tie (TorchRL's QValueModule then marks both actions) give the collector's
+    policy the first action only, the one the env takes: every stored action is one-hot."""
+    from tensordict import TensorDict
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    parts = build(check(config()), seeds)
+    last = [m for m in parts.actor.modules() if hasattr(m, "bias") and m.bias is not None][-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.fill_(0.25)  # every action's value is 0.25
+    policy = parts.collector.policy
+    shape = (len(seeds),) if len(seeds) > 1 else ()
+    td = TensorDict(observation=torch.randn(*shape, 4), batch_size=shape)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        greedy = parts.actor(td.clone())["action"]
+        action = policy(td)["action"]
+    assert (greedy == 1).all()  # the actor's own greedy rule marks the tie
+    assert (action.sum(-1) == 1).all() and (action[..., 0] == 1).all()
+    parts.collector.shutdown()

@@ -441,7 +441,8 @@ def _check_values(
                 raise ValueError(
                     f"{name}: {_key_str(key)} has a row that is not one-hot (shape "
                     f"{tuple(value.shape)}): a one-hot action holds a single 1 per row, zeros "
-                    "elsewhere."
+                    "elsewhere (TorchRL's QValueModule marks every tied maximum: store the "
+                    "first, the one the env takes, or use categorical actions)."
                 )
     if weights is not None and (total := float(weights.sum())) <= 0:
         raise ValueError(

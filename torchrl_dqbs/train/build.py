@@ -31,8 +31,9 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig
 from tensordict import TensorDict
-from tensordict.nn import TensorDictSequential
+from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
+from torch.nn import functional as F
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
@@ -311,13 +312,27 @@ def target_updates(losses: list[LossModule], lanes: bool) -> list[HardUpdate]:
     return [HardUpdate(loss, value_network_update_interval=0) for loss in with_target]
 
 
+class FirstGreedyAction(nn.Module):
+    """A one-hot greedy action with its first maximum only.
+
+    TorchRL's ``QValueModule`` marks every tied maximum (Q-values ``[0.5, 0.5]`` give the action
+    ``[1, 1]``); the env takes the first (``OneHot.to_numpy`` is an argmax), and the stored
+    action must be that one: a loss reads Q(s, a) through it.
+    """
+
+    def forward(self, action: torch.Tensor) -> torch.Tensor:
+        return F.one_hot(action.argmax(-1), action.shape[-1]).to(action.dtype)
+
+
 def make_policy(actor: QValueActor, eps: float, lanes: int | None = None):
-    """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)``, and its
-    ``EGreedyModule``, whose ``eps`` (one per lane for lanes) the loop sets in place."""
+    """The exploration policy, TorchRL's ``TensorDictSequential(actor, EGreedyModule)`` with the
+    greedy action one-hot (:class:`FirstGreedyAction`), and its ``EGreedyModule``, whose
+    ``eps`` (one per lane for lanes) the loop sets in place."""
     exploration = EGreedyModule(actor.spec["action"], eps_init=eps, eps_end=eps)
     if lanes is not None:
         exploration.eps = torch.full((lanes,), eps)
-    return TensorDictSequential(actor, exploration), exploration
+    first = TensorDictModule(FirstGreedyAction(), in_keys=["action"], out_keys=["action"])
+    return TensorDictSequential(actor, first, exploration), exploration
 
 
 def make_collector(env: GymWrapper, policy, frames_per_batch: int = 1) -> Collector:
