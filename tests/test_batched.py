@@ -18,10 +18,10 @@ from torchrl.objectives import DQNLoss, HardUpdate
 
 from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler, SARSALoss
+from torchrl_dqbs.lanes import LaneHardUpdate, StackedLinear, stacked_network
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.build import build
-from torchrl_dqbs.train.lanes import LaneHardUpdate, StackedLinear, stacked_network
 from torchrl_dqbs.train.loop import evaluate, train_lanes
 from torchrl_dqbs.train.schema import ConfigError, check, config_error
 from torchrl_dqbs.train.steps import gradient_step

@@ -9,14 +9,14 @@ import re
 import subprocess
 import sys
 
-import gymnasium as gym
 import pytest
 import torch
 from omegaconf import OmegaConf
 
+import tests.extension.envs  # noqa: F401  (registers NoisyWalk-v0)
 from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
 from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
-from torchrl_dqbs.train import build, loop, report, rundir
+from torchrl_dqbs.train import build, report, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
 
@@ -25,10 +25,9 @@ LANES = [f"seed={SEEDS}".replace(" ", "")]
 SHORT = ["episodes=6", "eval.interval=2"]
 
 
-def elapsed_steps(env_state: list[dict]) -> int:
-    """The step count of the gymnasium TimeLimit in a checkpoint's env state."""
-    (layer,) = (layer for layer in env_state if layer["class"] == "TimeLimit")
-    return layer["attributes"]["_elapsed_steps"]
+def elapsed_steps(env_record: dict) -> int:
+    """The steps a checkpoint's env record replays: its episode's steps so far."""
+    return len(env_record["actions"])
 
 
 def eval_lines(run_dir):
@@ -122,8 +121,13 @@ def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path, capsys):
         assert again == returns(tmp_path / "fresh" / f"seed={seed}"), seed
 
 
-def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monkeypatch):
-    args = [*LANES, *SHORT, "algo=dqbs", "buffer=prioritized"]
+# an env whose state is an object, not plain data (as a Box2D world): carried by replaying
+NOISY_WALK = "env.id=NoisyWalk-v0"  # registered by tests.extension.envs
+
+
+@pytest.mark.parametrize("env", [[], [NOISY_WALK]], ids=["cartpole", "noisy_walk"])
+def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(env, tmp_path, monkeypatch):
+    args = [*LANES, *SHORT, "algo=dqbs", "buffer=prioritized", *env]
     whole = train_lanes(config(*args), tmp_path / "whole")
     assert not (tmp_path / "whole" / "checkpoint").exists()  # complete: nothing to resume
     interrupt_after_checkpoint(monkeypatch, rundir, 3)  # checkpoints at every evaluation
@@ -152,26 +156,39 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(tmp_path, monke
     assert not (job / "checkpoint").exists()
 
 
-class Simulated(gym.Env):
-    """An env whose state lives in an object that is not plain data, as a Box2D world is."""
+def test_an_env_record_replays_the_env_to_where_it_was():
+    """ResumableEnv.state() taken mid-episode, restored into a fresh env: the fresh env's next
+    steps are the original's (the simulator's object state and its RNG included)."""
+    cfg = config(NOISY_WALK)
+    original = build.ResumableEnv(build.seeded_env(cfg.env, 7))
+    original.reset()
+    original.reset()  # episode 1
+    for action in (1, 0, 1, 1):
+        original.step(action)
+    record = json.loads(json.dumps(original.state()))  # as a checkpoint stores it
+    assert record == {"episode": 1, "actions": [1, 0, 1, 1]}
+    fresh = build.ResumableEnv(build.seeded_env(cfg.env, 7))
+    fresh.restore(record)
+    assert (fresh.reset()[0] == original.observation).all()  # the collector's first reset
+    for action in (0, 1, 1):
+        a, b = original.step(action), fresh.step(action)
+        assert (a[0] == b[0]).all() and a[1:4] == b[1:4]
 
-    def __init__(self):
-        self.world = object()
 
-
-def test_an_env_whose_state_is_not_plain_data_gets_no_checkpoint(tmp_path, monkeypatch):
-    assert build.env_state(gym.make("CartPole-v1")) is not None
-    assert build.env_state(Simulated()) is None
-    monkeypatch.setattr(loop, "env_state", lambda env: None)
-    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)
-    saves = []
-    monkeypatch.setattr(rundir, "save_checkpoint", lambda *a, **k: saves.append(1))
-    cfg = config("seed=[1,2]")
-    with pytest.warns(
-        UserWarning, match="state is not plain data .*: these lanes keep no checkpoint"
-    ):
-        train_lanes(cfg, tmp_path)
-    assert saves == [] and all(loop._complete(cfg, tmp_path / f"seed={s}") for s in (1, 2))
+@pytest.mark.parametrize(
+    "record, message",
+    [
+        ({"episode": 1}, "has the keys episode and actions"),
+        ({"episode": -1, "actions": []}, "episode is a count"),
+        ({"episode": "1", "actions": []}, "episode is a count"),
+        ({"episode": 0, "actions": [5]}, r"action 5 is not in Discrete\(2\)"),
+        ({"episode": 0, "actions": [1] * 60}, "actions end its episode"),
+    ],
+)
+def test_a_damaged_env_record_is_refused(record, message):
+    env = build.ResumableEnv(build.seeded_env(config(NOISY_WALK).env, 7))
+    with pytest.raises(ValueError, match=message):
+        env.restore(record)
 
 
 def test_lanes_sweep_through_hydra(tmp_path):

@@ -85,6 +85,58 @@ def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_pa
         assert not marker.exists(), name
 
 
+def _progress_key(run):
+    run["progress"][0]["unknown"] = 1
+
+
+def _iterations_text(run):
+    run["iterations"] = str(run["iterations"])
+
+
+def _foreign_seeds(run):
+    run["seeds"] = [99 for _ in run["seeds"]]
+
+
+def _episode_past_the_end(run):
+    run["progress"][0]["episode"] = 1000
+
+
+def _env_attribute(run):
+    run["envs"][0] = {"class": "TimeLimit", "attributes": {"step": 1}}
+
+
+def _actions_text(run):
+    run["envs"][0]["actions"] = "1,0"
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.parametrize(
+    "craft",
+    [
+        _progress_key,
+        _iterations_text,
+        _foreign_seeds,
+        _episode_past_the_end,
+        _env_attribute,
+        _actions_text,
+    ],
+)
+def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_path, monkeypatch):
+    """value.json with values of another type or range, its SHA256SUMS rewritten to match: a
+    one-line refusal before anything is trained or written, no attribute set from it."""
+    fit, args = interrupted(kind, tmp_path, monkeypatch)
+    (record,) = (tmp_path / "checkpoint" / "components").glob("*-run/value.json")
+    run = json.loads(record.read_text())
+    craft(run)
+    record.write_text(json.dumps(run))
+    reseal(tmp_path)
+    before = {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")}
+    with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
+        fit(config(*args, "resume=auto"), tmp_path)
+    assert "\n" not in str(refused.value)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")} == before
+
+
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "delete"])
 def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
     fit, args = interrupted("single", tmp_path / "run", monkeypatch)

@@ -69,10 +69,9 @@ def checkpoint_state(run_dir: Path, component: str = "learner"):
     return torch.load(path, weights_only=True)
 
 
-def elapsed_steps(env_state: list[dict]) -> int:
-    """The step count of the gymnasium TimeLimit in a checkpoint's env state."""
-    (layer,) = (layer for layer in env_state if layer["class"] == "TimeLimit")
-    return layer["attributes"]["_elapsed_steps"]
+def elapsed_steps(env_record: dict) -> int:
+    """The steps a checkpoint's env record replays: its episode's steps so far."""
+    return len(env_record["actions"])
 
 
 def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:

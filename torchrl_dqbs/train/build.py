@@ -1,7 +1,7 @@
 """The build: one path from a config to env, collector, buffer, losses and optimizer.
 
 :func:`build` makes the :class:`Parts` of a job, for one seed or for several as lanes of one
-process (``seed=[...]``, :mod:`~torchrl_dqbs.train.lanes`), each part from the config's groups:
+process (``seed=[...]``, :mod:`~torchrl_dqbs.lanes`), each part from the config's groups:
 
 - ``env``: the gymnasium env of each seed (``env.make``), through TorchRL's ``GymWrapper``;
   lanes step one gymnasium ``SyncVectorEnv`` of their envs;
@@ -33,19 +33,27 @@ from omegaconf import DictConfig
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
-from torch.nn import functional as F
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
-from torchrl.modules import MLP, ConvNet, EGreedyModule, QValueActor
+from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import HardUpdate, LossModule
 
 from torchrl_dqbs import _compat
+from torchrl_dqbs import lanes as stacked
+from torchrl_dqbs.modules import FirstGreedyAction
 from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
-from torchrl_dqbs.train import lanes as stacked
 from torchrl_dqbs.train.steps import GradientStep, gradient_step
+
+
+def job_generators(seeds: list[int], n: int) -> list[torch.Generator]:
+    """``n`` generators for a job of ``seeds``, seeded from all of them
+    (``numpy.random.SeedSequence``): another set or order of seeds draws otherwise."""
+    states = np.random.SeedSequence(list(seeds)).generate_state(n, dtype=np.uint64)
+    return [torch.Generator().manual_seed(int(s) >> 1) for s in states]
+
 
 # -- envs ----------------------------------------------------------------------
 
@@ -84,17 +92,22 @@ def wrap_env(env: gym.Env, device) -> GymWrapper:
 
 
 class ResumableEnv(gym.Wrapper):
-    """A training env that a checkpoint can carry mid-episode, with the last observation it
-    returned (:func:`env_state`). After :meth:`resume` its next reset (the one the collector
-    makes when it is built) returns that observation instead of starting an episode."""
+    """A training env that a checkpoint carries mid-episode as plain data: its episode's index
+    and the actions taken since that episode's reset (:meth:`state`). :meth:`restore` replays
+    them on a fresh env: its reset is seeded by the episode's index (:class:`EpisodeSeeds`), so
+    the replay reaches the state the run was in, simulator and RNG included, for any env that
+    is deterministic given its reset seed and actions (gymnasium's seeding contract). The next
+    reset (the one the collector makes when it is built) then returns the observation the
+    replay reached instead of starting an episode."""
 
-    def __init__(self, env: gym.Env):
+    def __init__(self, env: EpisodeSeeds):
         super().__init__(env)
-        self.observation, self._resuming = None, False
+        self.observation, self.actions, self._resuming = None, [], False
 
     def step(self, action):
         step = self.env.step(action)
         self.observation = step[0]
+        self.actions.append(np.asarray(action).tolist())
         return step
 
     def reset(self, *, seed=None, options=None):
@@ -102,101 +115,30 @@ class ResumableEnv(gym.Wrapper):
             self._resuming = False
             return self.observation, {}
         self.observation, info = self.env.reset(seed=seed, options=options)
+        self.actions = []
         return self.observation, info
 
-    def resume(self) -> ResumableEnv:
+    def state(self) -> dict:
+        """``{"episode": the index of the episode it is in, "actions": taken since its reset}``."""
+        return {"episode": self.env.episode - 1, "actions": list(self.actions)}
+
+    def restore(self, state: dict) -> None:
+        """Replays :meth:`state`'s ``state`` (a ``ValueError`` naming what a damaged one lacks)."""
+        if not isinstance(state, dict) or set(state) != {"episode", "actions"}:
+            raise ValueError(f"an env record has the keys episode and actions, not {state!r:.80}")
+        episode, actions = state["episode"], state["actions"]
+        if type(episode) is not int or episode < 0 or not isinstance(actions, list):
+            raise ValueError("an env record's episode is a count and its actions a list")
+        space = self.action_space
+        self.env.episode = episode
+        self.reset()
+        for action in actions:
+            action = np.asarray(action, dtype=space.dtype)
+            if not space.contains(action):
+                raise ValueError(f"an env record's action {action.tolist()} is not in {space}")
+            if self.step(action)[2:4] != (False, False):
+                raise ValueError("an env record's actions end its episode")
         self._resuming = True
-        return self
-
-
-# Attributes of a wrapper chain that hold no state of an episode: the links, spaces, specs and
-# the constructor's record (``_saved_kwargs``), rebuilt by gym.make.
-_INERT = (gym.Env, gym.spaces.Space, gym.envs.registration.EnvSpec)
-_INERT_NAMES = ("_saved_kwargs", "metadata", "_metadata", "_cached_spec")
-
-
-def _encode(value):
-    """A plain-data (JSON) form of ``value``, or a ``TypeError`` for what has none."""
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    if isinstance(value, np.ndarray):
-        return {"ndarray": value.tolist(), "dtype": value.dtype.str, "shape": list(value.shape)}
-    if isinstance(value, np.generic):
-        return {"scalar": value.item(), "dtype": value.dtype.str}
-    if isinstance(value, np.random.Generator):
-        return {"generator": value.bit_generator.state}
-    if isinstance(value, (tuple, list)):
-        return {type(value).__name__: [_encode(v) for v in value]}
-    if isinstance(value, dict) and all(isinstance(k, str) for k in value):
-        return {"dict": {k: _encode(v) for k, v in value.items()}}
-    raise TypeError(type(value).__name__)
-
-
-# Bit generators a restored np.random.Generator may be built on: numpy's own, named in the state.
-_BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
-
-
-_KINDS = ("ndarray", "scalar", "generator", "tuple", "list", "dict")
-
-
-def _decode(value):
-    if not isinstance(value, dict):
-        return value
-    kind = next((k for k in _KINDS if k in value), None)
-    item = value.get(kind)
-    if kind == "ndarray":
-        return np.array(item, dtype=np.dtype(value["dtype"])).reshape(value["shape"])
-    if kind == "scalar":
-        return np.dtype(value["dtype"]).type(item)
-    if kind == "generator":
-        if item.get("bit_generator") not in _BIT_GENERATORS:
-            raise ValueError(f"unknown bit generator {item.get('bit_generator')!r}")
-        bit_generator = getattr(np.random, item["bit_generator"])()
-        bit_generator.state = item
-        return np.random.Generator(bit_generator)
-    if kind in ("tuple", "list"):
-        return (tuple if kind == "tuple" else list)(_decode(v) for v in item)
-    if kind == "dict":
-        return {k: _decode(v) for k, v in item.items()}
-    raise ValueError(f"unknown value kind {kind!r}")
-
-
-def _layers(env: gym.Env) -> list[gym.Env]:
-    layers = [env]
-    while isinstance(layers[-1], gym.Wrapper):
-        layers.append(layers[-1].env)
-    return layers
-
-
-def env_state(env: gym.Env) -> list[dict] | None:
-    """Every layer's state of the wrapper chain ``env`` as plain data (JSON), or None where some
-    of it is not plain data (a Box2D world, a MuJoCo model): such an env cannot be carried
-    mid-episode, and its run keeps no checkpoint."""
-    state = []
-    for layer in _layers(env):
-        attributes = {}
-        for name, value in vars(layer).items():
-            if name in _INERT_NAMES or isinstance(value, _INERT):
-                continue
-            try:
-                attributes[name] = _encode(value)
-            except TypeError:
-                return None
-        state.append({"class": type(layer).__qualname__, "attributes": attributes})
-    return state
-
-
-def load_env_state(env: gym.Env, state: list[dict]) -> None:
-    """Sets :func:`env_state`'s ``state`` on ``env``, a fresh env of the same chain."""
-    layers = _layers(env)
-    classes = [type(layer).__qualname__ for layer in layers]
-    if classes != [layer["class"] for layer in state]:
-        raise ValueError(f"the env's wrappers {classes} are not the checkpoint's")
-    for layer, saved in zip(layers, state):
-        for name, value in saved["attributes"].items():
-            if name not in vars(layer) and not hasattr(type(layer), name):  # e.g. _np_random
-                raise ValueError(f"{type(layer).__qualname__} has no attribute {name!r}")
-            vars(layer)[name] = _decode(value)
 
 
 def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[ResumableEnv]]:
@@ -214,47 +156,6 @@ def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[R
 
 
 # -- networks and losses -----------------------------------------------------------
-
-
-class ConvQNetwork(nn.Sequential):
-    """TorchRL's ``ConvNet`` on channels-last image observations ``[..., H, W, C]`` (MinAtar's),
-    then an ``MLP`` head to one value per action: the MinAtar paper's DQN with its defaults
-    (Young and Tian 2019: a 16-channel 3x3 convolution, a 128-unit layer)."""
-
-    def __init__(
-        self,
-        in_features: int,
-        out_features: int,
-        num_cells=(16,),
-        kernel_sizes=(3,),
-        strides=(1,),
-        head_cells=(128,),
-        device=None,
-    ):
-        super().__init__(
-            ChannelsFirst(),
-            ConvNet(
-                in_features=in_features,
-                num_cells=list(num_cells),
-                kernel_sizes=list(kernel_sizes),
-                strides=list(strides),
-                activation_class=nn.ReLU,
-                device=device,
-            ),
-            MLP(
-                out_features=out_features,
-                num_cells=list(head_cells),
-                activation_class=nn.ReLU,
-                device=device,
-            ),  # in_features: found at the first forward (make_actor makes one)
-        )
-
-
-class ChannelsFirst(nn.Module):
-    """``[..., H, W, C]`` -> ``[..., C, H, W]`` as floats, the layout ``ConvNet`` takes."""
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x.movedim(-1, -3).to(torch.get_default_dtype())
 
 
 def make_network(cfg: DictConfig, env: GymWrapper) -> nn.Module:
@@ -310,18 +211,6 @@ def target_updates(losses: list[LossModule], lanes: bool) -> list[HardUpdate]:
     if lanes:
         return [stacked.LaneHardUpdate(loss) for loss in with_target]
     return [HardUpdate(loss, value_network_update_interval=0) for loss in with_target]
-
-
-class FirstGreedyAction(nn.Module):
-    """A one-hot greedy action with its first maximum only.
-
-    TorchRL's ``QValueModule`` marks every tied maximum (Q-values ``[0.5, 0.5]`` give the action
-    ``[1, 1]``); the env takes the first (``OneHot.to_numpy`` is an argmax), and the stored
-    action must be that one: a loss reads Q(s, a) through it.
-    """
-
-    def forward(self, action: torch.Tensor) -> torch.Tensor:
-        return F.one_hot(action.argmax(-1), action.shape[-1]).to(action.dtype)
 
 
 def make_policy(actor: QValueActor, eps: float, lanes: int | None = None):
@@ -382,7 +271,7 @@ def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     if len(seeds) > 1:
-        _, generator = stacked.job_generators(seeds, 2)
+        _, generator = job_generators(seeds, 2)
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
             sampler=BatchedLaneSampler([make_sampler(cfg) for _ in seeds], generator),
@@ -484,13 +373,10 @@ def lane_networks(cfg: DictConfig, seeds: list[int], env: GymWrapper) -> list[nn
     return nets
 
 
-def build(
-    cfg: DictConfig, seeds: list[int], env_states: list | None = None, episode: int = 0
-) -> Parts:
+def build(cfg: DictConfig, seeds: list[int], env_states: list | None = None) -> Parts:
     """The parts of a job of ``seeds`` (one: a single run), ready to collect. ``env_states``:
-    the training envs' states of a checkpoint (:func:`env_state`), which the collector built
-    here starts from; else each training env starts at episode ``episode``. The caller then
-    loads the rest of the checkpoint."""
+    the training envs' records of a checkpoint (:meth:`ResumableEnv.state`), which the
+    collector built here starts from. The caller then loads the rest of the checkpoint."""
     offset, eps_init, lanes = cfg.eval.seed_offset, cfg.exploration.eps_init, len(seeds) > 1
     eval_envs = [
         [seeded_env(cfg.env, seed + offset) for _ in range(cfg.eval.episodes)] for seed in seeds
@@ -501,7 +387,7 @@ def build(
         net = stacked.stacked_network(lane_networks(cfg, seeds, eval_wrapper))
         if net is None:
             raise ValueError(f"network={cfg.network._target_} cannot be stacked into lanes")
-        torch.manual_seed(stacked.job_generators(seeds, 1)[0].initial_seed())  # exploration
+        torch.manual_seed(job_generators(seeds, 1)[0].initial_seed())  # exploration
     else:  # the global RNG draws the network and then the exploration
         torch.manual_seed(seeds[0])
         train_envs = [ResumableEnv(seeded_env(cfg.env, seeds[0]))]
@@ -515,12 +401,8 @@ def build(
     fused = cfg.device == "cpu" and not cfg.compile
     optimizer = torch.optim.Adam(actor.parameters(), lr=cfg.lr, fused=fused)
     rb = make_buffer(cfg, seeds)
-    for train_env, state in zip(train_envs, env_states or ()):
-        load_env_state(train_env, state)
-        train_env.resume()  # the collector's first reset returns the observation it was at
-    if env_states is None:
-        for train_env in train_envs:
-            train_env.env.episode = episode  # the collector's first reset starts this episode
+    for train_env, state in zip(train_envs, env_states or (), strict=env_states is not None):
+        train_env.restore(state)  # the collector's first reset returns the observation it was at
     return Parts(
         seeds=list(seeds),
         train_envs=train_envs,

@@ -9,7 +9,7 @@ evaluation, then after an evaluation at most once every ``CHECKPOINT_INTERVAL_S`
 (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and the run
 directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
 
-Lanes (``seed=[227,222,1003,1123]``, :mod:`~torchrl_dqbs.train.lanes`): each lane is its seed's
+Lanes (``seed=[227,222,1003,1123]``, :mod:`~torchrl_dqbs.lanes`): each lane is its seed's
 run in distribution, with its run directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml``
 and ``eval.csv``, which the report reads like any run). A lane that has finished its episodes
 keeps being stepped (its results are final) until the last lane finishes. A lanes job
@@ -29,7 +29,6 @@ import math
 import os
 import sys
 import time
-import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -42,19 +41,18 @@ from omegaconf import DictConfig, OmegaConf
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from torchrl_dqbs.lanes import stacked_network
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.schedule import dqbs_iteration
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.build import (
     Parts,
     build,
-    env_state,
     make_network,
     make_sampler,
     seeded_env,
     wrap_env,
 )
-from torchrl_dqbs.train.lanes import stacked_network
 from torchrl_dqbs.train.schema import ConfigError, check, lane_config, lane_seeds
 
 # An interrupted run or lanes job loses at most this much training; a checkpoint costs tens of
@@ -78,6 +76,36 @@ class Progress:
     evaluations: int = 0
     return_smoothed: float | None = None
     wall_s: float = 0.0
+
+
+def check_record(cfg, run: dict, seeds: list[int]) -> None:
+    """A ``ValueError`` for a checkpoint's run record (``value.json``) that does not fit this
+    job: every value of its type and range, read into nothing before."""
+
+    def need(ok: bool, what: str) -> None:
+        if not ok:
+            raise ValueError(f"its run record's {what}")
+
+    def count(x) -> bool:
+        return type(x) is int and x >= 0
+
+    def number(x) -> bool:
+        return type(x) in (int, float) and math.isfinite(x)
+
+    lanes = run["seeds"]
+    need(isinstance(lanes, list) and lanes and set(lanes) <= set(seeds), f"seeds are not {seeds}")
+    need(len(set(lanes)) == len(lanes), "seeds repeat")
+    for key in ("progress", "running", "envs"):
+        need(isinstance(run[key], list) and len(run[key]) == len(lanes), f"{key} is not per lane")
+    for p in run["progress"]:
+        need(isinstance(p, dict) and set(p) == set(Progress.__annotations__), "progress keys")
+        need(all(count(p[k]) for k in ("episode", "frames", "iterations", "evaluations")), "counts")
+        need(p["episode"] <= cfg.episodes, f"episode is past episodes={cfg.episodes}")
+        need(p["return_smoothed"] is None or number(p["return_smoothed"]), "return_smoothed")
+        need(number(p["wall_s"]), "wall_s")
+    need(all(type(on) is bool for on in run["running"]), "running flags")
+    need(count(run["iterations"]) and number(run["wall_s"]), "iterations or wall_s")
+    need(isinstance(run["pending"], list), "pending evaluations")
 
 
 def finished(cfg: DictConfig, episodes: int, frames: int) -> bool:
@@ -207,45 +235,37 @@ def train_loop(job: Job) -> None:
 
     def evaluations(lanes_now: list[int]) -> None:
         """The evaluations of ``lanes_now``, of their networks now: rows and scalars."""
-        points = []
-        for lane in lanes_now:
-            p = runs[lane].progress
-            loss = (
-                float(losses.reshape(len(losses), -1)[:, lane].mean())
-                if losses is not None
-                else math.nan
-            )
-            points.append((lane, p.episode, p.frames, float(parts.eps[lane]), loss))
         numbers = [runs[lane].progress.evaluations for lane in lanes_now]
         returns = evaluate(parts, lanes_now, numbers, cfg.eval.gamma)
-        for (lane, episode, frames, eps, loss), new in zip(points, returns):
-            runs[lane].progress.evaluations += 1
-            write(lane, episode, frames, eps, loss, new)
-
-    def write(lane: int, episode: int, frames: int, eps: float, loss: float, new: float) -> None:
-        """An evaluation's ``eval.csv`` row and its scalars."""
-        p = runs[lane].progress
-        p.return_smoothed = (
-            new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
-        )
-        p.wall_s = time.perf_counter() - started
-        row = {
-            "episode": episode,
-            "frames": frames,
-            "return": new,
-            "return_smoothed": p.return_smoothed,
-            "wall_s": round(p.wall_s, 3),
-        }
-        fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-        scalars = {
-            "eval/return": new,
-            "eval/return_smoothed": p.return_smoothed,
-            "train/epsilon": eps,
-            "train/fps": fps,
-            "train/loss": loss,
-        }
-        job.pending.append([lane, row, scalars])
-        bar.set_postfix(eval=f"{new:.1f}", eps=f"{eps:.3f}", fps=f"{fps:.0f}")
+        for lane, new in zip(lanes_now, returns):
+            p, eps = runs[lane].progress, float(parts.eps[lane])
+            loss = (
+                math.nan
+                if losses is None
+                else float(losses.reshape(len(losses), -1)[:, lane].mean())
+            )
+            p.evaluations += 1
+            p.return_smoothed = (
+                new if p.return_smoothed is None else 0.3 * new + 0.7 * p.return_smoothed
+            )
+            p.wall_s = time.perf_counter() - started
+            fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
+            row = {
+                "episode": p.episode,
+                "frames": p.frames,
+                "return": new,
+                "return_smoothed": p.return_smoothed,
+                "wall_s": round(p.wall_s, 3),
+            }
+            scalars = {
+                "eval/return": new,
+                "eval/return_smoothed": p.return_smoothed,
+                "train/epsilon": eps,
+                "train/fps": fps,
+                "train/loss": loss,
+            }
+            job.pending.append([lane, row, scalars])
+            bar.set_postfix(eval=f"{new:.1f}", eps=f"{eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
         parts.store(data)
@@ -439,49 +459,29 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         rundir.check_resume(cfg, run_dir, has_checkpoint)
 
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
-    # A checkpoint of a single run with frames_per_batch=1 falls at an episode end, and its env
-    # restarts at that episode's seed (any env). Lanes and larger batches end mid-episode: the
-    # checkpoint carries each training env's state as plain data.
-    mid_episode = lanes or cfg.frames_per_batch > 1
     run_record = rundir.read_run_record(cfg, run_dir)
-    if run_record is not None and lanes:  # the lanes it was training
-        todo = [seeds.index(s) for s in run_record["seeds"]]
-    elif lanes and cfg.resume == "auto":
-        todo = [i for i, done in enumerate(complete) if not done]
-    else:
-        todo = list(range(len(seeds)))
-    if len(todo) < len(seeds):
-        print(
-            f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are complete; "
-            f"training {[seeds[i] for i in todo]}",
-            file=sys.stderr,
-        )
-    seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
-    progress = [Progress(**p) for p in run_record["progress"]] if run_record else None
-    try:
-        parts = build(
-            cfg,
-            seeds,
-            env_states=run_record["envs"] if run_record and mid_episode else None,
-            episode=progress[0].episode if progress and not mid_episode else 0,
-        )
-    except (ValueError, TypeError, KeyError, AttributeError) as err:  # a record's env state
+    try:  # a record that passed its checksums, crafted or of another version: refused
+        if run_record is not None:
+            check_record(cfg, run_record, seeds)
+        if run_record is not None and lanes:  # the lanes it was training
+            todo = [seeds.index(s) for s in run_record["seeds"]]
+        elif lanes and cfg.resume == "auto":
+            todo = [i for i, done in enumerate(complete) if not done]
+        else:
+            todo = list(range(len(seeds)))
+        if len(todo) < len(seeds):
+            print(
+                f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are "
+                f"complete; training {[seeds[i] for i in todo]}",
+                file=sys.stderr,
+            )
+        seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
+        progress = [Progress(**p) for p in run_record["progress"]] if run_record else None
+        parts = build(cfg, seeds, env_states=run_record["envs"] if run_record else None)
+    except (ValueError, TypeError) as err:
         if run_record is None:
             raise
         raise rundir.refuse(rundir.checkpoint_dir(run_dir), err) from None
-    can_checkpoint = not mid_episode or all(env_state(e) is not None for e in parts.train_envs)
-    if not can_checkpoint:
-        warnings.warn(
-            f"{cfg.env.id}'s state is not plain data (e.g. a Box2D world): "
-            + (
-                "these lanes keep no checkpoint (an interrupted job trains its incomplete lanes "
-                "again)."
-                if lanes
-                else "with frames_per_batch > 1 this run keeps no checkpoint (an interrupted "
-                "run starts again)."
-            ),
-            stacklevel=3,
-        )
     running, iterations, wall_s = [True] * len(seeds), 0, 0.0
     if run_record is not None:
         rundir.load_checkpoint(run_dir, parts, parts.rb)
@@ -512,8 +512,6 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     last_checkpoint = None  # the first evaluation checkpoints, then every interval
 
     def due(job: Job) -> bool:
-        if not can_checkpoint:
-            return False
         if not any(r.running for r in runs):  # the end: a single run's last checkpoint says it
             return not lanes  # is complete; a lanes job's lanes are by their eval.csv
         return (
@@ -534,7 +532,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
                 "running": [r.running for r in runs],
                 "iterations": job.iterations,
                 "wall_s": job.wall_s,
-                "envs": [env_state(e) for e in parts.train_envs] if mid_episode else None,
+                "envs": [env.state() for env in parts.train_envs],
                 "pending": job.pending,
             },
         )

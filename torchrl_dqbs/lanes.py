@@ -1,5 +1,5 @@
-"""Lanes: several seeds of one configuration trained in one process, each lane its seed's run
-in distribution.
+"""Lanes: several independent runs of one configuration trained in one process, each lane its
+run in distribution (the trainer's ``seed=[...]``, docs/training.md).
 
 What a single run does once, a lanes job does once for all its lanes, through the same
 TorchRL modules:
@@ -8,7 +8,7 @@ TorchRL modules:
   and ``[lanes, out]`` bias (:class:`StackedLinear`), each lane initialised as its single run's
   network from ``torch.manual_seed(seed)``; the loss modules train it on ``[lanes, rows]``
   batches with ``reduction="none"``, each lane's mean taken by
-  :func:`~torchrl_dqbs.train.steps.gradient_step`, so each lane's parameters get the gradient
+  the trainer's gradient step, so each lane's parameters get the gradient
   of their own loss only;
 - the exploration policy is TorchRL's ``QValueActor`` + ``EGreedyModule`` over it, with one
   epsilon per lane (``EGreedyModule.eps`` of shape ``[lanes]``);
@@ -18,25 +18,16 @@ TorchRL modules:
   storage: one draw for all lanes, the chains walked and restarted for all at once, prioritized
   lanes' priorities in one sum tree.
 
-Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
-library never imports it.
+Library module: imports torch and torchrl only.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
-import numpy as np
 import torch
 from torch import nn
 from torchrl.objectives import HardUpdate
-
-
-def job_generators(seeds: list[int], n: int) -> list[torch.Generator]:
-    """``n`` generators for a job of ``seeds``, seeded from all of them
-    (``numpy.random.SeedSequence``): another set or order of seeds draws otherwise."""
-    states = np.random.SeedSequence(list(seeds)).generate_state(n, dtype=np.uint64)
-    return [torch.Generator().manual_seed(int(s) >> 1) for s in states]
 
 
 class StackedLinear(nn.Module):
