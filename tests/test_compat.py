@@ -24,6 +24,7 @@ from torchrl.data import (
 from torchrl.data.replay_buffers.sample_units import Sequence
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.data.replay_buffers.writers import Writer
+from torchrl.envs.transforms import MultiStepTransform
 from torchrl.modules import QValueActor
 from torchrl.objectives import DQNLoss
 from torchrl.objectives.common import LossModule
@@ -63,6 +64,7 @@ _INSTANCES = {
     LambdaScheduler: lambda: LambdaScheduler(
         ReplayBuffer(sampler=PrioritizedSampler(4, 1.0, 1.0)), "beta", lambda n: 0.0
     ),
+    MultiStepTransform: lambda: MultiStepTransform(3, 0.9),
 }
 
 
@@ -80,7 +82,15 @@ def _torchrl_names(cls: type) -> set[str]:
 
 
 # Those of any TorchRL object a library module holds (a storage, a sampler, a writer, a loss).
-_HELD = (PrioritizedSampler, LazyTensorStorage, Writer, DQNLoss, Sequence, LambdaScheduler)
+_HELD = (
+    PrioritizedSampler,
+    LazyTensorStorage,
+    Writer,
+    DQNLoss,
+    Sequence,
+    LambdaScheduler,
+    MultiStepTransform,
+)
 # torch's private attribute of a state_dict mapping (an OrderedDict, not a torch class)
 TORCHRL_PRIVATE = (set().union(*map(_torchrl_names, _HELD)) | {"_metadata"}) - HOOKS
 
@@ -284,3 +294,23 @@ def test_scheduler_and_state_dict_entries():
     _compat.copy_state_dict_metadata(module_state, copy)
     assert copy._metadata == module_state._metadata
     nn.Linear(2, 2).load_state_dict(copy)
+
+
+def test_multistep_window_entries():
+    transform = MultiStepTransform(2, 0.5)
+    assert _compat.multistep_window(transform) is None  # nothing written yet
+    rb = ReplayBuffer(storage=LazyTensorStorage(10), transform=transform)
+    data = TensorDict(
+        {
+            "obs": torch.arange(4.0),
+            "next": {"obs": torch.arange(1.0, 5.0), "reward": torch.ones(4, 1)},
+            ("next", "done"): torch.zeros(4, 1, dtype=torch.bool),
+        },
+        [4],
+    )
+    rb.extend(data)
+    assert _compat.multistep_window(transform)["obs"].tolist() == [2.0, 3.0]  # its last 2
+    _compat.set_multistep_window(transform, data[:2])
+    rb.extend(data[2:3])  # continues from the set steps: obs 0 gets its 2-step row
+    assert rb[:]["obs"].tolist() == [0.0, 1.0, 0.0]
+    assert rb[:]["next", "obs"].tolist() == [2.0, 3.0, 2.0]

@@ -189,6 +189,22 @@ def set_scheduler_steps(scheduler, steps: int) -> None:
     scheduler.load_state_dict({"_step_cnt": steps})
 
 
+# -- MultiStepTransform ----------------------------------------------------------------------------
+
+
+def multistep_window(transform) -> Any:
+    """The steps a ``MultiStepTransform`` holds until their successors come (its last
+    ``n_steps`` inputs, a TensorDict; None before its first write)."""
+    # a plain attribute, outside its state_dict, with no public getter
+    return transform._buffer
+
+
+def set_multistep_window(transform, window) -> None:
+    """Sets the steps a ``MultiStepTransform`` holds (:func:`multistep_window`'s)."""
+    # no public setter: a resumed buffer's transform continues from the checkpoint's steps
+    transform._buffer = window
+
+
 # -- torchrl.trainers (hydra configs) --------------------------------------------------------------
 
 

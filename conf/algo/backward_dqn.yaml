@@ -11,3 +11,4 @@ loss:
   delay_value: true
 backward_loss: null  # the same DQNLoss, its target network
 sampler: null
+transform: null  # no replay-buffer transform

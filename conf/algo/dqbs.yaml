@@ -13,3 +13,4 @@ backward_loss:
   _target_: torchrl_dqbs.objectives.SARSALoss
   delay_value: false  # r + gamma * Q(s', a') from the online network, detached
 sampler: null
+transform: null  # no replay-buffer transform

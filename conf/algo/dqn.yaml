@@ -14,3 +14,4 @@ loss:
   delay_value: true  # the target network, copied at every episode end
 backward_loss: null
 sampler: null
+transform: null  # no replay-buffer transform

@@ -11,3 +11,4 @@ loss:
   delay_value: true
 backward_loss: null
 sampler: null
+transform: null  # no replay-buffer transform

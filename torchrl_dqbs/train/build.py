@@ -11,7 +11,8 @@ process (``seed=[...]``, :mod:`~torchrl_dqbs.train.lanes`), each part from the c
   ``algo.backward_loss`` for steps 2..k), each built on the actor by its ``_target_``, and
   which batches the steps train on (``algo.steps``, ``algo.chain``);
 - ``buffer``: the replay buffer's sampler (``algo.sampler`` where the algorithm names one) and
-  writer;
+  writer, and its transform of every write (``algo.transform``: ``MultiStepTransform`` for
+  n-step DQN);
 - the exploration policy is TorchRL's ``QValueActor`` + ``EGreedyModule``, the target copy
   TorchRL's ``HardUpdate``, the optimizer ``torch.optim.Adam``.
 
@@ -374,11 +375,14 @@ def make_sampler(cfg: DictConfig):
 
 def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
     """A FIFO storage of ``buffer.size`` transitions with :func:`make_sampler`'s sampler (and
-    ``buffer.writer``, built with it, where the buffer has one).
+    ``buffer.writer``, built with it, where the buffer has one), and ``algo.transform`` (where
+    the algorithm names one) as the buffer's transform, applied to every write.
 
     Lanes: one ``[time, lanes]`` storage, every lane drawn at once from one generator, each
     with the sampler its single run would use, priorities included
-    (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`)."""
+    (:class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler`); the transform gets the
+    lanes' rows as ``[lanes, time]`` (:class:`~torchrl_dqbs.train.lanes.TimeLast`)."""
+    transform = instantiate(cfg.algo.transform) if cfg.algo.transform is not None else None
     # "auto": the device of the collected data. On CPU that is the device-less env's
     # None; a storage on "cpu" would cast every written row (a third of an extend).
     if len(seeds) > 1:
@@ -386,6 +390,7 @@ def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
         return TensorDictReplayBuffer(
             storage=LazyTensorStorage(cfg.buffer.size * len(seeds), ndim=2, device="auto"),
             sampler=BatchedLaneSampler([make_sampler(cfg) for _ in seeds], generator),
+            transform=stacked.TimeLast(transform) if transform is not None else None,
             dim_extend=0,
         )
     sampler = make_sampler(cfg)
@@ -394,6 +399,7 @@ def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
         storage=LazyTensorStorage(cfg.buffer.size, device="auto"),
         sampler=sampler,
         writer=instantiate(writer, sampler) if writer else None,
+        transform=transform,
         generator=torch.Generator().manual_seed(seeds[0]),
     )
 
@@ -447,6 +453,10 @@ class Parts:
     def store(self, data) -> None:
         """One collected batch of every lane into the buffer."""
         data = data.select(*self.keys)
+        if len(self.rb.transform):
+            # a transform may keep rows across writes (MultiStepTransform its last n), and the
+            # collector overwrites data in place at its next step (return_same_td)
+            data = data.clone()
         if self.lanes:  # [lanes, frames_per_batch] -> [time, lanes], the storage's layout
             data = data.reshape(len(self.seeds), -1).transpose(0, 1)
         self.rb.extend(data)

@@ -16,7 +16,9 @@ TorchRL modules:
   ``HardUpdate`` restricted to that lane's slice;
 - replay is :class:`~torchrl_dqbs.samplers.batched.BatchedLaneSampler` on one ``[time, lanes]``
   storage: one draw for all lanes, the chains walked and restarted for all at once, prioritized
-  lanes' priorities in one sum tree.
+  lanes' priorities in one sum tree; a buffer transform that reads time along the last
+  dimension (``MultiStepTransform``) gets the lanes' rows as ``[lanes, time]``
+  (:class:`TimeLast`).
 
 Application module: imports the library, torch/tensordict/torchrl and the ``train`` extra; the
 library never imports it.
@@ -28,7 +30,9 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+from tensordict import TensorDictBase
 from torch import nn
+from torchrl.envs.transforms import Transform
 from torchrl.objectives import HardUpdate
 
 
@@ -98,3 +102,22 @@ class LaneHardUpdate(HardUpdate):
             return super().step()
         for source, target in self.pairs:
             target.data[list(lanes)] = source.data[list(lanes)]
+
+
+class TimeLast(Transform):
+    """A replay-buffer ``transform`` on the lanes' time-major writes: each ``[time, lanes]``
+    write goes to ``transform.inv`` as ``[lanes, time]``, a collector's layout for a batched env
+    and the one ``MultiStepTransform`` reads (time along the last dimension, one trajectory per
+    lane), and what it returns is written back as ``[time, lanes]``. Samples pass through
+    ``transform`` as they are."""
+
+    def __init__(self, transform: Transform):
+        super().__init__()
+        self.transform = transform
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return self.transform(tensordict)
+
+    def _inv_call(self, tensordict: TensorDictBase) -> TensorDictBase | None:
+        out = self.transform.inv(tensordict.transpose(0, 1))
+        return None if out is None else out.transpose(0, 1)  # None: nothing to write yet

@@ -34,8 +34,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from omegaconf import DictConfig, OmegaConf
+from tensordict import TensorDict
 from torchrl.checkpoint import Checkpoint, CheckpointError, StateDictCheckpointAdapter
 from torchrl.data import TensorDictReplayBuffer
+from torchrl.envs.transforms import MultiStepTransform
 from torchrl.record.loggers import get_logger
 
 from torchrl_dqbs import _compat
@@ -194,19 +196,35 @@ def _unplain(state, template):
     return state
 
 
+_WINDOWS = "multistep_windows"
+
+
 class BufferState:
     """A replay buffer's state through its public ``state_dict`` / ``load_state_dict``: storage,
-    sampler, writer and generator, with the samplers' trees as tensors (never ``rb.dumps``'s
-    memory maps, which a full disk turns into a SIGBUS, nor its pickles)."""
+    sampler, writer, transforms and generator, with the samplers' trees as tensors (never
+    ``rb.dumps``'s memory maps, which a full disk turns into a SIGBUS, nor its pickles), and the
+    steps each ``MultiStepTransform`` of its transforms holds across writes (outside its
+    state_dict) as tensors."""
 
     def __init__(self, rb: TensorDictReplayBuffer):
         self.rb = rb
+        self.multisteps = [m for m in rb.transform.modules() if isinstance(m, MultiStepTransform)]
 
     def state_dict(self) -> dict:
-        return _plain(self.rb.state_dict())
+        windows = [_compat.multistep_window(m) for m in self.multisteps]
+        return {
+            **_plain(self.rb.state_dict()),
+            _WINDOWS: [None if w is None else [list(w.batch_size), w.to_dict()] for w in windows],
+        }
 
     def load_state_dict(self, state: dict) -> None:
+        state = dict(state)
+        windows = state.pop(_WINDOWS, [])
         self.rb.load_state_dict(_unplain(state, self.rb.state_dict()))
+        for multistep, window in zip(self.multisteps, windows, strict=True):
+            _compat.set_multistep_window(
+                multistep, None if window is None else TensorDict(window[1], window[0])
+            )
         storage = self.rb.storage
         if storage.device == "auto":  # TorchRL resolves "auto" at the first write only
             storage.device = _compat.storage_data(storage).device

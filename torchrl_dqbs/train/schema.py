@@ -39,6 +39,7 @@ from omegaconf.errors import (
 from torch import nn
 from torchrl.data import PrioritizedSampler
 from torchrl.data.replay_buffers import Sampler
+from torchrl.envs.transforms import Transform
 from torchrl.objectives import LossModule
 
 
@@ -116,6 +117,7 @@ class AlgoConfig:
     loss: Any = MISSING
     backward_loss: Any = None
     sampler: Any = None  # a _target_ node of a Sampler; null: the buffer's
+    transform: Any = None  # a _target_ node of a replay-buffer Transform, applied on write
 
 
 @dataclass
@@ -385,10 +387,11 @@ def _check_rules(cfg: DictConfig) -> None:
         ("algo.backward_loss", LossModule, "torchrl_dqbs.objectives.SARSALoss"),
         ("algo.sampler", Sampler, "torchrl_dqbs.samplers.BackwardSampler"),
         ("buffer.sampler", Sampler, "torchrl_dqbs.samplers.BackwardSampler"),
+        ("algo.transform", Transform, "torchrl.envs.transforms.MultiStepTransform"),
     ):
         value = OmegaConf.select(cfg, node)
-        if value is None and node in ("algo.backward_loss", "algo.sampler"):
-            continue  # null: step 0's loss module; the buffer's sampler
+        if value is None and node in ("algo.backward_loss", "algo.sampler", "algo.transform"):
+            continue  # null: step 0's loss module; the buffer's sampler; no transform
         found = target_class(value) if isinstance(value, DictConfig) else None
         need(
             found is not None and issubclass(found, base),
