@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
 import subprocess
@@ -10,6 +11,7 @@ import sys
 
 import pytest
 
+from tests.test_run_dir import reseal
 from tests.test_trainer import ROOT, config
 from torchrl_dqbs.train.loop import Diverged, train
 from torchrl_dqbs.train.schema import ConfigError
@@ -60,6 +62,23 @@ def test_checkpoint_from_another_config(tmp_path):
         train(config("episodes=2", "resume=true", "lr=1e-4"), tmp_path)
     # settings that do not change the computation may differ
     train(config("episodes=2", "resume=true", "progress=true", "logger=tensorboard"), tmp_path)
+
+
+def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_keys(tmp_path):
+    """A key a later trainer adds (null: the earlier behaviour) is null in an earlier checkpoint's
+    config; a key that the earlier one set otherwise is still a different config."""
+    train(config("episodes=2"), tmp_path)
+    manifest = tmp_path / "checkpoint" / "manifest.json"
+    saved = json.loads(manifest.read_text())
+    assert saved["metadata"]["config"]["algo"].pop("transform") is None  # as before the key
+    manifest.write_text(json.dumps(saved))
+    reseal(tmp_path)
+    assert train(config("episodes=2", "resume=true"), tmp_path).episode == 2  # resumed: complete
+    saved["metadata"]["config"]["algo"]["transform"] = {"_target_": "x.Y"}
+    manifest.write_text(json.dumps(saved))
+    reseal(tmp_path)
+    with pytest.raises(ConfigError, match=r"different config \(algo.transform differ\)"):
+        train(config("episodes=2", "resume=true"), tmp_path)
 
 
 def test_unwritable_run_directory(tmp_path):

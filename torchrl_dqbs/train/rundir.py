@@ -334,12 +334,12 @@ def read_run_record(cfg: DictConfig, run_dir: Path) -> dict | None:
     except (OSError, ValueError, CheckpointError, KeyError, TypeError, AttributeError) as err:
         raise refuse(checkpoint, err) from None
     now = fingerprint(cfg)
-    if saved != now:
-        changed = sorted(
-            k
-            for k in set(_flat(saved)) | set(_flat(now))
-            if _flat(saved).get(k) != _flat(now).get(k)
-        )
+    # a key absent from the saved config is null there: a key a later trainer added, whose
+    # null is what the earlier trainer did, does not refuse an earlier checkpoint
+    changed = sorted(
+        k for k in set(_flat(saved)) | set(_flat(now)) if _flat(saved).get(k) != _flat(now).get(k)
+    )
+    if changed:
         raise ConfigError(
             f"the checkpoint in {run_dir} was written by a different config "
             f"({', '.join(changed[:5])} differ); resume with the same settings, or use "
