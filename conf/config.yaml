@@ -21,6 +21,9 @@ lr: 2e-3
 # iteration, the target copied at every episode end. +preset=torchrl_recipe: TorchRL's DQN recipe's.
 frames_per_batch: 1          # env steps collected before each round of iterations
 updates_per_batch: 1         # iterations after each collected batch
+# null: iterations start once the buffer holds batch_size transitions (the paper's); N: once
+# each seed has stored N frames (a replay start, TorchRL's recipes' init_random_frames)
+replay_start_frames: null
 target_update_interval: null # null: a target copy at every episode end; N: every N iterations
 gamma: 0.99
 episodes: ${env.episodes}

@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     from scipy import stats
 
+    if any(ENV_IDS[env].startswith("MinAtar/") for env in args.env):
+        import torchrl_dqbs.train.minatar_env  # noqa: F401  (registers MinAtar's ids)
+
     for env in args.env:
         r = np.concatenate(
             [random_policy_returns(ENV_IDS[env], args.episodes, s, args.gamma) for s in args.seeds]

@@ -43,6 +43,8 @@ def test_the_trainer_and_the_catalog_read_the_same_facts():
         "mountaincar",
         "cartpole_v1",
         "lunarlander",
+        "minatar_breakout",
+        "minatar_space_invaders",
     }
 
 

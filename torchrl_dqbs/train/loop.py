@@ -200,6 +200,8 @@ def train_loop(job: Job) -> None:
     lanes, rows = len(runs), cfg.batch_size // cfg.algo.steps
     frames_per_batch, interval = cfg.frames_per_batch, cfg.target_update_interval
     annealing = cfg.exploration.annealing_frames is not None  # epsilon moves with frames
+    # the frames of each lane stored before its first iteration
+    replay_start = cfg.batch_size if cfg.replay_start_frames is None else cfg.replay_start_frames
     bar = _progress_bar(cfg, job.describe, lanes, sum(r.progress.episode for r in runs))
     started = time.perf_counter() - job.wall_s
     frames_at_start = sum(r.progress.frames for r in runs)
@@ -254,7 +256,7 @@ def train_loop(job: Job) -> None:
             if annealing:
                 parts.eps[lane] = epsilon(cfg, run.progress)
         for _ in range(cfg.updates_per_batch):
-            if len(parts.rb) < cfg.batch_size * lanes:
+            if len(parts.rb) < replay_start * lanes:
                 break
             try:
                 losses = dqbs_iteration(

@@ -177,6 +177,9 @@ class Config:
     lr: float = key(POSITIVE)
     frames_per_batch: Count = key(AT_LEAST_1, note="1: the paper's")
     updates_per_batch: Count = key(AT_LEAST_1)
+    replay_start_frames: Optional[Count] = key(
+        AT_LEAST_1, note="null: iterations start once the buffer holds batch_size transitions"
+    )
     target_update_interval: Optional[Count] = key(
         AT_LEAST_1, note="null: a target copy at every episode end"
     )
@@ -374,6 +377,14 @@ def _check_rules(cfg: DictConfig) -> None:
         "batch_size",
         f": it must be <= buffer.size ({cfg.buffer.size}), or no iteration ever runs",
     )
+    start = cfg.replay_start_frames
+    need(
+        start is None or cfg.batch_size <= start <= cfg.buffer.size,
+        "replay_start_frames",
+        f": it must be null or in [batch_size, buffer.size] ([{cfg.batch_size}, "
+        f"{cfg.buffer.size}]): an iteration draws batch_size transitions, and the buffer "
+        "holds at most buffer.size",
+    )
     need(
         cfg.exploration.eps_end <= cfg.exploration.eps_init,
         "exploration.eps_init",
@@ -424,6 +435,12 @@ def _check_rules(cfg: DictConfig) -> None:
         "device",
         ": no CUDA device is available here",
     )
+    # env.make's module may register env.id on import (torchrl_dqbs.train.minatar_env does)
+    make = str(cfg.env.make.get("_target_") if isinstance(cfg.env.make, DictConfig) else None)
+    try:
+        importlib.import_module(make.rpartition(".")[0] or make)
+    except ImportError as err:
+        raise ConfigError(f"env.make._target_={make!r} cannot be imported: {err}.") from None
     need(cfg.env.id in gym.registry, "env.id", ": not a registered gymnasium env")
     if lanes:
         _check_lanes(cfg, need)
