@@ -77,7 +77,7 @@ def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_key
     saved["metadata"]["config"]["algo"]["transform"] = {"_target_": "x.Y"}
     manifest.write_text(json.dumps(saved))
     reseal(tmp_path)
-    with pytest.raises(ConfigError, match=r"different config \(algo.transform differ\)"):
+    with pytest.raises(ConfigError, match=r"different config \(algo.transform._target_ differ\)"):
         train(config("episodes=2", "resume=true"), tmp_path)
 
 
