@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 from tensordict import TensorDict, TensorDictBase, TensorDictParams
@@ -206,19 +207,20 @@ class SARSALoss(LossModule):
         reduction: str | None = None,
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
+        name = type(self).__name__
         if gamma is not None:
             raise TypeError(_compat.GAMMA_DEPRECATION_ERROR)
         if reduction is None:
             reduction = "mean"
-        _check_loss_function("SARSALoss", loss_function)
+        _check_loss_function(name, loss_function)
         if reduction not in _REDUCTIONS:
             raise ValueError(
-                f"SARSALoss: unknown reduction={reduction!r}; "
+                f"{name}: unknown reduction={reduction!r}; "
                 f"allowed values are {', '.join(map(repr, _REDUCTIONS))}."
             )
         if use_prioritized_weights not in (True, False, "auto"):
             raise ValueError(
-                "SARSALoss: use_prioritized_weights must be True, False or 'auto', "
+                f"{name}: use_prioritized_weights must be True, False or 'auto', "
                 f"got {use_prioritized_weights!r}."
             )
         super().__init__()
@@ -249,11 +251,11 @@ class SARSALoss(LossModule):
                 except AttributeError:
                     raise ValueError(
                         "The action space could not be retrieved from the value_network. "
-                        "Pass action_space='one-hot' or 'categorical' to SARSALoss."
+                        f"Pass action_space='one-hot' or 'categorical' to {name}."
                     ) from None
         if action_space is None:
             warnings.warn(
-                "action_space was not specified. SARSALoss will default to 'one-hot'. "
+                f"action_space was not specified. {name} will default to 'one-hot'. "
                 "Pass action_space='one-hot' or 'categorical' to silence this warning.",
                 stacklevel=2,
             )
@@ -261,7 +263,7 @@ class SARSALoss(LossModule):
         self.action_space = _compat.find_action_space(action_space)
         if self.action_space not in _ACTION_SPACES:
             raise ValueError(
-                "SARSALoss supports the action spaces 'one-hot' and 'categorical', "
+                f"{name} supports the action spaces 'one-hot' and 'categorical', "
                 f"got {self.action_space!r}."
             )
         self.reduction = reduction
@@ -340,6 +342,36 @@ def sarsa_loss(
     loss function and reduction (as ``DQNLoss`` names them), ``next_params`` the parameters
     Q(s', a') is read with (online or target; no gradient flows through them).
     """
+    values = action_values(
+        loss, tensordict, next_params, "BackwardSampler / PrioritizedBackwardSampler"
+    )
+    next_action_key = ("next", loss.tensor_keys.action)
+    with torch.no_grad():
+        next_value = _chosen_value(
+            loss, values.next_action_values, values.next_action, next_action_key
+        ).unsqueeze(-1)
+    # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
+    target_value = loss.value_estimator.value_estimate(values.td_copy, next_value=next_value)
+    target_value = target_value.squeeze(-1).detach()
+    return td_loss(loss, tensordict, values.chosen, target_value, values.weights)
+
+
+class ActionValues(NamedTuple):
+    """What :func:`action_values` reads from a batch."""
+
+    chosen: torch.Tensor  # Q(s, a), online parameters, with gradient: [*batch]
+    next_action_values: torch.Tensor  # Q(s', .) with next_params, no gradient: [*batch, actions]
+    next_action: torch.Tensor  # ("next", action), checked
+    weights: torch.Tensor | None  # the importance weights, where the loss uses them
+    td_copy: TensorDictBase  # the batch with the online network's outputs
+
+
+def action_values(
+    loss: LossModule, tensordict: TensorDictBase, next_params: TensorDictBase, samplers: str
+) -> ActionValues:
+    """The batch's actions and weights, checked (one line naming the key), Q(s, a) with the
+    online parameters and Q(s', .) with ``next_params``; ``samplers`` names the samplers that
+    write ``("next", action)``, for the error where it is missing."""
     name = type(loss).__name__
     action_key = loss.tensor_keys.action
     next_action_key = ("next", action_key)
@@ -352,8 +384,8 @@ def sarsa_loss(
     if next_action is None:
         raise KeyError(
             f"{name}: the input tensordict has no {_key_str(next_action_key)} "
-            "entry, the action taken at the next step that the SARSA target "
-            "bootstraps on. BackwardSampler / PrioritizedBackwardSampler provide "
+            "entry, the action taken at the next step that the target "
+            f"bootstraps on. {samplers} provide "
             "it; sample with one of them, or set it yourself."
         )
     if next_action.shape != action.shape:
@@ -390,18 +422,28 @@ def sarsa_loss(
     with torch.no_grad(), next_params.to_module(loss.value_network, preserve_module_state=False):
         loss.value_network(next_td)
         next_pred_val = next_td.get(loss.tensor_keys.action_value)
-        next_value = _chosen_value(loss, next_pred_val, next_action, next_action_key).unsqueeze(-1)
-    # TD0 with next_value given: r + gamma * (1 - terminated) * next_value.
-    target_value = loss.value_estimator.value_estimate(td_copy, next_value=next_value).squeeze(-1)
-    target_value = target_value.detach()
+    return ActionValues(pred_val_index, next_pred_val, next_action, weights, td_copy)
 
+
+def td_loss(
+    loss: LossModule,
+    tensordict: TensorDictBase,
+    value: torch.Tensor,
+    target: torch.Tensor,
+    weights: torch.Tensor | None,
+) -> TensorDict:
+    """The loss of Q(s, a) ``value`` against its ``target`` (detached) as ``DQNLoss`` forms it:
+    the squared TD error written to the priority key, ``loss.loss_function``, the importance
+    ``weights`` (or None) and ``loss.reduction``."""
+    name = type(loss).__name__
+    weight_key = loss.tensor_keys.priority_weight
     with torch.no_grad():
-        priority_tensor = (pred_val_index - target_value).pow(2).unsqueeze(-1)
+        priority_tensor = (value - target).pow(2).unsqueeze(-1)
     if tensordict.device is not None:
         priority_tensor = priority_tensor.to(tensordict.device)
     tensordict.set(loss.tensor_keys.priority, priority_tensor, inplace=True)
 
-    value = distance_loss(pred_val_index, target_value, loss.loss_function)
+    value = distance_loss(value, target, loss.loss_function)
     if weights is not None:
         # Accept [*batch, 1] weights as well as the samplers' [*batch].
         if weights.shape == (*value.shape, 1):

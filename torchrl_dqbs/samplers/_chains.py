@@ -259,7 +259,7 @@ class _Trajectories:
         written = -(-length // self.lanes)  # time slots
         self.shape = (written, *lanes)  # the written part
         self.size = written * self.lanes  # flat positions wrap modulo this
-        full = length == storage.max_size
+        self.full = full = length == storage.max_size
         if newest is None:
             if full and _compat.last_cursor(storage) is None:
                 raise RuntimeError(
@@ -508,7 +508,14 @@ class _ChainSampling:
             )
         return groups
 
-    def _record_write(self, index) -> None:
+    @property
+    def _reads_ring_order(self) -> bool:
+        """Whether samples read the ring slot before a transition as the step before it (then
+        writes out of time order are refused)."""
+        return self.backward_steps > 1
+
+    def _record_write(self, index) -> np.ndarray:
+        """Records a write's time slots (returned, in write order, on the host)."""
         if isinstance(index, tuple):
             time = index[0]
         else:
@@ -516,13 +523,14 @@ class _ChainSampling:
             time = index[..., 0] if index.ndim == 2 else index
         time = torch.as_tensor(time).reshape(-1).cpu().numpy()  # a writer's index: host side
         if not time.size:
-            return
+            return time
         self._chain = None  # a write may overwrite the rows of a chain being handed out
         # the common write, one slot after the newest (a collector's step): in order, no check
         continues = time.size == 1 and self._newest is not None and time[0] == self._newest + 1
-        if self.backward_steps > 1 and self._unordered is None and not continues:
+        if self._reads_ring_order and self._unordered is None and not continues:
             self._unordered = self._out_of_order(time)
         self._newest = int(time[-1])
+        return time
 
     def _out_of_order(self, time: np.ndarray) -> str | None:
         """Why the time slots of one write do not continue the ring in order (None if they do).
