@@ -95,8 +95,20 @@ def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
 # --- end to end ---------------------------------------------------------------
 
 
-@pytest.mark.parametrize("buffer", ["random", "prioritized", "paper_prioritized"])
-@pytest.mark.parametrize("algo", ALGOS)
+# an algorithm with a sampler of its own draws without the buffer's priorities (algo=ebu): the
+# schema refuses it with a prioritized buffer (tests/test_ebu.py)
+OWN_SAMPLER = {a for a in ALGOS if OmegaConf.load(ROOT / "conf" / "algo" / f"{a}.yaml").sampler}
+
+
+@pytest.mark.parametrize(
+    ("algo", "buffer"),
+    [
+        (algo, buffer)
+        for algo in ALGOS
+        for buffer in ("random", "prioritized", "paper_prioritized")
+        if buffer == "random" or algo not in OWN_SAMPLER
+    ],
+)
 def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
     progress = train(config(f"algo={algo}", f"buffer={buffer}"), tmp_path)
     rows = eval_rows(tmp_path)

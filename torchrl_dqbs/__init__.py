@@ -9,6 +9,8 @@
 - :class:`SARSALoss`: the backward steps' loss, next to TorchRL's ``DQNLoss``.
 - :class:`DQBSLoss`: ``DQNLoss`` that takes the SARSA loss on backward steps, for
   one-step-a-call sampling (``stepwise=True``): DQBS in a DQN script.
+- :class:`EpisodeBackwardSampler` and :class:`EBULoss`: Episodic Backward Update, whole
+  stored episodes handed out last transition first, their targets built backward.
 
 Hydra configs for TorchRL's ConfigStore: ``import torchrl_dqbs.configs`` (needs hydra).
 
@@ -18,10 +20,20 @@ The library: imports torch, tensordict, torchrl and numpy only, lazily; the appl
 
 import importlib
 
-__all__ = ["BackwardSampler", "DQBSLoss", "LaneSampler", "PrioritizedBackwardSampler", "SARSALoss"]
+__all__ = [
+    "BackwardSampler",
+    "DQBSLoss",
+    "EBULoss",
+    "EpisodeBackwardSampler",
+    "LaneSampler",
+    "PrioritizedBackwardSampler",
+    "SARSALoss",
+]
 _HOMES = {
     "BackwardSampler": "torchrl_dqbs.samplers",
     "DQBSLoss": "torchrl_dqbs.objectives",
+    "EBULoss": "torchrl_dqbs.objectives",
+    "EpisodeBackwardSampler": "torchrl_dqbs.samplers",
     "LaneSampler": "torchrl_dqbs.samplers",
     "PrioritizedBackwardSampler": "torchrl_dqbs.samplers",
     "SARSALoss": "torchrl_dqbs.objectives",

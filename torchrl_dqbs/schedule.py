@@ -13,6 +13,7 @@ dqn                1      no      DQNLoss
 multibatch_dqn     k      no      DQNLoss for every step
 backward_dqn       k      yes     DQNLoss for every step
 dqbs               k      yes     DQNLoss for step 0, SARSALoss for steps >= 1
+ebu                1      no      EBULoss, on EpisodeBackwardSampler's stream
 =================  =====  ======  ============================================
 
 Library module: imports torch, tensordict, torchrl and numpy only.

@@ -5,7 +5,13 @@ One public sampler family per module, as in ``torchrl.data.replay_buffers.sample
 """
 
 from torchrl_dqbs.samplers.backward import BackwardSampler
+from torchrl_dqbs.samplers.episode import EpisodeBackwardSampler
 from torchrl_dqbs.samplers.lanes import LaneSampler
 from torchrl_dqbs.samplers.prioritized import PrioritizedBackwardSampler
 
-__all__ = ["BackwardSampler", "LaneSampler", "PrioritizedBackwardSampler"]
+__all__ = [
+    "BackwardSampler",
+    "EpisodeBackwardSampler",
+    "LaneSampler",
+    "PrioritizedBackwardSampler",
+]

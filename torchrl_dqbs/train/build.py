@@ -439,6 +439,11 @@ class Parts:
     def lanes(self) -> bool:
         return len(self.seeds) > 1
 
+    @property
+    def unique_losses(self) -> list[LossModule]:
+        """The loss modules of an iteration, each once."""
+        return list({id(loss): loss for loss in self.losses}.values())
+
     def copy_target(self, lanes: list[int] | None = None) -> None:
         """The target copy: of every lane, or of ``lanes`` only."""
         for update in self.target_updates:
@@ -461,6 +466,8 @@ class Parts:
             "optimizer": self.optimizer.state_dict(),
             "beta_steps": _compat.scheduler_steps(self.beta) if self.beta is not None else None,
             "torch_rng": torch.get_rng_state(),
+            # what a loss module carries from one gradient step to the next (EBULoss's target)
+            "losses": [dict(loss.named_buffers(recurse=False)) for loss in self.unique_losses],
         }
 
     def load_state_dict(self, state: dict) -> None:
@@ -473,6 +480,8 @@ class Parts:
         if self.beta is not None:
             _compat.set_scheduler_steps(self.beta, state["beta_steps"])
         torch.set_rng_state(state["torch_rng"])
+        for loss, buffers in zip(self.unique_losses, state.get("losses") or (), strict=False):
+            loss.load_state_dict(buffers, strict=False)
 
 
 def lane_networks(cfg: DictConfig, seeds: list[int], env: GymWrapper) -> list[nn.Module]:

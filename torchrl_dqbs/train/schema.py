@@ -400,13 +400,19 @@ def _check_rules(cfg: DictConfig) -> None:
     # a buffer has priorities where its sampler is TorchRL's PrioritizedSampler (or a subclass)
     sampler = target_class(cfg.algo.sampler if cfg.algo.sampler is not None else cfg.buffer.sampler)
     prioritized = issubclass(sampler, PrioritizedSampler)
+    unprioritized = (  # why the buffer's priorities would go unused
+        f"algo={cfg.algo.name} draws with its own sampler, {sampler.__name__}, which has no "
+        "priorities: use buffer=random"
+        if cfg.algo.sampler is not None
+        else "only the prioritized buffers have priorities"
+    )
     for name in ("alpha", "beta", "eps"):
         need(
             (cfg.buffer[name] is not None) == prioritized,
             f"buffer.{name}",
             f": it must be a number with buffer={cfg.buffer.name}"
             if prioritized
-            else f" with buffer={cfg.buffer.name}: only the prioritized buffers have priorities",
+            else f" with buffer={cfg.buffer.name}: {unprioritized}",
         )
     if cfg.buffer.writer is not None:  # the paper code's eviction, the one writer conf/ has
         need(
