@@ -4,6 +4,7 @@ stream of whole episodes (write seam, ring wrap-around, overwrites, lanes, resum
 
 from __future__ import annotations
 
+import copy
 import doctest
 import os
 import subprocess
@@ -15,7 +16,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
-from torchrl.modules import QValueActor
+from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss
 
 from tests.test_trainer import (
@@ -31,6 +32,7 @@ from torchrl_dqbs.samplers import EpisodeBackwardSampler, episode
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.schema import ConfigError, check
+from torchrl_dqbs.train.steps import gradient_step
 
 GAMMA = 0.9
 # The target network's Q(s, .) of a tabular Q (Q(s, a) = W[a, s]), states 0..3:
@@ -343,6 +345,36 @@ def test_the_examples_run():
     for module in (ebu, episode):
         result = doctest.testmod(module, optionflags=doctest.NORMALIZE_WHITESPACE)
         assert result.attempted > 0 and result.failed == 0
+
+
+def test_a_compiled_gradient_step_follows_the_eager_one():
+    """compile=true: successive minibatches' losses and TD errors (the recursion carried from
+    one to the next) are the eager step's to float rounding."""
+    torch.manual_seed(0)
+    net = MLP(in_features=4, out_features=2, num_cells=[16], activation_class=nn.ReLU)
+    steps = []
+    for module in (net, copy.deepcopy(net)):
+        spec = OneHot(2)
+        actor = QValueActor(module, in_keys=["observation"], spec=spec)
+        loss = EBULoss(actor, action_space=spec, reduction="none")
+        loss.make_value_estimator(gamma=GAMMA)
+        steps.append((loss, torch.optim.Adam(actor.parameters(), lr=1e-2)))
+    eager = gradient_step(steps[0][1])
+    compiled = gradient_step(steps[1][1], compile=True)
+    data = transitions([5, 9, 4])
+    rows = data.numel()
+    data["action"] = nn.functional.one_hot(data["action"] % 2, 2)
+    data["observation"] = torch.randn(rows, 4)
+    data["next", "observation"] = torch.randn(rows, 4)
+    data["next", "reward"] = torch.randn(rows, 1)
+    data["next", "terminated"] = data["next", "done"].clone()
+    rb = buffer(100)
+    rb.extend(data)
+    for _ in range(6):
+        batch = rb.sample(4)
+        e, c = batch.clone(), batch.clone()
+        torch.testing.assert_close(compiled(steps[1][0], c), eager(steps[0][0], e))
+        torch.testing.assert_close(c["td_error"], e["td_error"])
 
 
 # --- the trainer --------------------------------------------------------------------------

@@ -219,6 +219,9 @@ class EBULoss(SARSALoss):
             raise KeyError(f"EBULoss: the input tensordict has no {_key_str(('next', key))} entry.")
         return value
 
+    # Eager under torch.compile (compile=true): the recursion is a loop over plain floats, which
+    # Dynamo would trace anew for every value.
+    @torch.compiler.disable
     def _targets(self, tensordict, values, start: torch.Tensor, stream: torch.Tensor):
         """The EBU targets of the rows, in order, from the carried target of the last row seen."""
         shape, keys = values.chosen.shape, self.tensor_keys
