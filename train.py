@@ -5,86 +5,11 @@ Several seeds as lanes of one process: python train.py 'seed=[227,222,1003,1123]
 Sweeps: python train.py -m +experiment=comparison env=cartpole
 See README.md for the config groups and keys, and conf/ for the defaults.
 
-The entry point of the application: imports hydra and ``torchrl_dqbs.train``.
+The entry point of the application, the same as the installed ``dqbs-train``
+(:func:`torchrl_dqbs.train.cli.cli`).
 """
 
-import os
-import sys
-from pathlib import Path
-
-import hydra
-from hydra.core.hydra_config import HydraConfig
-from hydra.errors import HydraException
-from hydra.types import RunMode
-from omegaconf import DictConfig
-
-from torchrl_dqbs.train.loop import Diverged, train, train_lanes
-from torchrl_dqbs.train.rundir import CheckpointWriteError
-from torchrl_dqbs.train.schema import ConfigError, check, config_error, lane_seeds
-
-EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
-
-
-@hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def main(cfg: DictConfig) -> float:
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
-    failed = run_dir / "FAILED"  # read by the report: this run crashed, and why
-    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
-    try:
-        cfg = check(cfg)
-        if lane_seeds(cfg) is not None:  # seed=[...]: the seeds as lanes of this process
-            train_lanes(cfg, run_dir)
-            result = None
-        else:
-            result = train(cfg, run_dir).return_smoothed
-        failed.unlink(missing_ok=True)
-        return result
-    except ConfigError as err:
-        if multirun:  # a sweep fails this job only; the launcher goes on with the others
-            failed.write_text(f"ConfigError: {err}\n")
-            raise
-        print(f"error: {err}", file=sys.stderr)  # nothing was started: the directory is untouched
-        sys.exit(2)
-    except BaseException as err:
-        message = str(err)
-        if isinstance(err, CheckpointWriteError):  # e.g. a full disk
-            message = (
-                f"could not write {err.filename or run_dir}: {err.strerror or err}; the "
-                "last complete checkpoint is kept, resume=true continues from it"
-            )
-        elif isinstance(err, OSError):
-            message = f"{err.strerror or err}: {err.filename or run_dir}"
-        try:
-            failed.write_text(f"{type(err).__name__}: {message}\n")
-        except OSError:
-            pass
-        code = next((c for kind, c in EXIT_CODES.items() if isinstance(err, kind)), None)
-        if code is None or multirun:
-            raise
-        print(f"error: {message}", file=sys.stderr)
-        sys.exit(code)
-
-
-def cli() -> None:
-    """:func:`main`, with what Hydra refuses while it composes (a value of the wrong type, an
-    unknown option or override) as one line and exit code 2, as a :class:`ConfigError`."""
-    traces = os.environ.get("HYDRA_FULL_ERROR") == "1"  # the user asked for Hydra's traceback
-    os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing several lines
-    try:
-        main()
-    except (HydraException, ConfigError) as err:  # ConfigError: a sweep's failed job, re-raised
-        if traces:
-            raise
-        if isinstance(err, HydraException):
-            err = config_error(err)
-        print(f"error: {err}", file=sys.stderr)
-        sys.exit(2)
-    except OSError as err:  # e.g. Hydra creating an unwritable run directory, before main
-        if traces or err.filename is None:
-            raise
-        print(f"error: could not write {err.filename}: {err.strerror}.", file=sys.stderr)
-        sys.exit(4)
-
+from torchrl_dqbs.train.cli import cli
 
 if __name__ == "__main__":
     cli()

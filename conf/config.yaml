@@ -54,6 +54,7 @@ progress: true    # tqdm bar over episodes
 
 hydra:
   job:
+    name: train  # the log is train.log whichever entry point ran (train.py, dqbs-train)
     config:
       override_dirname:
         # the same command with resume=true lands in the same directory

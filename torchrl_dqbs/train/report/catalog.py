@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import functools
 from dataclasses import dataclass
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
-#: The repository's Hydra config directory, beside ``train.py``.
-CONF_DIR = Path(__file__).resolve().parents[3] / "conf"
+#: The trainer's Hydra config directory: the package data ``torchrl_dqbs.conf`` (the checkout's
+#: ``conf/``), in an editable install and an installed wheel alike.
+CONF_DIR = Path(files("torchrl_dqbs.conf"))
 
 
 class CatalogError(ValueError):
