@@ -23,7 +23,7 @@ contender's (the first's loop time over its own: the runs have the same frames w
 column but ``wall_s``.
 
     OMP_NUM_THREADS=1 python benchmarks/bench_paths.py [--before /path/to/tree]
-        [--contenders before default public] [--envs cartpole acrobot]
+        [--contenders before default eager compiled] [--envs cartpole acrobot]
         [--buffers random prioritized] [--algos dqn dqbs] [--episodes cartpole=60 acrobot=10]
         [--rounds 2] [--lanes 4 16] [--rotate 0] [--override KEY=VALUE ...]
 """
