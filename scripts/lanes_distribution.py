@@ -3,7 +3,7 @@
 For each env x buffer x algo cell that both sets of runs hold, and for the final smoothed return
 and the area under the curve (the mean smoothed return over the evaluations, the report's
 ``auc``): each side's mean, the difference lanes - single with its 95% percentile-bootstrap CI
-(the report's ``difference_ci``: each side's seeds resampled independently), and the two-sample
+(the report's ``stats.difference_test``: each side's seeds resampled independently), and the two-sample
 Kolmogorov-Smirnov test (``scipy.stats.ks_2samp``). A cell is "separated" where the CI excludes 0
 or the KS test rejects at 5%; ``ks_p_holm`` is the KS p-value Holm-corrected over every
 comparison of the table (the report's ``stats.holm``), and "separated after Holm" reads it.
@@ -22,8 +22,8 @@ from scipy import stats
 
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report.runs import run_table
+from torchrl_dqbs.train.report.stats import difference_test
 from torchrl_dqbs.train.report.stats import holm as stats_holm
-from torchrl_dqbs.train.report.tables import difference_ci
 
 CELL = ["env", "buffer", "algo"]
 
@@ -42,7 +42,7 @@ def compare(lanes: pd.DataFrame, single: pd.DataFrame) -> pd.DataFrame:
         b, e = (s[(s[CELL] == cell).all(axis=1)] for s in (sides["b"], sides["e"]))
         for metric in ("final", "auc"):
             x, y = b[metric].to_numpy(float), e[metric].to_numpy(float)
-            lo, hi = difference_ci(x, y)
+            lo, hi, _ = difference_test(x, y)
             ks = stats.ks_2samp(x, y)
             rows.append(
                 {

@@ -1,6 +1,6 @@
 #!/usr/bin/env python
 """A uniformly random policy's evaluation return per env, with the trainer's evaluation
-protocol (torchrl_dqbs.train.report.stats.random_policy_returns: episodes seeded as the trainer's
+protocol (random_policy_returns below: episodes seeded as the trainer's
 evaluation env seeds them, returns discounted by 0.999). The report normalizes scores
 with the numbers this prints, kept as each env's random_return in conf/env/<env>.yaml.
 
@@ -16,9 +16,45 @@ import sys
 import numpy as np
 
 from torchrl_dqbs.train.report import catalog
-from torchrl_dqbs.train.report.stats import EVAL_GAMMA, random_policy_returns
+from torchrl_dqbs.train.report.stats import EVAL_GAMMA, bootstrap_ci
 
 ENV_IDS = {name: env.id for name, env in catalog.envs().items()}
+
+
+def random_policy_returns(
+    env_id: str, episodes: int = 25, seed: int = 227, gamma: float = EVAL_GAMMA
+) -> np.ndarray:
+    """Discounted returns of ``episodes`` episodes of a uniformly random policy, played with
+    the trainer's evaluation protocol: ``gym.make(env_id)`` wrapped in the trainer's
+    :class:`~torchrl_dqbs.train.build.EpisodeSeeds` with the evaluation env's seed ``seed`` +
+    ``eval.seed_offset`` of ``conf/config.yaml`` (so episode i starts as the run ``seed``'s
+    evaluation episode i does), each episode to termination or truncation, its rewards
+    discounted by ``gamma``. Actions come from the env's action space, seeded with ``seed``."""
+    import warnings
+
+    import gymnasium as gym
+
+    from torchrl_dqbs.train.build import EpisodeSeeds
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # CartPole-v0 is "out of date"
+        env = EpisodeSeeds(gym.make(env_id), seed + catalog.eval_seed_offset())
+    env.action_space.seed(seed)
+    out = np.empty(episodes, dtype=float)
+    try:
+        for i in range(episodes):
+            env.reset()
+            rewards = []
+            for _ in range(100_000):  # the trainer's cap
+                _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+                rewards.append(float(reward))
+                if terminated or truncated:
+                    break
+            r = np.asarray(rewards, dtype=np.float64)
+            out[i] = float((r * gamma ** np.arange(r.size, dtype=np.float64)).sum())
+    finally:
+        env.close()
+    return out
 
 
 def main(argv=None) -> int:
@@ -40,24 +76,11 @@ def main(argv=None) -> int:
     )
     p.add_argument("--gamma", type=float, default=EVAL_GAMMA)
     args = p.parse_args(argv)
-    from scipy import stats
-
     for env in args.env:
         r = np.concatenate(
             [random_policy_returns(ENV_IDS[env], args.episodes, s, args.gamma) for s in args.seeds]
         )
-        if np.all(r == r[0]):
-            lo = hi = float(r[0])
-        else:
-            ci = stats.bootstrap(
-                (r,),
-                np.mean,
-                confidence_level=0.95,
-                method="percentile",
-                n_resamples=9999,
-                rng=np.random.default_rng(0),
-            ).confidence_interval
-            lo, hi = float(ci.low), float(ci.high)
+        lo, hi = bootstrap_ci(r)
         print(
             f"{ENV_IDS[env]:<16} mean {r.mean():.3f}  95% CI [{lo:.3f}, {hi:.3f}]  "
             f"std {r.std(ddof=1):.2f}  min {r.min():.2f}  max {r.max():.2f}  n {r.size}",

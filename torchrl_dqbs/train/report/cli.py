@@ -4,205 +4,179 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import pandas as pd
 
 from torchrl_dqbs.train.report.catalog import CatalogError
 
-from .figures import (
-    _cells,
-    plot_ablation,
-    plot_comparison,
-    plot_performance_profile,
-)
+from . import figures, tables
 from .markdown import (
+    Comparison,
+    Reference,
+    Summary,
     aggregate_markdown,
     summary_markdown,
+    versus_comparison,
 )
-from .runs import (
-    CELL_KEYS,
-    ReportError,
-    load_runs,
-    run_table,
-)
-from .tables import (
-    DEFAULT_REPS,
-    _paper_buffer_table,
-    _require_rliable,
-    _versus_table,
-    aggregate,
-    aggregate_improvement,
-    cell_statistics,
-    improvement,
-    normalization,
-    summarize,
-    with_holm,
-)
+from .runs import CELL_KEYS, ReportError, group_key, load_runs, run_table
+
+_KEEP = ("buffer.alpha", "buffer.beta", "lr")  # config values, written as they are
 
 
-def _versus_csv(frame: pd.DataFrame) -> pd.DataFrame:
-    columns = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
-    return frame.round({c: 2 for c in columns} | {"p_value": 4, "p_holm": 4})
+def _rounded(frame: pd.DataFrame, nd: int = 4, by_column: Mapping[str, int] | None = None):
+    """``frame`` with its float statistics rounded: ``by_column``'s, else every float but the
+    config values to ``nd`` decimals."""
+    if by_column is None:
+        by_column = {
+            c: nd for c in frame.columns if pd.api.types.is_float_dtype(frame[c]) and c not in _KEEP
+        }
+    return frame.round({c: n for c, n in by_column.items() if c in frame.columns})
 
 
-def _csv_ready(frame: pd.DataFrame) -> pd.DataFrame:
-    out = frame.copy()
+def versus_rounding() -> dict[str, int]:
+    """The decimals of a comparison table's CSV columns."""
+    means = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
+    return {c: 2 for c in means} | {"p_value": 4, "p_holm": 4}
+
+
+def _summary_rounding(frame: pd.DataFrame) -> dict[str, int]:
     stat = [
         c
-        for c in out.columns
+        for c in frame.columns
         if c in ("final", "auc", "paper_final") or c.startswith(("final_", "auc_"))
     ]
-    out[stat] = out[stat].astype(float).round(2)
-    return out
+    return dict.fromkeys(stat, 2)
 
 
 def write_report(
     dirs: Sequence[str | os.PathLike],
     out: str | os.PathLike | None = None,
     group_by: Sequence[str] | None = None,
-    reps: int = DEFAULT_REPS,
+    reps: int = tables.DEFAULT_REPS,
     best: Mapping[str, float] | None = None,
+    *,
+    algo: str,
+    reference: Reference | None = None,
+    comparisons: Callable[[pd.DataFrame], list[Comparison]] | None = None,
 ) -> dict[str, Path]:
     """Load, summarize, plot and write everything; returns the written paths by name.
+
+    ``algo``: the algorithm the comparisons and probabilities of improvement are about;
     ``reps``: bootstrap resamples of the rliable statistics; ``best``: env -> best reachable
-    return, replacing the default (:func:`normalization`)."""
+    return (:func:`~.tables.normalization`); ``reference``: a column of reference values in
+    the summary; ``comparisons(df)``: the comparison sections, one Holm family (default:
+    ``algo`` against each other algorithm, ``versus.csv``)."""
     dirs = [str(d) for d in dirs]
-    _require_rliable()
+    try:
+        import rliable.library  # noqa: F401
+    except ImportError as e:
+        raise ReportError(
+            f"the report's statistics need rliable ({e}): pip install -e '.[report]' -c constraints.txt"
+        ) from None
     df = load_runs(dirs, keys=[k for k in (group_by or []) if k not in CELL_KEYS])
-    summary = summarize(df, group_by)
+    summary = tables.summarize(df, group_by)
     extra = summary.attrs["group_by"]
     out = Path(out) if out is not None else Path(dirs[0]) / "report"
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
 
-    written["summary.csv"] = out / "summary.csv"
-    _csv_ready(summary).to_csv(written["summary.csv"], index=False)
-    written["runs.csv"] = out / "runs.csv"
-    _csv_ready(run_table(df)).to_csv(written["runs.csv"], index=False)
-    # every verdict this report gives is one family for the correction
-    vs, paper = with_holm(_versus_table(df), _paper_buffer_table(df))
-    for name, frame in (("versus.csv", vs), ("paper_buffer.csv", paper)):
-        if not frame.empty:
-            written[name] = out / name
-            _versus_csv(frame).to_csv(written[name], index=False)
-    cells = cell_statistics(df, extra, reps=reps)
-    poi = improvement(df, extra, reps=reps)
-    for frame in (cells, poi):
-        frame.attrs["reps"] = reps
-    written["cell_stats.csv"] = out / "cell_stats.csv"
-    _round(cells).to_csv(written["cell_stats.csv"], index=False)
-    if not poi.empty:
-        written["improvement.csv"] = out / "improvement.csv"
-        _round(poi).to_csv(written["improvement.csv"], index=False)
-    written["summary.md"] = out / "summary.md"
-    written["summary.md"].write_text(summary_markdown(summary, df, dirs, vs, cells, poi, paper))
+    def write(name: str, frame: pd.DataFrame, by_column=None, nd: int = 4) -> None:
+        written[name] = out / name
+        _rounded(frame, nd, by_column).to_csv(written[name], index=False)
 
-    norm = normalization(df, best)
+    runs = run_table(df)
+    if reference is not None:
+        summary[reference.column] = list(reference.values(summary, runs))
+    write("summary.csv", summary, _summary_rounding(summary))
+    write("runs.csv", runs, _summary_rounding(runs))
+    if comparisons is None:
+        comparisons = lambda d: [versus_comparison(tables.versus_all(d, algo), algo)]  # noqa: E731
+    sections = comparisons(df)
+    for c, table in zip(sections, tables.with_holm(*(c.table for c in sections))):
+        c.table = table
+        if not table.empty:
+            write(c.name, table, versus_rounding())
+    cells = tables.cell_statistics(df, extra, reps=reps)
+    poi = tables.improvement(df, algo, extra, reps=reps)
+    cells.attrs["reps"] = poi.attrs["reps"] = reps
+    write("cell_stats.csv", cells)
+    if not poi.empty:
+        write("improvement.csv", poi)
+    written["summary.md"] = out / "summary.md"
+    report = Summary(summary, sections, cells, poi, reference)
+    written["summary.md"].write_text(summary_markdown(report, df, dirs))
+
+    norm = tables.normalization(df, best)
     if norm["usable"].any():
-        agg = aggregate(df, extra, best, reps=reps)
-        agg_poi = aggregate_improvement(df, extra, reps=reps, best=best)
-        for frame in (agg, agg_poi):
-            frame.attrs["reps"] = reps
-        written["normalization.csv"] = out / "normalization.csv"
-        _round(norm, 3).to_csv(written["normalization.csv"], index=False)
-        written["aggregate.csv"] = out / "aggregate.csv"
-        _round(agg, 4).to_csv(written["aggregate.csv"], index=False)
+        agg = tables.aggregate(df, extra, best, reps=reps)
+        agg_poi = tables.aggregate_improvement(df, algo, extra, reps=reps, best=best)
+        agg.attrs["reps"] = agg_poi.attrs["reps"] = reps
+        write("normalization.csv", norm, nd=3)
+        write("aggregate.csv", agg)
         if not agg_poi.empty:
-            written["aggregate_improvement.csv"] = out / "aggregate_improvement.csv"
-            _round(agg_poi).to_csv(written["aggregate_improvement.csv"], index=False)
+            write("aggregate_improvement.csv", agg_poi)
         written["aggregate.md"] = out / "aggregate.md"
         written["aggregate.md"].write_text(aggregate_markdown(agg, agg_poi, norm, dirs))
         written["performance_profile.png"] = out / "performance_profile.png"
-        plot_performance_profile(df, written["performance_profile.png"], extra, best, reps)
+        figures.plot_performance_profile(df, written["performance_profile.png"], extra, best, reps)
 
-    envs, bufs = _cells(df)
-    if envs:
+    complete = runs[runs["status"] == "complete"]
+    if not complete.empty:
         written["comparison.png"] = out / "comparison.png"
-        plot_comparison(df, written["comparison.png"], group_by=extra)
-        if extra:
-            complete = df[df["status"] == "complete"]
-            for env in envs:
-                for buf in bufs:
-                    if not ((complete["env"] == env) & (complete["buffer"] == buf)).any():
-                        continue
-                    name = f"ablation_{_slug(env)}_{_slug(buf)}.png"
-                    written[name] = out / name
-                    plot_ablation(df, env, buf, extra, written[name])
+        figures.plot_comparison(df, written["comparison.png"], group_by=extra)
+        cells_run = complete[["env", "buffer"]].drop_duplicates().itertuples(index=False)
+        for env, buf in sorted(cells_run, key=lambda c: group_key((*c, None))) if extra else ():
+            name = f"ablation_{_slug(env)}_{_slug(buf)}.png"
+            written[name] = out / name
+            figures.plot_ablation(df, env, buf, extra, written[name])
     return written
 
 
-def _round(frame: pd.DataFrame, nd: int = 4) -> pd.DataFrame:
-    out = frame.copy()
-    floats = [
-        c
-        for c in out.columns
-        if pd.api.types.is_float_dtype(out[c]) and c not in ("buffer.alpha", "buffer.beta", "lr")
-    ]
-    out[floats] = out[floats].round(nd)
-    return out
+def _slug(v) -> str:
+    return re.sub(r"[^\w\-.]", "_", str(v), flags=re.ASCII)
 
 
 def _parse_best(items: Sequence[str] | None) -> dict[str, float]:
     out = {}
     for item in items or []:
-        env, sep, value = item.partition("=")
+        env, _, value = item.partition("=")
         try:
             out[env.strip()] = float(value)
         except ValueError:
-            sep = ""
-        if not sep or not env.strip():
+            env = ""
+        if not env.strip():
             raise ReportError(f"--best takes ENV=VALUE (e.g. acrobot=-60), not {item!r}")
     return out
-
-
-def _slug(v: Any) -> str:
-    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(v))
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m torchrl_dqbs.train.report",
-        description="Figures (paper's Figure 2 form, ablations) and a summary table "
-        "(final and AUC returns with 95%% bootstrap CIs) from trainer run "
+        description="Learning curves, performance profiles and summary tables (final and AUC "
+        "returns with 95%% bootstrap CIs, comparisons, IQM, aggregates) from trainer run "
         "directories / Hydra multirun sweeps.",
     )
-    p.add_argument(
-        "dirs",
-        nargs="+",
-        metavar="sweep_dir",
-        help="run or sweep directories, searched recursively for .hydra/config.yaml",
-    )
+    p.add_argument("dirs", nargs="+", metavar="sweep_dir",
+                   help="run or sweep directories, searched recursively for .hydra/config.yaml")  # fmt: skip
     p.add_argument(
         "--out", default=None, help="output directory (default: <first sweep_dir>/report)"
     )
-    p.add_argument(
-        "--group-by",
-        nargs="*",
-        default=None,
-        metavar="KEY",
-        help="dotted config keys to group by besides env, buffer, algo, "
-        "replacing the detected swept keys (none given: those three only)",
-    )
-    p.add_argument(
-        "--reps",
-        type=int,
-        default=DEFAULT_REPS,
-        help="bootstrap resamples of the rliable statistics (mean / IQM CIs, "
-        f"probability of improvement, aggregates, profiles; default {DEFAULT_REPS})",
-    )
-    p.add_argument(
-        "--best",
-        nargs="*",
-        default=None,
-        metavar="ENV=VALUE",
-        help="best reachable return of an env for the normalized scores (e.g. a "
-        "literature value), replacing the default: exact for cartpole, the "
-        "best final return in the data for acrobot and mountaincar",
-    )
+    p.add_argument("--group-by", nargs="*", default=None, metavar="KEY",
+                   help="dotted config keys to group by besides env, buffer, algo, replacing the "
+                   "detected swept keys (none given: those three only)")  # fmt: skip
+    p.add_argument("--algo", default="dqbs",
+                   help="the algorithm compared with the others (default: dqbs)")  # fmt: skip
+    p.add_argument("--reps", type=int, default=tables.DEFAULT_REPS,
+                   help="bootstrap resamples of the rliable statistics (mean / IQM CIs, probability "
+                   f"of improvement, aggregates, profiles; default {tables.DEFAULT_REPS})")  # fmt: skip
+    p.add_argument("--best", nargs="*", default=None, metavar="ENV=VALUE",
+                   help="best reachable return of an env for the normalized scores (e.g. a "
+                   "literature value), replacing the default: exact for cartpole, the best final "
+                   "return in the data for the others")  # fmt: skip
     return p
 
 
@@ -215,12 +189,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.reps < 1:
             raise ReportError(f"--reps must be >= 1, not {args.reps}")
-        written = write_report(
-            args.dirs, args.out, args.group_by, reps=args.reps, best=_parse_best(args.best)
-        )
+        best = _parse_best(args.best)
+        written = write_report(args.dirs, args.out, args.group_by, args.reps, best, algo=args.algo)
     except (ReportError, CatalogError) as e:
         print(f"report: error: {e}", file=sys.stderr)
         return 2
-    out_dir = written["summary.md"].parent
-    print(f"report: wrote {', '.join(written)} to {out_dir}")
+    print(f"report: wrote {', '.join(written)} to {written['summary.md'].parent}")
     return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,490 +1,271 @@
-"""``summary.md`` and ``aggregate.md`` from the report's tables."""
+"""``summary.md`` and ``aggregate.md``: the report's tables as display strings, written with
+``DataFrame.to_markdown`` (tabulate)."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
+from tabulate import DataRow, TableFormat
 
-from .runs import (
-    CELL_KEYS,
-    _fmt_value,
-    algo_label,
-    env_label,
-    incomplete_runs,
-    run_table,
-)
-from .tables import (
-    _paper_buffer_table,
-    _versus_table,
-    cell_statistics,
-    improvement,
-    with_holm,
-)
+from torchrl_dqbs.train.report import catalog
+
+from .runs import CELL_KEYS, algo_label, env_label, fmt_value, incomplete_runs, run_table
+
+#: GitHub's pipe table, its cells unpadded and its rule ``|---|`` whatever a column's width.
+_PIPE = TableFormat(
+    lineabove=None, linebelowheader=lambda widths, _: "|" + "---|" * len(widths),
+    linebetweenrows=None, linebelow=None, headerrow=DataRow("|", "|", "|"),
+    datarow=DataRow("|", "|", "|"), padding=1, with_header_hide=None,
+)  # fmt: skip
 
 
-def _fmt(x: Any, nd: int = 1) -> str:
-    if x is None or (isinstance(x, float) and not np.isfinite(x)):
-        return "-"
-    return f"{x:.{nd}f}"
-
-
-def _fmt_ci(lo: float, hi: float) -> str:
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return "-"
-    return f"[{lo:.1f}, {hi:.1f}]"
-
-
-def _md_escape(s: Any) -> str:
+def _escape(s) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
 
-def summary_markdown(
-    summary: pd.DataFrame,
-    df: pd.DataFrame,
-    dirs: Sequence[str],
-    vs: pd.DataFrame | None = None,
-    cell_table: pd.DataFrame | None = None,
-    poi_table: pd.DataFrame | None = None,
-    paper: pd.DataFrame | None = None,
-) -> str:
-    """``summary.md``; ``vs`` and ``paper`` are the DQBS and paper-buffer tables with their
-    Holm columns (:func:`with_holm`), ``cell_table`` and ``poi_table`` :func:`cell_statistics`'s
-    and :func:`improvement`'s (each computed here when not given)."""
-    extra = summary.attrs.get("group_by", [])
-    runs = run_table(df)
-    n_complete = int((runs["status"] == "complete").sum())
-    lines = [
-        "# DQBS report",
-        "",
-        (
-            f"Sources: {', '.join(f'`{d}`' for d in dirs)}. "
-            f"{len(runs)} run(s) found, {n_complete} complete, {len(runs) - n_complete} not."
-        ),
-        "Grouped by env x buffer x algo"
-        + (f" x {' x '.join(f'`{k}`' for k in extra)}" if extra else "")
-        + "; seeds are the replicates.",
-        "",
-        (
-            "Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); "
-            "AUC = mean of `return_smoothed` over the evaluations (normalized area under the "
-            "smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean "
-            "(scipy, fixed seed; `-` with one seed, and crude with few). "
-            "Paper = its Figure 2 at the last episode, read by eye off its plots at its own "
-            "settings (approximate: +-5 CartPole, +-15 elsewhere; `-` unless the runs trained "
-            "the paper's 200 episodes, 400 on MountainCar, and `-` in a cell that an ablation "
-            "splits: Figure 2 is not the paper's ablation figures)."
-        ),
-        "",
-    ]
-    head = [
-        "env",
-        "buffer",
-        "algo",
-        *extra,
-        "n seeds",
-        "final mean",
-        "final 95% CI",
-        "AUC mean",
-        "AUC 95% CI",
-        "paper final (approx.)",
-    ]
-    lines.append("| " + " | ".join(head) + " |")
-    lines.append("|" + "|".join("---" for _ in head) + "|")
-    for _, r in summary.iterrows():
-        n = f"{r['n_seeds']}" + (
-            f" (+{r['n_not_complete']} not complete)" if r["n_not_complete"] else ""
-        )
-        paper_final = "-" if not np.isfinite(r["paper_final"]) else f"~{r['paper_final']:.0f}"
-        cells = [
-            env_label(r["env"]),
-            r["buffer"],
-            algo_label(r["algo"]),
-            *(_fmt_value(r[k]) for k in extra),
-            n,
-            _fmt(r["final_mean"]),
-            _fmt_ci(r["final_ci_low"], r["final_ci_high"]),
-            _fmt(r["auc_mean"]),
-            _fmt_ci(r["auc_ci_low"], r["auc_ci_high"]),
-            paper_final,
-        ]
-        lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    if vs is None or paper is None:
-        vs, paper = with_holm(_versus_table(df), _paper_buffer_table(df))
-    n_tests = int(np.isfinite(np.r_[vs.get("p_value", []), paper.get("p_value", [])]).sum())
-    holm_note = (
-        " p = the two-sided p-value of the difference from the same bootstrap resamples "
-        "(twice the share of resamples on the far side of 0: below 0.05 only where the CI "
-        "excludes 0). After Holm = the verdict after Holm-Bonferroni correction over the "
-        f"{n_tests} comparisons of this report (this table and the paper-buffer table, if "
-        "any): better / worse only where the Holm-adjusted p is below 0.05."
+def md_table(frame: pd.DataFrame) -> list[str]:
+    """A frame of display strings as the lines of a markdown table (``|`` escaped)."""
+    kw = {"tablefmt": _PIPE, "stralign": None, "numalign": None, "disable_numparse": True}
+    return frame.map(_escape).to_markdown(index=False, **kw).splitlines()
+
+
+def fmt(x, nd: int = 1) -> str:
+    return "-" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def fmt_ci(lo: float, hi: float, nd: int = 1) -> str:
+    return "-" if not (np.isfinite(lo) and np.isfinite(hi)) else f"[{lo:.{nd}f}, {hi:.{nd}f}]"
+
+
+def fmt_p(p: float) -> str:
+    """A p-value: 3 decimals, ``<0.001`` below that, ``-`` for none."""
+    return "-" if not np.isfinite(p) else "<0.001" if p < 0.001 else f"{p:.3f}"
+
+
+def _cis(t: pd.DataFrame, prefix: str = "", nd: int = 1) -> list[str]:
+    """The CIs of columns ``<prefix>ci_low`` and ``<prefix>ci_high``, as shown."""
+    return [fmt_ci(lo, hi, nd) for lo, hi in zip(t[f"{prefix}ci_low"], t[f"{prefix}ci_high"])]
+
+
+def _reps(frame: pd.DataFrame) -> str:
+    return f"{frame.attrs['reps']} resamples, seeded" if frame.attrs.get("reps") else "seeded"
+
+
+def _groups(t: pd.DataFrame, extra: Sequence[str], env: bool = True) -> pd.DataFrame:
+    """A table's env (``env``), buffer, algo and swept keys, as shown."""
+    shown = pd.DataFrame({"env": t["env"].map(env_label)} if env else {}, index=t.index)
+    shown["buffer"], shown["algo"] = t["buffer"].astype(str), t["algo"].map(algo_label)
+    for k in extra:
+        shown[k] = t[k].map(fmt_value)
+    return shown
+
+
+def holm_note(n_tests: int, family: str) -> str:
+    """The sentence on p and the Holm verdict of a comparison section."""
+    return f" p = the two-sided p-value of the difference from the same bootstrap resamples (twice the share of resamples on the far side of 0: below 0.05 only where the CI excludes 0). After Holm = the verdict after Holm-Bonferroni correction over the {n_tests} comparisons of this report ({family}): better / worse only where the Holm-adjusted p is below 0.05."
+
+
+@dataclass
+class Comparison:
+    """A section of ``summary.md`` and the CSV ``name``: a :func:`~.tables.versus` table
+    (``between`` as there), its heading, ``about(n_tests)`` (its prose, given how many
+    comparisons the report's one Holm family holds) and its column names."""
+
+    name: str
+    table: pd.DataFrame
+    heading: str
+    about: Callable[[int], str]
+    header: Sequence[str]
+    between: str = "algo"
+
+    def lines(self, n_tests: int) -> list[str]:
+        t = self.table
+        shown = pd.DataFrame({"env": t["env"].map(env_label)})
+        # comparing buffers, the buffer column holds the algorithm
+        shown["within"] = t["buffer"].map(algo_label if self.between == "buffer" else str)
+        shown["metric"] = t["metric"].replace("auc", "AUC")
+        if self.between == "algo":
+            shown["baseline"] = t["baseline"].map(algo_label)
+        shown["a"] = [f"{fmt(m)} (n={n})" for m, n in zip(t["algo_mean"], t["n_algo"])]
+        shown["b"] = [f"{fmt(m)} (n={n})" for m, n in zip(t["baseline_mean"], t["n_baseline"])]
+        shown["d"], shown["ci"] = t["difference"].map("{:+.1f}".format), _cis(t)
+        shown["poi"], shown["verdict"] = t["p_improvement"].map("{:.2f}".format), t["verdict"]
+        shown["p"], shown["holm"] = t["p_value"].map(fmt_p), t["verdict_holm"]
+        shown.columns = list(self.header)
+        return ["", f"## {self.heading}", "", self.about(n_tests), "", *md_table(shown)]
+
+
+def versus_comparison(table, algo: str, heading: str | None = None, family: str = "this table"):
+    """``versus.csv`` and its section: ``algo`` against each other algorithm
+    (:func:`~.tables.versus_all`)."""
+    a = algo_label(algo)
+    about = lambda n: (  # noqa: E731
+        f"Difference of the means ({a} - baseline) with its 95% percentile-bootstrap CI (each algorithm's seeds resampled independently; crude with 4 seeds), the probability of improvement P({a} seed > baseline seed) over all seed pairs (Mann-Whitney U / (n x m); 1 = every {a} seed above every baseline seed, 0.5 = no difference) and the verdict: better / worse where the CI of the difference excludes 0, else not separated."
+        + holm_note(n, family)
     )
-    if not vs.empty:
-        lines += [
-            "",
-            "## DQBS against DQN and the ablations",
-            "",
-            (
-                "Difference of the means (DQBS - baseline) with its 95% percentile-bootstrap CI "
-                "(each algorithm's seeds resampled independently; crude with 4 seeds), the "
-                "probability of improvement P(DQBS seed > baseline seed) over all seed pairs "
-                "(Mann-Whitney U / (n x m); 1 = every DQBS seed above every baseline seed, "
-                "0.5 = no difference) and the verdict: better / worse where the CI of the "
-                "difference excludes 0, else not separated." + holm_note
-            ),
-            "",
-            "| env | buffer | metric | baseline | DQBS | baseline's | DQBS - baseline | 95% CI "
-            "| P(improvement) | verdict | p | after Holm |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    header = ["env", "buffer", "metric", "baseline", a, "baseline's", f"{a} - baseline", "95% CI"]
+    header += ["P(improvement)", "verdict", "p", "after Holm"]
+    heading = heading or f"{a} against each other algorithm"
+    return Comparison("versus.csv", table, heading, about, header)
+
+
+@dataclass
+class Reference:
+    """A column of reference values (e.g. a published figure's) in the summary:
+    ``values(summary, runs)`` gives one float per summary row (NaN: none), shown as
+    ``shown.format(value)`` under ``header``; ``note`` ends the summary's prose."""
+
+    column: str
+    header: str
+    note: str
+    values: Callable[[pd.DataFrame, pd.DataFrame], Sequence[float]]
+    shown: str = "{:g}"
+
+
+@dataclass
+class Summary:
+    """What ``summary.md`` shows: :func:`~.tables.summarize`'s table, the comparisons (one Holm
+    family), :func:`~.tables.cell_statistics`', :func:`~.tables.improvement`'s."""
+
+    summary: pd.DataFrame
+    comparisons: list[Comparison] = field(default_factory=list)
+    cells: pd.DataFrame | None = None
+    improvement: pd.DataFrame | None = None
+    reference: Reference | None = None
+
+
+def summary_markdown(s: Summary, df: pd.DataFrame, dirs: Sequence[str]) -> str:
+    """``summary.md`` of the runs ``df`` loaded from ``dirs``."""
+    t, extra, ref = s.summary, s.summary.attrs.get("group_by", []), s.reference
+    runs = run_table(df)
+    done = int((runs["status"] == "complete").sum())
+    shown = _groups(t, extra)
+    shown["n seeds"] = [
+        f"{a}" + (f" (+{b} not complete)" if b else "")
+        for a, b in zip(t["n_seeds"], t["n_not_complete"])
+    ]
+    for m, label in (("final", "final"), ("auc", "AUC")):
+        shown[f"{label} mean"], shown[f"{label} 95% CI"] = t[f"{m}_mean"].map(fmt), _cis(t, f"{m}_")
+    if ref:
+        shown[ref.header] = [
+            "-" if not np.isfinite(v) else ref.shown.format(v) for v in t[ref.column]
         ]
-        for _, r in vs.iterrows():
-            cells = [
-                env_label(r["env"]),
-                r["buffer"],
-                r["metric"].replace("auc", "AUC"),
-                algo_label(r["baseline"]),
-                *_difference_cells(r),
-            ]
-            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    if not paper.empty:
-        lines += [
-            "",
-            "## The paper code's prioritized replay against standard PER",
-            "",
-            (
-                "Each algorithm with `buffer=paper_prioritized` (a reproduction of the paper "
-                "code's prioritized replay) against itself with `buffer=prioritized` (standard "
-                "PER): difference of the means (paper's - standard) with its 95% CI, P(a seed "
-                "with the paper's buffer > a seed with standard PER) and the verdict, as above."
-                + holm_note
-            ),
-            "",
-            "| env | algo | metric | paper's buffer | standard PER | paper's - standard | "
-            "95% CI | P(improvement) | verdict | p | after Holm |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        for _, r in paper.iterrows():
-            cells = [
-                env_label(r["env"]),
-                algo_label(r["buffer"]),  # the column holds the algorithm (between="buffer")
-                r["metric"].replace("auc", "AUC"),
-                *_difference_cells(r),
-            ]
-            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
-    if cell_table is None:
-        cell_table = cell_statistics(df, extra)
-    if poi_table is None:
-        poi_table = improvement(df, extra)
-    lines += _cells_markdown(cell_table, extra) + _improvement_markdown(poi_table, extra)
+    lines = [
+        "# DQBS report", "",
+        f"Sources: {', '.join(f'`{d}`' for d in dirs)}. {len(runs)} run(s) found, {done} complete, {len(runs) - done} not.",
+        f"Grouped by env x buffer x algo{''.join(f' x `{k}`' for k in extra)}; seeds are the replicates.", "",
+        "Final = `return_smoothed` at the last evaluation (episode = configured `episodes`); AUC = mean of `return_smoothed` over the evaluations (normalized area under the smoothed curve). Mean over complete seeds; CI = 95% percentile bootstrap of the mean (scipy, fixed seed; `-` with one seed, and crude with few)."
+        + (f" {ref.note}" if ref else ""), "", *md_table(shown),
+    ]  # fmt: skip
+    n_tests = sum(
+        int(np.isfinite(c.table.get("p_value", pd.Series(dtype=float))).sum())
+        for c in s.comparisons
+    )
+    for c in s.comparisons:
+        lines += c.lines(n_tests) if not c.table.empty else []
+    if s.cells is not None and not s.cells.empty:
+        lines += ["", "## Mean and IQM per cell", "", f"Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds (rliable's stratified bootstrap with one task, i.e. the plain bootstrap; {_reps(s.cells)}; `-` with one seed). IQM = interquartile mean, `scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. The mean's CI here is rliable's (other resamples than the first table's scipy CI, so its ends can differ slightly).", ""]  # fmt: skip
+        lines += md_table(_cells(s.cells, extra))
+    if s.improvement is not None and not s.improvement.empty:
+        lines += ["", "## Probability of improvement", "", f"P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, 0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds resampled independently, rliable; {_reps(s.improvement)}; `-` unless both have 2 seeds; with 4 seeds a side the CI is wide).", ""]  # fmt: skip
+        poi = _pairs(s.improvement, ["env", "buffer"])
+        lines += md_table(poi.assign(env=poi["env"].map(env_label)))
     lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
     bad = incomplete_runs(df)
     if bad.empty:
         lines.append("None.")
     else:
-        lines.append("| run dir | status | env | buffer | algo | seed | reason |")
-        lines.append("|---|---|---|---|---|---|---|")
-        for _, r in bad.iterrows():
-            cells = [
-                f"`{r['run_dir']}`",
-                r["status"],
-                _fmt_value(r["env"]),
-                _fmt_value(r["buffer"]),
-                _fmt_value(r["algo"]),
-                _fmt_value(r["seed"]),
-                r["reason"],
-            ]
-            lines.append("| " + " | ".join(_md_escape(c) for c in cells) + " |")
+        shown = bad[["run_dir", "status", *CELL_KEYS, "seed", "reason"]].copy()
+        shown["run_dir"] = shown["run_dir"].map("`{}`".format)
+        shown[[*CELL_KEYS, "seed"]] = shown[[*CELL_KEYS, "seed"]].map(fmt_value)
+        lines += md_table(shown.rename(columns={"run_dir": "run dir"}))
     warn = runs[(runs["status"] == "complete") & (runs["reason"] != "")]
     if not warn.empty:
         lines += ["", "## Notes on complete runs", ""]
-        lines += [f"- `{r['run_dir']}`: {_md_escape(r['reason'])}" for _, r in warn.iterrows()]
+        lines += [f"- `{d}`: {_escape(r)}" for d, r in zip(warn["run_dir"], warn["reason"])]
     return "\n".join(lines) + "\n"
 
 
-def _difference_cells(r: Any) -> list[str]:
-    """A :func:`versus` row's cells from the two means on: means (n), difference, CI, P,
-    verdict, p-value and the verdict after Holm."""
-    return [
-        f"{_fmt(r['algo_mean'])} (n={r['n_algo']})",
-        f"{_fmt(r['baseline_mean'])} (n={r['n_baseline']})",
-        f"{r['difference']:+.1f}",
-        _fmt_ci(r["ci_low"], r["ci_high"]),
-        f"{r['p_improvement']:.2f}",
-        r["verdict"],
-        fmt_p(r["p_value"]),
-        r["verdict_holm"],
+def _by_metric(t: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """A per-metric table's final rows and auc rows, aligned (each group has both, in order)."""
+    return tuple(t[t["metric"] == m].reset_index(drop=True) for m in ("final", "auc"))
+
+
+def _cells(cells: pd.DataFrame, extra) -> pd.DataFrame:
+    final, auc = _by_metric(cells)
+    shown = _groups(final, extra)
+    shown["n seeds"] = final["n_seeds"].astype(str)
+    for label, part in (("final", final), ("AUC", auc)):
+        for name, head in (("mean", "mean"), ("iqm", "IQM")):
+            shown[f"{label} {head}"], shown[f"{label} {head} CI"] = (
+                part[name].map(fmt),
+                _cis(part, f"{name}_"),
+            )
+    return shown.set_axis([c if not c.endswith(" CI") else "95% CI" for c in shown.columns], axis=1)
+
+
+def _pairs(poi: pd.DataFrame, first: Sequence[str]) -> pd.DataFrame:
+    """A probability-of-improvement table: ``first`` (as they are), X, Y, then P and its CI for
+    the final return and the AUC."""
+    final, auc = _by_metric(poi)
+    label = lambda a, s, n: algo_label(a) + (f" {s}" if s else "") + f" (n={n})"  # noqa: E731
+    shown = final[list(first)].astype(str)
+    shown["X"] = [
+        label(*r) for r in final[["algo", "algo_setting", "n_algo"]].itertuples(index=False)
     ]
-
-
-def fmt_p(p: float) -> str:
-    """A p-value for the tables: 3 decimals, ``<0.001`` below that, ``-`` for none."""
-    if not np.isfinite(p):
-        return "-"
-    return "<0.001" if p < 0.001 else f"{p:.3f}"
-
-
-def _ci(r: Any, name: str) -> str:
-    return _fmt_ci(r[f"{name}_ci_low"], r[f"{name}_ci_high"])
-
-
-def _cells_markdown(cells: pd.DataFrame, extra: Sequence[str]) -> list[str]:
-    if cells.empty:
-        return []
-    lines = [
-        "",
-        "## Mean and IQM per cell",
-        "",
-        (
-            "Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds "
-            "(rliable's stratified bootstrap with one task, i.e. the plain bootstrap; "
-            f"{_reps_note(cells)}; `-` with one seed). IQM = interquartile mean, "
-            "`scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. "
-            "The mean's CI here is rliable's (other resamples than the first table's scipy "
-            "CI, so its ends can differ slightly)."
-        ),
-        "",
+    shown["Y"] = [
+        label(*r)
+        for r in final[["baseline", "baseline_setting", "n_baseline"]].itertuples(index=False)
     ]
-    head = [
-        "env",
-        "buffer",
-        "algo",
-        *extra,
-        "n seeds",
-        "final mean",
-        "95% CI",
-        "final IQM",
-        "95% CI",
-        "AUC mean",
-        "95% CI",
-        "AUC IQM",
-        "95% CI",
-    ]
-    lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    keys = [*CELL_KEYS, *extra]
-    for _, part in cells.groupby(keys, sort=False, dropna=False):
-        f = part[part["metric"] == "final"].iloc[0]
-        a = part[part["metric"] == "auc"].iloc[0]
-        row = [
-            env_label(f["env"]),
-            f["buffer"],
-            algo_label(f["algo"]),
-            *(_fmt_value(f[k]) for k in extra),
-            str(f["n_seeds"]),
-            _fmt(f["mean"]),
-            _ci(f, "mean"),
-            _fmt(f["iqm"]),
-            _ci(f, "iqm"),
-            _fmt(a["mean"]),
-            _ci(a, "mean"),
-            _fmt(a["iqm"]),
-            _ci(a, "iqm"),
-        ]
-        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
-    return lines
+    for name, part in (("final", final), ("AUC", auc)):
+        shown[f"P(X > Y) {name}"], shown[f"{name} CI"] = (
+            part["p_improvement"].map("{:.2f}".format),
+            _cis(part, nd=2),
+        )
+    return shown.set_axis([c if not c.endswith(" CI") else "95% CI" for c in shown.columns], axis=1)
 
 
-def _reps_note(frame: pd.DataFrame) -> str:
-    reps = frame.attrs.get("reps")
-    return f"{reps} resamples, seeded" if reps else "seeded"
-
-
-def _pair_label(algo: Any, setting: str) -> str:
-    return algo_label(algo) + (f" {setting}" if setting else "")
-
-
-def _fmt_p_ci(lo: float, hi: float) -> str:
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return "-"
-    return f"[{lo:.2f}, {hi:.2f}]"
-
-
-def _improvement_markdown(poi: pd.DataFrame, extra: Sequence[str]) -> list[str]:
-    if poi.empty:
-        return []
-    lines = [
-        "",
-        "## Probability of improvement",
-        "",
-        (
-            "P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all "
-            "seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, "
-            "0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds "
-            f"resampled independently, rliable; {_reps_note(poi)}; `-` unless both have 2 seeds; "
-            "with 4 seeds a side the CI is wide)."
-        ),
-        "",
-        "| env | buffer | X | Y | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-    for _, part in poi.groupby(
-        ["env", "buffer", "algo", "algo_setting", "baseline", "baseline_setting"],
-        sort=False,
-        dropna=False,
-    ):
-        f = part[part["metric"] == "final"].iloc[0]
-        a = part[part["metric"] == "auc"].iloc[0]
-        row = [
-            env_label(f["env"]),
-            f["buffer"],
-            f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
-            f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
-            f"{f['p_improvement']:.2f}",
-            _fmt_p_ci(f["ci_low"], f["ci_high"]),
-            f"{a['p_improvement']:.2f}",
-            _fmt_p_ci(a["ci_low"], a["ci_high"]),
-        ]
-        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
-    return lines
-
-
-def aggregate_markdown(
-    agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFrame, dirs: Sequence[str]
-) -> str:
-    """``aggregate.md``: the normalization constants, the across-env aggregates
-    (:func:`aggregate`) and the average probability of improvement
-    (:func:`aggregate_improvement`)."""
-    from torchrl_dqbs.train.report import catalog
-
+def aggregate_markdown(agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFrame, dirs) -> str:
+    """``aggregate.md``: the normalization constants, the across-env aggregates and the
+    average probability of improvement."""
+    rnd = zip(
+        norm["random"], norm["random_ci_low"], norm["random_ci_high"], norm["random_episodes"]
+    )
+    shown_norm = pd.DataFrame({
+        "env": norm["env"].map(env_label),
+        "random policy return (95% CI, episodes)": ["not measured" if not np.isfinite(r) else f"{r:.2f} [{lo:.2f}, {hi:.2f}], n={n}" for r, lo, hi, n in rnd],
+        "best return": norm["best"].map("{:.2f}".format),
+        "source of the best": [s + ("" if u else "; NOT USABLE, env left out") for s, u in zip(norm["best_source"], norm["usable"])],
+    })  # fmt: skip
     extra = agg.attrs.get("group_by", [])
+    shown = _groups(agg, extra, env=False)
+    shown["metric"] = agg["metric"].replace("auc", "AUC")
+    shown["envs"] = agg["envs"].map(lambda e: ", ".join(map(env_label, str(e).split())))
+    shown["runs per env"] = [str(n) if len(set(str(a).split())) == 1 else f"{n} (of {a})" for n, a in zip(agg["n_runs"], agg["n_runs_available"])]  # fmt: skip
+    for name, label in (("mean", "mean"), ("iqm", "IQM"), ("optimality_gap", "optimality gap")):
+        shown[label], shown[f"{label} CI"] = (
+            agg[name].map(lambda x: fmt(x, 3)),
+            _cis(agg, f"{name}_", 3),
+        )
+    shown.columns = [c if not c.endswith(" CI") else "95% CI" for c in shown.columns]
+    best = catalog.envs()["cartpole"].best_return
     lines = [
-        "# DQBS report: aggregates across envs",
-        "",
-        (
-            f"Sources: {', '.join(f'`{d}`' for d in dirs)}. Statistics of Agarwal et al., "
-            '"Deep Reinforcement Learning at the Edge of the Statistical Precipice" (NeurIPS '
-            "2021), computed with rliable."
-        ),
-        "",
-        "## Normalization",
-        "",
-        (
-            "Each run's final and AUC return (as in `summary.md`) is scaled to "
-            "(return - random) / (best - random): 0 = a uniformly random policy, 1 = the best "
-            "reachable return. The random policy's return is MEASURED with the trainer's "
-            "evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: "
-            "25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation "
-            "episodes, returns discounted by 0.999; `random_return` in `conf/env/<env>.yaml`, "
-            "mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 "
-            "((1 - 0.999^200) / (1 - 0.999) = "
-            f"{catalog.envs()['cartpole'].best_return:.2f}); for Acrobot-v1 and "
-            "MountainCar-v0 it is not known exactly, and is the best final return observed over "
-            "all complete runs of that env in these data (unless given with `--best ENV=VALUE`): "
-            "the normalized scores there are relative to the best run in this report, so they "
-            "change with the data it reads, and that run scores exactly 1."
-        ),
-        "",
-        "| env | random policy return (95% CI, episodes) | best return | source of the best |",
-        "|---|---|---|---|",
-    ]
-    for _, r in norm.iterrows():
-        rnd = (
-            "not measured"
-            if not np.isfinite(r["random"])
-            else f"{r['random']:.2f} [{r['random_ci_low']:.2f}, {r['random_ci_high']:.2f}], "
-            f"n={r['random_episodes']}"
-        )
-        src = r["best_source"] + ("" if r["usable"] else "; NOT USABLE, env left out")
-        lines.append(
-            "| "
-            + " | ".join(_md_escape(c) for c in [env_label(r["env"]), rnd, f"{r['best']:.2f}", src])
-            + " |"
-        )
-    lines += [
-        "",
-        "## Aggregate normalized scores",
-        "",
-        (
-            "Over all runs of all envs a group ran: mean, IQM (25% trimmed mean over runs x envs) "
-            "and optimality gap (mean of max(0, 1 - score)), each with its 95% percentile "
-            "stratified bootstrap CI (seeds resampled within each env; "
-            f"{_reps_note(agg)}). Runs per env: where envs have different seed counts, each "
-            "keeps its first n seeds (sorted). Groups that ran different envs are not "
-            "comparable."
-        ),
-        "",
-    ]
-    head = [
-        "buffer",
-        "algo",
-        *extra,
-        "metric",
-        "envs",
-        "runs per env",
-        "mean",
-        "95% CI",
-        "IQM",
-        "95% CI",
-        "optimality gap",
-        "95% CI",
-    ]
-    lines += ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    for _, r in agg.iterrows():
-        nr = (
-            str(r["n_runs"])
-            if len(set(str(r["n_runs_available"]).split())) == 1
-            else (f"{r['n_runs']} (of {r['n_runs_available']})")
-        )
-        row = [
-            r["buffer"],
-            algo_label(r["algo"]),
-            *(_fmt_value(r[k]) for k in extra),
-            "final" if r["metric"] == "final" else "AUC",
-            ", ".join(env_label(e) for e in str(r["envs"]).split()),
-            nr,
-            _fmt(r["mean"], 3),
-            _fmt_p_ci3(r, "mean"),
-            _fmt(r["iqm"], 3),
-            _fmt_p_ci3(r, "iqm"),
-            _fmt(r["optimality_gap"], 3),
-            _fmt_p_ci3(r, "optimality_gap"),
-        ]
-        lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
+        "# DQBS report: aggregates across envs", "",
+        f"Sources: {', '.join(f'`{d}`' for d in dirs)}. Statistics of Agarwal et al., \"Deep Reinforcement Learning at the Edge of the Statistical Precipice\" (NeurIPS 2021), computed with rliable.", "",
+        "## Normalization", "",
+        f"Each run's final and AUC return (as in `summary.md`) is scaled to (return - random) / (best - random): 0 = a uniformly random policy, 1 = the best reachable return. The random policy's return is MEASURED with the trainer's evaluation protocol (`python scripts/random_policy_returns.py --episodes 25`: 25 episodes x the seeds 227, 222, 1003, 1123, seeded as the trainer's evaluation episodes, returns discounted by 0.999; `random_return` in `conf/env/<env>.yaml`, mean and its 95% bootstrap CI). The best return is exact for CartPole-v0 ((1 - 0.999^200) / (1 - 0.999) = {best:.2f}); for Acrobot-v1 and MountainCar-v0 it is not known exactly, and is the best final return observed over all complete runs of that env in these data (unless given with `--best ENV=VALUE`): the normalized scores there are relative to the best run in this report, so they change with the data it reads, and that run scores exactly 1.",
+        "", *md_table(shown_norm), "",
+        "## Aggregate normalized scores", "",
+        f"Over all runs of all envs a group ran: mean, IQM (25% trimmed mean over runs x envs) and optimality gap (mean of max(0, 1 - score)), each with its 95% percentile stratified bootstrap CI (seeds resampled within each env; {_reps(agg)}). Runs per env: where envs have different seed counts, each keeps its first n seeds (sorted). Groups that ran different envs are not comparable.",
+        "", *md_table(shown),
+    ]  # fmt: skip
     if not agg_poi.empty:
-        lines += [
-            "",
-            "## Average probability of improvement across envs",
-            "",
-            (
-                "P(X > Y) per env (seed pairs, ties half), averaged over the envs both ran, "
-                "with its 95% stratified independent bootstrap CI (rliable; "
-                f"{_reps_note(agg_poi)})."
-            ),
-            "",
-            "| buffer | X | Y | envs | P(X > Y) final | 95% CI | P(X > Y) AUC | 95% CI |",
-            "|---|---|---|---|---|---|---|---|",
-        ]
-        for _, part in agg_poi.groupby(
-            ["buffer", "algo", "algo_setting", "baseline", "baseline_setting"],
-            sort=False,
-            dropna=False,
-        ):
-            f = part[part["metric"] == "final"].iloc[0]
-            a = part[part["metric"] == "auc"].iloc[0]
-            row = [
-                f["buffer"],
-                f"{_pair_label(f['algo'], f['algo_setting'])} (n={f['n_algo']})",
-                f"{_pair_label(f['baseline'], f['baseline_setting'])} (n={f['n_baseline']})",
-                ", ".join(env_label(e) for e in str(f["envs"]).split()),
-                f"{f['p_improvement']:.2f}",
-                _fmt_p_ci(f["ci_low"], f["ci_high"]),
-                f"{a['p_improvement']:.2f}",
-                _fmt_p_ci(a["ci_low"], a["ci_high"]),
-            ]
-            lines.append("| " + " | ".join(_md_escape(c) for c in row) + " |")
-    lines += [
-        "",
-        (
-            "Figure: `performance_profile.png`, the fraction of runs whose normalized "
-            "score exceeds tau, per buffer and metric, with 95% stratified bootstrap bands."
-        ),
-    ]
+        poi = _pairs(agg_poi, ["buffer", "envs"])
+        poi["envs"] = poi["envs"].map(lambda e: ", ".join(map(env_label, e.split())))
+        lines += ["", "## Average probability of improvement across envs", "", f"P(X > Y) per env (seed pairs, ties half), averaged over the envs both ran, with its 95% stratified independent bootstrap CI (rliable; {_reps(agg_poi)}).", ""]  # fmt: skip
+        lines += md_table(poi.iloc[:, [0, 2, 3, 1, 4, 5, 6, 7]])
+    lines += ["", "Figure: `performance_profile.png`, the fraction of runs whose normalized score exceeds tau, per buffer and metric, with 95% stratified bootstrap bands."]  # fmt: skip
     return "\n".join(lines) + "\n"
-
-
-def _fmt_p_ci3(r: Any, name: str) -> str:
-    lo, hi = r[f"{name}_ci_low"], r[f"{name}_ci_high"]
-    if not (np.isfinite(lo) and np.isfinite(hi)):
-        return "-"
-    return f"[{lo:.3f}, {hi:.3f}]"
