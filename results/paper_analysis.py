@@ -5,7 +5,7 @@ per family of comparisons with their replication, and the README's headline figu
     python results/paper_analysis.py                 # all of it (about 20 minutes on one core)
     python results/paper_analysis.py -j 2            # the report folders two at a time
     python results/paper_analysis.py report OUT SOURCE [SOURCE ...]   # one report folder
-    python results/paper_analysis.py verdicts        # results/verdicts/ from families.yaml
+    python results/paper_analysis.py verdicts [FAMILIES.yaml]  # beside it (default results/verdicts/)
     python results/paper_analysis.py figure          # results/figures/headline.png
 
 Run it from the repository's root: the reports name their sources as given. A report folder is
@@ -140,13 +140,17 @@ def write_report(out: str, sources: list[str]) -> str:
     return out
 
 
+def _is_report(summary: Path) -> bool:
+    return summary.is_file() and summary.read_text().startswith("# DQBS report\n")
+
+
 def report_folders() -> dict[str, list[str]]:
-    """Every report folder under results/ (one holding ``summary.md`` beside ``runs/``, or one of
+    """Every report folder under results/ (one holding the report's ``summary.md`` beside ``runs/``, or one of
     :data:`COMBINED`) -> its sources."""
     single = {
         str(p.parent): [str(p)]
         for p in sorted(RESULTS.glob("**/runs"))
-        if (p.parent / "summary.md").is_file() and "runs" not in p.parent.parts
+        if _is_report(p.parent / "summary.md") and "runs" not in p.parent.parts
     }
     combined = {
         str(RESULTS / o): [str(RESULTS / s / "runs") for s in src] for o, src in COMBINED.items()
@@ -424,7 +428,9 @@ def main(argv=None) -> int:
     p.add_argument(
         "what", nargs="?", default="all", choices=["all", "report", "verdicts", "figure"]
     )
-    p.add_argument("paths", nargs="*", help="report: OUT SOURCE [SOURCE ...]")
+    p.add_argument(
+        "paths", nargs="*", help="report: OUT SOURCE [SOURCE ...]; verdicts: FAMILIES.yaml"
+    )
     p.add_argument("-j", "--jobs", type=int, default=1, help="report folders built at once")
     args = p.parse_args(argv)
     try:
@@ -437,7 +443,7 @@ def main(argv=None) -> int:
                 for out in pool.map(write_report, *zip(*report_folders().items())):
                     print(f"paper_analysis: wrote {out}", flush=True)
         if args.what in ("all", "verdicts"):
-            write_verdicts()
+            write_verdicts(*(Path(p) for p in args.paths[:1] if args.what == "verdicts"))
         if args.what in ("all", "figure"):
             write_headline()
     except (report.ReportError, report.CatalogError) as e:

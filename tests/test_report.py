@@ -130,7 +130,7 @@ def test_load_runs_one_row_per_evaluation(comparison_sweep):
     assert dict(runs["status"].value_counts()) == {"complete": 7, "incomplete": 1, "failed": 1}
     assert set(runs["episodes"]) == {200, 20}  # ${env.episodes} resolved
     assert runs["buffer.alpha"].isna().sum() == 8  # only the PER run has alpha
-    assert set(report.EVAL_COLUMNS) <= set(df.columns)
+    assert set(report.runs.EVAL_COLUMNS) <= set(df.columns)
     assert set(runs["seed"]) == {*SEEDS, 9, 10}
 
 
@@ -147,9 +147,8 @@ def test_known_means_and_ci(comparison_sweep):
     assert hand_auc == pytest.approx(12.5)  # each linear curve averages final / 2
     assert row.auc_mean == pytest.approx(hand_auc, abs=1e-12)
     assert row.auc_ci_low <= hand_auc <= row.auc_ci_high
-    assert row.paper_final == 180.0
-    acro = s[s.env == "acrobot"]  # 20 episodes, not the paper's 200: no paper value
-    assert len(acro) == 2 and acro.paper_final.isna().all()
+    # the CI is stats.bootstrap_ci's of the complete seeds' finals
+    assert (row.final_ci_low, row.final_ci_high) == report.bootstrap_ci([10.0, 20.0, 30.0, 40.0])
     # same CI again: the bootstrap is seeded
     again = report.summarize(df)
     assert again.loc[row.name, "final_ci_low"] == row.final_ci_low
@@ -169,7 +168,10 @@ def test_summary_files_list_incomplete_and_failed(comparison_sweep, comparison_r
     md = (comparison_report / "summary.md").read_text()
     assert "| CartPole-v0 | random | DQBS | 4 (+2 not complete) | 25.0 | [" in md
     assert "| CartPole-v0 | random | DQN | 1 | 50.0 | - |" in md  # n=1: CI missing
-    assert "~180" in md
+    lo, hi = report.bootstrap_ci([10.0, 20.0, 30.0, 40.0])
+    head = "| env | buffer | algo | n seeds | final mean | final 95% CI | AUC mean | AUC 95% CI |"
+    row = f"| CartPole-v0 | random | DQBS | 4 (+2 not complete) | 25.0 | [{lo:.1f}, {hi:.1f}] |"
+    assert f"{head}\n|---|---|---|---|---|---|---|---|\n" in md and row in md
     _, bad = md.split("## Incomplete / failed runs")
     assert str((comparison_sweep / "5").resolve()) in bad
     assert "last evaluation at episode 10 of 200" in bad
@@ -185,10 +187,24 @@ def test_summary_files_list_incomplete_and_failed(comparison_sweep, comparison_r
     assert sorted(runs["status"]) == ["complete"] * 7 + ["failed", "incomplete"]
 
 
-def test_comparison_figure_written(comparison_report):
+def test_comparison_figure_written(comparison_sweep, comparison_report):
     png = comparison_report / "comparison.png"
     assert png.stat().st_size > 1000 and png.read_bytes()[:8] == PNG_MAGIC
     assert not list(comparison_report.glob("ablation_*.png"))  # nothing was swept
+    # one panel per env x buffer; a line per group, its mean over the complete seeds
+    grid = report.plot_comparison(report.load_runs(comparison_sweep))
+    assert set(grid.axes_dict) == {
+        (e, b) for e in ("cartpole", "acrobot") for b in ("random", "prioritized")
+    }
+    ax = grid.axes_dict[("cartpole", "random")]
+    assert ax.get_title() == "CartPole-v0 / random replay"
+    assert grid.axes_dict[("acrobot", "random")].get_xlabel() == "episode"  # the bottom row
+    lines = {t.get_text(): t for t in grid.legend.get_texts()}
+    assert {"DQN (n=1)", "DQBS (n=4)"} <= set(lines)
+    dqbs = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == 40 and ln.get_ydata()[-1] == 25.0]
+    assert len(dqbs) == 1  # the mean of the finals 10, 20, 30, 40 at episode 200
+    assert list(dqbs[0].get_xdata()) == list(range(5, 205, 5))
+    assert not grid.axes_dict[("cartpole", "prioritized")].get_lines()  # no such run
 
 
 def test_ablation_sweep_detected_and_plotted(tmp_path):
@@ -211,14 +227,15 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     assert "backward_steps" in s.columns and s["backward_steps"].tolist() == [1, 3, 5]
     assert s["n_seeds"].tolist() == [2, 2, 2]
     assert s["final_mean"].tolist() == pytest.approx([10.5, 30.5, 50.5])
-    # the paper's length, but an ablation's rows are not Figure 2's runs: no paper value
-    assert s["paper_final"].isna().all()
     with pytest.raises(report.ReportError, match="backward_steps vary inside a cell"):
-        report.versus(df)  # the seeds of different settings are not one sample
+        report.versus(df, "dqbs", "dqn")  # the seeds of different settings are not one sample
     assert report.main([str(root)]) == 0  # default out: <sweep>/report
     out = root / "report"
     abl = out / "ablation_cartpole_random.png"
     assert abl.read_bytes()[:8] == PNG_MAGIC and abl.stat().st_size > 1000
+    ax = report.plot_comparison(df[df["buffer"] == "random"]).axes_dict[("cartpole", "random")]
+    labels = [t.get_text() for t in ax.figure.legends[0].get_texts()]
+    assert labels == [f"DQBS backward_steps={k} (n=2)" for k in (1, 3, 5)]
     assert "| CartPole-v0 | random | DQBS | 3 | 2 |" in (out / "summary.md").read_text()
     # --group-by overrides the detection; with no key, env x buffer x algo only
     assert report.main([str(root), "--out", str(tmp_path / "o2"), "--group-by"]) == 0
@@ -269,7 +286,7 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     for i, final in enumerate((5, 15, 25)):
         make_run(tmp_path / f"d{i}", algo="dqn", seed=i, smoothed=curve(final))
     make_run(tmp_path / "other", env="acrobot", algo="dqbs", smoothed=curve(-100))
-    vs = report.versus(report.load_runs(tmp_path))
+    vs = report.versus(report.load_runs(tmp_path), "dqbs", "dqn")
     assert list(vs["metric"]) == ["final", "auc"] and set(vs["env"]) == {"cartpole"}
     final = vs.iloc[0]
     assert final["difference"] == pytest.approx(10.0)
@@ -281,10 +298,10 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     assert final["ci_high"] - final["ci_low"] > hi - lo
     # AUC of a linear rise over 4 evaluations is half the final
     assert vs.iloc[1]["difference"] == pytest.approx(5.0)
-    written = report.write_report([tmp_path], tmp_path / "out")
+    written = report.write_report([tmp_path], tmp_path / "out", algo="dqbs")
     md = written["summary.md"].read_text()
     assert (
-        "## DQBS against DQN and the ablations" in md
+        "## DQBS against each other algorithm" in md
         and "| CartPole-v0 | random | final | DQN | 25.0 (n=4) | 15.0 (n=3) | +10.0 |" in md
     )
     assert len(written["versus.csv"].read_text().splitlines()) == 3
@@ -299,89 +316,31 @@ def test_versus_table_has_each_baseline_and_a_verdict(tmp_path):
         make_run(tmp_path / f"m{i}", algo="multibatch_dqn", seed=i, smoothed=curve(final + 90))
     for i, final in enumerate((90, 100, 110, 120)):
         make_run(tmp_path / f"d{i}", algo="dqn", seed=i, smoothed=curve(final))
-    written = report.write_report([tmp_path], tmp_path / "out")
+    written = report.write_report([tmp_path], tmp_path / "out", algo="dqbs")
     vs = pd.read_csv(written["versus.csv"])
     final = vs[vs["metric"] == "final"]
     assert list(final["baseline"]) == ["dqn", "backward_dqn", "multibatch_dqn"]
     assert list(final["verdict"]) == ["not separated", "better", "worse"]
     assert list(vs["metric"])[:2] == ["final", "auc"]
-    assert report.verdict(float("nan"), 1.0) == "-"
-
-
-def test_paper_buffer_table_compares_each_algorithm_across_buffers(tmp_path):
-    """DQN with the paper's buffer (finals 0, 10, 20, 30) against DQN with standard PER
-    (100, 110, 120, 130): -100, every seed pair below, worse; DQBS alike but overlapping."""
-    for i in range(4):
-        make_run(
-            tmp_path / f"dp{i}",
-            algo="dqn",
-            buffer="paper_prioritized",
-            seed=i,
-            smoothed=curve(10 * i),
-        )
-        make_run(
-            tmp_path / f"ds{i}",
-            algo="dqn",
-            buffer="prioritized",
-            seed=i,
-            smoothed=curve(100 + 10 * i),
-        )
-        make_run(
-            tmp_path / f"qp{i}",
-            algo="dqbs",
-            buffer="paper_prioritized",
-            seed=i,
-            smoothed=curve(50 + 10 * i),
-        )
-        make_run(
-            tmp_path / f"qs{i}",
-            algo="dqbs",
-            buffer="prioritized",
-            seed=i,
-            smoothed=curve(45 + 10 * i),
-        )
-    written = report.write_report([tmp_path], tmp_path / "out")
-    paper = pd.read_csv(written["paper_buffer.csv"])
-    final = paper[paper["metric"] == "final"]
-    assert list(final["buffer"]) == ["dqn", "dqbs"]  # the column holds the algorithm
-    assert set(final["algo"]) == {"paper_prioritized"} and set(final["baseline"]) == {"prioritized"}
-    assert list(final["difference"]) == pytest.approx([-100.0, 5.0])
-    assert list(final["p_improvement"]) == pytest.approx([0.0, 10 / 16], abs=0.01)  # 2 places
-    assert list(final["verdict"]) == ["worse", "not separated"]
-    md = written["summary.md"].read_text()
-    assert "| CartPole-v0 | DQN | final | 15.0 (n=4) | 115.0 (n=4) | -100.0 |" in md
-    # the paper's prioritized panel, made with its own buffer, is the reference of both
-    for i in range(2):
-        make_run(
-            tmp_path / "a" / f"{i}",
-            env="acrobot",
-            algo="dqn",
-            buffer="paper_prioritized",
-            seed=i,
-            episodes=200,
-            smoothed=curve(-200),
-        )
-        make_run(
-            tmp_path / "a" / f"s{i}",
-            env="acrobot",
-            algo="dqn",
-            buffer="prioritized",
-            seed=i,
-            episodes=200,
-            smoothed=curve(-200),
-        )
-    summary = report.summarize(report.load_runs(tmp_path / "a"))
-    assert list(summary["paper_final"]) == [-290.0, -290.0]
-    # without both buffers there is no such table
-    for i in range(4):
-        make_run(tmp_path / "q" / f"{i}", algo="dqbs", seed=i, smoothed=curve(i))
-    assert "paper_buffer.csv" not in report.write_report([tmp_path / "q"], tmp_path / "o2")
-    with pytest.raises(ValueError, match="between='env' is invalid"):
-        report.versus(report.load_runs(tmp_path / "q"), between="env")
+    assert report.tables.verdict(float("nan"), 1.0) == "-"
+    # the CSV's difference and CI are stats.difference_test's, to 2 places
+    lo, hi, p = report.difference_test([100, 101, 102, 103], [90, 100, 110, 120])
+    assert (final.iloc[0]["ci_low"], final.iloc[0]["ci_high"]) == (round(lo, 2), round(hi, 2))
+    assert final.iloc[0]["p_value"] == round(p, 4)
 
 
 def test_difference_ci_separated_samples_excludes_zero():
-    lo, hi = report.difference_ci([100, 101, 102, 103], [0, 1, 2, 3])
-    assert 97 <= lo < 100 < hi <= 103
-    assert math.isnan(report.difference_ci([1.0], [0.0, 1.0])[0])
-    assert report.difference_ci([2, 2], [1, 1]) == (1.0, 1.0)
+    lo, hi, p = report.difference_test([100, 101, 102, 103], [0, 1, 2, 3])
+    assert 97 <= lo < 100 < hi <= 103 and p == 0.0
+    assert math.isnan(report.difference_test([1.0], [0.0, 1.0])[0])
+    assert report.difference_test([2, 2], [1, 1]) == (1.0, 1.0, 0.0)
+
+
+def test_markdown_tables_are_tabulates_pipe_tables_unpadded():
+    frame = pd.DataFrame({"env": ["CartPole-v0", "a|b"], "95% CI": ["[1.0, 2.0]", "-"]})
+    assert report.markdown.md_table(frame) == [
+        "| env | 95% CI |",
+        "|---|---|",
+        "| CartPole-v0 | [1.0, 2.0] |",
+        "| a\\|b | - |",
+    ]

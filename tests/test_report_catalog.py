@@ -29,6 +29,8 @@ def conf_copy(tmp_path, monkeypatch):
 
 
 def test_the_trainer_and_the_catalog_read_the_same_facts():
+    from torchrl_dqbs.train import schema  # noqa: F401 - registers the schema config.yaml names
+
     with initialize_config_dir(config_dir=str(catalog.CONF_DIR), version_base=None):
         for name, env in catalog.envs().items():
             cfg = compose("config", overrides=[f"env={name}"])
@@ -77,8 +79,8 @@ def test_a_new_env_is_one_file_in_conf(conf_copy, tmp_path):
         "a made-up exact value",
     )
     assert norm["usable"]
-    assert report.normalized_runs(df)["final_norm"].tolist() == pytest.approx([0.5] * 4)
-    written = report.write_report([tmp_path / "runs"], tmp_path / "out", reps=20)
+    assert report.tables.normalized_runs(df)["final_norm"].tolist() == pytest.approx([0.5] * 4)
+    written = report.write_report([tmp_path / "runs"], tmp_path / "out", reps=20, algo="dqbs")
     assert "| MyPendulum-v9 | random | DQBS | 4 |" in written["summary.md"].read_text()
 
 

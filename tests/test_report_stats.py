@@ -4,6 +4,7 @@ tables and figure built with them, against numbers computed by hand on tiny made
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -144,14 +145,19 @@ def test_random_policy_returns_follow_the_eval_protocol():
     """A few CartPole episodes: deterministic for a seed, whole numbers of discounted +1 steps,
     and the first one replayed by hand: the trainer's evaluation env of run seed 227 seeds
     its episode 0 with 227 + 1_000_000; actions from the action space seeded with 227."""
+    import importlib.util
     import warnings
 
     import gymnasium as gym
 
-    r = stats.random_policy_returns("CartPole-v0", episodes=3, seed=227)
+    path = Path(__file__).parents[1] / "scripts" / "random_policy_returns.py"
+    spec = importlib.util.spec_from_file_location("random_policy_returns", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    r = script.random_policy_returns("CartPole-v0", episodes=3, seed=227)
     assert r.shape == (3,)
     assert (r >= 1.0).all() and (r <= STEPS_200 + 1e-9).all()
-    assert (stats.random_policy_returns("CartPole-v0", episodes=3, seed=227) == r).all()
+    assert (script.random_policy_returns("CartPole-v0", episodes=3, seed=227) == r).all()
     steps = [np.log(1 - v * (1 - 0.999)) / np.log(0.999) for v in r]
     assert steps == pytest.approx(np.round(steps), abs=1e-6)
     with warnings.catch_warnings():
@@ -209,7 +215,7 @@ def test_cell_statistics_and_improvement_tables(two_env_sweep):
     assert row.iqm_ci_low <= row["iqm"] <= row.iqm_ci_high
     auc = cells[(cells.env == "acrobot") & (cells.algo == "dqbs") & (cells.metric == "auc")].iloc[0]
     assert auc["mean"] == pytest.approx(-115 / 2)  # a linear rise from 0: AUC = final / 2
-    poi = report.improvement(df, reps=REPS)
+    poi = report.improvement(df, "dqbs", reps=REPS)
     assert set(poi.baseline) == {"dqn"}  # the prioritized cell has no other group
     f = poi[(poi.env == "cartpole") & (poi.metric == "final")].iloc[0]
     # DQBS 170, 175, 180, 181 vs DQN 150, 160, 170, 176: 170 is above 2 and ties 1 (2.5),
@@ -232,7 +238,7 @@ def test_normalized_aggregates(two_env_sweep):
     assert (
         report.normalization(df, {"acrobot": -60.0}).set_index("env").loc["acrobot", "best"] == -60
     )
-    runs = report.normalized_runs(df)
+    runs = report.tables.normalized_runs(df)
     r_cp, r_ac = (catalog.envs()[e].random_return[0] for e in ("cartpole", "acrobot"))
     hand = {
         ("cartpole", a): [(f - r_cp) / (STEPS_200 - r_cp) for f in fs]
@@ -260,7 +266,7 @@ def test_normalized_aggregates(two_env_sweep):
         assert dqn[f"{s}_ci_low"] <= dqn[s] <= dqn[f"{s}_ci_high"]
     per = agg[(agg.buffer == "prioritized") & (agg.metric == "final")].iloc[0]
     assert per.envs == "cartpole" and per.n_runs == 3
-    avg = report.aggregate_improvement(df, reps=REPS)
+    avg = report.aggregate_improvement(df, "dqbs", reps=REPS)
     f = avg[(avg.buffer == "random") & (avg.metric == "final")].iloc[0]
     assert f.p_improvement == pytest.approx((13.5 / 16 + 14.5 / 16) / 2)  # the envs' mean
 
@@ -286,6 +292,16 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
         assert (out / name).is_file(), name
     png = out / "performance_profile.png"
     assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 1000
+    # a panel per buffer x metric; a line per group: its profile over the runs of both envs
+    fig = report.plot_performance_profile(report.load_runs(root), reps=REPS)
+    axes = fig.axes
+    assert [ax.get_title() for ax in axes] == [
+        "random replay: final", "prioritized replay: final", "random replay: AUC", "prioritized replay: AUC"
+    ]  # fmt: skip
+    labels = [ln.get_label() for ln in axes[0].get_lines()]
+    assert labels == ["DQN (n=8)", "DQBS (n=8)"]
+    dqbs = axes[0].get_lines()[1]
+    assert dqbs.get_ydata()[0] == 1.0 and dqbs.get_ydata()[-1] == 0.0  # tau from <= 0 to >= 1
     md = (out / "summary.md").read_text()
     assert "## Mean and IQM per cell" in md and "## Probability of improvement" in md
     assert "| CartPole-v0 | random | DQN | 4 | 164.0 | [" in md
@@ -345,7 +361,7 @@ def test_ablation_improvement_pairs_settings_once(tmp_path):
         )
         job += 1
     df = report.load_runs(tmp_path / "runs")
-    poi = report.improvement(df, reps=50)
+    poi = report.improvement(df, "dqbs", reps=50)
     fin = poi[poi.metric == "final"]
     pairs = list(zip(fin.algo_setting, fin.baseline, fin.baseline_setting))
     assert pairs == [
@@ -357,7 +373,7 @@ def test_ablation_improvement_pairs_settings_once(tmp_path):
         ("backward_steps=5", "dqn", "backward_steps=3"),
     ]
     assert fin.p_improvement.tolist() == [0.0, 0.0, 0.0, 1.0, 0.0, 1.0]
-    written = report.write_report([tmp_path / "runs"], tmp_path / "out", reps=50)
+    written = report.write_report([tmp_path / "runs"], tmp_path / "out", reps=50, algo="dqbs")
     assert "performance_profile.png" in written
     md = written["summary.md"].read_text()
     assert (

@@ -132,7 +132,8 @@ def write_report(
         for env, buf in sorted(cells_run, key=lambda c: group_key((*c, None))) if extra else ():
             name = f"ablation_{_slug(env)}_{_slug(buf)}.png"
             written[name] = out / name
-            figures.plot_ablation(df, env, buf, extra, written[name])
+            here = df[(df["env"] == env) & (df["buffer"] == buf)]
+            figures.plot_comparison(here, written[name], group_by=extra)
     return written
 
 

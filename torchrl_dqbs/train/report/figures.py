@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -91,8 +90,9 @@ def _save(grid_or_fig, path) -> None:
 
 def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None, group_by=None):
     """One panel per env (rows) x buffer (columns): the mean ``return_smoothed`` over seeds with
-    a +-1 sample-std band (``seaborn.relplot``, ``errorbar="sd"``), one line per group
-    (algo, plus the swept keys); complete runs only. Returns the ``FacetGrid``."""
+    a +-1 sample-std band (``seaborn.relplot``, ``errorbar="sd"``), one line per group (algo,
+    plus the swept keys: an ablation's figure is this of its env x buffer); complete runs
+    only. Returns the ``FacetGrid``."""
     import seaborn as sns
 
     extra = resolve_group_by(df, group_by)
@@ -113,30 +113,6 @@ def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None, gro
     grid.legend.set_title("mean over seeds,\nband +-1 std")
     _save(grid, path)
     return grid
-
-
-def plot_ablation(df: pd.DataFrame, env: Any, buffer: Any, keys: Sequence[str], path=None):
-    """One env x buffer: one line (mean +- std over seeds) per value of the swept ``keys`` (and
-    per algorithm where several ran); complete runs only. Returns the ``Axes``."""
-    import matplotlib.pyplot as plt
-    import seaborn as sns
-
-    d = in_budget(df)
-    d = d[(d["env"] == env) & (d["buffer"] == buffer)]
-    if d.empty:
-        raise ReportError(f"no complete run for {env} / {buffer}")
-    with_algo = d["algo"].nunique() > 1
-    d, labels, palette = _curves(d, list(keys), with_algo)
-    fig, ax = plt.subplots(figsize=(7.0, 4.6), layout="constrained")
-    sns.lineplot(d, x="episode", y="return_smoothed", hue="line", hue_order=labels,
-                 palette=palette, errorbar="sd", ax=ax)  # fmt: skip
-    algo = "" if with_algo else f" / {algo_label(d['algo'].iloc[0])}"
-    ax.set(title=f"{env_label(env)} / {buffer} replay{algo}: {', '.join(keys)}",
-           xlabel="episode", ylabel=_ylabel(d))  # fmt: skip
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize="small", title=None)
-    _save(fig, path)
-    return ax
 
 
 def plot_performance_profile(
