@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Copies a sweep's run files (composed config, overrides, eval.csv, FAILED, provenance.json) into results/
-# and builds the report from the copies, so that every figure and table here can be rebuilt
+# and builds the report from the copies (with the paper's material, results/paper_analysis.py), so
+# that every figure and table here can be rebuilt
 # from committed files:  PYTHON=.venv/bin/python bash results/collect.sh multirun/comparison results/comparison/cartpole
 set -euo pipefail
 sweep=${1:?usage: collect.sh SWEEP_DIR OUT_DIR}
@@ -15,4 +16,4 @@ find "$sweep" -mindepth 3 -maxdepth 4 -path '*/.hydra/config.yaml' | sort | whil
     if [ -f "$job/$file" ]; then cp "$job/$file" "$out/runs/$name/"; fi
   done
 done
-"${PYTHON:-python}" -m torchrl_dqbs.train.report "$out/runs" --out "$out"
+"${PYTHON:-python}" results/paper_analysis.py report "$out" "$out/runs"

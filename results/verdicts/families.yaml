@@ -1,6 +1,6 @@
 # The families of comparisons whose verdicts are Holm-corrected together (results/README.md,
 # "Verdicts after correction"). Rebuild verdicts.csv and verdicts.md here with
-#     python -m torchrl_dqbs.train.report.verdicts results/verdicts/families.yaml
+#     python results/paper_analysis.py verdicts
 # Paths are relative to this file.
 figure2:
   about: >-
