@@ -14,6 +14,15 @@ env:
   best_return: null
 algo:
   name: dqbs
+  steps: ${backward_steps}
+  chain: true
+  loss:
+    _target_: torchrl.objectives.DQNLoss
+    delay_value: true
+  backward_loss:
+    _target_: torchrl_dqbs.objectives.SARSALoss
+    delay_value: false
+  sampler: null
   label: DQBS
   colour: tab:red
 buffer:
@@ -29,7 +38,6 @@ buffer:
     alpha: ${..alpha}
     beta: 1.0
     eps: ${..eps}
-  lane_sampler: null
   writer: null
 logger:
   backend: csv
@@ -62,13 +70,15 @@ episodes: ${env.episodes}
 frames: null
 device: cpu
 resume: auto
-fused: auto
-lanes: auto
 compile: false
 network:
+  _target_: torchrl.modules.MLP
   num_cells:
   - 64
   - 64
+  activation_class:
+    _target_: hydra.utils.get_class
+    path: torch.nn.ReLU
 exploration:
   eps_init: 0.8
   eps_decay: 0.95

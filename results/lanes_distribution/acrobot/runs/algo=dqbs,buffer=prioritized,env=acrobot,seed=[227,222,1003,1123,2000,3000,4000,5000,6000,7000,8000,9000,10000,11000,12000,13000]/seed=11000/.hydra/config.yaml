@@ -14,6 +14,15 @@ env:
   best_return: null
 algo:
   name: dqbs
+  steps: 3
+  chain: true
+  loss:
+    _target_: torchrl.objectives.DQNLoss
+    delay_value: true
+  backward_loss:
+    _target_: torchrl_dqbs.objectives.SARSALoss
+    delay_value: false
+  sampler: null
   label: DQBS
   colour: tab:red
 buffer:
@@ -29,7 +38,6 @@ buffer:
     alpha: 0.5
     beta: 1.0
     eps: 1.0e-06
-  lane_sampler: null
   writer: null
 logger:
   backend: csv
@@ -46,13 +54,15 @@ episodes: 200
 frames: null
 device: cpu
 resume: auto
-fused: auto
-lanes: batched
 compile: false
 network:
+  _target_: torchrl.modules.MLP
   num_cells:
   - 64
   - 64
+  activation_class:
+    _target_: hydra.utils.get_class
+    path: torch.nn.ReLU
 exploration:
   eps_init: 0.8
   eps_decay: 0.95

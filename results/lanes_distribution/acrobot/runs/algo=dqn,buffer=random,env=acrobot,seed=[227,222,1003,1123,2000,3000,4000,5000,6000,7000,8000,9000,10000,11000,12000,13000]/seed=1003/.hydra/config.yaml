@@ -14,6 +14,13 @@ env:
   best_return: null
 algo:
   name: dqn
+  steps: 1
+  chain: false
+  loss:
+    _target_: torchrl.objectives.DQNLoss
+    delay_value: true
+  backward_loss: null
+  sampler: null
   label: DQN
   colour: tab:blue
 buffer:
@@ -25,7 +32,6 @@ buffer:
   loss_reduction: mean
   sampler:
     _target_: torchrl_dqbs.samplers.BackwardSampler
-  lane_sampler: null
   writer: null
 logger:
   backend: csv
@@ -42,13 +48,15 @@ episodes: 200
 frames: null
 device: cpu
 resume: auto
-fused: auto
-lanes: batched
 compile: false
 network:
+  _target_: torchrl.modules.MLP
   num_cells:
   - 64
   - 64
+  activation_class:
+    _target_: hydra.utils.get_class
+    path: torch.nn.ReLU
 exploration:
   eps_init: 0.8
   eps_decay: 0.95
