@@ -150,7 +150,7 @@ def test_priorities_are_the_prioritized_buffers_only():
         check(config("buffer=prioritized", "buffer.beta=null"))
 
 
-@pytest.mark.parametrize("cells", ["[0]", "[-4]", "[]", "[64,0]"])
+@pytest.mark.parametrize("cells", ["[0]", "[-4]", "[]", "[64,0]", "[[64]]", "[64,[32]]"])
 def test_num_cells_is_a_non_empty_list_of_positive_ints(cells):
     with pytest.raises(ConfigError, match=r"^network.num_cells=.* non-empty list of integers >= 1"):
         check(config(f"network.num_cells={cells}"))
@@ -180,6 +180,21 @@ def test_unknown_keys_are_refused_and_group_keys_kept():
         check(config("+exploration.eps_int=0.5"))
     cfg = check(config("+env.label=CartPole", "+buffer._target_=x.Y", "+algo.note=red"))
     assert (cfg.env.label, cfg.buffer._target_, cfg.algo.note) == ("CartPole", "x.Y", "red")
+
+
+@pytest.mark.parametrize(
+    "override, near",
+    [
+        ("buffer.sizee=5", "buffer.size"),
+        ("+algo.stepss=2", "algo.steps"),
+        ("env.episode=3", "env.episodes"),
+    ],
+)
+def test_a_misspelt_key_of_an_open_group_is_refused_with_its_near_match(override, near):
+    """The groups are open to their own keys (above), not to a declared key misspelt."""
+    key = override.lstrip("+").split("=")[0]
+    with pytest.raises(ConfigError, match=rf"^{key} is not a key of .* \(did you mean {near}\?\)"):
+        check(config(override))
 
 
 def test_a_broken_interpolation_is_one_line():

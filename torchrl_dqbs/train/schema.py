@@ -219,6 +219,7 @@ def check(cfg: DictConfig) -> DictConfig:
         # as a plain tree: a typed cfg (Hydra's) brings along the keys `+key=` forced into it
         checked = OmegaConf.merge(schema(), OmegaConf.to_container(cfg))
         _check_fields(checked, Config, "")  # reads each key: an interpolation fails with its key
+        _check_open_groups(checked)
         OmegaConf.resolve(checked)  # what the fields do not hold: the groups' other keys
     except OmegaConfBaseException as err:
         raise config_error(err) from None
@@ -328,9 +329,24 @@ def _check_fields(node: DictConfig, cls: type, prefix: str) -> None:
             if not value:
                 raise fail
             for i, item in enumerate(value):
+                if not isinstance(item, float | int):  # e.g. a list in the list of numbers
+                    raise fail
                 value[i] = _number(item, typing.get_args(hint)[0], meta, fail)
         else:
             node[name] = _number(value, hint, meta, fail)
+
+
+def _check_open_groups(cfg: DictConfig) -> None:
+    """A group's own keys may be any but a misspelt declared one (``buffer.sizee``)."""
+    for group in OPEN_GROUPS:
+        declared = [f.name for f in fields(typing.get_type_hints(Config)[group])]
+        for name in set(cfg[group]) - set(declared):
+            near = difflib.get_close_matches(name, declared, n=1, cutoff=0.8)
+            if near:
+                raise ConfigError(
+                    f"{group}.{name} is not a key of {group} (did you mean {group}.{near[0]}?): "
+                    "the schema (torchrl_dqbs/train/schema.py) lists the keys."
+                )
 
 
 def _number(value: Any, hint: Any, meta: dict, fail: ConfigError) -> Any:
