@@ -93,3 +93,16 @@ def test_unwritable_run_directory(tmp_path):
     assert result.stderr.strip().splitlines() == [
         f"error: could not write {blocker / 'run'}: Not a directory."
     ]
+
+
+def test_an_existing_run_directory_hydra_cannot_log_in_is_one_line(tmp_path):
+    """Hydra opens its log file before the trainer runs: a file it cannot open there (as in a
+    read-only run directory; here a directory in its place, which root cannot write either)
+    is one line and exit code 4, not logging's traceback."""
+    (tmp_path / "train.log").mkdir()
+    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path}"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 4 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert result.stderr.strip().splitlines() == [
+        f"error: could not write {tmp_path / 'train.log'}: Is a directory."
+    ]

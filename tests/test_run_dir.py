@@ -1,5 +1,6 @@
 """The run directory: checkpoints that run no code, damage refused, the lock, a full disk,
-logger scalars trimmed on resume, and the provenance record."""
+logger scalars trimmed on resume, the provenance record, links refused, a damaged eval.csv
+rebuilt, staging directories removed, and SIGTERM/SIGINT checkpointing."""
 
 from __future__ import annotations
 
@@ -7,9 +8,11 @@ import json
 import os
 import pickle
 import resource
+import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -315,3 +318,173 @@ def test_report_facts_are_not_part_of_a_checkpoints_config():
         rundir.fingerprint(config())
     )
     assert rundir.fingerprint(config("lr=1e-4")) != rundir.fingerprint(config())
+
+
+# -- links, damage, staging, signals ------------------------------------------------------
+
+LINKED = ["eval.csv.tmp", "provenance.json.tmp", "train/scalars/train/loss.csv.tmp", "checkpoint"]
+
+
+@pytest.mark.parametrize("resume", ["false", "true", "auto"])
+@pytest.mark.parametrize("name", LINKED)
+def test_a_link_in_the_run_directory_is_refused_and_never_written_through(
+    name, resume, tmp_path, monkeypatch
+):
+    run_dir, target = tmp_path / "run", tmp_path / "target"
+    target.write_text("precious")
+    if resume != "false":  # a run with a checkpoint to resume
+        interrupted("single", run_dir, monkeypatch)
+        if name == "checkpoint":
+            rundir.remove_checkpoint(run_dir)
+    (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+    (run_dir / name).symlink_to(target)
+    with pytest.raises(ConfigError, match=f"{run_dir / name} is a link") as refused:
+        train(config(*SHORT, f"resume={resume}"), run_dir)
+    assert "\n" not in str(refused.value)
+    assert target.read_text() == "precious"
+
+
+@pytest.mark.parametrize("resume", ["false", "auto"])
+def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
+    run_dir, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    run_dir.mkdir()
+    (run_dir / "seed=2").symlink_to(elsewhere, target_is_directory=True)
+    with pytest.raises(ConfigError, match="seed=2 is a link"):
+        train_lanes(config("seed=[1,2]", *SHORT, f"resume={resume}"), run_dir)
+    assert list(elsewhere.iterdir()) == []
+
+
+def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path):
+    """A sweep writes FAILED for a refused job: never through a link planted there."""
+    job, target = tmp_path / "sweep" / "job", tmp_path / "target"
+    job.mkdir(parents=True)
+    target.write_text("precious")
+    (job / "FAILED").symlink_to(target)  # refused: the sweep then writes FAILED, not through it
+    command = [sys.executable, str(ROOT / "train.py"), "-m", *FAST]
+    command += [f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: {job / 'FAILED'} is a link (to {target}): the trainer writes only inside "
+        "its run directory and never through links; remove it (nothing was written)."
+    )
+    assert target.read_text() == "precious"
+
+
+DAMAGES = {
+    "truncated mid-row": lambda b: b[: b.rindex(b",")],
+    "emptied": lambda b: b"",
+    "headerless": lambda b: b[b.index(b"\n") + 1 :],
+    "torn last row": lambda b: b + b"4,61,1.5",
+    "binary garbage": lambda b: bytes(range(256)) * 3,
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(damage, tmp_path, monkeypatch):
+    """Each checkpoint carries its run's rows: eval.csv is rebuilt from them on resume, to the
+    bytes the undamaged run resumes to."""
+    fit, args = interrupted("single", tmp_path / "clean", monkeypatch, checkpoints=2)
+    assert len(eval_rows(tmp_path / "clean")) == 1  # the second row is the checkpoint's only
+    shutil.copytree(tmp_path / "clean", tmp_path / "damaged")
+    csv_path = tmp_path / "damaged" / "eval.csv"
+    csv_path.write_bytes(DAMAGES[damage](csv_path.read_bytes()))
+    for run in ("clean", "damaged"):
+        fit(config(*args, "resume=true"), tmp_path / run)
+    fit(config(*args), tmp_path / "whole")
+    assert csv_path.read_bytes() == (tmp_path / "clean" / "eval.csv").read_bytes()
+    assert returns(tmp_path / "damaged") == returns(tmp_path / "whole")
+    assert len(returns(tmp_path / "whole")) == 2
+
+
+@pytest.mark.parametrize("damage", [None, "emptied", "torn last row"])
+def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
+    damage, tmp_path, monkeypatch
+):
+    """A run record written before records carried their rows: eval.csv's rows up to the
+    checkpoint are kept and its pending one written; a damaged eval.csv is refused instead."""
+    fit, args = interrupted("single", tmp_path / "cut", monkeypatch, checkpoints=2)
+    (record,) = (tmp_path / "cut" / "checkpoint" / "components").glob("*-run/value.json")
+    run = json.loads(record.read_text())
+    del run["rows"]
+    record.write_text(json.dumps(run))
+    reseal(tmp_path / "cut")
+    csv_path = tmp_path / "cut" / "eval.csv"
+    if damage is not None:
+        csv_path.write_bytes(DAMAGES[damage](csv_path.read_bytes()))
+        with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
+            fit(config(*args, "resume=true"), tmp_path / "cut")
+        assert "\n" not in str(refused.value)
+        return
+    fit(config(*args, "resume=true"), tmp_path / "cut")
+    fit(config(*args), tmp_path / "whole")
+    assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
+    assert len(returns(tmp_path / "whole")) == 2
+
+
+@pytest.mark.parametrize("resume", ["false", "auto"])
+def test_a_damaged_eval_csv_without_a_checkpoint_is_refused_not_overwritten(resume, tmp_path):
+    (tmp_path / "eval.csv").write_bytes(bytes(range(256)) * 3)
+    with pytest.raises(ConfigError, match="already holds a run|rows but no checkpoint"):
+        train(config(*SHORT, f"resume={resume}"), tmp_path)
+    assert (tmp_path / "eval.csv").read_bytes() == bytes(range(256)) * 3
+
+
+def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, monkeypatch):
+    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+    (tmp_path / "train" / "scalars" / "train" / "loss.csv").write_bytes(bytes(range(256)))
+    with pytest.raises(ConfigError, match=r"loss.csv is damaged \(not lines of step,value\)"):
+        fit(config(*args, "resume=true"), tmp_path)
+
+
+def test_staging_directories_a_killed_checkpoint_write_left_are_removed(tmp_path, monkeypatch):
+    fit, args = interrupted("single", tmp_path / "cut", monkeypatch)
+    left = [
+        tmp_path / "cut" / name for name in (f".checkpoint.tmp.stage-{'a1' * 16}", "checkpoint.tmp")
+    ]
+    for path in left:  # as a kill inside torchrl.checkpoint's save leaves them
+        (path / "components").mkdir(parents=True)
+        (path / "components" / "state.pt").write_bytes(b"\0" * 1000)
+    other = tmp_path / "cut" / ".checkpoint.tmp.stage-notours"  # not a name the trainer makes
+    other.mkdir()
+    fit(config(*args, "resume=true"), tmp_path / "cut")
+    fit(config(*args), tmp_path / "whole")
+    assert not any(path.exists() for path in left) and other.is_dir()
+    assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
+
+
+@pytest.mark.parametrize(
+    "signum, seeds, code", [(signal.SIGTERM, "7", 143), (signal.SIGINT, "[1,2]", 130)]
+)
+def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing(
+    signum, seeds, code, tmp_path
+):
+    """SIGTERM (a preemption) or SIGINT (Ctrl-C) after the first evaluation row: the run
+    checkpoints, exits 128 + the signal, and resume=auto continues it to the uninterrupted run."""
+    args = [*FAST, f"seed={seeds}", "episodes=60", "eval.interval=2"]
+    run_dir = tmp_path / "stopped"
+    first = run_dir / ("eval.csv" if seeds == "7" else "seed=1/eval.csv")
+    command = [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    with open(tmp_path / "stderr", "w") as log:
+        process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=log)
+        while process.poll() is None and not (first.exists() and len(eval_rows(first.parent))):
+            time.sleep(0.01)
+        process.send_signal(signum)
+        process.wait()
+    stderr = (tmp_path / "stderr").read_text()
+    assert process.returncode == code, stderr[-2000:]
+    assert stderr.strip().splitlines()[-1] == (
+        f"stopped: {signal.Signals(signum).name}: checkpointed at the end of the batch; "
+        "resume=auto continues the run"
+    )
+    assert 0 < len(eval_rows(first.parent)) < 30  # it stopped mid-run, its rows written
+    previous = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
+    fit = train if seeds == "7" else train_lanes
+    fit(config(*args, "resume=auto"), run_dir)
+    fit(config(*args), tmp_path / "whole")
+    assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == previous
+    for lane in [""] if seeds == "7" else ["seed=1", "seed=2"]:
+        assert returns(run_dir / lane) == returns(tmp_path / "whole" / lane)
+        assert len(returns(run_dir / lane)) == 30

@@ -5,6 +5,7 @@
 The config is ``torchrl_dqbs.conf``, the checkout's ``conf/`` shipped as package data.
 """
 
+import contextlib
 import os
 import sys
 from pathlib import Path
@@ -15,11 +16,11 @@ from hydra.errors import HydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
-from torchrl_dqbs.train.loop import Diverged, train, train_lanes
-from torchrl_dqbs.train.rundir import CheckpointWriteError
+from torchrl_dqbs.train.loop import Diverged, Stopped, train, train_lanes
+from torchrl_dqbs.train.rundir import CheckpointWriteError, write_file
 from torchrl_dqbs.train.schema import ConfigError, check, config_error, lane_seeds
 
-EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError
+EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError, 128 + signal for Stopped
 
 
 # The config ships in the package (torchrl_dqbs/conf links to the checkout's conf/).
@@ -37,9 +38,13 @@ def main(cfg: DictConfig) -> float:
             result = train(cfg, run_dir).return_smoothed
         failed.unlink(missing_ok=True)
         return result
+    except Stopped as err:  # SIGTERM: 143, SIGINT: 130, as a shell reports the signal
+        print(f"stopped: {err}", file=sys.stderr)
+        sys.exit(128 + err.signum)
     except ConfigError as err:
         if multirun:  # a sweep fails this job only; the launcher goes on with the others
-            failed.write_text(f"ConfigError: {err}\n")
+            with contextlib.suppress(OSError):  # e.g. FAILED is a link: never written through
+                write_file(failed, f"ConfigError: {err}\n")
             raise
         print(f"error: {err}", file=sys.stderr)  # nothing was started: the directory is untouched
         sys.exit(2)
@@ -52,10 +57,8 @@ def main(cfg: DictConfig) -> float:
             )
         elif isinstance(err, OSError):
             message = f"{err.strerror or err}: {err.filename or run_dir}"
-        try:
-            failed.write_text(f"{type(err).__name__}: {message}\n")
-        except OSError:
-            pass
+        with contextlib.suppress(OSError):
+            write_file(failed, f"{type(err).__name__}: {message}\n")
         code = next((c for kind, c in EXIT_CODES.items() if isinstance(err, kind)), None)
         if code is None or multirun:
             raise
@@ -77,8 +80,10 @@ def cli() -> None:
             err = config_error(err)
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
-    except OSError as err:  # e.g. Hydra creating an unwritable run directory, before main
-        if traces or err.filename is None:
+    except (OSError, ValueError) as err:  # e.g. Hydra creating an unwritable run directory or
+        # its log file (logging's ValueError, caused by the OSError), before main
+        cause = err if isinstance(err, OSError) else err.__cause__
+        if traces or not isinstance(cause, OSError) or cause.filename is None:
             raise
-        print(f"error: could not write {err.filename}: {err.strerror}.", file=sys.stderr)
+        print(f"error: could not write {cause.filename}: {cause.strerror}.", file=sys.stderr)
         sys.exit(4)

@@ -7,7 +7,8 @@ evaluation (:func:`evaluate`) and a row of ``eval.csv``; a checkpoint after the 
 evaluation, then after an evaluation at most once every ``CHECKPOINT_INTERVAL_S`` seconds, and
 (one seed) after the last. :func:`train` and :func:`train_lanes` put the schema
 (:mod:`~torchrl_dqbs.train.schema`), the build (:mod:`~torchrl_dqbs.train.build`) and the run
-directory (:mod:`~torchrl_dqbs.train.rundir`) around it.
+directory (:mod:`~torchrl_dqbs.train.rundir`) around it. SIGTERM or SIGINT while a job trains
+(:func:`stop_on_signals`) checkpoints it at the end of its batch and raises :class:`Stopped`.
 
 Lanes (``seed=[227,222,1003,1123]``, :mod:`~torchrl_dqbs.lanes`): each lane is its seed's
 run in distribution, with its run directory ``<run_dir>/seed=<s>/`` (``.hydra/config.yaml``
@@ -24,10 +25,12 @@ library never imports it.
 
 from __future__ import annotations
 
-import csv
+import contextlib
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -66,6 +69,41 @@ class Diverged(RuntimeError):
     """The value estimates became NaN or inf: reported as one line, nothing logged for it."""
 
 
+class Stopped(Exception):
+    """A SIGTERM (a scheduler's preemption) or SIGINT (Ctrl-C) stopped the job at the end of a
+    batch, checkpointed: ``resume=auto`` continues it as if uninterrupted."""
+
+    def __init__(self, signum: int):
+        self.signum = signum
+        super().__init__(
+            f"{signal.Signals(signum).name}: checkpointed at the end of the batch; resume=auto "
+            "continues the run"
+        )
+
+
+@contextlib.contextmanager
+def stop_on_signals(job: Job):
+    """While the job trains, SIGTERM and SIGINT set ``job.signalled`` (:func:`train_loop`
+    checkpoints at the end of its batch and raises :class:`Stopped`); a second one stops at
+    once (KeyboardInterrupt, the last checkpoint kept). The previous handlers come back after.
+    Signals reach the main thread only: elsewhere nothing is installed."""
+
+    def handler(signum, frame):
+        if job.signalled is not None:
+            raise KeyboardInterrupt
+        job.signalled = signum
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, signal.SIG_DFL if h is None else h)
+
+
 @dataclass
 class Progress:
     """Counters a checkpoint carries; everything else is derived from them."""
@@ -95,7 +133,7 @@ def check_record(cfg, run: dict, seeds: list[int]) -> None:
     lanes = run["seeds"]
     need(isinstance(lanes, list) and lanes and set(lanes) <= set(seeds), f"seeds are not {seeds}")
     need(len(set(lanes)) == len(lanes), "seeds repeat")
-    for key in ("progress", "running", "envs"):
+    for key in ("progress", "running", "envs", "rows"):
         need(isinstance(run[key], list) and len(run[key]) == len(lanes), f"{key} is not per lane")
     for p in run["progress"]:
         need(isinstance(p, dict) and set(p) == set(Progress.__annotations__), "progress keys")
@@ -106,6 +144,17 @@ def check_record(cfg, run: dict, seeds: list[int]) -> None:
     need(all(type(on) is bool for on in run["running"]), "running flags")
     need(count(run["iterations"]) and number(run["wall_s"]), "iterations or wall_s")
     need(isinstance(run["pending"], list), "pending evaluations")
+    for e in run["pending"]:  # [lane, eval.csv row, {scalar: value}]
+        need(isinstance(e, list) and len(e) == 3 and e[0] in range(len(lanes)), "pending lanes")
+        need(isinstance(e[1], dict) and count(e[1].get("frames")), "pending rows")
+        need(isinstance(e[2], dict) and all(type(v) is float for v in e[2].values()), "pending")
+    for rows, p in zip(run["rows"], run["progress"]):  # rebuild eval.csv: numbers, one per column
+        need(
+            isinstance(rows, list) and len(rows) == p["evaluations"], "rows are not per evaluation"
+        )
+        for row in rows:
+            need(isinstance(row, list) and len(row) == len(rundir.EVAL_COLUMNS), "row columns")
+            need(count(row[0]) and count(row[1]) and all(map(number, row[2:])), "row values")
 
 
 def finished(cfg: DictConfig, episodes: int, frames: int) -> bool:
@@ -181,6 +230,7 @@ class Run:
     progress: Progress
     logger: Any
     running: bool = True  # False once it has finished its episodes (its results are final)
+    rows: list = field(default_factory=list)  # its eval.csv rows, in EVAL_COLUMNS order
 
 
 @dataclass
@@ -199,6 +249,7 @@ class Job:
     # this batch's evaluations, not yet in eval.csv: a checkpoint carries them, then they are
     # written, so a kill in between loses none (resume writes the missing ones)
     pending: list = field(default_factory=list)  # [lane, eval.csv row, {scalar: value}]
+    signalled: int | None = None  # a signal that asked the job to stop (stop_on_signals)
 
 
 def plain_config(cfg: DictConfig) -> SimpleNamespace:
@@ -267,6 +318,7 @@ def train_loop(job: Job) -> None:
                 "train/loss": loss,
             }
             job.pending.append([lane, row, scalars])
+            runs[lane].rows.append([row[c] for c in rundir.EVAL_COLUMNS])
             bar.set_postfix(eval=f"{new:.1f}", eps=f"{eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
@@ -330,6 +382,12 @@ def train_loop(job: Job) -> None:
         emit(runs, job.pending)
         if not any(r.running for r in runs):
             break
+        if job.signalled is not None:  # the batch is complete, its rows written: checkpoint
+            job.wall_s = time.perf_counter() - started
+            job.checkpoint(job)
+            parts.collector.shutdown()
+            bar.close()
+            raise Stopped(job.signalled)
     emit(runs, job.pending)
     parts.collector.shutdown()
     bar.close()
@@ -342,11 +400,13 @@ def train_loop(job: Job) -> None:
         )
 
 
-def emit(runs: list[Run], pending: list) -> None:
-    """Writes the ``pending`` evaluations' ``eval.csv`` rows and scalars, and empties it."""
+def emit(runs: list[Run], pending: list, rows: bool = True) -> None:
+    """Writes the ``pending`` evaluations' ``eval.csv`` rows (unless not ``rows``) and scalars,
+    and empties it."""
     for lane, row, scalars in pending:
         run = runs[lane]
-        rundir.append_eval_row(run.run_dir / "eval.csv", row)
+        if rows:
+            rundir.append_eval_row(run.run_dir / "eval.csv", row)
         for name, value in scalars.items():
             run.logger.log_scalar(name, value, step=row["frames"])
     pending.clear()
@@ -387,24 +447,23 @@ def train_lanes(cfg: DictConfig, run_dir: str | Path) -> list[Progress]:
 def _complete(cfg: DictConfig, lane_dir: Path) -> bool:
     """Whether the lane's ``eval.csv`` reaches its end (:func:`finished`)."""
     try:
-        with open(lane_dir / "eval.csv", newline="") as file:
-            rows = [(int(row["episode"]), int(row["frames"])) for row in csv.DictReader(file)]
-    except (OSError, KeyError, ValueError):
+        rows = rundir.read_eval_rows(lane_dir / "eval.csv")
+    except (OSError, ValueError):
         return False
-    return bool(rows) and finished(cfg, *rows[-1])
+    return bool(rows) and finished(cfg, *rows[-1][:2])
 
 
 def _write_lane_dir(cfg: DictConfig, lane_dir: Path, run_dir: Path) -> None:
     """The lane's ``.hydra/``: its config and the job's overrides with its own seed."""
     hydra_dir = lane_dir / ".hydra"
     hydra_dir.mkdir(parents=True, exist_ok=True)
-    OmegaConf.save(cfg, hydra_dir / "config.yaml")
+    rundir.replace_file(hydra_dir / "config.yaml", OmegaConf.to_yaml(cfg))
     job_overrides = run_dir / ".hydra" / "overrides.yaml"
     overrides = yaml.safe_load(job_overrides.read_text()) if job_overrides.is_file() else []
     overrides = [o for o in overrides or [] if not str(o).startswith("seed=")] + [
         f"seed={cfg.seed}"
     ]
-    (hydra_dir / "overrides.yaml").write_text(yaml.safe_dump(overrides))
+    rundir.replace_file(hydra_dir / "overrides.yaml", yaml.safe_dump(overrides))
 
 
 def unbatched(cfg: DictConfig) -> str | None:
@@ -463,6 +522,8 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
     run_record = rundir.read_run_record(cfg, run_dir)
     try:  # a record that passed its checksums, crafted or of another version: refused
+        if run_record is not None and "rows" not in run_record:  # an earlier trainer's record
+            run_record["rows"] = _written_rows(run_record, run_dir, lanes)
         if run_record is not None:
             check_record(cfg, run_record, seeds)
         if run_record is not None and lanes:  # the lanes it was training
@@ -480,7 +541,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
         progress = [Progress(**p) for p in run_record["progress"]] if run_record else None
         parts = build(cfg, seeds, env_states=run_record["envs"] if run_record else None)
-    except (ValueError, TypeError) as err:
+    except (ValueError, TypeError, KeyError) as err:
         if run_record is None:
             raise
         raise rundir.refuse(rundir.checkpoint_dir(run_dir), err) from None
@@ -494,23 +555,24 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
         parts.eps[lane] = epsilon(cfg, p)
 
     mode = "lanes" if lanes else "single"
+    rows = run_record["rows"] if run_record else [[] for _ in seeds]
+    pending = run_record["pending"] if run_record else []
     runs = []
-    for seed, lane_cfg, lane_dir, p, on in zip(seeds, lane_cfgs, lane_dirs, progress, running):
+    for seed, lane_cfg, lane_dir, p, on, r in zip(
+        seeds, lane_cfgs, lane_dirs, progress, running, rows
+    ):
         if lanes:
             _write_lane_dir(lane_cfg, lane_dir, run_dir)
-        # rows and scalars after the checkpoint come again (none without one)
-        rundir.truncate_eval_csv(lane_dir / "eval.csv", p.episode)
+        # eval.csv is the checkpoint's rows, whatever a kill or damage left in it; the scalars
+        # logged after it (its pending evaluations' too) come again
+        rundir.write_eval_csv(lane_dir / "eval.csv", r)
         rundir.record_provenance(lane_dir, rundir.provenance(mode, p.episode))
         logger = rundir.make_logger(lane_cfg, lane_dir)
-        rundir.truncate_scalars(lane_dir, p.frames, logger)
-        runs.append(
-            Run(seed, lane_dir, p, logger, running=on and not finished(cfg, p.episode, p.frames))
-        )
-    # the checkpoint's evaluations that a kill kept out of eval.csv
-    written = [rundir.last_episode(r.run_dir / "eval.csv") for r in runs]
-    emit(
-        runs, [e for e in (run_record or {}).get("pending", []) if e[1]["episode"] > written[e[0]]]
-    )
+        waiting = any(e[0] == len(runs) for e in pending)  # logged at the checkpoint's frame
+        rundir.truncate_scalars(lane_dir, (p.frames + (not waiting)) * bool(run_record), logger)
+        on = on and not finished(cfg, p.episode, p.frames)
+        runs.append(Run(seed, lane_dir, p, logger, running=on, rows=r))
+    emit(runs, pending, rows=False)  # the checkpoint's evaluations' scalars
     last_checkpoint = None  # the first evaluation checkpoints, then every interval
 
     def due(job: Job) -> bool:
@@ -536,6 +598,7 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
                 "wall_s": job.wall_s,
                 "envs": [env.state() for env in parts.train_envs],
                 "pending": job.pending,
+                "rows": [r.rows for r in runs],
             },
         )
         last_checkpoint = time.perf_counter()
@@ -543,10 +606,30 @@ def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Pro
     describe = f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} " + (
         f"{len(seeds)} lanes" if lanes else f"seed {cfg.seed}"
     )
-    train_loop(Job(cfg, parts, runs, save, describe, iterations, wall_s, checkpoint_due=due))
+    job = Job(cfg, parts, runs, save, describe, iterations, wall_s, checkpoint_due=due)
+    with stop_on_signals(job):
+        train_loop(job)
     if lanes:
         rundir.remove_checkpoint(run_dir)  # every lane is complete: nothing to resume
     return progress
+
+
+def _written_rows(run: dict, run_dir: Path, lanes: bool) -> list[list]:
+    """The rows of a run record that lacks them (an earlier trainer's): each lane's ``eval.csv``
+    rows up to its checkpoint, then its pending ones; a ValueError where ``eval.csv`` is
+    damaged (such a checkpoint has no rows to rebuild it from)."""
+    rows = []
+    for lane, (seed, p) in enumerate(zip(run["seeds"], run["progress"])):
+        path = (run_dir / f"seed={seed}" if lanes else run_dir) / "eval.csv"
+        kept = [r for r in rundir.read_eval_rows(path) if r[0] <= p["episode"]]
+        last = kept[-1][0] if kept else -1
+        kept += [
+            [e[1][c] for c in rundir.EVAL_COLUMNS]
+            for e in run["pending"]
+            if e[0] == lane and e[1]["episode"] > last
+        ]
+        rows.append(kept)
+    return rows
 
 
 def _progress_bar(cfg: DictConfig, describe: str, lanes: int, done: int):

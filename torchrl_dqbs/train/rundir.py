@@ -10,6 +10,10 @@ What a run directory holds and what resuming trusts (docs/training.md, "The run 
   beside the old one, fsynced, and swapped in by renames.
 - ``provenance.json``: per start of the run, the host, the library versions and the mode.
 
+A run directory holding a link is refused before any work, and every file the trainer writes
+is opened with ``O_NOFOLLOW`` (:func:`write_file`): nothing is written outside it. A checkpoint
+carries every ``eval.csv`` row, so resuming rewrites ``eval.csv`` whatever damage it holds.
+
 Resuming first checks that the checkpoint holds exactly the files of one (no other file, no
 link), that every checksum matches and that its config is this run's, and only then reads the
 payloads: a damaged or crafted checkpoint is refused with one line, and nothing in it runs.
@@ -24,9 +28,11 @@ import errno
 import fcntl
 import hashlib
 import importlib.metadata
+import io
 import json
 import os
 import platform
+import re
 import shutil
 import time
 from pathlib import Path
@@ -59,11 +65,14 @@ class CheckpointWriteError(OSError):
 
 
 def open_run_dir(run_dir: Path) -> int:
-    """Creates ``run_dir`` if needed and takes its lock; returns the lock's descriptor (held
-    until the process ends or it is closed). One line of ConfigError where either fails."""
+    """Creates ``run_dir`` if needed, refuses one holding a link (:func:`refuse_links`), takes
+    its lock and removes the staging directories a killed checkpoint write left; returns the
+    lock's descriptor (held until the process ends or it is closed). One line of ConfigError
+    where any of it fails."""
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
-        fd = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        refuse_links(run_dir)
+        fd = os.open(run_dir / ".lock", os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
     except OSError as err:
         raise ConfigError(f"cannot write to the run directory {run_dir}: {err.strerror}.") from None
     try:
@@ -74,7 +83,47 @@ def open_run_dir(run_dir: Path) -> int:
             f"another process is training in {run_dir}: wait for it to finish, or use another "
             "hydra.run.dir."
         ) from None
+    for path in run_dir.iterdir():  # only names this trainer's checkpoint writes make
+        if _STAGING.fullmatch(path.name) and not path.is_symlink():
+            shutil.rmtree(path, ignore_errors=True)
     return fd
+
+
+# checkpoint.tmp/ and the directories torchrl.checkpoint stages a save in beside it
+_STAGING = re.compile(rf"{CHECKPOINT}\.tmp|\.{CHECKPOINT}\.tmp\.(stage|backup)-[0-9a-f]{{32}}")
+
+
+def refuse_links(run_dir: Path) -> None:
+    """A one-line ConfigError where ``run_dir`` holds a link anywhere below it (but in wandb's
+    own ``wandb/``, which links its files itself): the trainer would write through it, outside
+    the run directory."""
+    for root, dirs, files in os.walk(run_dir):
+        dirs[:] = [d for d in dirs if d != "wandb"]
+        for name in (*dirs, *files):
+            if os.path.islink(os.path.join(root, name)):
+                link = Path(root, name)
+                raise ConfigError(
+                    f"{link} is a link (to {os.readlink(link)}): the trainer writes only inside "
+                    f"its run directory and never through links; remove it (nothing was written)."
+                )
+
+
+def write_file(path: Path, text: str, *, append: bool = False) -> None:
+    """Writes (or appends) ``text`` to ``path`` and fsyncs it, never through a link
+    (``O_NOFOLLOW``): every file of the run directory that the trainer writes is written so."""
+    mode = os.O_APPEND if append else os.O_TRUNC
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | mode, 0o644)
+    with os.fdopen(fd, "w", newline="") as file:
+        file.write(text)
+        file.flush()
+        os.fsync(file.fileno())
+
+
+def replace_file(path: Path, text: str) -> None:
+    """Writes ``path`` whole: ``<path>.tmp``, fsynced, renamed over it."""
+    tmp = path.with_name(path.name + ".tmp")
+    write_file(tmp, text)
+    os.replace(tmp, path)
 
 
 def check_resume(cfg: DictConfig, run_dir: Path, has_checkpoint: bool) -> None:
@@ -100,10 +149,9 @@ def check_resume(cfg: DictConfig, run_dir: Path, has_checkpoint: bool) -> None:
 
 def _has_rows(path: Path) -> bool:
     try:
-        with open(path, newline="") as file:
-            return next(csv.DictReader(file), None) is not None
-    except (OSError, csv.Error):
-        return False
+        return bool(read_eval_rows(path))
+    except ValueError:  # damaged: what it held may have been rows, which nothing overwrites
+        return True
 
 
 def checkpoint_dir(run_dir: Path) -> Path | None:
@@ -269,7 +317,7 @@ def save_checkpoint(
         _components(learner, rb, run).save(tmp, metadata={"config": fingerprint(cfg)})
         files = sorted(p for p in tmp.rglob("*") if p.is_file())
         sums = "".join(f"{_sha256(p)}  {p.relative_to(tmp).as_posix()}\n" for p in files)
-        (tmp / SUMS).write_text(sums)
+        write_file(tmp / SUMS, sums)
         for path in [*files, tmp / SUMS, *(p for p in tmp.rglob("*") if p.is_dir()), tmp]:
             _fsync(path)
     except (OSError, RuntimeError) as err:  # torch.save reports a failed write as RuntimeError
@@ -321,6 +369,10 @@ def refuse(checkpoint: Path, err: Exception) -> ConfigError:
     )
 
 
+# and "rows", which an earlier trainer's record lacks (loop.py reads them from eval.csv then)
+_RECORD = ("seeds", "progress", "running", "iterations", "wall_s", "envs", "pending")
+
+
 def read_run_record(cfg: DictConfig, run_dir: Path) -> dict | None:
     """The run record (seeds, counters, the envs' states) of the checkpoint to resume from,
     or None where there is none (or ``resume=false``). Refuses, with one line, a checkpoint that
@@ -348,10 +400,8 @@ def read_run_record(cfg: DictConfig, run_dir: Path) -> dict | None:
     run: dict = {}
     try:
         Checkpoint(run=run).load(checkpoint)
-        if not {"seeds", "progress", "running", "iterations", "wall_s", "envs", "pending"} <= set(
-            run
-        ):
-            raise ValueError("its run record is incomplete")
+        if not set(_RECORD) <= set(run):
+            raise ValueError(f"its run record lacks {sorted(set(_RECORD) - set(run))}")
     except Exception as err:  # whatever a record that passed its checksums does not fit
         raise refuse(checkpoint, err) from None
     return run
@@ -370,63 +420,73 @@ def load_checkpoint(run_dir: Path, learner, rb: TensorDictReplayBuffer) -> None:
 # -- eval.csv, logger, provenance ------------------------------------------------------------
 
 
+def _csv(rows: list[dict], header: bool) -> str:
+    text = io.StringIO()
+    writer = csv.DictWriter(text, EVAL_COLUMNS)
+    if header:
+        writer.writeheader()
+    writer.writerows(rows)
+    return text.getvalue()
+
+
 def append_eval_row(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as file:
-        writer = csv.DictWriter(file, EVAL_COLUMNS)
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-        file.flush()
-        os.fsync(file.fileno())
+    write_file(path, _csv([row], header=not os.path.lexists(path)), append=True)
 
 
-def last_episode(path: Path) -> int:
-    """The episode of ``eval.csv``'s last row (0 without one)."""
+def read_eval_rows(path: Path) -> list[list]:
+    """``eval.csv``'s rows as numbers (none without the file); a ValueError where it is not its
+    header and rows of five numbers."""
+    if not os.path.lexists(path):
+        return []
     try:
         with open(path, newline="") as file:
-            rows = list(csv.DictReader(file))
-    except OSError:
-        return 0
-    return int(rows[-1]["episode"]) if rows else 0
+            header, *rows = list(csv.reader(file)) or [EVAL_COLUMNS]
+        if header != EVAL_COLUMNS or any(len(r) != len(EVAL_COLUMNS) for r in rows):
+            raise ValueError
+        return [[int(r[0]), int(r[1]), *map(float, r[2:])] for r in rows]
+    except (ValueError, csv.Error):
+        raise ValueError(f"{path} is damaged") from None
 
 
-def _rewrite(path: Path, lines: list[str]) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with open(tmp, "w", newline="") as file:
-        file.writelines(lines)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(tmp, path)
+def write_eval_csv(path: Path, rows: list[list]) -> None:
+    """``eval.csv`` as the rows (in ``EVAL_COLUMNS`` order) of the checkpoint a run resumes
+    from, whatever a kill or damage left in it: the bytes of the uninterrupted run's."""
+    if rows:
+        replace_file(path, _csv([dict(zip(EVAL_COLUMNS, r)) for r in rows], header=True))
+    elif os.path.lexists(path):
+        path.unlink()
 
 
-def truncate_eval_csv(path: Path, last_episode: int) -> None:
-    """Drops rows written after the checkpoint a resumed run restarts from."""
-    if not path.exists():
-        return
-    with open(path, newline="") as file:
-        lines = file.readlines()
-    if not lines:
-        return
-    header, *rows = lines
-    _rewrite(path, [header, *(r for r in rows if int(r.split(",", 1)[0]) <= last_episode)])
-
-
-def truncate_scalars(run_dir: Path, last_frame: int, logger) -> None:
-    """Drops the logger's scalars logged after the checkpoint (``step`` is the frame count), as
-    :func:`truncate_eval_csv` drops rows: a resumed run logs them again. CSV: the rows go.
-    TensorBoard: a restart event at the next step, which TensorBoard reads as the purge of every
-    later event (what ``SummaryWriter(purge_step=...)`` writes). wandb keeps its history."""
+def truncate_scalars(run_dir: Path, before: int, logger) -> None:
+    """Drops the logger's scalars logged at steps (frame counts) from ``before`` on, logged after
+    the checkpoint: a resumed run logs them again. CSV: the rows go; a file that is not rows of
+    ``step,value`` is refused in one line. TensorBoard: a restart event at ``before``, which
+    TensorBoard reads as the purge of every later event (what ``SummaryWriter(purge_step=...)``
+    writes). wandb keeps its history."""
     for path in (run_dir / "train" / "scalars").rglob("*.csv"):
-        with open(path) as file:
-            lines = [line for line in file if int(line.split(",", 1)[0]) <= last_frame]
-        _rewrite(path, lines)
+        lines = path.read_bytes().splitlines(keepends=True) if before else []
+        try:
+            lines = [line for line in lines if _step(line) < before]
+        except ValueError:
+            raise ConfigError(
+                f"{path} is damaged (not lines of step,value): repair or delete it to resume "
+                "(eval.csv is rebuilt from the checkpoint)."
+            ) from None
+        replace_file(path, b"".join(lines).decode())
     writer = getattr(logger, "experiment", None)  # TorchRL's TensorboardLogger: a SummaryWriter
-    if last_frame and getattr(writer, "file_writer", None) is not None:
+    if before and getattr(writer, "file_writer", None) is not None:
         from tensorboard.compat.proto.event_pb2 import Event, SessionLog
 
         restart = SessionLog(status=SessionLog.START)
-        writer.file_writer.add_event(Event(step=last_frame + 1, session_log=restart))
+        writer.file_writer.add_event(Event(step=before, session_log=restart))
+
+
+def _step(line: bytes) -> int:
+    step, value = line.decode("ascii").split(",")
+    float(value)
+    if not value.endswith("\n"):
+        raise ValueError(line)
+    return int(step)
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -502,6 +562,4 @@ def record_provenance(run_dir: Path, entry: dict) -> None:
     except (OSError, ValueError):
         entries = []  # the record of earlier starts is informative only
     entries = entries if isinstance(entries, list) else []
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps([*entries, entry], indent=2) + "\n")
-    os.replace(tmp, path)
+    replace_file(path, json.dumps([*entries, entry], indent=2) + "\n")
