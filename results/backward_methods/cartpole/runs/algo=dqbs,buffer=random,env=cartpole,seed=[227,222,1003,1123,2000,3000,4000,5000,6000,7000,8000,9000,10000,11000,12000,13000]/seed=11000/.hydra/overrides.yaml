@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=random
+- +experiment=backward_methods
+- env=cartpole
+- seed=11000

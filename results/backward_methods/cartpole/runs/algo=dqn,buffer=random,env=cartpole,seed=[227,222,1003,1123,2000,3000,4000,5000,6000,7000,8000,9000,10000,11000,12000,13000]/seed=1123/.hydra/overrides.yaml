@@ -1,0 +1,5 @@
+- algo=dqn
+- buffer=random
+- +experiment=backward_methods
+- env=cartpole
+- seed=1123
