@@ -13,13 +13,10 @@ import pandas as pd
 from torchrl_dqbs.train.report import catalog, stats
 
 from .runs import (
-    CELL_KEYS,
     ReportError,
     algo_label,
     env_label,
     fmt_value,
-    group_key,
-    hashable,
     in_budget,
     order_key,
     resolve_group_by,
@@ -28,16 +25,15 @@ from .tables import (
     DEFAULT_REPS,
     METRICS,
     envs_of,
-    members_of,
+    groups,
     normalized_runs,
-    profile_groups,
     score_matrix,
+    with_groups,
 )
 
 
-def _label(gkey: tuple, extra: Sequence[str], n: int, with_algo: bool = True) -> str:
-    parts = [algo_label(gkey[2])] if with_algo else []
-    parts += [f"{k}={fmt_value(v)}" for k, v in zip(extra, gkey[3:])]
+def _label(gkey: tuple, extra: Sequence[str], n: int) -> str:
+    parts = [algo_label(gkey[2])] + [f"{k}={fmt_value(v)}" for k, v in zip(extra, gkey[3:])]
     return f"{' '.join(parts)} (n={n})"
 
 
@@ -46,7 +42,7 @@ def _palette(gkeys: Sequence[tuple], labels: Sequence[str], extra: Sequence[str]
     them a sequential map over the settings, one map per algorithm."""
     import seaborn as sns
 
-    algos = sorted({g[2] for g in gkeys}, key=lambda a: order_key(a, "algo"))
+    algos = sorted({g[2] for g in gkeys}, key=order_key)
     if not extra:
         spare = iter(sns.color_palette("tab10", len(gkeys)))
         known = catalog.algos()
@@ -61,17 +57,13 @@ def _palette(gkeys: Sequence[tuple], labels: Sequence[str], extra: Sequence[str]
     return out
 
 
-def _curves(df: pd.DataFrame, extra: Sequence[str], with_algo: bool = True):
+def _curves(df: pd.DataFrame, extra: Sequence[str]):
     """The complete runs' evaluations in budget, each labelled with its group, the groups'
     labels in order and their palette."""
-    d = in_budget(df).copy()
-    d["_gkey"] = [tuple(map(hashable, r)) for r in d[[*CELL_KEYS, *extra]].itertuples(index=False)]
-    gkeys = sorted(d["_gkey"].unique(), key=group_key)
-    n = d.groupby("_gkey")["run_dir"].nunique()
-    labels = [_label(g, extra, n[g], with_algo) for g in gkeys]
-    d["line"] = d["_gkey"].map(dict(zip(gkeys, labels)))
-    d["panel"] = [f"{env_label(e)} / {b} replay" for e, b in zip(d["env"], d["buffer"])]
-    return d, labels, _palette(gkeys, labels, extra)
+    d = with_groups(in_budget(df), extra)
+    lines = {g: _label(g, extra, x["run_dir"].nunique()) for g, x in groups(d)}
+    d["line"] = d["_gkey"].map(lines)
+    return d, list(lines.values()), _palette(list(lines), list(lines.values()), extra)
 
 
 def _ylabel(df: pd.DataFrame) -> str:
@@ -100,7 +92,7 @@ def plot_comparison(df: pd.DataFrame, path: str | os.PathLike | None = None, gro
     if d.empty:
         raise ReportError("no complete run to plot")
     envs = envs_of(d)
-    bufs = sorted(d["buffer"].unique(), key=lambda b: order_key(b, "buffer"))
+    bufs = sorted(d["buffer"].unique(), key=order_key)
     grid = sns.relplot(
         d, x="episode", y="return_smoothed", hue="line", hue_order=labels, palette=palette,
         row="env", row_order=envs, col="buffer", col_order=bufs, kind="line", errorbar="sd",
@@ -130,21 +122,18 @@ def plot_performance_profile(
     if runs.empty:
         raise ReportError("no complete run of an env with a normalization to profile")
     extra = runs.attrs["group_by"]
-    bufs = sorted(runs["buffer"].unique(), key=lambda b: order_key(b, "buffer"))
+    bufs = sorted(runs["buffer"].unique(), key=order_key)
     scores = runs[[f"{m}_norm" for m in METRICS]].to_numpy(float)
     lo = min(0.0, math.floor(np.nanmin(scores) * 20) / 20)
     taus = np.linspace(lo, max(1.0, math.ceil(np.nanmax(scores) * 20) / 20), 101)
-    envs, groups = envs_of(runs), profile_groups(runs)
+    envs = envs_of(runs)
     fig, axes = plt.subplots(len(METRICS), len(bufs), squeeze=False, layout="constrained",
                              figsize=(5.2 * len(bufs), 3.8 * len(METRICS)))  # fmt: skip
     for c, buf in enumerate(bufs):
         here = runs[runs["buffer"] == buf]
         for r, metric in enumerate(METRICS):
             profiles, cis, colours = {}, {}, {}
-            for g in groups:
-                members = members_of(here, g)
-                if members.empty:
-                    continue
+            for g, members in groups(here, "_xkey"):
                 mine = envs_of(members)
                 m, _, _ = score_matrix(members, f"{metric}_norm", mine)
                 label = _label(g, extra, m.size)

@@ -12,7 +12,7 @@ from tabulate import DataRow, TableFormat
 
 from torchrl_dqbs.train.report import catalog
 
-from .runs import CELL_KEYS, algo_label, env_label, fmt_value, incomplete_runs, run_table
+from .runs import CELL_KEYS, algo_label, env_label, fmt_value, run_table
 
 #: GitHub's pipe table, its cells unpadded and its rule ``|---|`` whatever a column's width.
 _PIPE = TableFormat(
@@ -48,6 +48,15 @@ def fmt_p(p: float) -> str:
 def _cis(t: pd.DataFrame, prefix: str = "", nd: int = 1) -> list[str]:
     """The CIs of columns ``<prefix>ci_low`` and ``<prefix>ci_high``, as shown."""
     return [fmt_ci(lo, hi, nd) for lo, hi in zip(t[f"{prefix}ci_low"], t[f"{prefix}ci_high"])]
+
+
+def _estimates(shown: pd.DataFrame, t: pd.DataFrame, names: dict, nd: int = 1, prefix=None):
+    """``shown`` with, per column -> header of ``names``, its value (``nd`` decimals) and its
+    ``95% CI`` (of ``<prefix or column_>ci_low/high``)."""
+    for name, head in names.items():
+        shown[head] = t[name].map(lambda x: fmt(x, nd))
+        shown[f"{head} CI"] = _cis(t, f"{name}_" if prefix is None else prefix, nd)
+    return shown
 
 
 def _reps(frame: pd.DataFrame) -> str:
@@ -174,7 +183,7 @@ def summary_markdown(s: Summary, df: pd.DataFrame, dirs: Sequence[str]) -> str:
         poi = _pairs(s.improvement, ["env", "buffer"])
         lines += md_table(poi.assign(env=poi["env"].map(env_label)))
     lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
-    bad = incomplete_runs(df)
+    bad = runs[runs["status"] != "complete"]
     if bad.empty:
         lines.append("None.")
     else:
@@ -199,11 +208,7 @@ def _cells(cells: pd.DataFrame, extra) -> pd.DataFrame:
     shown = _groups(final, extra)
     shown["n seeds"] = final["n_seeds"].astype(str)
     for label, part in (("final", final), ("AUC", auc)):
-        for name, head in (("mean", "mean"), ("iqm", "IQM")):
-            shown[f"{label} {head}"], shown[f"{label} {head} CI"] = (
-                part[name].map(fmt),
-                _cis(part, f"{name}_"),
-            )
+        _estimates(shown, part, {"mean": f"{label} mean", "iqm": f"{label} IQM"})
     return shown.set_axis([c if not c.endswith(" CI") else "95% CI" for c in shown.columns], axis=1)
 
 
@@ -213,18 +218,10 @@ def _pairs(poi: pd.DataFrame, first: Sequence[str]) -> pd.DataFrame:
     final, auc = _by_metric(poi)
     label = lambda a, s, n: algo_label(a) + (f" {s}" if s else "") + f" (n={n})"  # noqa: E731
     shown = final[list(first)].astype(str)
-    shown["X"] = [
-        label(*r) for r in final[["algo", "algo_setting", "n_algo"]].itertuples(index=False)
-    ]
-    shown["Y"] = [
-        label(*r)
-        for r in final[["baseline", "baseline_setting", "n_baseline"]].itertuples(index=False)
-    ]
+    for col, who in (("X", "algo"), ("Y", "baseline")):
+        shown[col] = [label(*r) for r in final[[who, f"{who}_setting", f"n_{who}"]].values]
     for name, part in (("final", final), ("AUC", auc)):
-        shown[f"P(X > Y) {name}"], shown[f"{name} CI"] = (
-            part["p_improvement"].map("{:.2f}".format),
-            _cis(part, nd=2),
-        )
+        _estimates(shown, part, {"p_improvement": f"P(X > Y) {name}"}, nd=2, prefix="")
     return shown.set_axis([c if not c.endswith(" CI") else "95% CI" for c in shown.columns], axis=1)
 
 
@@ -245,11 +242,7 @@ def aggregate_markdown(agg: pd.DataFrame, agg_poi: pd.DataFrame, norm: pd.DataFr
     shown["metric"] = agg["metric"].replace("auc", "AUC")
     shown["envs"] = agg["envs"].map(lambda e: ", ".join(map(env_label, str(e).split())))
     shown["runs per env"] = [str(n) if len(set(str(a).split())) == 1 else f"{n} (of {a})" for n, a in zip(agg["n_runs"], agg["n_runs_available"])]  # fmt: skip
-    for name, label in (("mean", "mean"), ("iqm", "IQM"), ("optimality_gap", "optimality gap")):
-        shown[label], shown[f"{label} CI"] = (
-            agg[name].map(lambda x: fmt(x, 3)),
-            _cis(agg, f"{name}_", 3),
-        )
+    _estimates(shown, agg, {"mean": "mean", "iqm": "IQM", "optimality_gap": "optimality gap"}, 3)
     shown.columns = [c if not c.endswith(" CI") else "95% CI" for c in shown.columns]
     best = catalog.envs()["cartpole"].best_return
     lines = [

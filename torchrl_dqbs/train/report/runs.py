@@ -1,7 +1,5 @@
-"""Run directories -> rows: discovery, loading, the run table, and how runs group into cells.
-
-A run's cell is env x buffer x algo, plus the ablation keys a sweep varied (:func:`swept_keys`);
-the orders and labels here are the ones every table and figure uses."""
+"""Run directories -> rows: discovery, loading, the run table, and how runs group into cells
+(env x buffer x algo, plus the ablation keys a sweep varied, :func:`swept_keys`)."""
 
 from __future__ import annotations
 
@@ -32,13 +30,9 @@ _CONFIG_PATHS = {"env": "env.name", "buffer": "buffer.name", "algo": "algo.name"
 _CONFIG_PATHS |= {"episodes": "episodes", "frame_budget": "frames", "eval_gamma": "eval.gamma"}
 _CONFIG_PATHS |= {k: k for k in ABLATION_KEYS[:5]}
 RUN_COLUMNS = ("run_dir", "status", "reason", *_CONFIG_PATHS, "overrides")
-#: The order of the tables and figures (the envs, buffers and algorithms of the paper's
-#: comparison first), then anything else by name.
-ORDER = {
-    "env": ["cartpole", "acrobot", "mountaincar"],
-    "buffer": ["random", "prioritized", "paper_prioritized"],
-    "algo": ["dqn", "backward_dqn", "multibatch_dqn", "dqbs"],
-}
+#: The envs, buffers and algorithms in the order of the tables and figures; others by name after.
+ORDER = "cartpole acrobot mountaincar random prioritized paper_prioritized".split()
+ORDER += "dqn backward_dqn multibatch_dqn dqbs".split()
 
 
 class ReportError(Exception):
@@ -51,14 +45,12 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
     sorted naturally, duplicates removed. :class:`ReportError` for a path without runs."""
     found: dict[Path, Path] = {}  # resolved (to drop duplicates) -> as given (for the tables)
     for d in dirs:
-        root = Path(d)
+        root, here = Path(d), []
         if not root.is_dir():
             raise ReportError(f"{'not a directory' if root.exists() else 'no such directory'}: {d}")
-        here = []
         for cur, subdirs, _ in os.walk(root):
             cfg = Path(cur) / ".hydra" / "config.yaml"
-            lanes = not (Path(cur) / "FAILED").exists() and _config_seed_is_list(cfg)
-            if cfg.is_file() and not lanes:
+            if cfg.is_file() and ((Path(cur) / "FAILED").exists() or not _seed_is_list(cfg)):
                 here.append(Path(cur))
             subdirs[:] = sorted(s for s in subdirs if not s.startswith("."))
         if not here:
@@ -69,7 +61,7 @@ def discover_runs(dirs: Iterable[str | os.PathLike]) -> list[Path]:
     return sorted(found.values(), key=natural)
 
 
-def _config_seed_is_list(cfg: Path) -> bool:
+def _seed_is_list(cfg: Path) -> bool:
     try:
         return isinstance(OmegaConf.load(cfg).get("seed"), ListConfig)
     except Exception:  # noqa: BLE001 - an unreadable config is reported as a failed run
@@ -124,13 +116,13 @@ def _read_overrides(run_dir: Path) -> str:
 
 
 def _read_failed(run_dir: Path) -> str | None:
-    p = run_dir / "FAILED"
-    if not p.exists():
-        return None
     try:
-        return _first_line(p.read_text(errors="replace")) or "(FAILED file is empty)"
+        text = (run_dir / "FAILED").read_text(errors="replace")
+    except FileNotFoundError:
+        return None
     except OSError as e:
         return f"(FAILED file unreadable: {e})"
+    return _first_line(text) or "(FAILED file is empty)"
 
 
 def _read_eval(run_dir: Path) -> tuple[pd.DataFrame | None, str | None]:
@@ -146,8 +138,7 @@ def _read_eval(run_dir: Path) -> tuple[pd.DataFrame | None, str | None]:
     except Exception as e:  # noqa: BLE001
         return None, f"eval.csv unreadable: {type(e).__name__}: {_first_line(str(e))}"
     ev.columns = [str(c).strip() for c in ev.columns]
-    missing = [c for c in ("episode", "return_smoothed") if c not in ev.columns]
-    if missing:
+    if missing := [c for c in ("episode", "return_smoothed") if c not in ev.columns]:
         return None, f"eval.csv lacks column(s) {', '.join(missing)}"
     ev = ev.reindex(columns=list(EVAL_COLUMNS)).apply(pd.to_numeric, errors="coerce")
     ev = ev.dropna(subset=["episode", "return_smoothed"])  # e.g. a half-written last line
@@ -162,8 +153,7 @@ def _status(info: dict, cfg_err, ev, ev_err, failed) -> tuple[str, str]:
     configured ``episodes`` or later, or has spent the frame budget ``frames``."""
     if cfg_err:
         return "failed", cfg_err
-    absent = [_CONFIG_PATHS[c] for c in CELL_KEYS if info.get(c) is None]
-    if absent:
+    if absent := [_CONFIG_PATHS[c] for c in CELL_KEYS if info.get(c) is None]:
         return "failed", f"config lacks {', '.join(absent)}"
     if ev_err:
         return ("failed" if failed or ev_err == "no eval.csv" else "incomplete"), ev_err
@@ -172,10 +162,8 @@ def _status(info: dict, cfg_err, ev, ev_err, failed) -> tuple[str, str]:
         return "incomplete", "config lacks a numeric episodes"
     spent = isinstance(budget, (int, float)) and ev["frames"].iloc[-1] >= budget
     if last < episodes and not spent:
-        return (
-            "failed" if failed else "incomplete",
-            f"last evaluation at episode {last} of {int(episodes)}",
-        )
+        why = f"last evaluation at episode {last} of {int(episodes)}"
+        return "failed" if failed else "incomplete", why
     return "complete", ""
 
 
@@ -190,10 +178,9 @@ def load_run(run_dir: str | os.PathLike, keys: Sequence[str] = ()) -> pd.DataFra
     failed = _read_failed(run_dir)
     status, reason = _status(info, cfg_err, ev, ev_err, failed)
     if failed is not None:
+        done = status == "complete"
         reason = (
-            f"complete, but a FAILED file says: {failed}"
-            if status == "complete"
-            else f"{reason}; FAILED: {failed}"
+            f"complete, but a FAILED file says: {failed}" if done else f"{reason}; FAILED: {failed}"
         )
     meta = {"run_dir": str(run_dir), "status": status, "reason": reason}
     meta |= {c: info.get(c) for c in paths} | {"overrides": _read_overrides(run_dir)}
@@ -230,13 +217,6 @@ def run_table(df: pd.DataFrame) -> pd.DataFrame:
     return runs.reset_index()
 
 
-def incomplete_runs(df: pd.DataFrame) -> pd.DataFrame:
-    """The runs that are not complete: run_dir, status, reason and their keys."""
-    runs = run_table(df)
-    cols = ["run_dir", "status", "reason", *CELL_KEYS, "seed", "n_evals"]
-    return runs.loc[runs["status"] != "complete", cols].reset_index(drop=True)
-
-
 def hashable(v: Any) -> Any:
     return None if v is None or (isinstance(v, float) and math.isnan(v)) else v
 
@@ -249,10 +229,9 @@ def swept_keys(df: pd.DataFrame, candidates: Sequence[str] = ABLATION_KEYS) -> l
     return [k for k in candidates if k in runs and (cells[k].nunique(dropna=False) > 1).any()]
 
 
-def order_key(value: Any, kind: str) -> tuple:
+def order_key(value: Any) -> tuple:
     """Sort key of an env, buffer or algo name: :data:`ORDER`'s, then the rest by name."""
-    order = ORDER[kind]
-    return (0, order.index(value), "") if value in order else (1, 0, str(value))
+    return (0, ORDER.index(value), "") if value in ORDER else (1, 0, str(value))
 
 
 def value_key(v: Any) -> tuple:
@@ -266,9 +245,7 @@ def value_key(v: Any) -> tuple:
 
 def group_key(row: Sequence) -> tuple:
     """Sort key of a group (env, buffer, algo, *swept values)."""
-    env, buf, algo, *rest = row
-    cell = (order_key(env, "env"), order_key(buf, "buffer"), order_key(algo, "algo"))
-    return (*cell, *map(value_key, rest))
+    return (*map(order_key, row[:3]), *map(value_key, row[3:]))
 
 
 def resolve_group_by(df: pd.DataFrame, group_by: Sequence[str] | None) -> list[str]:
@@ -276,27 +253,23 @@ def resolve_group_by(df: pd.DataFrame, group_by: Sequence[str] | None) -> list[s
     if group_by is None:
         return swept_keys(df)
     extra = list(dict.fromkeys(k for k in group_by if k not in CELL_KEYS))
-    missing = [k for k in extra if k not in df.columns]
-    if missing:
+    if missing := [k for k in extra if k not in df.columns]:
         raise ReportError(
             f"--group-by key(s) not loaded: {', '.join(missing)} (pass them to load_runs(..., keys=...))"
         )
-    absent = [k for k in extra if df[k].map(hashable).isna().all()]
-    if absent:
+    if absent := [k for k in extra if df[k].map(hashable).isna().all()]:
         raise ReportError(f"--group-by key(s) in no run's config: {', '.join(absent)}")
     return extra
 
 
 def env_label(env: Any) -> str:
     """An env's gymnasium id (``conf/env/<env>.yaml``), else its name as given."""
-    known = catalog.envs().get(env)
-    return known.id if known else str(env)
+    return getattr(catalog.envs().get(env), "id", str(env))
 
 
 def algo_label(algo: Any) -> str:
     """An algorithm's ``label`` (``conf/algo/<algo>.yaml``), else its name as given."""
-    known = catalog.algos().get(algo)
-    return known.label if known else str(algo)
+    return getattr(catalog.algos().get(algo), "label", str(algo))
 
 
 def fmt_value(v: Any) -> str:

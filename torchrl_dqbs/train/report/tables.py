@@ -39,20 +39,24 @@ def with_groups(runs: pd.DataFrame, extra=()) -> pd.DataFrame:
     """``runs`` (with env, buffer and algo) and their group ``_gkey``: (env, buffer, algo,
     *``extra`` values)."""
     runs = runs.dropna(subset=list(CELL_KEYS)).copy()
-    keys = [*CELL_KEYS, *extra]
-    runs["_gkey"] = [tuple(map(hashable, r)) for r in runs[keys].itertuples(index=False)]
+    rows = runs[[*CELL_KEYS, *extra]].itertuples(index=False)
+    runs["_gkey"] = [tuple(map(hashable, r)) for r in rows]
     return runs
 
 
 def complete_runs(df: pd.DataFrame, extra=()) -> pd.DataFrame:
-    """:func:`~.runs.run_table`'s complete runs, with their groups (:func:`with_groups`)."""
     runs = run_table(df)
     return with_groups(runs[runs["status"] == "complete"], extra)
 
 
-def group_of(runs: pd.DataFrame, gkey: tuple, column: str = "_gkey") -> pd.DataFrame:
-    """The runs of group ``gkey`` (a tuple, compared whole: never elementwise)."""
-    return runs[runs[column].map(lambda g: g == gkey)]
+def groups(runs: pd.DataFrame, column: str = "_gkey") -> list[tuple[tuple, pd.DataFrame]]:
+    """Each group key of ``column`` (tuples, compared whole) in order, with its runs."""
+    order = sorted(runs[column].unique(), key=group_key)
+    return [(k, runs[runs[column].map(lambda g: g == k)]) for k in order]  # noqa: B023
+
+
+def envs_of(runs: pd.DataFrame) -> list:
+    return sorted(runs["env"].unique(), key=order_key)
 
 
 def summarize(df: pd.DataFrame, group_by=None) -> pd.DataFrame:
@@ -60,9 +64,8 @@ def summarize(df: pd.DataFrame, group_by=None) -> pd.DataFrame:
     runs), seeds, n_not_complete, and the final smoothed return and AUC: mean, sample std and
     95% bootstrap CI (:func:`~.stats.bootstrap_ci`). ``attrs['group_by']``: the extra keys."""
     extra = resolve_group_by(df, group_by)
-    runs, keys, rows = with_groups(run_table(df), extra), [*CELL_KEYS, *extra], []
-    for gkey in sorted(runs["_gkey"].unique(), key=group_key):
-        members = group_of(runs, gkey)
+    keys, rows = [*CELL_KEYS, *extra], []
+    for gkey, members in groups(with_groups(run_table(df), extra)):
         done = members[members["status"] == "complete"]
         row = dict(zip(keys, gkey), n_seeds=len(done), n_not_complete=len(members) - len(done))
         row["seeds"] = " ".join(str(s) for s in sorted(done["seed"], key=value_key))
@@ -112,7 +115,7 @@ def versus(df: pd.DataFrame, algo: str, baseline: str, *, between: str = "algo")
         )
     within, runs, rows = "buffer" if between == "algo" else "algo", complete_runs(df), []
     cells = runs[["env", within]].drop_duplicates().itertuples(index=False)
-    for env, w in sorted(cells, key=lambda c: (order_key(c[0], "env"), order_key(c[1], within))):
+    for env, w in sorted(cells, key=lambda c: tuple(map(order_key, c))):
         cell = runs[(runs["env"] == env) & (runs[within] == w)]
         ours, base = cell[cell[between] == algo], cell[cell[between] == baseline]
         for m in METRICS if len(ours) and len(base) else ():
@@ -126,23 +129,19 @@ def versus_all(df: pd.DataFrame, algo: str) -> pd.DataFrame:
     baseline; empty for an ablation."""
     if swept_keys(df):
         return pd.DataFrame()
-    others = sorted(set(df["algo"].dropna()) - {algo}, key=lambda a: order_key(a, "algo"))
+    others = sorted(set(df["algo"].dropna()) - {algo}, key=order_key)
     found = [t for t in (versus(df, algo, b) for b in others) if not t.empty]
     if not found:
         return pd.DataFrame()
     t = pd.concat(found, ignore_index=True)
-    key = [
-        (order_key(e, "env"), order_key(b, "buffer"), others.index(a))
-        for e, b, a in t[["env", "buffer", "baseline"]].itertuples(index=False)
-    ]
-    return t.iloc[sorted(range(len(t)), key=key.__getitem__)].reset_index(drop=True)
+    order = [tuple(map(order_key, r)) for r in t[["env", "buffer", "baseline"]].values]
+    return t.iloc[sorted(range(len(t)), key=order.__getitem__)].reset_index(drop=True)
 
 
 def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
     """The frames (each with ``p_value`` and ``verdict``) as ONE family, Holm-corrected
     (:func:`~.stats.holm`): each gains ``p_holm`` and ``verdict_holm``, its ``verdict`` where
-    ``p_holm < alpha``, else ``not separated`` (``-`` without a p-value). With alpha = 1 - the
-    CIs' confidence, correction only ever turns better or worse into not separated."""
+    ``p_holm < alpha``, else ``not separated`` (``-`` without a p-value)."""
     raw = [q for f in frames if len(f) for q in f["p_value"].to_numpy(float)]
     adjusted, out, start = stats.holm(raw), [], 0
     for frame in frames:
@@ -158,7 +157,11 @@ def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
     return out
 
 
-def _interval_rows(keys: dict, matrix, funcs=None, reps: int = DEFAULT_REPS) -> dict:
+def _interval_columns(funcs) -> list[str]:
+    return [f"{k}{s}" for k in funcs for s in ("", "_ci_low", "_ci_high")]
+
+
+def _interval_row(keys: dict, matrix, funcs=None, reps: int = DEFAULT_REPS) -> dict:
     for name, (p, lo, hi) in stats.interval_estimates(matrix, funcs, reps=reps).items():
         keys |= {name: p, f"{name}_ci_low": lo, f"{name}_ci_high": hi}
     return keys
@@ -168,15 +171,14 @@ def cell_statistics(df: pd.DataFrame, group_by=None, reps: int = DEFAULT_REPS) -
     """Per group and metric: n_seeds, the mean and IQM of the complete seeds with their 95%
     percentile bootstrap CIs (:func:`~.stats.interval_estimates`; NaN for one seed)."""
     extra = resolve_group_by(df, group_by)
-    runs, rows = complete_runs(df, extra), []
-    for gkey in sorted(runs["_gkey"].unique(), key=group_key):
-        members = group_of(runs, gkey)
+    keys, rows = [*CELL_KEYS, *extra], []
+    for gkey, members in groups(complete_runs(df, extra)):
         for m in METRICS:
-            keys = dict(zip([*CELL_KEYS, *extra], gkey), metric=m, n_seeds=len(members))
-            rows.append(_interval_rows(keys, members[m].to_numpy(float), reps=reps))
-    cols = [*CELL_KEYS, *extra, "metric", "n_seeds"]
-    cols += [f"{k}{s}" for k in ("mean", "iqm") for s in ("", "_ci_low", "_ci_high")]
-    return pd.DataFrame(rows, columns=cols)
+            row = dict(zip(keys, gkey), metric=m, n_seeds=len(members))
+            rows.append(_interval_row(row, members[m].to_numpy(float), reps=reps))
+    return pd.DataFrame(
+        rows, columns=[*keys, "metric", "n_seeds", *_interval_columns(["mean", "iqm"])]
+    )
 
 
 def _setting(gkey: tuple, extra) -> str:
@@ -189,13 +191,12 @@ def _paired(runs: pd.DataFrame, algo: str, extra, across_envs: bool = False):
     settings of ``algo`` once, in order): ``(cell, keys of the pair, runs of A, runs of B)``."""
     runs = runs.assign(_pkey=[(None, *g[1:]) if across_envs else g for g in runs["_gkey"]])
     for cell in sorted({g[:2] for g in runs["_pkey"]}, key=lambda c: group_key((*c, None))):
-        here = runs[[g[:2] == cell for g in runs["_pkey"]]]
-        order = sorted(here["_pkey"].unique(), key=group_key)
-        for i, a in enumerate(order):
-            for j, b in enumerate(order):
+        here = groups(runs[[g[:2] == cell for g in runs["_pkey"]]], "_pkey")
+        for i, (a, xa) in enumerate(here):
+            for j, (b, xb) in enumerate(here):
                 if a[2] == algo and b != a and not (b[2] == algo and j < i):
-                    pair = dict(zip(_PAIR, (a[2], _setting(a, extra), b[2], _setting(b, extra))))
-                    yield cell, pair, group_of(here, a, "_pkey"), group_of(here, b, "_pkey")
+                    pair = (a[2], _setting(a, extra), b[2], _setting(b, extra))
+                    yield cell, dict(zip(_PAIR, pair)), xa, xb
 
 
 def _improvement(runs, algo: str, extra, reps: int, across_envs: bool) -> pd.DataFrame:
@@ -212,8 +213,8 @@ def _improvement(runs, algo: str, extra, reps: int, across_envs: bool) -> pd.Dat
                 a, b, na, nb = xa[m].to_numpy(float), xb[m].to_numpy(float), len(xa), len(xb)
             p, lo, hi = stats.probability_of_improvement_ci(a, b, reps=reps)
             where = {"envs": " ".join(map(str, envs))} if across_envs else {"env": env}
-            keys = where | {"buffer": buf, "metric": m} | pair
-            rows.append(keys | dict(zip(_POI, (na, nb, p, lo, hi))))
+            row = where | {"buffer": buf, "metric": m} | pair
+            rows.append(row | dict(zip(_POI, (na, nb, p, lo, hi))))
     cell = (
         ["buffer", "metric", *_PAIR, "envs"] if across_envs else ["env", "buffer", "metric", *_PAIR]
     )
@@ -258,15 +259,15 @@ def normalization(df: pd.DataFrame, best=None) -> pd.DataFrame:
         else:
             b = float(np.max(finals))
             src = f"best final return observed over the {finals.size} complete run(s) of this env in these data"
-        usable = bool(np.isfinite(rnd[0]) and b > rnd[0])
-        rows.append([env, *rnd, b, src, usable])
+        rows.append([env, *rnd, b, src, bool(np.isfinite(rnd[0]) and b > rnd[0])])
     cols = ["env", "random", "random_ci_low", "random_ci_high", "random_episodes", "best"]
     return pd.DataFrame(rows, columns=[*cols, "best_source", "usable"])
 
 
 def normalized_runs(df: pd.DataFrame, group_by=None, best=None) -> pd.DataFrame:
     """The complete runs of the usable envs (:func:`normalization`) with ``final_norm`` and
-    ``auc_norm``: (return - random) / (best - random)."""
+    ``auc_norm``: (return - random) / (best - random); their groups ``_xkey`` across envs:
+    (None, buffer, algo, *swept values)."""
     extra = resolve_group_by(df, group_by)
     norm = normalization(df, best).set_index("env")
     runs = complete_runs(df, extra)
@@ -276,6 +277,7 @@ def normalized_runs(df: pd.DataFrame, group_by=None, best=None) -> pd.DataFrame:
             float(stats.normalize(v, norm.loc[e, "random"], norm.loc[e, "best"]))
             for e, v in zip(runs["env"], runs[m])
         ]
+    runs["_xkey"] = [(None, *g[1:]) for g in runs["_gkey"]]
     runs.attrs["group_by"] = extra
     return runs
 
@@ -290,20 +292,6 @@ def score_matrix(members: pd.DataFrame, column: str, envs):
     return matrix, n, [len(p) for p in per_env]
 
 
-def envs_of(runs: pd.DataFrame) -> list:
-    return sorted(runs["env"].unique(), key=lambda e: order_key(e, "env"))
-
-
-def profile_groups(runs: pd.DataFrame) -> list[tuple]:
-    """The groups across envs: (None, buffer, algo, *swept values)."""
-    return sorted({(None, *g[1:]) for g in runs["_gkey"]}, key=group_key)
-
-
-def members_of(runs: pd.DataFrame, group: tuple) -> pd.DataFrame:
-    """The runs of a :func:`profile_groups` group, in every env."""
-    return runs[runs["_gkey"].map(lambda g: g[1:] == group[1:])]
-
-
 def aggregate(df: pd.DataFrame, group_by=None, best=None, reps: int = DEFAULT_REPS):
     """Across envs, per buffer x algo (x swept keys) and metric, on normalized scores
     (:func:`normalized_runs`): mean, IQM and optimality gap with their 95% stratified bootstrap
@@ -311,26 +299,22 @@ def aggregate(df: pd.DataFrame, group_by=None, best=None, reps: int = DEFAULT_RE
     runs = normalized_runs(df, group_by, best)
     extra, rows = runs.attrs["group_by"], []
     funcs = {"mean": stats.mean, "iqm": stats.iqm, "optimality_gap": stats.optimality_gap}
-    for group in profile_groups(runs):
-        members = members_of(runs, group)
+    for group, members in groups(runs, "_xkey"):
         envs = envs_of(members)
         for m in METRICS:
             matrix, n, counts = score_matrix(members, f"{m}_norm", envs)
-            keys = dict(zip(["buffer", "algo", *extra], group[1:]), metric=m)
-            keys |= {"envs": " ".join(map(str, envs)), "n_envs": len(envs), "n_runs": n}
-            keys["n_runs_available"] = " ".join(map(str, counts))
-            rows.append(_interval_rows(keys, matrix, funcs, reps))
+            row = dict(zip(["buffer", "algo", *extra], group[1:]), metric=m)
+            row |= {"envs": " ".join(map(str, envs)), "n_envs": len(envs), "n_runs": n}
+            row["n_runs_available"] = " ".join(map(str, counts))
+            rows.append(_interval_row(row, matrix, funcs, reps))
     cols = ["buffer", "algo", *extra, "metric", "envs", "n_envs", "n_runs", "n_runs_available"]
-    out = pd.DataFrame(
-        rows, columns=cols + [f"{k}{s}" for k in funcs for s in ("", "_ci_low", "_ci_high")]
-    )
+    out = pd.DataFrame(rows, columns=cols + _interval_columns(funcs))
     out.attrs["group_by"] = extra
     return out
 
 
 def aggregate_improvement(df, algo: str, group_by=None, reps: int = DEFAULT_REPS, best=None):
     """Across envs, per buffer and metric: P(``algo`` > each other group) averaged over the
-    envs both ran, with its 95% stratified independent bootstrap CI (scale-free: the same on
-    raw and normalized returns)."""
+    envs both ran, with its 95% stratified independent bootstrap CI."""
     runs = normalized_runs(df, group_by, best)
     return _improvement(runs, algo, runs.attrs["group_by"], reps, across_envs=True)
