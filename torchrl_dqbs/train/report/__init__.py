@@ -5,27 +5,10 @@ Usage::
     python -m torchrl_dqbs.train.report SWEEP_DIR [MORE_DIRS ...] [--out DIR] [--algo NAME]
         [--group-by KEY ...] [--reps N] [--best ENV=VALUE ...]
 
-A *run directory* holds ``.hydra/config.yaml`` (a Hydra run, a multirun job, or a ``seed=<s>/``
-lane of a lanes job) and the trainer's ``eval.csv``. A run is *complete* iff its last evaluation
-is at the configured ``episodes`` or later, or has spent its frame budget ``frames``; other runs
-are listed with the reason (and their ``FAILED`` file's first line) and enter no statistic.
-Runs group by env x buffer x algo and every ablation key (:data:`ABLATION_KEYS`) that varies
-inside a cell, or ``--group-by``'s keys; seeds are the replicates.
-
-Outputs (in ``--out``, default ``<first dir>/report``): ``summary.md`` / ``summary.csv`` (per
-group final and AUC, the mean of ``return_smoothed`` over the evaluations, with 95% bootstrap
-CIs; ``--algo`` against each other algorithm with the difference's CI, p-value and verdict
-before and after Holm-Bonferroni, ``versus.csv``; mean and IQM, ``cell_stats.csv``; the
-probability of improvement, ``improvement.csv``; the incomplete runs), ``runs.csv``,
-``aggregate.md`` with ``aggregate.csv``, ``aggregate_improvement.csv`` and
-``normalization.csv`` (across envs, on scores normalized between a random policy's return and
-the best reachable one), and the figures ``comparison.png`` (learning curves per env x
-buffer), ``ablation_<env>_<buffer>.png`` (one line per swept setting) and
-``performance_profile.png``. The statistics are :mod:`.stats`'s (scipy's bootstrap and
-rliable's, Agarwal et al. 2021); the tables are :mod:`.tables`' DataFrames, written by
-:mod:`.markdown` with ``DataFrame.to_markdown``; the figures are seaborn's and rliable's.
-
-Application module: imports numpy, omegaconf, pyyaml and the ``report`` extra, not torch.
+Loading and grouping runs: :mod:`.runs`; every estimator and interval: :mod:`.stats`; the
+tables as DataFrames: :mod:`.tables`, written with ``DataFrame.to_markdown`` by :mod:`.markdown`;
+the figures (seaborn, rliable): :mod:`.figures`; what each output holds: docs/training.md, "The
+report". Application module: imports numpy, omegaconf, pyyaml and the ``report`` extra, not torch.
 """
 
 from .catalog import CatalogError

@@ -1,32 +1,22 @@
-"""Facts about the envs, the algorithms and the evaluation, read from the repository's
-``conf/`` (beside ``train.py``), the files the trainer composes its config from.
+"""Facts about the envs, the algorithms and the evaluation, read by config name from the
+trainer's Hydra config directory (the package data ``torchrl_dqbs.conf``, the checkout's
+``conf/``), so that they also serve run directories whose saved config predates a fact:
 
-The trainer reads them through its composed Hydra config (``cfg.env.id``, ``cfg.env.episodes``,
-``cfg.eval.seed_offset``); the report and :mod:`torchrl_dqbs.train.report.stats` read them here, by
-config name, so that they also serve run directories whose saved config predates a fact:
-
-- ``conf/env/<name>.yaml``: ``id`` (the gymnasium id, also the env's label in tables and
-  figures), ``episodes`` (the default training length; the paper's for its three envs),
-  ``random_return`` (a uniformly random policy's measured evaluation return: ``mean``, its
-  95% ``ci`` and the ``episodes`` behind it) and ``best_return`` (the best reachable
-  evaluation return, ``value`` and ``source``; null where it is not known exactly);
-- ``conf/algo/<name>.yaml``: ``label`` and ``colour`` (matplotlib's) in tables and figures;
-- ``conf/config.yaml``: ``eval.seed_offset`` (the evaluation env of seed s is seeded with
-  s + offset, its episode i with s + offset + i).
-
-A new env is one file in ``conf/env/``. Reading needs only pyyaml.
+- ``conf/env/<name>.yaml``: ``id`` (the gymnasium id, the env's label), ``episodes`` (the
+  default length), ``random_return`` (a uniformly random policy's measured evaluation return:
+  ``mean``, its 95% ``ci``, ``episodes``) and ``best_return`` (``value`` and ``source``; null
+  where not known exactly);
+- ``conf/algo/<name>.yaml``: ``label`` and ``colour`` (matplotlib's);
+- ``conf/config.yaml``: ``eval.seed_offset`` (the evaluation env of seed s is seeded s + offset).
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 from importlib.resources import files
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
-#: The trainer's Hydra config directory: the package data ``torchrl_dqbs.conf`` (the checkout's
-#: ``conf/``), in an editable install and an installed wheel alike.
 CONF_DIR = Path(files("torchrl_dqbs.conf"))
 
 
@@ -34,8 +24,7 @@ class CatalogError(ValueError):
     """A fact file in ``conf/`` is missing or malformed (one line: which file, what is wrong)."""
 
 
-@dataclass(frozen=True)
-class Env:
+class Env(NamedTuple):
     name: str
     id: str
     episodes: int
@@ -45,8 +34,7 @@ class Env:
     best_return_source: str | None
 
 
-@dataclass(frozen=True)
-class Algo:
+class Algo(NamedTuple):
     name: str
     label: str
     colour: str | None
@@ -65,34 +53,23 @@ def _load(path: Path) -> dict[str, Any]:
 
 
 def _files(group: str) -> list[Path]:
-    files = sorted((CONF_DIR / group).glob("*.yaml"))
-    if not files:
-        raise CatalogError(
-            f"no {group} files in {CONF_DIR / group}: the facts are read from the repository's "
-            "conf/ beside train.py (run from a checkout, e.g. pip install -e .)"
-        )
-    return files
+    if found := sorted((CONF_DIR / group).glob("*.yaml")):
+        return found
+    raise CatalogError(
+        f"no {group} files in {CONF_DIR / group}: the facts are read from the repository's "
+        "conf/ beside train.py (run from a checkout, e.g. pip install -e .)"
+    )
 
 
 def _env(path: Path) -> Env:
     d = _load(path)
     try:
         rnd, best = d.get("random_return"), d.get("best_return")
-        return Env(
-            name=str(d["name"]),
-            id=str(d["id"]),
-            episodes=int(d["episodes"]),
-            random_return=None
-            if rnd is None
-            else (
-                float(rnd["mean"]),
-                float(rnd["ci"][0]),
-                float(rnd["ci"][1]),
-                int(rnd["episodes"]),
-            ),
-            best_return=None if best is None else float(best["value"]),
-            best_return_source=None if best is None else str(best["source"]),
-        )
+        if rnd is not None:
+            lo, hi = map(float, rnd["ci"])  # exactly two
+            rnd = (float(rnd["mean"]), lo, hi, int(rnd["episodes"]))
+        best = None if best is None else (float(best["value"]), str(best["source"]))
+        return Env(str(d["name"]), str(d["id"]), int(d["episodes"]), rnd, *(best or (None, None)))
     except (KeyError, IndexError, TypeError, ValueError) as e:
         raise CatalogError(
             f"{path}: needs name, id, episodes; random_return as {{mean, ci: [low, high], "
@@ -114,10 +91,8 @@ def algos() -> dict[str, Algo]:
         d = _load(path)
         if "name" not in d or "label" not in d:
             raise CatalogError(f"{path}: needs name and label")
-        colour = d.get("colour")
-        out[str(d["name"])] = Algo(
-            str(d["name"]), str(d["label"]), None if colour is None else str(colour)
-        )
+        colour = None if d.get("colour") is None else str(d["colour"])
+        out[str(d["name"])] = Algo(str(d["name"]), str(d["label"]), colour)
     return out
 
 

@@ -27,29 +27,10 @@ from .runs import CELL_KEYS, ReportError, group_key, load_runs, run_table
 _KEEP = ("buffer.alpha", "buffer.beta", "lr")  # config values, written as they are
 
 
-def _rounded(frame: pd.DataFrame, nd: int = 4, by_column: Mapping[str, int] | None = None):
-    """``frame`` with its float statistics rounded: ``by_column``'s, else every float but the
-    config values to ``nd`` decimals."""
-    if by_column is None:
-        by_column = {
-            c: nd for c in frame.columns if pd.api.types.is_float_dtype(frame[c]) and c not in _KEEP
-        }
-    return frame.round({c: n for c, n in by_column.items() if c in frame.columns})
-
-
 def versus_rounding() -> dict[str, int]:
     """The decimals of a comparison table's CSV columns."""
     means = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
     return {c: 2 for c in means} | {"p_value": 4, "p_holm": 4}
-
-
-def _summary_rounding(frame: pd.DataFrame) -> dict[str, int]:
-    stat = [
-        c
-        for c in frame.columns
-        if c in ("final", "auc", "paper_final") or c.startswith(("final_", "auc_"))
-    ]
-    return dict.fromkeys(stat, 2)
 
 
 def write_report(
@@ -84,15 +65,24 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     written: dict[str, Path] = {}
 
-    def write(name: str, frame: pd.DataFrame, by_column=None, nd: int = 4) -> None:
+    def path(name: str) -> Path:
         written[name] = out / name
-        _rounded(frame, nd, by_column).to_csv(written[name], index=False)
+        return written[name]
+
+    def write(name: str, frame: pd.DataFrame, decimals: int | dict[str, int] = 4) -> None:
+        """``frame`` as CSV, a dict's columns rounded, else every float but :data:`_KEEP`."""
+        if isinstance(decimals, int):
+            floats = [c for c in frame if pd.api.types.is_float_dtype(frame[c]) and c not in _KEEP]
+            decimals = dict.fromkeys(floats, decimals)
+        frame.round(decimals).to_csv(path(name), index=False)
 
     runs = run_table(df)
+    by_two = {c: 2 for c in (*summary, *runs) if c.split("_")[0] in tables.METRICS}
     if reference is not None:
         summary[reference.column] = list(reference.values(summary, runs))
-    write("summary.csv", summary, _summary_rounding(summary))
-    write("runs.csv", runs, _summary_rounding(runs))
+        by_two[reference.column] = 2
+    write("summary.csv", summary, by_two)
+    write("runs.csv", runs, by_two)
     if comparisons is None:
         comparisons = lambda d: [versus_comparison(tables.versus_all(d, algo), algo)]  # noqa: E731
     sections = comparisons(df)
@@ -106,34 +96,28 @@ def write_report(
     write("cell_stats.csv", cells)
     if not poi.empty:
         write("improvement.csv", poi)
-    written["summary.md"] = out / "summary.md"
     report = Summary(summary, sections, cells, poi, reference)
-    written["summary.md"].write_text(summary_markdown(report, df, dirs))
+    path("summary.md").write_text(summary_markdown(report, df, dirs))
 
     norm = tables.normalization(df, best)
     if norm["usable"].any():
         agg = tables.aggregate(df, extra, best, reps=reps)
         agg_poi = tables.aggregate_improvement(df, algo, extra, reps=reps, best=best)
         agg.attrs["reps"] = agg_poi.attrs["reps"] = reps
-        write("normalization.csv", norm, nd=3)
+        write("normalization.csv", norm, 3)
         write("aggregate.csv", agg)
         if not agg_poi.empty:
             write("aggregate_improvement.csv", agg_poi)
-        written["aggregate.md"] = out / "aggregate.md"
-        written["aggregate.md"].write_text(aggregate_markdown(agg, agg_poi, norm, dirs))
-        written["performance_profile.png"] = out / "performance_profile.png"
-        figures.plot_performance_profile(df, written["performance_profile.png"], extra, best, reps)
+        path("aggregate.md").write_text(aggregate_markdown(agg, agg_poi, norm, dirs))
+        figures.plot_performance_profile(df, path("performance_profile.png"), extra, best, reps)
 
     complete = runs[runs["status"] == "complete"]
     if not complete.empty:
-        written["comparison.png"] = out / "comparison.png"
-        figures.plot_comparison(df, written["comparison.png"], group_by=extra)
+        figures.plot_comparison(df, path("comparison.png"), group_by=extra)
         cells_run = complete[["env", "buffer"]].drop_duplicates().itertuples(index=False)
         for env, buf in sorted(cells_run, key=lambda c: group_key((*c, None))) if extra else ():
-            name = f"ablation_{_slug(env)}_{_slug(buf)}.png"
-            written[name] = out / name
             here = df[(df["env"] == env) & (df["buffer"] == buf)]
-            figures.plot_comparison(here, written[name], group_by=extra)
+            figures.plot_comparison(here, path(f"ablation_{_slug(env)}_{_slug(buf)}.png"), extra)
     return written
 
 
