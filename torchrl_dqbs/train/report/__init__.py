@@ -14,7 +14,7 @@ report". Application module: imports numpy, omegaconf, pyyaml and the ``report``
 from .catalog import CatalogError
 from .cli import main, write_report
 from .figures import plot_comparison, plot_performance_profile
-from .markdown import Comparison, Reference, Summary, summary_markdown, versus_comparison
+from .markdown import Comparison, Reference, summary_markdown, versus_comparison
 from .runs import ABLATION_KEYS, CELL_KEYS, ReportError, load_runs, run_table, swept_keys
 from .stats import bootstrap_ci, difference_test
 from .tables import (
@@ -32,7 +32,7 @@ from .tables import (
 
 __all__ = [
     "ABLATION_KEYS", "CELL_KEYS", "CatalogError", "Comparison", "Reference", "ReportError",
-    "Summary", "aggregate", "aggregate_improvement", "bootstrap_ci", "cell_statistics",
+    "aggregate", "aggregate_improvement", "bootstrap_ci", "cell_statistics",
     "difference_test", "improvement", "load_runs", "main", "normalization", "plot_comparison",
     "plot_performance_profile", "run_table", "settings_versus", "summarize", "summary_markdown",
     "swept_keys", "versus", "versus_all", "versus_comparison", "with_holm", "write_report",

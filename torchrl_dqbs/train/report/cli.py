@@ -17,7 +17,6 @@ from . import figures, tables
 from .markdown import (
     Comparison,
     Reference,
-    Summary,
     aggregate_markdown,
     summary_markdown,
     versus_comparison,
@@ -96,8 +95,8 @@ def write_report(
     write("cell_stats.csv", cells)
     if not poi.empty:
         write("improvement.csv", poi)
-    report = Summary(summary, sections, cells, poi, reference)
-    path("summary.md").write_text(summary_markdown(report, df, dirs))
+    text = summary_markdown(df, dirs, summary, sections, cells, poi, reference)
+    path("summary.md").write_text(text)
 
     norm = tables.normalization(df, best)
     if norm["usable"].any():

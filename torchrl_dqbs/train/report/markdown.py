@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -92,11 +92,11 @@ class Comparison:
 
     def lines(self, n_tests: int) -> list[str]:
         t = self.table
-        shown = pd.DataFrame({"env": t["env"].map(env_label)})
-        # comparing buffers, the buffer column holds the algorithm
-        shown["within"] = t["buffer"].map(algo_label if self.between == "buffer" else str)
+        shown = pd.DataFrame(
+            {"env": t["env"].map(env_label), "within": t["buffer"].map(algo_label)}
+        )
         shown["metric"] = t["metric"].replace("auc", "AUC")
-        if self.between == "algo":
+        if self.between == "algo":  # comparing buffers, the buffer column holds the algorithm
             shown["baseline"] = t["baseline"].map(algo_label)
         shown["a"] = [f"{fmt(m)} (n={n})" for m, n in zip(t["algo_mean"], t["n_algo"])]
         shown["b"] = [f"{fmt(m)} (n={n})" for m, n in zip(t["baseline_mean"], t["n_baseline"])]
@@ -134,21 +134,11 @@ class Reference:
     shown: str = "{:g}"
 
 
-@dataclass
-class Summary:
-    """What ``summary.md`` shows: :func:`~.tables.summarize`'s table, the comparisons (one Holm
-    family), :func:`~.tables.cell_statistics`', :func:`~.tables.improvement`'s."""
-
-    summary: pd.DataFrame
-    comparisons: list[Comparison] = field(default_factory=list)
-    cells: pd.DataFrame | None = None
-    improvement: pd.DataFrame | None = None
-    reference: Reference | None = None
-
-
-def summary_markdown(s: Summary, df: pd.DataFrame, dirs: Sequence[str]) -> str:
-    """``summary.md`` of the runs ``df`` loaded from ``dirs``."""
-    t, extra, ref = s.summary, s.summary.attrs.get("group_by", []), s.reference
+def summary_markdown(df, dirs, t, comparisons, cells, poi, ref: Reference | None = None) -> str:
+    """``summary.md`` of the runs ``df`` loaded from ``dirs``: :func:`~.tables.summarize`'s
+    table ``t``, the comparisons (one Holm family), :func:`~.tables.cell_statistics`' and
+    :func:`~.tables.improvement`'s."""
+    extra = t.attrs.get("group_by", [])
     runs = run_table(df)
     done = int((runs["status"] == "complete").sum())
     shown = _groups(t, extra)
@@ -170,18 +160,17 @@ def summary_markdown(s: Summary, df: pd.DataFrame, dirs: Sequence[str]) -> str:
         + (f" {ref.note}" if ref else ""), "", *md_table(shown),
     ]  # fmt: skip
     n_tests = sum(
-        int(np.isfinite(c.table.get("p_value", pd.Series(dtype=float))).sum())
-        for c in s.comparisons
+        int(np.isfinite(c.table.get("p_value", pd.Series(dtype=float))).sum()) for c in comparisons
     )
-    for c in s.comparisons:
+    for c in comparisons:
         lines += c.lines(n_tests) if not c.table.empty else []
-    if s.cells is not None and not s.cells.empty:
-        lines += ["", "## Mean and IQM per cell", "", f"Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds (rliable's stratified bootstrap with one task, i.e. the plain bootstrap; {_reps(s.cells)}; `-` with one seed). IQM = interquartile mean, `scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. The mean's CI here is rliable's (other resamples than the first table's scipy CI, so its ends can differ slightly).", ""]  # fmt: skip
-        lines += md_table(_cells(s.cells, extra))
-    if s.improvement is not None and not s.improvement.empty:
-        lines += ["", "## Probability of improvement", "", f"P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, 0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds resampled independently, rliable; {_reps(s.improvement)}; `-` unless both have 2 seeds; with 4 seeds a side the CI is wide).", ""]  # fmt: skip
-        poi = _pairs(s.improvement, ["env", "buffer"])
-        lines += md_table(poi.assign(env=poi["env"].map(env_label)))
+    if not cells.empty:
+        lines += ["", "## Mean and IQM per cell", "", f"Over the complete seeds of each cell, with 95% percentile bootstrap CIs over seeds (rliable's stratified bootstrap with one task, i.e. the plain bootstrap; {_reps(cells)}; `-` with one seed). IQM = interquartile mean, `scipy.stats.trim_mean(x, 0.25)`: with 4 seeds the mean of the middle 2. The mean's CI here is rliable's (other resamples than the first table's scipy CI, so its ends can differ slightly).", ""]  # fmt: skip
+        lines += md_table(_cells(cells, extra))
+    if not poi.empty:
+        lines += ["", "## Probability of improvement", "", f"P(X > Y) = P(a seed of X ends above a seed of Y) + 0.5 P(tie), counted over all seed pairs of the cell (Agarwal et al. 2021; 1 = every X seed above every Y seed, 0.5 = no difference), with its 95% percentile bootstrap CI (each side's seeds resampled independently, rliable; {_reps(poi)}; `-` unless both have 2 seeds; with 4 seeds a side the CI is wide).", ""]  # fmt: skip
+        shown = _pairs(poi, ["env", "buffer"])
+        lines += md_table(shown.assign(env=shown["env"].map(env_label)))
     lines += ["", "## Incomplete / failed runs (excluded from the statistics and figures)", ""]
     bad = runs[runs["status"] != "complete"]
     if bad.empty:

@@ -99,9 +99,9 @@ def _comparison(x: np.ndarray, y: np.ndarray, **keys) -> dict:
     return keys | out | {"p_improvement": pi, "verdict": verdict(lo, hi), "p_value": p}
 
 
-def versus(df: pd.DataFrame, algo: str, baseline: str, *, between: str = "algo") -> pd.DataFrame:
-    """``algo`` against ``baseline`` per env x buffer and metric (final, auc): the seed counts,
-    the means, the difference with its 95% bootstrap CI and p-value
+def versus(df: pd.DataFrame, algo: str, baseline=None, *, between: str = "algo") -> pd.DataFrame:
+    """``algo`` against ``baseline`` (None: each other algorithm) per env x buffer and metric:
+    the seed counts, the means, the difference with its 95% bootstrap CI and p-value
     (:func:`~.stats.difference_test`), P(improvement) and the verdict; cells lacking either
     side are left out. ``between="buffer"``: two buffers, compared per env x algorithm (the
     ``buffer`` column then holds the algorithm). Refused where an ablation key varies in a
@@ -113,29 +113,14 @@ def versus(df: pd.DataFrame, algo: str, baseline: str, *, between: str = "algo")
             f"versus() pools a cell's seeds, but {', '.join(swept)} vary inside "
             "a cell (an ablation); select one setting of it first"
         )
-    within, runs, rows = "buffer" if between == "algo" else "algo", complete_runs(df), []
-    cells = runs[["env", within]].drop_duplicates().itertuples(index=False)
-    for env, w in sorted(cells, key=lambda c: tuple(map(order_key, c))):
-        cell = runs[(runs["env"] == env) & (runs[within] == w)]
-        ours, base = cell[cell[between] == algo], cell[cell[between] == baseline]
-        for m in METRICS if len(ours) and len(base) else ():
-            keys = {"env": env, "buffer": w, "metric": m, "algo": algo, "baseline": baseline}
-            rows.append(_comparison(ours[m].to_numpy(float), base[m].to_numpy(float), **keys))
-    return pd.DataFrame(rows, columns=list(VERSUS_COLUMNS))
+    if between == "buffer":
+        df = df.rename(columns={"algo": "buffer", "buffer": "algo"})
+    return settings_versus(df, algo, [], baseline)[list(VERSUS_COLUMNS)]
 
 
 def versus_all(df: pd.DataFrame, algo: str) -> pd.DataFrame:
-    """:func:`versus` of ``algo`` against each other algorithm of the runs, by env, buffer and
-    baseline; empty for an ablation."""
-    if swept_keys(df):
-        return pd.DataFrame()
-    others = sorted(set(df["algo"].dropna()) - {algo}, key=order_key)
-    found = [t for t in (versus(df, algo, b) for b in others) if not t.empty]
-    if not found:
-        return pd.DataFrame()
-    t = pd.concat(found, ignore_index=True)
-    order = [tuple(map(order_key, r)) for r in t[["env", "buffer", "baseline"]].values]
-    return t.iloc[sorted(range(len(t)), key=order.__getitem__)].reset_index(drop=True)
+    """:func:`versus` of ``algo`` against each other algorithm; empty for an ablation."""
+    return pd.DataFrame() if swept_keys(df) else versus(df, algo)
 
 
 def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
@@ -229,13 +214,13 @@ def improvement(df, algo: str, group_by=None, reps: int = DEFAULT_REPS) -> pd.Da
     return _improvement(complete_runs(df, extra), algo, extra, reps, across_envs=False)
 
 
-def settings_versus(df: pd.DataFrame, algo: str, group_by=None) -> pd.DataFrame:
+def settings_versus(df: pd.DataFrame, algo: str, group_by=None, baseline=None) -> pd.DataFrame:
     """An ablation's comparisons: per env x buffer, ``algo`` at each swept setting against each
-    other group of the cell (the pairs of :func:`improvement`), as :func:`versus` rows with
-    ``algo_setting`` and ``baseline_setting``."""
+    other group of the cell (the pairs of :func:`improvement`; ``baseline``: only that
+    algorithm's), as :func:`versus` rows with ``algo_setting`` and ``baseline_setting``."""
     extra, rows = resolve_group_by(df, group_by), []
     for (env, buf), pair, xa, xb in _paired(complete_runs(df, extra), algo, extra):
-        for m in METRICS:
+        for m in METRICS if baseline in (None, pair["baseline"]) else ():
             keys = {"env": env, "buffer": buf, "metric": m, "algo": pair["algo"]}
             row = _comparison(xa[m].to_numpy(float), xb[m].to_numpy(float), **keys)
             rows.append(row | {"baseline": pair["baseline"]} | pair)
