@@ -40,7 +40,7 @@ import yaml
 
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report import catalog
-from torchrl_dqbs.train.report.cli import versus_rounding
+from torchrl_dqbs.train.report.cli import VERSUS_DECIMALS
 from torchrl_dqbs.train.report.markdown import fmt_ci, fmt_p, holm_note, md_table
 from torchrl_dqbs.train.report.runs import CELL_KEYS, algo_label, env_label, fmt_value
 
@@ -403,7 +403,7 @@ def write_verdicts(families_yaml: Path = RESULTS / "verdicts" / "families.yaml")
     table = family_verdicts(families)
     replication = replication_verdicts(families, table)
     out = families_yaml.parent
-    table.round(versus_rounding()).to_csv(out / "verdicts.csv", index=False)
+    table.round(VERSUS_DECIMALS).to_csv(out / "verdicts.csv", index=False)
     (out / "verdicts.md").write_text(verdicts_markdown(table, families, replication))
     if not replication.empty:
         cols = [

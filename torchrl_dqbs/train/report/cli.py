@@ -26,10 +26,10 @@ from .runs import CELL_KEYS, ReportError, group_key, load_runs, run_table
 _KEEP = ("buffer.alpha", "buffer.beta", "lr")  # config values, written as they are
 
 
-def versus_rounding() -> dict[str, int]:
-    """The decimals of a comparison table's CSV columns."""
-    means = ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement")
-    return {c: 2 for c in means} | {"p_value": 4, "p_holm": 4}
+#: The decimals of a comparison table's CSV columns.
+VERSUS_DECIMALS = dict.fromkeys(
+    ("algo_mean", "baseline_mean", "difference", "ci_low", "ci_high", "p_improvement"), 2
+) | {"p_value": 4, "p_holm": 4}
 
 
 def write_report(
@@ -88,7 +88,7 @@ def write_report(
     for c, table in zip(sections, tables.with_holm(*(c.table for c in sections))):
         c.table = table
         if not table.empty:
-            write(c.name, table, versus_rounding())
+            write(c.name, table, VERSUS_DECIMALS)
     cells = tables.cell_statistics(df, extra, reps=reps)
     poi = tables.improvement(df, algo, extra, reps=reps)
     cells.attrs["reps"] = poi.attrs["reps"] = reps
@@ -180,7 +180,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     print(f"report: wrote {', '.join(written)} to {written['summary.md'].parent}")
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

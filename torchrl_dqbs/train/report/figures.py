@@ -37,22 +37,18 @@ def _label(gkey: tuple, extra: Sequence[str], n: int) -> str:
     return f"{' '.join(parts)} (n={n})"
 
 
-def _palette(gkeys: Sequence[tuple], labels: Sequence[str], extra: Sequence[str]) -> dict:
-    """Label -> colour: each algorithm's ``colour`` (``conf/algo/``) without swept keys; with
-    them a sequential map over the settings, one map per algorithm."""
+def _palette(labels: dict[tuple, str], extra: Sequence[str]) -> dict:
+    """Label -> colour, from group -> label: each algorithm's ``colour`` (``conf/algo/``)
+    without swept keys; with them a sequential map over the settings, one per algorithm."""
     import seaborn as sns
 
-    algos = sorted({g[2] for g in gkeys}, key=order_key)
     if not extra:
-        spare = iter(sns.color_palette("tab10", len(gkeys)))
-        known = catalog.algos()
-        return {
-            lab: getattr(known.get(g[2]), "colour", None) or next(spare)
-            for g, lab in zip(gkeys, labels)
-        }
-    out = {}
+        spare = iter(sns.color_palette("tab10", len(labels)))
+        known = lambda a: getattr(catalog.algos().get(a), "colour", None)  # noqa: E731
+        return {lab: known(g[2]) or next(spare) for g, lab in labels.items()}
+    out, algos = {}, sorted({g[2] for g in labels}, key=order_key)
     for a, cmap in zip(algos, ["viridis", "plasma", "cividis", "magma"] * len(algos)):
-        mine = [lab for g, lab in zip(gkeys, labels) if g[2] == a]
+        mine = [lab for g, lab in labels.items() if g[2] == a]
         out |= dict(zip(mine, sns.color_palette(cmap, len(mine) + 1)))
     return out
 
@@ -61,9 +57,9 @@ def _curves(df: pd.DataFrame, extra: Sequence[str]):
     """The complete runs' evaluations in budget, each labelled with its group, the groups'
     labels in order and their palette."""
     d = with_groups(in_budget(df), extra)
-    lines = {g: _label(g, extra, x["run_dir"].nunique()) for g, x in groups(d)}
-    d["line"] = d["_gkey"].map(lines)
-    return d, list(lines.values()), _palette(list(lines), list(lines.values()), extra)
+    labels = {g: _label(g, extra, x["run_dir"].nunique()) for g, x in groups(d)}
+    d["line"] = d["_gkey"].map(labels)
+    return d, list(labels.values()), _palette(labels, extra)
 
 
 def _ylabel(df: pd.DataFrame) -> str:
@@ -132,7 +128,7 @@ def plot_performance_profile(
     for c, buf in enumerate(bufs):
         here = runs[runs["buffer"] == buf]
         for r, metric in enumerate(METRICS):
-            profiles, cis, colours = {}, {}, {}
+            profiles, cis, labels = {}, {}, {}
             for g, members in groups(here, "_xkey"):
                 mine = envs_of(members)
                 m, _, _ = score_matrix(members, f"{metric}_norm", mine)
@@ -143,8 +139,8 @@ def plot_performance_profile(
                 profiles[label] = prof[label]
                 if np.isfinite(ci[label]).all():
                     cis[label] = ci[label]
-                colours[label] = g
-            palette = _palette(list(colours.values()), list(colours), extra)
+                labels[g] = label
+            palette = _palette(labels, extra)
             ax = plot_utils.plot_performance_profiles(
                 profiles, taus, cis, ax=axes[r][c], colors=palette,
                 xlabel="normalized score tau (0 = random policy, 1 = best)",

@@ -37,7 +37,7 @@ def _scipy_bootstrap(samples, statistic, confidence, seed, n_resamples):
 
 def bootstrap_ci(values, confidence: float = 0.95, seed: int = 0, n_resamples: int = 9999):
     """Percentile-bootstrap CI ``(low, high)`` of the mean of the finite ``values``; NaN with
-    fewer than 2 (a CI is never invented from one seed)."""
+    fewer than 2."""
     x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
     if x.size < 2 or np.all(x == x[0]):
         return (math.nan, math.nan) if x.size < 2 else (float(x[0]), float(x[0]))
@@ -47,9 +47,8 @@ def bootstrap_ci(values, confidence: float = 0.95, seed: int = 0, n_resamples: i
 
 def difference_test(a, b, confidence: float = 0.95, seed: int = 0, n_resamples: int = 9999):
     """``(ci_low, ci_high, p)``: the percentile-bootstrap CI of ``mean(a) - mean(b)`` (each
-    side resampled independently) and the p-value of "the means are equal" from the same
-    resamples (:func:`bootstrap_p_value`). Two constant samples: their difference, and p = 0,
-    or 1 if equal; NaN unless both have 2 values."""
+    side resampled independently) and the p-value of the same resamples
+    (:func:`bootstrap_p_value`); NaN unless both have 2 values."""
     x, y = (np.asarray(v, dtype=float) for v in (a, b))
     if x.size < 2 or y.size < 2:
         return math.nan, math.nan, math.nan
@@ -63,9 +62,8 @@ def difference_test(a, b, confidence: float = 0.95, seed: int = 0, n_resamples: 
 
 
 def bootstrap_p_value(distribution) -> float:
-    """Two-sided p-value of "the statistic is 0" from its bootstrap distribution: twice the
-    share of resamples on the far side of 0 (0 counts on both), at most 1; NaN if empty. So
-    p < 1 - c only where the level-c percentile CI of the same resamples excludes 0."""
+    """Two-sided p of "the statistic is 0": twice the share of resamples on the far side of 0
+    (0 counts on both), at most 1; p < 1 - c only where the level-c percentile CI excludes 0."""
     d = np.asarray(distribution, dtype=float).ravel()
     return float(min(1.0, 2 * min(np.mean(d <= 0), np.mean(d >= 0)))) if d.size else math.nan
 
@@ -87,8 +85,7 @@ def mean(scores) -> float:
 
 
 def iqm(scores) -> float:
-    """Interquartile mean over runs and tasks, ``rliable.metrics.aggregate_iqm``'s number
-    (``floor(n / 4)`` values cut from each end) without scipy's per-call cost."""
+    """``rliable.metrics.aggregate_iqm`` without scipy's per-call cost."""
     a = np.sort(np.asarray(scores, dtype=float), axis=None)
     cut = int(0.25 * a.size)
     return float(a[cut : a.size - cut].mean())
@@ -100,8 +97,8 @@ def optimality_gap(scores, gamma: float = 1.0) -> float:
 
 
 def probability_of_improvement(x, y) -> float:
-    """P(X > Y) + 0.5 P(X = Y) over all pairs of a run of X and a run of Y on a task, averaged
-    over tasks: ``rliable.metrics.probability_of_improvement``'s number, counted directly."""
+    """P(X > Y) + 0.5 P(X = Y) over run pairs, averaged over tasks: the number of
+    ``rliable.metrics.probability_of_improvement``, counted directly (faster)."""
     diff = _as_matrix(x)[:, None, :] - _as_matrix(y)[None, :, :]  # (runs_x, runs_y, tasks)
     return float(((diff > 0) + 0.5 * (diff == 0)).mean(axis=(0, 1)).mean())
 
@@ -122,9 +119,8 @@ def _seeded(seed: int):
 
 
 def interval_estimates(scores, funcs=None, reps: int = 2000, seed: int = 0, confidence=0.95):
-    """``{name: (point, ci_low, ci_high)}`` of each statistic of ``funcs`` (default mean and
-    IQM) of ``scores`` ``(runs, tasks)`` (1-D: one task), with rliable's percentile stratified
-    bootstrap CI (runs resampled within each task); NaN CIs with fewer than 2 runs."""
+    """``{name: (point, ci_low, ci_high)}`` of each of ``funcs`` (default mean and IQM) of
+    ``scores`` ``(runs, tasks)`` (1-D: one task), with rliable's stratified bootstrap CI."""
     from rliable import library as rly
 
     funcs = funcs or {"mean": mean, "iqm": iqm}
@@ -144,8 +140,7 @@ def interval_estimates(scores, funcs=None, reps: int = 2000, seed: int = 0, conf
 
 
 def probability_of_improvement_ci(x, y, reps: int = 2000, seed: int = 0, confidence=0.95):
-    """(P(X > Y), ci_low, ci_high), X's and Y's runs resampled independently within each task
-    (rliable's ``StratifiedIndependentBootstrap``); NaN CI unless both sides have 2 runs."""
+    """(P(X > Y), ci_low, ci_high), X's and Y's runs resampled independently within tasks."""
     from rliable import library as rly
 
     x, y = _as_matrix(x), _as_matrix(y)
@@ -163,8 +158,8 @@ def probability_of_improvement_ci(x, y, reps: int = 2000, seed: int = 0, confide
 
 
 def performance_profile(score_dict, taus, reps: int = 2000, seed: int = 0):
-    """``(profiles, cis)``: per key the fraction of its runs (over all tasks) above each tau,
-    and its 95% CI ``(2, len(taus))`` (rliable's stratified bootstrap; NaN for one run)."""
+    """``(profiles, cis)``: per key the fraction of its runs above each tau, and its 95% CI
+    ``(2, len(taus))`` (rliable's stratified bootstrap; NaN for one run)."""
     from rliable import library as rly
 
     def fractions(scores, taus) -> np.ndarray:  # rliable's, vectorized over the taus
@@ -185,8 +180,7 @@ def performance_profile(score_dict, taus, reps: int = 2000, seed: int = 0):
 
 
 def normalize(returns, random_return: float, best_return: float) -> np.ndarray:
-    """``(returns - random) / (best - random)``: 0 = a random policy, 1 = the best reachable;
-    ``ValueError`` unless ``best > random``."""
+    """``(returns - random) / (best - random)``; ``ValueError`` unless ``best > random``."""
     if not best_return > random_return:
         raise ValueError(
             f"best return {best_return} is not above the random policy's {random_return}"

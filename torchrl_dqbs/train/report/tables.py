@@ -1,6 +1,5 @@
-"""The report's tables on loaded runs, as DataFrames: per-group summaries, one algorithm against
-another, the rliable statistics and the normalized aggregates across envs (every estimator is
-:mod:`~torchrl_dqbs.train.report.stats`'s)."""
+"""The report's tables as DataFrames: per-group summaries, comparisons, the rliable statistics
+and the normalized aggregates across envs (every estimator is :mod:`.stats`'s)."""
 
 from __future__ import annotations
 
@@ -36,8 +35,7 @@ _POI = ("n_algo", "n_baseline", "p_improvement", "ci_low", "ci_high")
 
 
 def with_groups(runs: pd.DataFrame, extra=()) -> pd.DataFrame:
-    """``runs`` (with env, buffer and algo) and their group ``_gkey``: (env, buffer, algo,
-    *``extra`` values)."""
+    """``runs`` with env, buffer and algo, and their group ``_gkey`` (those and ``extra``)."""
     runs = runs.dropna(subset=list(CELL_KEYS)).copy()
     rows = runs[[*CELL_KEYS, *extra]].itertuples(index=False)
     runs["_gkey"] = [tuple(map(hashable, r)) for r in rows]
@@ -60,9 +58,9 @@ def envs_of(runs: pd.DataFrame) -> list:
 
 
 def summarize(df: pd.DataFrame, group_by=None) -> pd.DataFrame:
-    """One row per group (env, buffer, algo, the swept keys or ``group_by``): n_seeds (complete
-    runs), seeds, n_not_complete, and the final smoothed return and AUC: mean, sample std and
-    95% bootstrap CI (:func:`~.stats.bootstrap_ci`). ``attrs['group_by']``: the extra keys."""
+    """Per group (env, buffer, algo, the swept keys or ``group_by``, in ``attrs['group_by']``):
+    the complete seeds, the others' count, and the final return's and AUC's mean, sample std
+    and 95% bootstrap CI (:func:`~.stats.bootstrap_ci`)."""
     extra = resolve_group_by(df, group_by)
     keys, rows = [*CELL_KEYS, *extra], []
     for gkey, members in groups(with_groups(run_table(df), extra)):
@@ -83,8 +81,8 @@ def summarize(df: pd.DataFrame, group_by=None) -> pd.DataFrame:
 
 
 def verdict(ci_low: float, ci_high: float) -> str:
-    """``better`` / ``worse`` where the 95% CI of a difference lies above / below 0, else
-    ``not separated`` (``-`` without a CI)."""
+    """``better`` / ``worse`` / ``not separated``: the 95% CI of a difference above, below or
+    around 0 (``-`` without a CI)."""
     if not (np.isfinite(ci_low) and np.isfinite(ci_high)):
         return "-"
     return "better" if ci_low > 0 else "worse" if ci_high < 0 else "not separated"
@@ -100,12 +98,10 @@ def _comparison(x: np.ndarray, y: np.ndarray, **keys) -> dict:
 
 
 def versus(df: pd.DataFrame, algo: str, baseline=None, *, between: str = "algo") -> pd.DataFrame:
-    """``algo`` against ``baseline`` (None: each other algorithm) per env x buffer and metric:
-    the seed counts, the means, the difference with its 95% bootstrap CI and p-value
-    (:func:`~.stats.difference_test`), P(improvement) and the verdict; cells lacking either
-    side are left out. ``between="buffer"``: two buffers, compared per env x algorithm (the
-    ``buffer`` column then holds the algorithm). Refused where an ablation key varies in a
-    cell: its seeds would not be one sample."""
+    """``algo`` against ``baseline`` (None: each other algorithm) per env x buffer and metric
+    (:func:`settings_versus`' rows); ``between="buffer"``: two buffers, per env x algorithm
+    (the ``buffer`` column then holds the algorithm). Refused for an ablation: its cells'
+    seeds are not one sample."""
     if between not in ("algo", "buffer"):
         raise ValueError(f"between={between!r} is invalid: 'algo' or 'buffer'.")
     if swept := swept_keys(df):
@@ -124,9 +120,8 @@ def versus_all(df: pd.DataFrame, algo: str) -> pd.DataFrame:
 
 
 def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
-    """The frames (each with ``p_value`` and ``verdict``) as ONE family, Holm-corrected
-    (:func:`~.stats.holm`): each gains ``p_holm`` and ``verdict_holm``, its ``verdict`` where
-    ``p_holm < alpha``, else ``not separated`` (``-`` without a p-value)."""
+    """The frames as ONE family, Holm-corrected: each gains ``p_holm`` and ``verdict_holm``
+    (its ``verdict`` where ``p_holm < alpha``, else ``not separated``; ``-`` without a p)."""
     raw = [q for f in frames if len(f) for q in f["p_value"].to_numpy(float)]
     adjusted, out, start = stats.holm(raw), [], 0
     for frame in frames:
@@ -153,8 +148,8 @@ def _interval_row(keys: dict, matrix, funcs=None, reps: int = DEFAULT_REPS) -> d
 
 
 def cell_statistics(df: pd.DataFrame, group_by=None, reps: int = DEFAULT_REPS) -> pd.DataFrame:
-    """Per group and metric: n_seeds, the mean and IQM of the complete seeds with their 95%
-    percentile bootstrap CIs (:func:`~.stats.interval_estimates`; NaN for one seed)."""
+    """Per group and metric: the mean and IQM of the complete seeds with their 95% bootstrap
+    CIs (:func:`~.stats.interval_estimates`)."""
     extra = resolve_group_by(df, group_by)
     keys, rows = [*CELL_KEYS, *extra], []
     for gkey, members in groups(complete_runs(df, extra)):
@@ -170,13 +165,12 @@ def _setting(gkey: tuple, extra) -> str:
     return " ".join(f"{k}={fmt_value(v)}" for k, v in zip(extra, gkey[len(CELL_KEYS) :]))
 
 
-def _paired(runs: pd.DataFrame, algo: str, extra, across_envs: bool = False):
-    """Per env x buffer cell (``across_envs``: per buffer, a group's runs in every env), each
+def _paired(runs: pd.DataFrame, algo: str, extra, column: str = "_gkey"):
+    """Per env x buffer cell (of ``column``'s groups: ``_xkey``, per buffer across envs), each
     pair (A, B) of its groups with A ``algo`` at any setting and B any other group (two
     settings of ``algo`` once, in order): ``(cell, keys of the pair, runs of A, runs of B)``."""
-    runs = runs.assign(_pkey=[(None, *g[1:]) if across_envs else g for g in runs["_gkey"]])
-    for cell in sorted({g[:2] for g in runs["_pkey"]}, key=lambda c: group_key((*c, None))):
-        here = groups(runs[[g[:2] == cell for g in runs["_pkey"]]], "_pkey")
+    for cell in sorted({g[:2] for g in runs[column]}, key=lambda c: group_key((*c, None))):
+        here = groups(runs[[g[:2] == cell for g in runs[column]]], column)
         for i, (a, xa) in enumerate(here):
             for j, (b, xb) in enumerate(here):
                 if a[2] == algo and b != a and not (b[2] == algo and j < i):
@@ -185,11 +179,10 @@ def _paired(runs: pd.DataFrame, algo: str, extra, across_envs: bool = False):
 
 
 def _improvement(runs, algo: str, extra, reps: int, across_envs: bool) -> pd.DataFrame:
-    """P(A > B) + 0.5 P(tie) over seed pairs of each pair of :func:`_paired`, with its 95%
-    bootstrap CI (:func:`~.stats.probability_of_improvement_ci`; across envs: averaged over
-    the envs both ran, on the first n seeds of each, :func:`score_matrix`)."""
+    """P(A > B) of each pair of :func:`_paired` with its 95% bootstrap CI (across envs:
+    averaged over the envs both ran, on the first n seeds of each, :func:`score_matrix`)."""
     rows = []
-    for (env, buf), pair, xa, xb in _paired(runs, algo, extra, across_envs):
+    for (env, buf), pair, xa, xb in _paired(runs, algo, extra, "_xkey" if across_envs else "_gkey"):
         envs = [e for e in envs_of(xa) if e in set(xb["env"])]
         for m in METRICS if envs else ():
             if across_envs:
@@ -207,17 +200,17 @@ def _improvement(runs, algo: str, extra, reps: int, across_envs: bool) -> pd.Dat
 
 
 def improvement(df, algo: str, group_by=None, reps: int = DEFAULT_REPS) -> pd.DataFrame:
-    """Per env x buffer and metric: P(a seed of ``algo`` (at each swept setting) ends above a
-    seed of each other group) + 0.5 P(tie), with its 95% bootstrap CI (NaN unless both sides
-    have 2 seeds)."""
+    """Per env x buffer and metric: P(a seed of ``algo`` at each setting ends above a seed of
+    each other group) + 0.5 P(tie), with its 95% bootstrap CI."""
     extra = resolve_group_by(df, group_by)
     return _improvement(complete_runs(df, extra), algo, extra, reps, across_envs=False)
 
 
 def settings_versus(df: pd.DataFrame, algo: str, group_by=None, baseline=None) -> pd.DataFrame:
-    """An ablation's comparisons: per env x buffer, ``algo`` at each swept setting against each
-    other group of the cell (the pairs of :func:`improvement`; ``baseline``: only that
-    algorithm's), as :func:`versus` rows with ``algo_setting`` and ``baseline_setting``."""
+    """Per env x buffer and metric, ``algo`` at each swept setting against each other group of
+    the cell (``baseline``: of that algorithm): the seed counts, the means, the difference with
+    its 95% bootstrap CI and p-value (:func:`~.stats.difference_test`), P(improvement), the
+    verdict, ``algo_setting`` and ``baseline_setting``."""
     extra, rows = resolve_group_by(df, group_by), []
     for (env, buf), pair, xa, xb in _paired(complete_runs(df, extra), algo, extra):
         for m in METRICS if baseline in (None, pair["baseline"]) else ():
@@ -228,10 +221,9 @@ def settings_versus(df: pd.DataFrame, algo: str, group_by=None, baseline=None) -
 
 
 def normalization(df: pd.DataFrame, best=None) -> pd.DataFrame:
-    """Per env of the complete runs: the random policy's measured return (``random_return`` of
-    ``conf/env/<env>.yaml``) and the best reachable return with its source: ``best`` (e.g.
-    ``--best``), else the env's exact ``best_return``, else the best final return of its
-    complete runs in these data. ``usable``: a random return exists and best > random."""
+    """Per env: the random policy's measured return (``conf/env/<env>.yaml``) and the best
+    reachable one: ``best``'s, else the env's exact ``best_return``, else the best final
+    return in these data; ``usable``: a random return exists and best > random."""
     best, rows, runs = dict(best or {}), [], complete_runs(df)
     for env in envs_of(runs):
         finals = runs.loc[runs["env"] == env, "final"].to_numpy(float)
@@ -250,9 +242,8 @@ def normalization(df: pd.DataFrame, best=None) -> pd.DataFrame:
 
 
 def normalized_runs(df: pd.DataFrame, group_by=None, best=None) -> pd.DataFrame:
-    """The complete runs of the usable envs (:func:`normalization`) with ``final_norm`` and
-    ``auc_norm``: (return - random) / (best - random); their groups ``_xkey`` across envs:
-    (None, buffer, algo, *swept values)."""
+    """The complete runs of the usable envs with ``final_norm`` and ``auc_norm``, and their
+    groups across envs ``_xkey``: (None, buffer, algo, *swept values)."""
     extra = resolve_group_by(df, group_by)
     norm = normalization(df, best).set_index("env")
     runs = complete_runs(df, extra)
@@ -278,9 +269,8 @@ def score_matrix(members: pd.DataFrame, column: str, envs):
 
 
 def aggregate(df: pd.DataFrame, group_by=None, best=None, reps: int = DEFAULT_REPS):
-    """Across envs, per buffer x algo (x swept keys) and metric, on normalized scores
-    (:func:`normalized_runs`): mean, IQM and optimality gap with their 95% stratified bootstrap
-    CIs (runs resampled within each env; ``n_runs`` seeds per env, :func:`score_matrix`)."""
+    """Across envs, per group and metric, on normalized scores: mean, IQM and optimality gap
+    with their 95% stratified bootstrap CIs (``n_runs`` seeds per env, :func:`score_matrix`)."""
     runs = normalized_runs(df, group_by, best)
     extra, rows = runs.attrs["group_by"], []
     funcs = {"mean": stats.mean, "iqm": stats.iqm, "optimality_gap": stats.optimality_gap}
@@ -299,7 +289,6 @@ def aggregate(df: pd.DataFrame, group_by=None, best=None, reps: int = DEFAULT_RE
 
 
 def aggregate_improvement(df, algo: str, group_by=None, reps: int = DEFAULT_REPS, best=None):
-    """Across envs, per buffer and metric: P(``algo`` > each other group) averaged over the
-    envs both ran, with its 95% stratified independent bootstrap CI."""
+    """:func:`improvement` across envs, averaged over the envs both ran."""
     runs = normalized_runs(df, group_by, best)
     return _improvement(runs, algo, runs.attrs["group_by"], reps, across_envs=True)
