@@ -160,7 +160,8 @@ def summary_markdown(df, dirs, t, comparisons, cells, poi, ref: Reference | None
         + (f" {ref.note}" if ref else ""), "", *md_table(shown),
     ]  # fmt: skip
     n_tests = sum(
-        int(np.isfinite(c.table.get("p_value", pd.Series(dtype=float))).sum()) for c in comparisons
+        int(np.isfinite(c.table.get("p_value", pd.Series()).astype(float)).sum())
+        for c in comparisons
     )
     for c in comparisons:
         lines += c.lines(n_tests) if not c.table.empty else []

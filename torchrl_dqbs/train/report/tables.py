@@ -115,8 +115,10 @@ def versus(df: pd.DataFrame, algo: str, baseline=None, *, between: str = "algo")
 
 
 def versus_all(df: pd.DataFrame, algo: str) -> pd.DataFrame:
-    """:func:`versus` of ``algo`` against each other algorithm; empty for an ablation."""
-    return pd.DataFrame() if swept_keys(df) else versus(df, algo)
+    """:func:`versus` of ``algo`` against each other algorithm; empty, without columns, where
+    there is none or for an ablation."""
+    t = pd.DataFrame() if swept_keys(df) else versus(df, algo)
+    return t if len(t) else pd.DataFrame()
 
 
 def with_holm(*frames: pd.DataFrame, alpha: float = 0.05) -> list[pd.DataFrame]:
