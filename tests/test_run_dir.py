@@ -201,6 +201,42 @@ def test_a_full_disk_exits_4_with_a_failed_file(tmp_path):
     assert not (tmp_path / "checkpoint").exists()  # no partial checkpoint is left to resume
 
 
+# The trainer's CLI on a disk that is full from its first write on: every file opened for
+# writing in the run directory is created (a full disk still has inodes), then writes to
+# /dev/full, which fails every write with ENOSPC, as a full disk does.
+_FULL_DISK = """
+import os, sys
+run_dir, real_open = sys.argv[1], os.open
+
+def open_on_a_full_disk(path, flags, mode=0o777, *, dir_fd=None):
+    fd = real_open(path, flags, mode, dir_fd=dir_fd)
+    if flags & os.O_WRONLY and os.fspath(path).startswith(run_dir):
+        full = real_open("/dev/full", os.O_WRONLY)
+        os.dup2(full, fd)
+        os.close(full)
+    return fd
+
+os.open = open_on_a_full_disk
+from torchrl_dqbs.train.cli import cli
+
+sys.argv = ["train.py", *sys.argv[2:], f"hydra.run.dir={run_dir}"]
+cli()
+"""
+
+
+def test_a_full_disk_leaves_no_empty_failed_file_and_says_where_in_one_line(tmp_path):
+    run_dir = tmp_path / "run"
+    command = [sys.executable, "-c", _FULL_DISK, str(run_dir), *FAST]
+    result = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode == 4, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: No space left on device: {run_dir / 'provenance.json.tmp'}"
+    )
+    # FAILED is written whole or not at all; no file the trainer began is left behind
+    assert sorted(p.name for p in run_dir.iterdir()) == [".hydra", ".lock", "train.log"]
+
+
 def scalar_steps(run_dir: Path, name: str) -> list[int]:
     lines = (run_dir / "train" / "scalars" / f"{name}.csv").read_text().splitlines()
     return [int(line.split(",")[0]) for line in lines]

@@ -17,7 +17,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from torchrl_dqbs.train.loop import Diverged, Stopped, train, train_lanes
-from torchrl_dqbs.train.rundir import CheckpointWriteError, write_file
+from torchrl_dqbs.train.rundir import CheckpointWriteError, replace_file
 from torchrl_dqbs.train.schema import ConfigError, check, config_error, lane_seeds
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError, 128 + signal for Stopped
@@ -43,8 +43,7 @@ def main(cfg: DictConfig) -> float:
         sys.exit(128 + err.signum)
     except ConfigError as err:
         if multirun:  # a sweep fails this job only; the launcher goes on with the others
-            with contextlib.suppress(OSError):  # e.g. FAILED is a link: never written through
-                write_file(failed, f"ConfigError: {err}\n")
+            write_failed(failed, f"ConfigError: {err}\n")
             raise
         print(f"error: {err}", file=sys.stderr)  # nothing was started: the directory is untouched
         sys.exit(2)
@@ -57,13 +56,20 @@ def main(cfg: DictConfig) -> float:
             )
         elif isinstance(err, OSError):
             message = f"{err.strerror or err}: {err.filename or run_dir}"
-        with contextlib.suppress(OSError):
-            write_file(failed, f"{type(err).__name__}: {message}\n")
+        write_failed(failed, f"{type(err).__name__}: {message}\n")
         code = next((c for kind, c in EXIT_CODES.items() if isinstance(err, kind)), None)
         if code is None or multirun:
             raise
         print(f"error: {message}", file=sys.stderr)
         sys.exit(code)
+
+
+def write_failed(failed: Path, text: str) -> None:
+    """``FAILED`` written whole or not at all (a full disk leaves none, never an empty one),
+    and never in place of a link planted there."""
+    if not os.path.islink(failed):
+        with contextlib.suppress(OSError):
+            replace_file(failed, text)
 
 
 def cli() -> None:

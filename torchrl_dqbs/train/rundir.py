@@ -110,19 +110,29 @@ def refuse_links(run_dir: Path) -> None:
 
 def write_file(path: Path, text: str, *, append: bool = False) -> None:
     """Writes (or appends) ``text`` to ``path`` and fsyncs it, never through a link
-    (``O_NOFOLLOW``): every file of the run directory that the trainer writes is written so."""
+    (``O_NOFOLLOW``): every file of the run directory that the trainer writes is written so.
+    A failed write (a full disk) raises its OSError with ``path`` as the filename."""
     mode = os.O_APPEND if append else os.O_TRUNC
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | mode, 0o644)
-    with os.fdopen(fd, "w", newline="") as file:
-        file.write(text)
-        file.flush()
-        os.fsync(file.fileno())
+    try:
+        with os.fdopen(fd, "w", newline="") as file:
+            file.write(text)
+            file.flush()
+            os.fsync(file.fileno())
+    except OSError as err:  # a write's error names no file
+        raise OSError(err.errno, err.strerror, str(path)) from None
 
 
 def replace_file(path: Path, text: str) -> None:
-    """Writes ``path`` whole: ``<path>.tmp``, fsynced, renamed over it."""
+    """Writes ``path`` whole or not at all: ``<path>.tmp``, fsynced, renamed over it; removed
+    where it could not be written."""
     tmp = path.with_name(path.name + ".tmp")
-    write_file(tmp, text)
+    try:
+        write_file(tmp, text)
+    except OSError:
+        if not os.path.islink(tmp):  # a planted link is left to refuse_links to name
+            tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
 
 
