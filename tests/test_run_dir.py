@@ -88,6 +88,41 @@ def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_pa
         assert not marker.exists(), name
 
 
+@pytest.mark.parametrize("component", ["learner", "buffer"])
+def test_a_pickled_object_in_a_state_file_is_refused_in_one_clean_line(
+    component, tmp_path, monkeypatch
+):
+    """Naming the file and why; not torch's advice to load it anyway, nor its ANSI codes."""
+    fit, args = interrupted("single", tmp_path, monkeypatch)
+    (state,) = (tmp_path / "checkpoint" / "components").glob(f"*-{component}/state.pt")
+    torch.save({"nets": Payload(tmp_path / "ran")}, state)
+    reseal(tmp_path)
+    with pytest.raises(ConfigError) as refused:
+        fit(config(*args, "resume=auto"), tmp_path)
+    message = str(refused.value)
+    assert message == (
+        f"the checkpoint {tmp_path / 'checkpoint'} is damaged or not this trainer's "
+        f"({state.relative_to(tmp_path / 'checkpoint')} is not plain tensors and state: it "
+        "holds other pickled objects, which could run code, so it is not loaded): refusing to "
+        f"train on it; delete {tmp_path / 'checkpoint'} to start the run afresh."
+    )
+    assert message.isprintable()  # one line, no escape codes
+    assert not (tmp_path / "ran").exists()
+
+
+def test_a_planted_file_is_named_with_its_control_characters_escaped(tmp_path, monkeypatch):
+    """A file name that would clear the user's terminal, were it printed as it is."""
+    fit, args = interrupted("single", tmp_path, monkeypatch)
+    (tmp_path / "checkpoint" / "\x1b[2J\x1b[Hnotes").write_text("")
+    reseal(tmp_path)
+    with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
+        fit(config(*args, "resume=auto"), tmp_path)
+    assert "(ValueError: \\x1b[2J\\x1b[Hnotes is not a file a checkpoint holds)" in str(
+        refused.value
+    )
+    assert str(refused.value).isprintable()
+
+
 def _progress_key(run):
     run["progress"][0]["unknown"] = 1
 
@@ -136,7 +171,7 @@ def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_p
     before = {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")}
     with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
         fit(config(*args, "resume=auto"), tmp_path)
-    assert "\n" not in str(refused.value)
+    assert str(refused.value).isprintable()  # one line, no escape codes
     assert {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")} == before
 
 

@@ -31,6 +31,7 @@ import importlib.metadata
 import io
 import json
 import os
+import pickle
 import platform
 import re
 import shutil
@@ -291,8 +292,34 @@ class BufferState:
 # -- checkpoint ----------------------------------------------------------------------------
 
 
+class _PlainStatePayload(StateDictCheckpointAdapter):
+    """``state.pt``, loaded with ``weights_only=True``; one that holds any other object (a
+    pickle) is refused naming the file, not with torch's advice to load it anyway."""
+
+    def __init__(self):
+        super().__init__("torch")
+
+    def load(self, component, path: Path, **kwargs):
+        try:
+            return super().load(component, path, **kwargs)
+        except pickle.UnpicklingError:
+            raise _NotPlainState(path / self.state_torch) from None
+
+
+class _NotPlainState(ValueError):
+    def __init__(self, path: Path):
+        super().__init__(path)
+        self.path = path
+
+    def reason(self, checkpoint: Path) -> str:
+        return (
+            f"{self.path.relative_to(checkpoint)} is not plain tensors and state: it holds "
+            "other pickled objects, which could run code, so it is not loaded"
+        )
+
+
 def _components(learner, rb: TensorDictReplayBuffer, run: dict) -> Checkpoint:
-    torch_payload = StateDictCheckpointAdapter("torch")  # state.pt: loaded with weights_only
+    torch_payload = _PlainStatePayload()
     checkpoint = Checkpoint()
     checkpoint.register("learner", learner, adapter=torch_payload)
     checkpoint.register("buffer", BufferState(rb), adapter=torch_payload)
@@ -372,10 +399,14 @@ def _verify(checkpoint: Path) -> None:
 
 
 def refuse(checkpoint: Path, err: Exception) -> ConfigError:
+    if isinstance(err, CheckpointError) and isinstance(err.__cause__, _NotPlainState):
+        reason = err.__cause__.reason(checkpoint)  # not torchrl.checkpoint's wrapper's text
+    else:  # the first line, cut, its control characters escaped: it may quote a crafted file
+        reason = f"{type(err).__name__}: {(str(err).splitlines() or [''])[0][:200]}"
+        reason = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in reason)
     return ConfigError(
-        f"the checkpoint {checkpoint} is damaged or not this trainer's "
-        f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}): refusing "
-        f"to train on it; delete {checkpoint} to start the run afresh."
+        f"the checkpoint {checkpoint} is damaged or not this trainer's ({reason}): refusing to "
+        f"train on it; delete {checkpoint} to start the run afresh."
     )
 
 
