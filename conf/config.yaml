@@ -56,6 +56,9 @@ eval:
 progress: true    # tqdm bar over episodes
 
 hydra:
+  callbacks:
+    refuse_links:  # before Hydra writes .hydra/ and train.log into the run directory
+      _target_: torchrl_dqbs.train.cli.RefuseLinks
   job:
     name: train  # the log is train.log whichever entry point ran (train.py, dqbs-train)
     config:

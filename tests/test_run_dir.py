@@ -426,6 +426,31 @@ def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
     assert list(elsewhere.iterdir()) == []
 
 
+@pytest.mark.parametrize("mode", ["run", "sweep"])
+@pytest.mark.parametrize("name", [".hydra/config.yaml", ".hydra/overrides.yaml", "train.log"])
+def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(mode, name, tmp_path):
+    """Hydra writes .hydra/ and train.log before the trainer starts: its callback refuses the
+    link first, so nothing is created outside (a dangling link: Hydra would create its target)."""
+    target = tmp_path / "target"
+    if mode == "run":
+        run_dir = tmp_path / "run"
+        where = [f"hydra.run.dir={run_dir}"]
+    else:
+        run_dir = tmp_path / "sweep" / "job"
+        where = ["-m", f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
+    command = [sys.executable, str(ROOT / "train.py"), *where, *FAST]
+    (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+    (run_dir / name).symlink_to(target)
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert result.stderr.strip().splitlines() == [
+        f"error: {run_dir / name} is a link (to {target}): the trainer writes only inside its "
+        "run directory and never through links; remove it (nothing was written)."
+    ]
+    assert not target.exists()
+    assert [p for p in run_dir.rglob("*") if not p.is_dir()] == [run_dir / name]
+
+
 def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path):
     """A sweep writes FAILED for a refused job: never through a link planted there."""
     job, target = tmp_path / "sweep" / "job", tmp_path / "target"

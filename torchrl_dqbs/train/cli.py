@@ -13,14 +13,36 @@ from pathlib import Path
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import HydraException
+from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from torchrl_dqbs.train.loop import Diverged, Stopped, train, train_lanes
-from torchrl_dqbs.train.rundir import CheckpointWriteError, replace_file
+from torchrl_dqbs.train.rundir import CheckpointWriteError, refuse_links, replace_file
 from torchrl_dqbs.train.schema import ConfigError, check, config_error, lane_seeds
 
 EXIT_CODES = {Diverged: 3, OSError: 4}  # and 2 for a ConfigError, 128 + signal for Stopped
+
+
+class RefuseLinks(Callback):
+    """Refuses a run directory (or a sweep's) holding a link before Hydra writes ``.hydra/``
+    and ``train.log`` into it, which it would write through (conf/config.yaml's
+    ``hydra.callbacks``); the trainer checks the run directory again when it starts."""
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        self._refuse_links(config, "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        self._refuse_links(config, "hydra.sweep.dir")
+
+    @staticmethod
+    def _refuse_links(config: DictConfig, key: str) -> None:
+        HydraConfig.instance().set_config(config)  # as run_job does first: the dir's ${hydra:}
+        try:
+            refuse_links(Path(OmegaConf.select(config, key)))
+        except ConfigError as err:  # Hydra turns a callback's Exception into a warning
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
 
 
 # The config ships in the package (torchrl_dqbs/conf links to the checkout's conf/).
