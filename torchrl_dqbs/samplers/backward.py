@@ -38,6 +38,12 @@ class BackwardSampler(_ChainSampling, Sampler):
     that has one and the row is that anchor's predecessor; such rows are flagged in
     ``"chain_restart"``. No row is ever paired with a successor that is not its true one.
 
+    The sampler chooses the rows, not the targets: DQBS is this sampler with
+    :class:`~torchrl_dqbs.DQBSLoss`, which trains the steps ``j >= 1`` with SARSA targets.
+    With TorchRL's :class:`~torchrl.objectives.DQNLoss` (which ignores ``"backward_step"``)
+    every step is a Bellman step, with the target network's max: that is BackwardDQN, not
+    DQBS.
+
     With ``backward_steps=1`` it is TorchRL's :class:`~torchrl.data.RandomSampler`: any
     storage and data, the same draws, no extra keys, and a ``RandomSampler``'s
     ``state_dict`` loads. Like ``RandomSampler`` it takes no positional argument.

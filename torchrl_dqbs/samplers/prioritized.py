@@ -90,6 +90,10 @@ class PrioritizedBackwardSampler(_ChainSampling, PrioritizedSampler):
     before the sampler was attached starts at priority 1, as with
     :class:`~torchrl.data.PrioritizedSampler`.
 
+    As with :class:`BackwardSampler`, the loss makes the algorithm: with
+    :class:`~torchrl_dqbs.DQBSLoss` it is prioritized DQBS; with TorchRL's
+    :class:`~torchrl.objectives.DQNLoss` every step is a Bellman step (BackwardDQN).
+
     With ``backward_steps=1`` it is TorchRL's :class:`~torchrl.data.PrioritizedSampler`
     (its positional arguments and defaults, any storage and data, its keys, ``update_priority``
     without a storage, a ``PrioritizedSampler``'s ``state_dict``), but for the convention
