@@ -25,6 +25,7 @@ from torchrl.envs.transforms import MultiStepTransform
 
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
+from torchrl_dqbs.samplers.paper import LowestPriorityWriter, PaperPrioritizedSampler
 
 
 def episodes(lengths, *, ends=("done",)):
@@ -297,6 +298,39 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
     assert (stepwise.sample(5)["backward_step"] == 0).all()
     stepwise.extend(episodes([3]))
     assert (stepwise.sample(5)["backward_step"] == 0).all()
+
+
+@pytest.mark.parametrize("kind", ["uniform", "prioritized", "paper"])
+def test_empty_ends_the_chain_being_handed_out(kind):
+    """After rb.empty() mid-chain, the next sample starts a chain at step 0 over the new data."""
+    if kind == "paper":
+        sampler = PaperPrioritizedSampler(60, 0.6, 0.4, backward_steps=3, stepwise=True)
+        writer = {"writer": LowestPriorityWriter(sampler)}
+    else:
+        sampler = (
+            PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=True)
+            if kind == "prioritized"
+            else BackwardSampler(backward_steps=3, stepwise=True)
+        )
+        writer = {}
+    rb = TensorDictReplayBuffer(
+        storage=LazyTensorStorage(60),
+        sampler=sampler,
+        generator=torch.Generator().manual_seed(1),
+        **writer,
+    )
+    rb.extend(episodes([7, 9, 5, 8]))
+    assert (rb.sample(5)["backward_step"] == 0).all()  # a chain in progress
+    rb.empty()
+    assert rb.state_dict()["_sampler"]["chain"] is None  # forgotten, not only overwritten
+    new = episodes([6, 6])
+    for key in ("observation", ("next", "observation")):
+        new[key] += 1000  # observation = 1000 + 100 * episode + step: the new data's
+    rb.extend(new)
+    steps = [rb.sample(5) for _ in range(3)]
+    assert [s["backward_step"].unique().tolist() for s in steps] == [[0], [1], [2]]
+    assert all((s["index"] < 12).all() and (s["observation"] >= 1000).all() for s in steps)
+    assert_true_predecessors(torch.cat(steps), 3)
 
 
 @pytest.mark.parametrize("how", ["state_dict", "dumps"])
