@@ -313,7 +313,7 @@ class _NotPlainState(ValueError):
 
     def reason(self, checkpoint: Path) -> str:
         return (
-            f"{self.path.relative_to(checkpoint)} is not plain tensors and state: it holds "
+            f"{os.path.relpath(self.path, checkpoint)} is not plain tensors and state: it holds "
             "other pickled objects, which could run code, so it is not loaded"
         )
 
