@@ -88,6 +88,41 @@ def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_pa
         assert not marker.exists(), name
 
 
+@pytest.mark.parametrize("component", ["learner", "buffer"])
+def test_a_pickled_object_in_a_state_file_is_refused_in_one_clean_line(
+    component, tmp_path, monkeypatch
+):
+    """Naming the file and why; not torch's advice to load it anyway, nor its ANSI codes."""
+    fit, args = interrupted("single", tmp_path, monkeypatch)
+    (state,) = (tmp_path / "checkpoint" / "components").glob(f"*-{component}/state.pt")
+    torch.save({"nets": Payload(tmp_path / "ran")}, state)
+    reseal(tmp_path)
+    with pytest.raises(ConfigError) as refused:
+        fit(config(*args, "resume=auto"), tmp_path)
+    message = str(refused.value)
+    assert message == (
+        f"the checkpoint {tmp_path / 'checkpoint'} is damaged or not this trainer's "
+        f"({state.relative_to(tmp_path / 'checkpoint')} is not plain tensors and state: it "
+        "holds other pickled objects, which could run code, so it is not loaded): refusing to "
+        f"train on it; delete {tmp_path / 'checkpoint'} to start the run afresh."
+    )
+    assert message.isprintable()  # one line, no escape codes
+    assert not (tmp_path / "ran").exists()
+
+
+def test_a_planted_file_is_named_with_its_control_characters_escaped(tmp_path, monkeypatch):
+    """A file name that would clear the user's terminal, were it printed as it is."""
+    fit, args = interrupted("single", tmp_path, monkeypatch)
+    (tmp_path / "checkpoint" / "\x1b[2J\x1b[Hnotes").write_text("")
+    reseal(tmp_path)
+    with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
+        fit(config(*args, "resume=auto"), tmp_path)
+    assert "(ValueError: \\x1b[2J\\x1b[Hnotes is not a file a checkpoint holds)" in str(
+        refused.value
+    )
+    assert str(refused.value).isprintable()
+
+
 def _progress_key(run):
     run["progress"][0]["unknown"] = 1
 
@@ -136,7 +171,7 @@ def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_p
     before = {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")}
     with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
         fit(config(*args, "resume=auto"), tmp_path)
-    assert "\n" not in str(refused.value)
+    assert str(refused.value).isprintable()  # one line, no escape codes
     assert {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")} == before
 
 
@@ -199,6 +234,42 @@ def test_a_full_disk_exits_4_with_a_failed_file(tmp_path):
     assert "error: could not write" in result.stderr and "Traceback" not in result.stderr
     assert (tmp_path / "FAILED").read_text().startswith("CheckpointWriteError: could not write")
     assert not (tmp_path / "checkpoint").exists()  # no partial checkpoint is left to resume
+
+
+# The trainer's CLI on a disk that is full from its first write on: every file opened for
+# writing in the run directory is created (a full disk still has inodes), then writes to
+# /dev/full, which fails every write with ENOSPC, as a full disk does.
+_FULL_DISK = """
+import os, sys
+run_dir, real_open = sys.argv[1], os.open
+
+def open_on_a_full_disk(path, flags, mode=0o777, *, dir_fd=None):
+    fd = real_open(path, flags, mode, dir_fd=dir_fd)
+    if flags & os.O_WRONLY and os.fspath(path).startswith(run_dir):
+        full = real_open("/dev/full", os.O_WRONLY)
+        os.dup2(full, fd)
+        os.close(full)
+    return fd
+
+os.open = open_on_a_full_disk
+from torchrl_dqbs.train.cli import cli
+
+sys.argv = ["train.py", *sys.argv[2:], f"hydra.run.dir={run_dir}"]
+cli()
+"""
+
+
+def test_a_full_disk_leaves_no_empty_failed_file_and_says_where_in_one_line(tmp_path):
+    run_dir = tmp_path / "run"
+    command = [sys.executable, "-c", _FULL_DISK, str(run_dir), *FAST]
+    result = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+    assert result.returncode == 4, result.stderr[-2000:]
+    assert "Traceback" not in result.stderr
+    assert result.stderr.strip().splitlines()[-1] == (
+        f"error: No space left on device: {run_dir / 'provenance.json.tmp'}"
+    )
+    # FAILED is written whole or not at all; no file the trainer began is left behind
+    assert sorted(p.name for p in run_dir.iterdir()) == [".hydra", ".lock", "train.log"]
 
 
 def scalar_steps(run_dir: Path, name: str) -> list[int]:
@@ -353,6 +424,31 @@ def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
     with pytest.raises(ConfigError, match="seed=2 is a link"):
         train_lanes(config("seed=[1,2]", *SHORT, f"resume={resume}"), run_dir)
     assert list(elsewhere.iterdir()) == []
+
+
+@pytest.mark.parametrize("mode", ["run", "sweep"])
+@pytest.mark.parametrize("name", [".hydra/config.yaml", ".hydra/overrides.yaml", "train.log"])
+def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(mode, name, tmp_path):
+    """Hydra writes .hydra/ and train.log before the trainer starts: its callback refuses the
+    link first, so nothing is created outside (a dangling link: Hydra would create its target)."""
+    target = tmp_path / "target"
+    if mode == "run":
+        run_dir = tmp_path / "run"
+        where = [f"hydra.run.dir={run_dir}"]
+    else:
+        run_dir = tmp_path / "sweep" / "job"
+        where = ["-m", f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
+    command = [sys.executable, str(ROOT / "train.py"), *where, *FAST]
+    (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
+    (run_dir / name).symlink_to(target)
+    result = subprocess.run(command, capture_output=True, text=True)
+    assert result.returncode == 2, result.stderr[-2000:]
+    assert result.stderr.strip().splitlines() == [
+        f"error: {run_dir / name} is a link (to {target}): the trainer writes only inside its "
+        "run directory and never through links; remove it (nothing was written)."
+    ]
+    assert not target.exists()
+    assert [p for p in run_dir.rglob("*") if not p.is_dir()] == [run_dir / name]
 
 
 def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path):

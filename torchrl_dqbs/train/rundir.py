@@ -31,6 +31,7 @@ import importlib.metadata
 import io
 import json
 import os
+import pickle
 import platform
 import re
 import shutil
@@ -110,19 +111,29 @@ def refuse_links(run_dir: Path) -> None:
 
 def write_file(path: Path, text: str, *, append: bool = False) -> None:
     """Writes (or appends) ``text`` to ``path`` and fsyncs it, never through a link
-    (``O_NOFOLLOW``): every file of the run directory that the trainer writes is written so."""
+    (``O_NOFOLLOW``): every file of the run directory that the trainer writes is written so.
+    A failed write (a full disk) raises its OSError with ``path`` as the filename."""
     mode = os.O_APPEND if append else os.O_TRUNC
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | mode, 0o644)
-    with os.fdopen(fd, "w", newline="") as file:
-        file.write(text)
-        file.flush()
-        os.fsync(file.fileno())
+    try:
+        with os.fdopen(fd, "w", newline="") as file:
+            file.write(text)
+            file.flush()
+            os.fsync(file.fileno())
+    except OSError as err:  # a write's error names no file
+        raise OSError(err.errno, err.strerror, str(path)) from None
 
 
 def replace_file(path: Path, text: str) -> None:
-    """Writes ``path`` whole: ``<path>.tmp``, fsynced, renamed over it."""
+    """Writes ``path`` whole or not at all: ``<path>.tmp``, fsynced, renamed over it; removed
+    where it could not be written."""
     tmp = path.with_name(path.name + ".tmp")
-    write_file(tmp, text)
+    try:
+        write_file(tmp, text)
+    except OSError:
+        if not os.path.islink(tmp):  # a planted link is left to refuse_links to name
+            tmp.unlink(missing_ok=True)
+        raise
     os.replace(tmp, path)
 
 
@@ -281,8 +292,34 @@ class BufferState:
 # -- checkpoint ----------------------------------------------------------------------------
 
 
+class _PlainStatePayload(StateDictCheckpointAdapter):
+    """``state.pt``, loaded with ``weights_only=True``; one that holds any other object (a
+    pickle) is refused naming the file, not with torch's advice to load it anyway."""
+
+    def __init__(self):
+        super().__init__("torch")
+
+    def load(self, component, path: Path, **kwargs):
+        try:
+            return super().load(component, path, **kwargs)
+        except pickle.UnpicklingError:
+            raise _NotPlainState(path / self.state_torch) from None
+
+
+class _NotPlainState(ValueError):
+    def __init__(self, path: Path):
+        super().__init__(path)
+        self.path = path
+
+    def reason(self, checkpoint: Path) -> str:
+        return (
+            f"{os.path.relpath(self.path, checkpoint)} is not plain tensors and state: it holds "
+            "other pickled objects, which could run code, so it is not loaded"
+        )
+
+
 def _components(learner, rb: TensorDictReplayBuffer, run: dict) -> Checkpoint:
-    torch_payload = StateDictCheckpointAdapter("torch")  # state.pt: loaded with weights_only
+    torch_payload = _PlainStatePayload()
     checkpoint = Checkpoint()
     checkpoint.register("learner", learner, adapter=torch_payload)
     checkpoint.register("buffer", BufferState(rb), adapter=torch_payload)
@@ -362,10 +399,14 @@ def _verify(checkpoint: Path) -> None:
 
 
 def refuse(checkpoint: Path, err: Exception) -> ConfigError:
+    if isinstance(err, CheckpointError) and isinstance(err.__cause__, _NotPlainState):
+        reason = err.__cause__.reason(checkpoint)  # not torchrl.checkpoint's wrapper's text
+    else:  # the first line, cut, its control characters escaped: it may quote a crafted file
+        reason = f"{type(err).__name__}: {(str(err).splitlines() or [''])[0][:200]}"
+        reason = "".join(c if c.isprintable() else ascii(c)[1:-1] for c in reason)
     return ConfigError(
-        f"the checkpoint {checkpoint} is damaged or not this trainer's "
-        f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}): refusing "
-        f"to train on it; delete {checkpoint} to start the run afresh."
+        f"the checkpoint {checkpoint} is damaged or not this trainer's ({reason}): refusing to "
+        f"train on it; delete {checkpoint} to start the run afresh."
     )
 
 
