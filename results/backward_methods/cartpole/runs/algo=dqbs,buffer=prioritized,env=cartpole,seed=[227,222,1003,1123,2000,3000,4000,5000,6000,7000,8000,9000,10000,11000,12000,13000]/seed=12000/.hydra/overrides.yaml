@@ -1,0 +1,5 @@
+- algo=dqbs
+- buffer=prioritized
+- +experiment=backward_methods
+- env=cartpole
+- seed=12000

@@ -1,0 +1,5 @@
+- algo=dqn
+- buffer=prioritized
+- +experiment=backward_methods
+- env=cartpole
+- seed=9000

@@ -1,0 +1,5 @@
+- algo=ebu
+- buffer=random
+- +experiment=backward_methods
+- env=cartpole
+- seed=13000

@@ -1,0 +1,5 @@
+- algo=nstep_dqn
+- buffer=prioritized
+- seed=[227,222,1003,1123,2000,3000,4000,5000,6000,7000,8000,9000,10000,11000,12000,13000]
+- +experiment=backward_methods
+- env=cartpole
