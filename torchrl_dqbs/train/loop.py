@@ -32,7 +32,6 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
@@ -241,15 +240,46 @@ class Job:
     cfg: DictConfig
     parts: Parts
     runs: list[Run]
-    checkpoint: Any  # called after a batch with an evaluation when checkpoint_due: writes one
+    run_dir: Path  # where its checkpoint is: the run's directory, or the lanes job's
+    lanes: bool  # a lanes job (each run in its seed=<s>/), of one lane or more
     describe: str  # the progress bar's label
     iterations: int = 0
     wall_s: float = 0.0  # training time so far, checkpoints included
-    checkpoint_due: Callable[[Job], bool] = lambda job: True  # noqa: E731
     # this batch's evaluations, not yet in eval.csv: a checkpoint carries them, then they are
     # written, so a kill in between loses none (resume writes the missing ones)
     pending: list = field(default_factory=list)  # [lane, eval.csv row, {scalar: value}]
     signalled: int | None = None  # a signal that asked the job to stop (stop_on_signals)
+    last_checkpoint: float | None = None  # its perf_counter()
+
+    def checkpoint_due(self) -> bool:
+        """After a batch with an evaluation: the first evaluation checkpoints, then one at most
+        every ``CHECKPOINT_INTERVAL_S``. At the end a single run's last checkpoint says it is
+        complete; a lanes job's lanes are complete by their ``eval.csv``."""
+        if not any(r.running for r in self.runs):
+            return not self.lanes
+        return (
+            self.last_checkpoint is None
+            or time.perf_counter() - self.last_checkpoint >= CHECKPOINT_INTERVAL_S
+        )
+
+    def checkpoint(self) -> None:
+        rundir.save_checkpoint(
+            self.run_dir,
+            self.cfg,
+            self.parts,
+            self.parts.rb,
+            {
+                "seeds": [r.seed for r in self.runs],
+                "progress": [asdict(r.progress) for r in self.runs],
+                "running": [r.running for r in self.runs],
+                "iterations": self.iterations,
+                "wall_s": self.wall_s,
+                "envs": [env.state() for env in self.parts.train_envs],
+                "pending": self.pending,
+                "rows": [r.rows for r in self.runs],
+            },
+        )
+        self.last_checkpoint = time.perf_counter()
 
 
 def plain_config(cfg: DictConfig) -> SimpleNamespace:
@@ -303,13 +333,7 @@ def train_loop(job: Job) -> None:
             )
             p.wall_s = time.perf_counter() - started
             fps = (sum(r.progress.frames for r in runs) - frames_at_start) / max(p.wall_s, 1e-9)
-            row = {
-                "episode": p.episode,
-                "frames": p.frames,
-                "return": new,
-                "return_smoothed": p.return_smoothed,
-                "wall_s": round(p.wall_s, 3),
-            }
+            row = [p.episode, p.frames, new, p.return_smoothed, round(p.wall_s, 3)]
             scalars = {
                 "eval/return": new,
                 "eval/return_smoothed": p.return_smoothed,
@@ -317,8 +341,8 @@ def train_loop(job: Job) -> None:
                 "train/fps": fps,
                 "train/loss": loss,
             }
-            job.pending.append([lane, row, scalars])
-            runs[lane].rows.append([row[c] for c in rundir.EVAL_COLUMNS])
+            job.pending.append([lane, dict(zip(rundir.EVAL_COLUMNS, row)), scalars])
+            runs[lane].rows.append(row)
             bar.set_postfix(eval=f"{new:.1f}", eps=f"{eps:.3f}", fps=f"{fps:.0f}")
 
     for data in parts.collector if any(r.running for r in runs) else ():
@@ -376,19 +400,17 @@ def train_loop(job: Job) -> None:
             run.running = False
         if evaluated:
             evaluations(evaluated)
-            if job.checkpoint_due(job):
-                job.wall_s = time.perf_counter() - started
-                job.checkpoint(job)
+        # a signal checkpoints the complete batch: resume=auto continues from its end
+        if (evaluated and job.checkpoint_due()) or job.signalled is not None:
+            job.wall_s = time.perf_counter() - started
+            job.checkpoint()
         emit(runs, job.pending)
         if not any(r.running for r in runs):
             break
-        if job.signalled is not None:  # the batch is complete, its rows written: checkpoint
-            job.wall_s = time.perf_counter() - started
-            job.checkpoint(job)
+        if job.signalled is not None:
             parts.collector.shutdown()
             bar.close()
             raise Stopped(job.signalled)
-    emit(runs, job.pending)
     parts.collector.shutdown()
     bar.close()
     for run in runs:
@@ -482,7 +504,7 @@ def unbatched(cfg: DictConfig) -> str | None:
 
 def _train_job(cfg: DictConfig, run_dir: Path, seeds: list[int]) -> list[Progress]:
     """One seed (``run_dir`` is its run directory) or lanes (each in ``run_dir/seed=<s>``)."""
-    lanes = len(seeds) > 1 or lane_seeds(cfg) is not None
+    lanes = lane_seeds(cfg) is not None
     why = unbatched(cfg) if lanes else None
     lock = rundir.open_run_dir(run_dir)  # held to the end of this process, or of this job
     try:
@@ -500,113 +522,76 @@ def _train_job(cfg: DictConfig, run_dir: Path, seeds: list[int]) -> list[Progres
 
 
 def _train_locked(cfg, run_dir: Path, seeds: list[int], lanes: bool) -> list[Progress]:
-    lane_dirs = [run_dir / f"seed={s}" for s in seeds] if lanes else [run_dir]
-    lane_cfgs = [lane_config(cfg, s) for s in seeds] if lanes else [cfg]
+    """The job in ``run_dir``, its lock held: refused where ``resume`` does not fit what the
+    directory holds, continued from its checkpoint where there is one to resume."""
+    dirs = {s: run_dir / f"seed={s}" if lanes else run_dir for s in seeds}
+    cfgs = {s: lane_config(cfg, s) if lanes else cfg for s in seeds}
+    complete = {s: lanes and _complete(cfgs[s], dirs[s]) for s in seeds}
     has_checkpoint = rundir.checkpoint_dir(run_dir) is not None
-    if lanes:
-        complete = [_complete(c, d) for c, d in zip(lane_cfgs, lane_dirs)]
-        if cfg.resume and all(complete):
-            print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
-            return []
-        if cfg.resume is True and not has_checkpoint:
-            raise ConfigError(
-                f"resume=true but {run_dir} holds no lanes checkpoint: run without "
-                "resume=true first (resume=auto continues a job whether or not it has one)."
-            )
-        for c, d, done in zip(lane_cfgs, lane_dirs, complete):
-            if not done and not has_checkpoint:
-                rundir.check_resume(c, d, has_checkpoint=False)
-    else:
-        rundir.check_resume(cfg, run_dir, has_checkpoint)
+    if lanes and cfg.resume and all(complete.values()):
+        print(f"done: every lane of {run_dir} is complete", file=sys.stderr)
+        return []
+    if lanes and cfg.resume is True and not has_checkpoint:
+        raise ConfigError(
+            f"resume=true but {run_dir} holds no lanes checkpoint: run without "
+            "resume=true first (resume=auto continues a job whether or not it has one)."
+        )
+    for s in seeds:  # a lanes job's checkpoint is the record of all its lanes
+        if not complete[s] and not (lanes and has_checkpoint):
+            rundir.check_resume(cfgs[s], dirs[s], has_checkpoint)
 
     torch.set_num_threads(1)  # tiny networks: more threads only add overhead
-    run_record = rundir.read_run_record(cfg, run_dir)
+    record = rundir.read_run_record(cfg, run_dir)
+    resumed = record is not None
     try:  # a record that passed its checksums, crafted or of another version: refused
-        if run_record is not None and "rows" not in run_record:  # an earlier trainer's record
-            run_record["rows"] = _written_rows(run_record, run_dir, lanes)
-        if run_record is not None:
-            check_record(cfg, run_record, seeds)
-        if run_record is not None and lanes:  # the lanes it was training
-            todo = [seeds.index(s) for s in run_record["seeds"]]
-        elif lanes and cfg.resume == "auto":
-            todo = [i for i, done in enumerate(complete) if not done]
-        else:
-            todo = list(range(len(seeds)))
+        if resumed and "rows" not in record:  # an earlier trainer's record
+            record["rows"] = _written_rows(record, run_dir, lanes)
+        if resumed:
+            check_record(cfg, record, seeds)
+        todo = (  # a checkpoint's lanes, or (resume=auto) those not complete
+            record["seeds"]
+            if resumed
+            else [s for s in seeds if not (complete[s] and cfg.resume == "auto")]
+        )
         if len(todo) < len(seeds):
             print(
-                f"resume: seeds {[s for i, s in enumerate(seeds) if i not in todo]} are "
-                f"complete; training {[seeds[i] for i in todo]}",
+                f"resume: seeds {[s for s in seeds if s not in todo]} are complete; "
+                f"training {todo}",
                 file=sys.stderr,
             )
-        seeds, lane_dirs, lane_cfgs = ([x[i] for i in todo] for x in (seeds, lane_dirs, lane_cfgs))
-        progress = [Progress(**p) for p in run_record["progress"]] if run_record else None
-        parts = build(cfg, seeds, env_states=run_record["envs"] if run_record else None)
+        progress = [Progress(**p) for p in record["progress"]] if resumed else None
+        parts = build(cfg, todo, env_states=record["envs"] if resumed else None)
     except (ValueError, TypeError, KeyError) as err:
-        if run_record is None:
+        if not resumed:
             raise
         raise rundir.refuse(rundir.checkpoint_dir(run_dir), err) from None
-    running, iterations, wall_s = [True] * len(seeds), 0, 0.0
-    if run_record is not None:
+    if resumed:
         rundir.load_checkpoint(run_dir, parts, parts.rb)
-        running = run_record["running"]
-        iterations, wall_s = run_record["iterations"], run_record["wall_s"]
-    progress = progress or [Progress() for _ in seeds]
-    for lane, p in enumerate(progress):
-        parts.eps[lane] = epsilon(cfg, p)
+    else:  # a fresh job's record
+        progress = [Progress() for _ in todo]
+        record = {"running": [True] * len(todo), "iterations": 0, "wall_s": 0.0, "pending": []}
+        record["rows"] = [[] for _ in todo]
 
-    mode = "lanes" if lanes else "single"
-    rows = run_record["rows"] if run_record else [[] for _ in seeds]
-    pending = run_record["pending"] if run_record else []
-    runs = []
-    for seed, lane_cfg, lane_dir, p, on, r in zip(
-        seeds, lane_cfgs, lane_dirs, progress, running, rows
-    ):
+    runs, mode = [], "lanes" if lanes else "single"
+    for lane, (seed, p) in enumerate(zip(todo, progress)):
+        parts.eps[lane] = epsilon(cfg, p)
         if lanes:
-            _write_lane_dir(lane_cfg, lane_dir, run_dir)
+            _write_lane_dir(cfgs[seed], dirs[seed], run_dir)
         # eval.csv is the checkpoint's rows, whatever a kill or damage left in it; the scalars
         # logged after it (its pending evaluations' too) come again
-        rundir.write_eval_csv(lane_dir / "eval.csv", r)
-        rundir.record_provenance(lane_dir, rundir.provenance(mode, p.episode))
-        logger = rundir.make_logger(lane_cfg, lane_dir)
-        waiting = any(e[0] == len(runs) for e in pending)  # logged at the checkpoint's frame
-        rundir.truncate_scalars(lane_dir, (p.frames + (not waiting)) * bool(run_record), logger)
-        on = on and not finished(cfg, p.episode, p.frames)
-        runs.append(Run(seed, lane_dir, p, logger, running=on, rows=r))
-    emit(runs, pending, rows=False)  # the checkpoint's evaluations' scalars
-    last_checkpoint = None  # the first evaluation checkpoints, then every interval
-
-    def due(job: Job) -> bool:
-        if not any(r.running for r in runs):  # the end: a single run's last checkpoint says it
-            return not lanes  # is complete; a lanes job's lanes are by their eval.csv
-        return (
-            last_checkpoint is None
-            or time.perf_counter() - last_checkpoint >= CHECKPOINT_INTERVAL_S
-        )
-
-    def save(job: Job) -> None:
-        nonlocal last_checkpoint
-        rundir.save_checkpoint(
-            run_dir,
-            cfg,
-            parts,
-            parts.rb,
-            {
-                "seeds": seeds,
-                "progress": [asdict(r.progress) for r in runs],
-                "running": [r.running for r in runs],
-                "iterations": job.iterations,
-                "wall_s": job.wall_s,
-                "envs": [env.state() for env in parts.train_envs],
-                "pending": job.pending,
-                "rows": [r.rows for r in runs],
-            },
-        )
-        last_checkpoint = time.perf_counter()
+        rundir.write_eval_csv(dirs[seed] / "eval.csv", record["rows"][lane])
+        rundir.record_provenance(dirs[seed], rundir.provenance(mode, p.episode))
+        logger = rundir.make_logger(cfgs[seed], dirs[seed])
+        waiting = any(e[0] == lane for e in record["pending"])  # logged at the checkpoint's frame
+        rundir.truncate_scalars(dirs[seed], (p.frames + (not waiting)) * resumed, logger)
+        on = record["running"][lane] and not finished(cfg, p.episode, p.frames)
+        runs.append(Run(seed, dirs[seed], p, logger, running=on, rows=record["rows"][lane]))
+    emit(runs, record["pending"], rows=False)  # the checkpoint's evaluations' scalars
 
     describe = f"{cfg.algo.name}/{cfg.buffer.name} {cfg.env.name} " + (
-        f"{len(seeds)} lanes" if lanes else f"seed {cfg.seed}"
+        f"{len(todo)} lanes" if lanes else f"seed {cfg.seed}"
     )
-    job = Job(cfg, parts, runs, save, describe, iterations, wall_s, checkpoint_due=due)
+    job = Job(cfg, parts, runs, run_dir, lanes, describe, record["iterations"], record["wall_s"])
     with stop_on_signals(job):
         train_loop(job)
     if lanes:
