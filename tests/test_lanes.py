@@ -157,17 +157,17 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(env, tmp_path, 
 
 
 def test_an_env_record_replays_the_env_to_where_it_was():
-    """ResumableEnv.state() taken mid-episode, restored into a fresh env: the fresh env's next
+    """EpisodeSeeds.state() taken mid-episode, restored into a fresh env: the fresh env's next
     steps are the original's (the simulator's object state and its RNG included)."""
     cfg = config(NOISY_WALK)
-    original = build.ResumableEnv(build.seeded_env(cfg.env, 7))
+    original = build.seeded_env(cfg.env, 7)
     original.reset()
     original.reset()  # episode 1
     for action in (1, 0, 1, 1):
         original.step(action)
     record = json.loads(json.dumps(original.state()))  # as a checkpoint stores it
     assert record == {"episode": 1, "actions": [1, 0, 1, 1]}
-    fresh = build.ResumableEnv(build.seeded_env(cfg.env, 7))
+    fresh = build.seeded_env(cfg.env, 7)
     fresh.restore(record)
     assert (fresh.reset()[0] == original.observation).all()  # the collector's first reset
     for action in (0, 1, 1):
@@ -186,7 +186,7 @@ def test_an_env_record_replays_the_env_to_where_it_was():
     ],
 )
 def test_a_damaged_env_record_is_refused(record, message):
-    env = build.ResumableEnv(build.seeded_env(config(NOISY_WALK).env, 7))
+    env = build.seeded_env(config(NOISY_WALK).env, 7)
     with pytest.raises(ValueError, match=message):
         env.restore(record)
 

@@ -35,7 +35,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
 from torch import nn
 from torchrl.collectors import Collector
-from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.scheduler import LambdaScheduler
 from torchrl.envs import GymWrapper
 from torchrl.modules import EGreedyModule, QValueActor
@@ -44,7 +44,6 @@ from torchrl.objectives import HardUpdate, LossModule
 from torchrl_dqbs import _compat
 from torchrl_dqbs import lanes as stacked
 from torchrl_dqbs.modules import FirstGreedyAction
-from torchrl_dqbs.samplers import LaneSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.train.steps import GradientStep, gradient_step
 
@@ -62,19 +61,57 @@ def job_generators(seeds: list[int], n: int) -> list[torch.Generator]:
 class EpisodeSeeds(gym.Wrapper):
     """Seeds episode ``i`` with ``seed + i``: episodes depend on their index only.
 
-    That makes a resumed run meet the same initial states as an uninterrupted
-    one without saving the simulator's RNG mid-episode.
+    That makes a resumed run meet the same initial states as an uninterrupted one, and lets a
+    checkpoint carry a training env mid-episode as plain data: its episode's index and the
+    actions taken since that episode's reset (:meth:`state`). :meth:`restore` replays them on a
+    fresh env, which reaches the state the run was in, simulator and RNG included, for any env
+    that is deterministic given its reset seed and actions (gymnasium's seeding contract). The
+    next reset (the one the collector makes when it is built) then returns the observation the
+    replay reached instead of starting an episode.
     """
 
     def __init__(self, env: gym.Env, seed: int):
         super().__init__(env)
-        self.seed = seed
-        self.episode = 0
+        self.seed, self.episode = seed, 0
+        self.observation, self.actions, self._resuming = None, [], False
+
+    def step(self, action):
+        step = self.env.step(action)
+        self.observation = step[0]
+        self.actions.append(np.asarray(action).tolist())
+        return step
 
     def reset(self, *, seed=None, options=None):
+        if self._resuming:
+            self._resuming = False
+            return self.observation, {}
         seed = self.seed + self.episode
         self.episode += 1
-        return self.env.reset(seed=seed, options=options)
+        self.observation, info = self.env.reset(seed=seed, options=options)
+        self.actions = []
+        return self.observation, info
+
+    def state(self) -> dict:
+        """``{"episode": the index of the episode it is in, "actions": taken since its reset}``."""
+        return {"episode": self.episode - 1, "actions": list(self.actions)}
+
+    def restore(self, state: dict) -> None:
+        """Replays :meth:`state`'s ``state`` (a ``ValueError`` naming what a damaged one lacks)."""
+        if not isinstance(state, dict) or set(state) != {"episode", "actions"}:
+            raise ValueError(f"an env record has the keys episode and actions, not {state!r:.80}")
+        episode, actions = state["episode"], state["actions"]
+        if type(episode) is not int or episode < 0 or not isinstance(actions, list):
+            raise ValueError("an env record's episode is a count and its actions a list")
+        space = self.action_space
+        self.episode = episode
+        self.reset()
+        for action in actions:
+            action = np.asarray(action, dtype=space.dtype)
+            if not space.contains(action):
+                raise ValueError(f"an env record's action {action.tolist()} is not in {space}")
+            if self.step(action)[2:4] != (False, False):
+                raise ValueError("an env record's actions end its episode")
+        self._resuming = True
 
 
 def seeded_env(env: DictConfig, seed: int) -> EpisodeSeeds:
@@ -92,57 +129,7 @@ def wrap_env(env: gym.Env, device) -> GymWrapper:
     return GymWrapper(env, device=None if on_cpu else device)
 
 
-class ResumableEnv(gym.Wrapper):
-    """A training env that a checkpoint carries mid-episode as plain data: its episode's index
-    and the actions taken since that episode's reset (:meth:`state`). :meth:`restore` replays
-    them on a fresh env: its reset is seeded by the episode's index (:class:`EpisodeSeeds`), so
-    the replay reaches the state the run was in, simulator and RNG included, for any env that
-    is deterministic given its reset seed and actions (gymnasium's seeding contract). The next
-    reset (the one the collector makes when it is built) then returns the observation the
-    replay reached instead of starting an episode."""
-
-    def __init__(self, env: EpisodeSeeds):
-        super().__init__(env)
-        self.observation, self.actions, self._resuming = None, [], False
-
-    def step(self, action):
-        step = self.env.step(action)
-        self.observation = step[0]
-        self.actions.append(np.asarray(action).tolist())
-        return step
-
-    def reset(self, *, seed=None, options=None):
-        if self._resuming:
-            self._resuming = False
-            return self.observation, {}
-        self.observation, info = self.env.reset(seed=seed, options=options)
-        self.actions = []
-        return self.observation, info
-
-    def state(self) -> dict:
-        """``{"episode": the index of the episode it is in, "actions": taken since its reset}``."""
-        return {"episode": self.env.episode - 1, "actions": list(self.actions)}
-
-    def restore(self, state: dict) -> None:
-        """Replays :meth:`state`'s ``state`` (a ``ValueError`` naming what a damaged one lacks)."""
-        if not isinstance(state, dict) or set(state) != {"episode", "actions"}:
-            raise ValueError(f"an env record has the keys episode and actions, not {state!r:.80}")
-        episode, actions = state["episode"], state["actions"]
-        if type(episode) is not int or episode < 0 or not isinstance(actions, list):
-            raise ValueError("an env record's episode is a count and its actions a list")
-        space = self.action_space
-        self.env.episode = episode
-        self.reset()
-        for action in actions:
-            action = np.asarray(action, dtype=space.dtype)
-            if not space.contains(action):
-                raise ValueError(f"an env record's action {action.tolist()} is not in {space}")
-            if self.step(action)[2:4] != (False, False):
-                raise ValueError("an env record's actions end its episode")
-        self._resuming = True
-
-
-def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[ResumableEnv]]:
+def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[EpisodeSeeds]]:
     """The lanes' envs as one ``SyncVectorEnv``, each seeding its episodes as :func:`seeded_env`
     does.
 
@@ -150,7 +137,7 @@ def make_lane_env(env: DictConfig, seeds: list[int]) -> tuple[GymWrapper, list[R
     single env, so each lane's transitions are its single run's.
     """
     envs = gym.vector.SyncVectorEnv(
-        [lambda s=s: ResumableEnv(seeded_env(env, s)) for s in seeds],
+        [lambda s=s: seeded_env(env, s) for s in seeds],
         autoreset_mode=gym.vector.AutoresetMode.DISABLED,
     )
     return GymWrapper(envs, device=None), envs.envs
@@ -293,14 +280,6 @@ def make_buffer(cfg: DictConfig, seeds: list[int]) -> TensorDictReplayBuffer:
     )
 
 
-def prioritized(rb: TensorDictReplayBuffer) -> bool:
-    """Whether ``rb`` draws by priority (every lane's sampler, for lanes)."""
-    sampler = rb.sampler
-    if isinstance(sampler, LaneSampler):
-        return sampler.prioritized
-    return isinstance(sampler, PrioritizedSampler)
-
-
 def make_beta_scheduler(rb: TensorDictReplayBuffer, rate: float) -> LambdaScheduler:
     """The paper's annealed importance-sampling exponent: 1 - exp(-rate * iterations)."""
     scheduler = LambdaScheduler(rb, "beta", lambda n: 1.0 - math.exp(-rate * n))
@@ -316,7 +295,7 @@ class Parts:
     """What a job trains with, built by :func:`build` for one seed or for lanes."""
 
     seeds: list[int]
-    train_envs: list[ResumableEnv]  # per lane: its training env (inside the batched one)
+    train_envs: list[EpisodeSeeds]  # per lane: its training env (inside the batched one)
     eval_envs: list[list[EpisodeSeeds]]  # per lane: one env per greedy episode of an evaluation
     eval_wrapper: GymWrapper  # the evaluation env's specs and conversions
     actor: QValueActor  # the Q-network (lanes: stacked); its parameters train in place
@@ -383,18 +362,9 @@ class Parts:
             loss.load_state_dict(buffers, strict=False)
 
 
-def lane_networks(cfg: DictConfig, seeds: list[int], env: GymWrapper) -> list[nn.Module]:
-    """Each seed's network as its single run initialises it, from ``torch.manual_seed(seed)``."""
-    nets = []
-    for seed in seeds:
-        torch.manual_seed(seed)
-        nets.append(make_network(cfg, env))
-    return nets
-
-
 def build(cfg: DictConfig, seeds: list[int], env_states: list | None = None) -> Parts:
     """The parts of a job of ``seeds`` (one: a single run), ready to collect. ``env_states``:
-    the training envs' records of a checkpoint (:meth:`ResumableEnv.state`), which the
+    the training envs' records of a checkpoint (:meth:`EpisodeSeeds.state`), which the
     collector built here starts from. The caller then loads the rest of the checkpoint."""
     offset, eps_init, lanes = cfg.eval.seed_offset, cfg.exploration.eps_init, len(seeds) > 1
     eval_envs = [
@@ -403,13 +373,17 @@ def build(cfg: DictConfig, seeds: list[int], env_states: list | None = None) -> 
     eval_wrapper = wrap_env(seeded_env(cfg.env, seeds[0] + offset), cfg.device)
     if lanes:
         env, train_envs = make_lane_env(cfg.env, seeds)
-        net = stacked.stacked_network(lane_networks(cfg, seeds, eval_wrapper))
+        nets = []
+        for seed in seeds:  # each seed's network as its single run initialises it
+            torch.manual_seed(seed)
+            nets.append(make_network(cfg, eval_wrapper))
+        net = stacked.stacked_network(nets)
         if net is None:
             raise ValueError(f"network={cfg.network._target_} cannot be stacked into lanes")
         torch.manual_seed(job_generators(seeds, 1)[0].initial_seed())  # exploration
     else:  # the global RNG draws the network and then the exploration
         torch.manual_seed(seeds[0])
-        train_envs = [ResumableEnv(seeded_env(cfg.env, seeds[0]))]
+        train_envs = [seeded_env(cfg.env, seeds[0])]
         env = wrap_env(train_envs[0], cfg.device)
         net = None
     actor = make_actor(cfg, env if not lanes else eval_wrapper, net)
@@ -434,7 +408,8 @@ def build(cfg: DictConfig, seeds: list[int], env_states: list | None = None) -> 
         gradient_step=gradient_step(optimizer, cfg.buffer.loss_reduction, cfg.compile),
         target_updates=target_updates(losses, lanes),
         rb=rb,
-        beta=(make_beta_scheduler(rb, cfg.buffer.beta) if prioritized(rb) else None),
+        # the schema gives buffer.beta where the sampler is a PrioritizedSampler, and only there
+        beta=None if cfg.buffer.beta is None else make_beta_scheduler(rb, cfg.buffer.beta),
         keys=stored_keys(losses),
         # last: building the collector resets the envs (a restored env resumes where it was) and
         # calls the policy once (each lane's first draws, as in its run)
