@@ -172,12 +172,7 @@ def remove_checkpoint(run_dir: Path) -> None:
 # Settings that do not change what a run computes: a checkpoint may resume under others. The
 # env's and algo's facts for the report (torchrl_dqbs/train/report/catalog.py) are not settings either.
 _RUN_ONLY_KEYS = ("resume", "progress", "logger")
-_FACT_KEYS = (
-    ("env", "random_return"),
-    ("env", "best_return"),
-    ("algo", "label"),
-    ("algo", "colour"),
-)
+_FACT_KEYS = ("env.random_return", "env.best_return", "algo.label", "algo.colour")
 
 
 def fingerprint(cfg: DictConfig) -> dict:
@@ -185,7 +180,8 @@ def fingerprint(cfg: DictConfig) -> dict:
     config = OmegaConf.to_container(cfg, resolve=True)
     for key in _RUN_ONLY_KEYS:
         config.pop(key, None)
-    for group, key in _FACT_KEYS:
+    for fact in _FACT_KEYS:
+        group, _, key = fact.partition(".")
         config.get(group, {}).pop(key, None)
     return config
 

@@ -20,7 +20,6 @@ import importlib
 import math
 import re
 import typing
-from collections.abc import Callable
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any, List, Optional, Union
 
@@ -467,15 +466,10 @@ def _check_rules(cfg: DictConfig) -> None:
     except ImportError as err:
         raise ConfigError(f"env.make._target_={make!r} cannot be imported: {err}.") from None
     need(cfg.env.id in gym.registry, "env.id", ": not a registered gymnasium env")
-    if lanes:
-        _check_lanes(cfg, need)
-
-
-def _check_lanes(cfg: DictConfig, need: Callable) -> None:
-    """What lanes (``seed=[...]``) cannot do."""
-    need(cfg.device == "cpu", "device", " with lanes (seed=[...]): lanes run on cpu")
+    # what lanes (seed=[...]) cannot do
+    need(not lanes or cfg.device == "cpu", "device", " with lanes (seed=[...]): lanes run on cpu")
     need(
-        cfg.logger.backend != "wandb",
+        not lanes or cfg.logger.backend != "wandb",
         "logger",
         " with lanes (seed=[...]): one process would hold a wandb run per lane; use "
         "logger=csv or logger=tensorboard",
