@@ -16,7 +16,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.modules import EGreedyModule, QValueActor
 from torchrl.objectives import DQNLoss, HardUpdate
 
-from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler, SARSALoss
 from torchrl_dqbs.lanes import LaneHardUpdate, StackedLinear, stacked_network
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
@@ -153,7 +152,7 @@ def test_stacked_steps_are_each_lanes_single_steps(weights, loss_function, reduc
     assert not torch.allclose(stacked[0].weight[0], mlp(SEEDS[0])[0].weight)
 
 
-def test_lane_target_copy_copies_its_lanes_only():
+def test_lane_target_copy_copies_its_lanes_only(config):
     """``LaneHardUpdate.step([i])`` (``Parts.copy_target([i])``) copies lane i's slice of every
     parameter to the target and leaves the other lanes' targets; ``step()`` copies them all;
     the target is a copy, not the online tensors."""
@@ -195,7 +194,7 @@ def test_lane_target_copy_copies_its_lanes_only():
         assert torch.equal(value, online()[key]), key
 
 
-def test_each_lane_starts_from_its_single_runs_network():
+def test_each_lane_starts_from_its_single_runs_network(config):
     parts = build(check(config(*LANES)), SEEDS)
     for lane, seed in enumerate(SEEDS):
         single = build(check(config(f"seed={seed}")), [seed]).actor
@@ -212,7 +211,7 @@ def exploration(parts) -> EGreedyModule:
     return module
 
 
-def test_lanes_policy_acts_greedily_as_each_lane():
+def test_lanes_policy_acts_greedily_as_each_lane(config):
     """The lanes' policy is TorchRL's QValueActor + EGreedyModule, with one epsilon per lane
     (``Parts.eps``, which the loop decays, is that tensor); its greedy actions are each lane's
     single run's network's argmax."""
@@ -242,7 +241,7 @@ def test_lanes_policy_acts_greedily_as_each_lane():
     assert disagreements > 0
 
 
-def test_lanes_policy_explores_with_each_lanes_epsilon():
+def test_lanes_policy_explores_with_each_lanes_epsilon(config):
     """Each lane's action frequencies are EGreedyModule's: (1 - eps) on the greedy action plus
     eps spread uniformly over CartPole's 2 actions, with that lane's eps (chi-square, one fixed
     seed); the lanes' coins are independent."""
@@ -273,7 +272,7 @@ def test_lanes_policy_explores_with_each_lanes_epsilon():
     assert 0 < (explored[:, 1] & explored[:, 2]).float().mean() < explored[:, 1].float().mean()
 
 
-def test_lanes_evaluations_are_each_lanes_single_evaluation():
+def test_lanes_evaluations_are_each_lanes_single_evaluation(config):
     """``evaluate`` of lanes (every lane's greedy episodes played at once through the stacked
     actor) returns, for each lane and evaluation number, what a single run's ``evaluate``
     returns with that lane's network, on the same episode seeds; a subset of lanes in another
@@ -300,7 +299,7 @@ def test_lanes_evaluations_are_each_lanes_single_evaluation():
 
 
 @pytest.mark.parametrize("key", ["lanes", "fused"])
-def test_removed_lane_keys_are_refused_in_one_line(key, tmp_path):
+def test_removed_lane_keys_are_refused_in_one_line(key, tmp_path, config):
     """``lanes`` and ``fused`` are no longer keys: one line says so, before any work (as an
     added key, and through Hydra's refusal of an override of an absent key)."""
     value = {"lanes": "batched", "fused": "false"}[key]
@@ -574,13 +573,15 @@ JOB = [*LANES, "episodes=6", "eval.interval=2"]
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_a_lanes_job_resumes_to_its_uninterrupted_eval_csv(buffer, tmp_path, monkeypatch):
+def test_a_lanes_job_resumes_to_its_uninterrupted_eval_csv(
+    buffer, tmp_path, checkpoint_state, config, interrupt_after_checkpoint, returns
+):
     """Killed between its first checkpoint and that batch's eval.csv rows: the checkpoint holds
     the rows, and resume=auto writes them and trains on to the uninterrupted job's eval.csv
     (lanes in distribution are deterministic on one host: same config, same rows)."""
     args = [*JOB, f"buffer={buffer}", "algo=dqbs"]
     train_lanes(config(*args), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, rundir, 1)
+    interrupt_after_checkpoint(rundir, 1)
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), tmp_path / "cut")
     written = [tmp_path / "cut" / f"seed={s}" for s in SEEDS]

@@ -12,7 +12,6 @@ from torchrl.data import OneHot
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss
 
-from tests.test_trainer import config, eval_rows
 from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.schema import check
@@ -68,7 +67,7 @@ def test_compiled_steps_follow_the_eager_steps(weights):
         torch.testing.assert_close(p_compiled, p_eager)
 
 
-def test_a_compiled_run_trains_and_is_deterministic(tmp_path):
+def test_a_compiled_run_trains_and_is_deterministic(tmp_path, config, eval_rows):
     cfg = check(config("compile=true", "episodes=2", "eval.interval=1"))
     train(cfg, tmp_path / "a")
     train(cfg, tmp_path / "b")

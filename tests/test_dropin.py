@@ -24,7 +24,6 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-from tests.test_sampler_contract import episodes
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
 
 # -- the constructors ------------------------------------------------------------------
@@ -128,7 +127,7 @@ def test_storage_larger_than_max_capacity_is_taken_as_torchrl_takes_it(squared):
         torch.testing.assert_close(info_a["priority_weight"], info_b["priority_weight"])
 
 
-def test_chains_over_a_storage_larger_than_max_capacity_are_refused():
+def test_chains_over_a_storage_larger_than_max_capacity_are_refused(episodes):
     rb = tensordict_buffer(
         PrioritizedBackwardSampler(10, 0.7, 0.5, backward_steps=2), storage=LazyTensorStorage(30)
     )
@@ -152,7 +151,7 @@ def chain_samplers():
 
 @pytest.mark.parametrize("kind", list(chain_samplers()))
 @pytest.mark.parametrize("duplicate", ["pickle", "deepcopy"])
-def test_a_pickled_buffer_continues_exactly_as_the_original(kind, duplicate):
+def test_a_pickled_buffer_continues_exactly_as_the_original(kind, duplicate, episodes):
     rb = tensordict_buffer(chain_samplers()[kind](), size=40, seed=0)
     rb.extend(episodes([3, 2, 5, 4, 3]))
     rb.sample(12)  # stepwise: the copy is taken inside a chain
@@ -204,10 +203,16 @@ def test_a_pickled_lane_buffer_continues_exactly_as_the_original(steps):
 # -- refusals --------------------------------------------------------------------------
 
 
-def prioritized_buffer(k):
-    rb = tensordict_buffer(PrioritizedBackwardSampler(30, 0.7, 0.5, backward_steps=k))
-    rb.extend(episodes([5, 5]))
-    return rb
+@pytest.fixture
+def prioritized_buffer(episodes):
+    """``prioritized_buffer(k)``: a PrioritizedBackwardSampler's buffer holding two episodes."""
+
+    def make(k):
+        rb = tensordict_buffer(PrioritizedBackwardSampler(30, 0.7, 0.5, backward_steps=k))
+        rb.extend(episodes([5, 5]))
+        return rb
+
+    return make
 
 
 @pytest.mark.parametrize("k", [1, 3])
@@ -219,7 +224,9 @@ def prioritized_buffer(k):
         (1.7, TypeError, "index must hold integers"),
     ],
 )
-def test_update_priority_refuses_negative_and_float_indices(k, index, error, message):
+def test_update_priority_refuses_negative_and_float_indices(
+    k, index, error, message, prioritized_buffer
+):
     rb = prioritized_buffer(k)
     with pytest.raises(error, match=f"PrioritizedBackwardSampler.update_priority: {message}"):
         rb.update_priority(index, torch.ones(torch.as_tensor(index).numel()))
@@ -260,7 +267,9 @@ def test_lane_sampler_refuses_one_sampler_for_several_lanes():
 
 @pytest.mark.parametrize("batch_size", [3.0, True, "4", 0])
 @pytest.mark.parametrize("kind", ["k1", "chains", "prioritized", "lanes"])
-def test_sample_refuses_a_batch_size_that_is_not_a_positive_int(batch_size, kind):
+def test_sample_refuses_a_batch_size_that_is_not_a_positive_int(
+    batch_size, kind, episodes, prioritized_buffer
+):
     if kind == "lanes":
         rb = TensorDictReplayBuffer(
             storage=LazyTensorStorage(2 * 10, ndim=2),

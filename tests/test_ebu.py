@@ -9,6 +9,7 @@ import doctest
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -19,20 +20,14 @@ from torchrl.data import LazyTensorStorage, OneHot, TensorDictReplayBuffer
 from torchrl.modules import MLP, QValueActor
 from torchrl.objectives import DQNLoss
 
-from tests.test_trainer import (
-    ROOT,
-    checkpoint_state,
-    config,
-    eval_rows,
-    interrupt_after_checkpoint,
-    returns,
-)
 from torchrl_dqbs.objectives import EBULoss, ebu
 from torchrl_dqbs.samplers import EpisodeBackwardSampler, episode
 from torchrl_dqbs.train import rundir
 from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.schema import ConfigError, check
 from torchrl_dqbs.train.steps import gradient_step
+
+ROOT = Path(__file__).resolve().parents[1]
 
 GAMMA = 0.9
 # The target network's Q(s, .) of a tabular Q (Q(s, a) = W[a, s]), states 0..3:
@@ -381,7 +376,7 @@ def test_a_compiled_gradient_step_follows_the_eager_one():
 
 
 @pytest.mark.parametrize("seed", ["1", "[1,2]"])
-def test_train_py_algo_ebu_runs(seed, tmp_path):
+def test_train_py_algo_ebu_runs(seed, tmp_path, eval_rows):
     """One seed, and a seed list (EpisodeBackwardSampler lanes do not batch: one run a seed)."""
     result = subprocess.run(
         [
@@ -405,12 +400,14 @@ def test_train_py_algo_ebu_runs(seed, tmp_path):
         assert [int(r["episode"]) for r in eval_rows(run_dir)] == [1, 2]
 
 
-def test_a_resumed_ebu_run_equals_the_uninterrupted_one(monkeypatch, tmp_path):
+def test_a_resumed_ebu_run_equals_the_uninterrupted_one(
+    tmp_path, checkpoint_state, config, interrupt_after_checkpoint, returns
+):
     """The checkpoint carries the sampler's episode in progress and the loss's boundary target."""
     overrides = ["algo=ebu", "episodes=8"]
     progress = train(config(*overrides), tmp_path / "whole")
     assert progress.iterations > 0
-    interrupt_after_checkpoint(monkeypatch, rundir, 2)
+    interrupt_after_checkpoint(rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*overrides), tmp_path / "cut")
     (carried,) = checkpoint_state(tmp_path / "cut")["losses"]
@@ -420,7 +417,7 @@ def test_a_resumed_ebu_run_equals_the_uninterrupted_one(monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize("buffer_name", ["prioritized", "paper_prioritized"])
-def test_algo_ebu_with_a_prioritized_buffer_is_refused_in_one_line(buffer_name):
+def test_algo_ebu_with_a_prioritized_buffer_is_refused_in_one_line(buffer_name, config):
     with pytest.raises(ConfigError) as err:
         check(config("algo=ebu", f"buffer={buffer_name}"))
     assert str(err.value).startswith(f"buffer.alpha=0.5 is invalid with buffer={buffer_name}")

@@ -8,6 +8,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -16,12 +17,13 @@ import torch
 from torchrl.modules import ConvNet
 from torchrl.objectives import DQNLoss
 
-from tests.test_trainer import FAST, ROOT, config, eval_rows, returns
 from torchrl_dqbs import SARSALoss
 from torchrl_dqbs.train import build as build_module
 from torchrl_dqbs.train.build import build
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import check
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class CountingDQNLoss(DQNLoss):
@@ -48,7 +50,9 @@ class CountingAdam(torch.optim.Adam):
         return super().step(closure)
 
 
-def test_the_default_run_trains_with_the_loss_modules_and_torch_optim(monkeypatch, tmp_path):
+def test_the_default_run_trains_with_the_loss_modules_and_torch_optim(
+    monkeypatch, tmp_path, config
+):
     """The default algorithm (DQBS, k=3) calls its Bellman loss once and its SARSA loss twice per
     iteration, and the optimizer steps once per loss call: no other path computes a step."""
     monkeypatch.setattr(build_module.torch.optim, "Adam", CountingAdam)
@@ -64,7 +68,7 @@ def test_the_default_run_trains_with_the_loss_modules_and_torch_optim(monkeypatc
     assert CountingAdam.steps == 3 * progress.iterations
 
 
-def test_the_losses_train_the_network(tmp_path):
+def test_the_losses_train_the_network(tmp_path, config):
     """An iteration moves the actor's parameters, and each loss module's parameters are the
     actor's (shared): the target network alone stays where the last copy left it."""
     cfg = check(config())
@@ -85,7 +89,7 @@ def test_the_losses_train_the_network(tmp_path):
     parts.collector.shutdown()
 
 
-def test_an_algorithm_is_a_yaml_and_a_loss_class(tmp_path):
+def test_an_algorithm_is_a_yaml_and_a_loss_class(tmp_path, eval_rows, fast_overrides):
     """tests/extension: algo/recorded_backward.yaml names a loss class of the tests' own; found
     through Hydra's search path, it trains with no edit under torchrl_dqbs/, its loss getting
     exactly the chain's backward steps (1 and 2) and DQNLoss step 0."""
@@ -95,7 +99,7 @@ def test_an_algorithm_is_a_yaml_and_a_loss_class(tmp_path):
         [
             sys.executable,
             str(ROOT / "train.py"),
-            *FAST,
+            *fast_overrides,
             search,
             "algo=recorded_backward",
             f"hydra.run.dir={tmp_path / 'run'}",
@@ -141,7 +145,9 @@ def tiny_grid():
     gym.registry.pop("TinyGrid-v0")
 
 
-def test_image_observations_train_through_network_convnet(tiny_grid, tmp_path):
+def test_image_observations_train_through_network_convnet(
+    tiny_grid, tmp_path, config, eval_rows, returns
+):
     """network=convnet: TorchRL's ConvNet on the env's [H, W, C] observations, one value per
     action; a single run trains and a seed list trains its seeds one by one."""
     overrides = [f"env.id={tiny_grid}", "env.name=tiny_grid", "network=convnet"]
@@ -173,7 +179,7 @@ def test_a_removed_key_is_refused_in_one_line(key, tmp_path):
 
 
 @pytest.mark.parametrize("seeds", [[3], [3, 4]])
-def test_a_tied_greedy_action_is_stored_one_hot(seeds):
+def test_a_tied_greedy_action_is_stored_one_hot(seeds, config):
     """Q-values that tie (TorchRL's QValueModule then marks both actions) give the collector's
     policy the first action only, the one the env takes: every stored action is one-hot."""
     from tensordict import TensorDict

@@ -6,16 +6,12 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
-import sys
 
 import pytest
 import torch
 from omegaconf import OmegaConf
 
 import tests.extension.envs  # noqa: F401  (registers NoisyWalk-v0)
-from tests.test_sweeps import ENV, ROOT, TINY, job_dirs
-from tests.test_trainer import checkpoint_state, config, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import build, report, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
@@ -25,17 +21,12 @@ LANES = [f"seed={SEEDS}".replace(" ", "")]
 SHORT = ["episodes=6", "eval.interval=2"]
 
 
-def elapsed_steps(env_record: dict) -> int:
-    """The steps a checkpoint's env record replays: its episode's steps so far."""
-    return len(env_record["actions"])
-
-
 def eval_lines(run_dir):
     path = run_dir / "eval.csv"
     return path.read_text().splitlines() if path.exists() else []
 
 
-def test_lane_directories_are_runs_for_the_report(tmp_path):
+def test_lane_directories_are_runs_for_the_report(tmp_path, config):
     progress = train_lanes(config("seed=[1,2]"), tmp_path)
     assert [p.episode for p in progress] == [4, 4]
     for seed in (1, 2):
@@ -49,7 +40,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path):
     assert sorted(runs.drop_duplicates("run_dir")["seed"].astype(int)) == [1, 2]
 
 
-def test_a_lanes_job_is_deterministic(tmp_path):
+def test_a_lanes_job_is_deterministic(tmp_path, config, returns):
     """Lanes in distribution are still deterministic on one host: the same config, the same
     eval.csv rows; and the lanes really ran apart."""
     args = [*LANES, *SHORT, "algo=dqbs", "buffer=prioritized"]
@@ -77,7 +68,7 @@ def test_a_lanes_job_is_deterministic(tmp_path):
         ),
     ],
 )
-def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path, monkeypatch):
+def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path, monkeypatch, config):
     # a CUDA device to refuse: lanes run on cpu whether or not the host has one
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     lanes = [] if override.startswith("seed=") else ["seed=[1,2]"]
@@ -88,7 +79,7 @@ def test_bad_lane_settings_stop_before_any_work(override, message, tmp_path, mon
     assert not (tmp_path / "run" / "seed=1").exists()
 
 
-def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
+def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path, config):
     with pytest.raises(
         ConfigError, match="which trains lanes: call torchrl_dqbs.train.loop.train_lanes"
     ):
@@ -96,7 +87,7 @@ def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path):
     assert not (tmp_path / "eval.csv").exists() and not (tmp_path / "seed=1").exists()
 
 
-def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path, capsys):
+def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path, capsys, config, returns):
     cfg = config("seed=[1,2,3]", "resume=auto")
     train_lanes(cfg, tmp_path)
     rows = {s: (tmp_path / f"seed={s}" / "eval.csv").read_text() for s in (1, 2, 3)}
@@ -126,11 +117,19 @@ NOISY_WALK = "env.id=NoisyWalk-v0"  # registered by tests.extension.envs
 
 
 @pytest.mark.parametrize("env", [[], [NOISY_WALK]], ids=["cartpole", "noisy_walk"])
-def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(env, tmp_path, monkeypatch):
+def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(
+    env,
+    tmp_path,
+    checkpoint_state,
+    config,
+    elapsed_steps,
+    interrupt_after_checkpoint,
+    returns,
+):
     args = [*LANES, *SHORT, "algo=dqbs", "buffer=prioritized", *env]
     whole = train_lanes(config(*args), tmp_path / "whole")
     assert not (tmp_path / "whole" / "checkpoint").exists()  # complete: nothing to resume
-    interrupt_after_checkpoint(monkeypatch, rundir, 3)  # checkpoints at every evaluation
+    interrupt_after_checkpoint(rundir, 3)  # checkpoints at every evaluation
     job = tmp_path / "resumed"
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), job)
@@ -156,7 +155,7 @@ def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(env, tmp_path, 
     assert not (job / "checkpoint").exists()
 
 
-def test_an_env_record_replays_the_env_to_where_it_was():
+def test_an_env_record_replays_the_env_to_where_it_was(config):
     """ResumableEnv.state() taken mid-episode, restored into a fresh env: the fresh env's next
     steps are the original's (the simulator's object state and its RNG included)."""
     cfg = config(NOISY_WALK)
@@ -185,26 +184,14 @@ def test_an_env_record_replays_the_env_to_where_it_was():
         ({"episode": 0, "actions": [1] * 60}, "actions end its episode"),
     ],
 )
-def test_a_damaged_env_record_is_refused(record, message):
+def test_a_damaged_env_record_is_refused(record, message, config):
     env = build.ResumableEnv(build.seeded_env(config(NOISY_WALK).env, 7))
     with pytest.raises(ValueError, match=message):
         env.restore(record)
 
 
-def test_lanes_sweep_through_hydra(tmp_path):
-    command = [
-        sys.executable,
-        str(ROOT / "train.py"),
-        "-m",
-        "+experiment=comparison",
-        "buffer=random",
-        "algo=dqn,dqbs",
-        "seed=[1,2]",
-        "hydra.launcher.n_jobs=2",
-        f"hydra.sweep.dir={tmp_path / 's'}",
-        *TINY,
-    ]
-    result = subprocess.run(command, capture_output=True, text=True, env=ENV)
+def test_lanes_sweep_through_hydra(tmp_path, job_dirs, sweep):
+    result = sweep(tmp_path / "s", "algo=dqn,dqbs", "seed=[1,2]")
     assert result.returncode == 0, result.stderr[-3000:]
     assert len(job_dirs(tmp_path / "s")) == 2  # one job per algo, each with both seeds
     runs = report.load_runs([tmp_path / "s"])
@@ -212,7 +199,7 @@ def test_lanes_sweep_through_hydra(tmp_path):
     assert report.main([str(tmp_path / "s"), "--out", str(tmp_path / "report")]) == 0
 
 
-def test_report_lists_a_failed_lanes_job_as_failed(tmp_path):
+def test_report_lists_a_failed_lanes_job_as_failed(tmp_path, config):
     cfg = config("seed=[1,2]")
     train_lanes(cfg, tmp_path / "good")
     for job in (tmp_path / "good", tmp_path / "bad"):  # what Hydra writes in a job's directory
@@ -248,7 +235,7 @@ def test_report_lists_a_failed_lanes_job_as_failed(tmp_path):
     ],
 )
 def test_a_job_lanes_cannot_batch_trains_each_seed_as_its_single_run(
-    overrides, why, tmp_path, capsys
+    overrides, why, tmp_path, capsys, config, returns
 ):
     """Each seed trains as its single run, one after another, in its ``seed=<s>/`` directory:
     each lane's eval.csv is its seed's single run's, and the job says it trains them one by

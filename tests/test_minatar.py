@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib
 import subprocess
 import sys
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -14,11 +15,12 @@ import torch
 from torch.nn import functional as F
 from torchrl.objectives import DQNLoss
 
-from tests.test_trainer import ROOT, config, eval_rows, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import minatar_env, rundir
 from torchrl_dqbs.train.build import build
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError, check
+
+ROOT = Path(__file__).resolve().parents[1]
 
 MINATAR = ["network=convnet", "episodes=1000000"]  # runs end by their frame budget
 
@@ -34,7 +36,7 @@ class CountingDQNLoss(DQNLoss):
 @pytest.mark.parametrize(
     "env, channels, actions", [("minatar_breakout", 4, 3), ("minatar_space_invaders", 6, 4)]
 )
-def test_the_env_and_the_convnet_are_minatars(env, channels, actions):
+def test_the_env_and_the_convnet_are_minatars(env, channels, actions, config):
     """Observations are [10, 10, channels] bools, stored as such; the network is the MinAtar
     paper's DQN: conv 16 3x3 stride 1, ReLU, flatten, 128 ReLU, linear, computed by hand from
     its own weights on channels-first floats."""
@@ -93,7 +95,9 @@ def test_an_episode_depends_on_its_seed_only():
     assert not all(np.array_equal(a, b) for a, b in zip(fresh, carried))
 
 
-def test_a_minatar_run_trains_to_its_budget_and_resumes(tmp_path, monkeypatch):
+def test_a_minatar_run_trains_to_its_budget_and_resumes(
+    tmp_path, config, eval_rows, interrupt_after_checkpoint, returns
+):
     """env=minatar_breakout network=convnet: a 150-frame run writes eval.csv up to its budget
     with an iteration per frame from the 12th; interrupted after its second checkpoint and
     resumed, it writes the uninterrupted run's rows."""
@@ -102,7 +106,7 @@ def test_a_minatar_run_trains_to_its_budget_and_resumes(tmp_path, monkeypatch):
     rows = eval_rows(tmp_path / "whole")
     assert len(rows) >= 3 and rows[-1]["frames"] == "150" and progress.frames == 150
     assert progress.iterations == 150 - 12 + 1
-    interrupt_after_checkpoint(monkeypatch, rundir, 2)
+    interrupt_after_checkpoint(rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*overrides), tmp_path / "resumed")
     assert len(eval_rows(tmp_path / "resumed")) < len(rows)
@@ -110,7 +114,7 @@ def test_a_minatar_run_trains_to_its_budget_and_resumes(tmp_path, monkeypatch):
     assert returns(tmp_path / "resumed") == returns(tmp_path / "whole")
 
 
-def test_no_iteration_before_the_replay_start(tmp_path):
+def test_no_iteration_before_the_replay_start(tmp_path, config):
     """replay_start_frames=50: the first iteration (a DQNLoss call) comes at each seed's 50th
     frame, an iteration a frame from there; a single run and lanes alike."""
     loss = f"algo.loss._target_={__name__}.CountingDQNLoss"
@@ -133,7 +137,7 @@ def test_no_iteration_before_the_replay_start(tmp_path):
         ("100001", r"null or in \[batch_size, buffer.size\] \(\[12, 100000\]\)"),
     ],
 )
-def test_a_bad_replay_start_is_refused(value, allowed):
+def test_a_bad_replay_start_is_refused(value, allowed, config):
     with pytest.raises(
         ConfigError, match=rf"^replay_start_frames={value} is invalid: it must be {allowed}"
     ):
@@ -159,7 +163,7 @@ def test_a_bad_replay_start_is_one_line_on_the_command_line(tmp_path):
     ]
 
 
-def test_an_env_module_that_cannot_be_imported_is_one_line(monkeypatch):
+def test_an_env_module_that_cannot_be_imported_is_one_line(monkeypatch, config):
     """Without the minatar package, env=minatar_breakout is refused naming env.make and the
     extra to install; any env.make whose module is missing is refused naming it."""
     monkeypatch.setitem(sys.modules, "minatar.gym", None)  # import minatar.gym fails

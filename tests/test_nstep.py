@@ -12,7 +12,6 @@ from torch import nn
 from torchrl.data import OneHot
 from torchrl.modules import QValueActor
 
-from tests.test_trainer import config, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import build, loop, rundir
 from torchrl_dqbs.train.build import make_buffer, make_losses
 from torchrl_dqbs.train.loop import train, train_lanes
@@ -87,7 +86,7 @@ def stream(actions: list[int]) -> TensorDict:
 
 
 @pytest.mark.parametrize("writes", [[1], [4, 1, 2], [len(STREAM)]])
-def test_the_trained_on_target_is_the_hand_computed_n_step_target(writes):
+def test_the_trained_on_target_is_the_hand_computed_n_step_target(writes, config):
     """The buffer and loss the trainer builds for algo=nstep_dqn, written in chunks (the
     transform carries its last steps across writes); the target a gradient step trains on
     (from the gradient of DQNLoss's squared error at each row's Q(s, a)) is the hand's."""
@@ -179,7 +178,7 @@ def record(monkeypatch) -> tuple[list, list]:
     return batches, jobs
 
 
-def test_stored_rows_are_the_n_step_sums_of_the_env_rewards(tmp_path, monkeypatch):
+def test_stored_rows_are_the_n_step_sums_of_the_env_rewards(tmp_path, monkeypatch, config):
     batches, jobs = record(monkeypatch)
     progress = train(config("algo=nstep_dqn", "episodes=4"), tmp_path)
     steps = torch.cat(batches)
@@ -188,7 +187,7 @@ def test_stored_rows_are_the_n_step_sums_of_the_env_rewards(tmp_path, monkeypatc
 
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_each_lane_stores_its_own_n_step_rows(buffer, tmp_path, monkeypatch):
+def test_each_lane_stores_its_own_n_step_rows(buffer, tmp_path, monkeypatch, config):
     """Lanes (seed=[1,2]): each lane's rows of the [time, lanes] storage are its own stream's
     n-step rows, nothing mixed across lanes; with prioritized replay too."""
     batches, jobs = record(monkeypatch)
@@ -205,12 +204,14 @@ def test_each_lane_stores_its_own_n_step_rows(buffer, tmp_path, monkeypatch):
 # -- resume --------------------------------------------------------------------------------------
 
 
-def test_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
+def test_resumed_run_equals_uninterrupted(
+    tmp_path, monkeypatch, config, interrupt_after_checkpoint, returns
+):
     """Killed after its first checkpoint and resumed: the same stored rows (the transform's held
     steps came back with the checkpoint) and the same eval.csv."""
     _, jobs = record(monkeypatch)
     train(config(*NSTEP), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, rundir, 1)
+    interrupt_after_checkpoint(rundir, 1)
     with pytest.raises(KeyboardInterrupt):
         train(config(*NSTEP), tmp_path / "resumed")
     train(config(*NSTEP, "resume=true"), tmp_path / "resumed")
@@ -220,11 +221,13 @@ def test_resumed_run_equals_uninterrupted(tmp_path, monkeypatch):
     assert returns(tmp_path / "resumed") == returns(tmp_path / "whole")
 
 
-def test_resumed_lanes_equal_uninterrupted(tmp_path, monkeypatch):
+def test_resumed_lanes_equal_uninterrupted(
+    tmp_path, monkeypatch, config, interrupt_after_checkpoint, returns
+):
     _, jobs = record(monkeypatch)
     args = [*NSTEP, "seed=[1,2]"]
     train_lanes(config(*args), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, rundir, 2)
+    interrupt_after_checkpoint(rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train_lanes(config(*args), tmp_path / "resumed")
     train_lanes(config(*args, "resume=true"), tmp_path / "resumed")
@@ -243,7 +246,7 @@ def test_resumed_lanes_equal_uninterrupted(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "target", ["torchrl.objectives.DQNLoss", "torchrl.envs.transforms.NoSuchTransform"]
 )
-def test_a_transform_that_is_not_a_transform_is_refused_in_one_line(target):
+def test_a_transform_that_is_not_a_transform_is_refused_in_one_line(target, config):
     with pytest.raises(ConfigError) as error:
         check(config("algo=nstep_dqn", f"algo.transform._target_={target}"))
     assert str(error.value) == (

@@ -14,7 +14,6 @@ import pandas as pd
 import pytest
 import yaml
 
-from tests.test_report import SEEDS, curve, make_run
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report import stats
 
@@ -31,17 +30,12 @@ def paper():
     return module
 
 
-def _ablation(root):
-    """DQBS at backward_steps 1 and 3, 4 seeds each: finals 10-13 and 30-33."""
-    for k in (1, 3):
-        for i, seed in enumerate(SEEDS):
-            make_run(root / f"k{k}s{i}", backward_steps=k, seed=seed, smoothed=curve(10 * k + i))
-
-
-def test_figure2_values_only_at_the_papers_settings(paper, tmp_path):
+def test_figure2_values_only_at_the_papers_settings(
+    paper, tmp_path, ablation_runs, curve, make_run, run_seeds
+):
     """The paper's value where the runs trained its length in an unsplit cell; the paper's
     prioritized panel (made with its own buffer) is paper_prioritized's too."""
-    for i, seed in enumerate(SEEDS):
+    for i, seed in enumerate(run_seeds):
         make_run(
             tmp_path / "c" / f"q{i}", algo="dqbs", seed=seed, episodes=200, smoothed=curve(170, 40)
         )
@@ -66,19 +60,21 @@ def test_figure2_values_only_at_the_papers_settings(paper, tmp_path):
     assert math.isnan(summary[("acrobot", "random", "dqbs")])  # not the paper's 200 episodes
     md = (Path(written) / "summary.md").read_text()
     assert "| paper final (approx.) |" in md and "| ~180 |" in md and "Paper = its Figure 2" in md
-    _ablation(tmp_path / "abl")  # the paper's length, but a cell the ablation splits
+    ablation_runs(tmp_path / "abl")  # the paper's length, but a cell the ablation splits
     df = report.load_runs(tmp_path / "abl")
     s = report.summarize(df)
     assert all(math.isnan(v) for v in paper.figure2_values(s, report.run_table(df)))
 
 
-def test_verdicts_command_corrects_each_family(paper, tmp_path, capsys):
+def test_verdicts_command_corrects_each_family(
+    paper, tmp_path, capsys, ablation_runs, curve, make_run
+):
     """Family "grid": a comparison sweep (2 rows) and an ablation (2 rows), Holm over 4;
     family "other": the same comparison sweep alone, Holm over its 2."""
     for i, final in enumerate((100, 101, 102, 103)):
         make_run(tmp_path / "cmp" / f"q{i}", algo="dqbs", seed=i, smoothed=curve(final))
         make_run(tmp_path / "cmp" / f"d{i}", algo="dqn", seed=i, smoothed=curve(95 + 3 * i))
-    _ablation(tmp_path / "abl")
+    ablation_runs(tmp_path / "abl")
     spec = {
         "grid": {
             "about": "the test's grid",
@@ -112,22 +108,30 @@ def test_verdicts_command_corrects_each_family(paper, tmp_path, capsys):
     assert "no versus comparison in" in capsys.readouterr().err
 
 
-def _cmp(root, dqbs, dqn, seeds):
-    """DQBS and DQN runs of the given finals, one per seed."""
-    for seed, q, d in zip(seeds, dqbs, dqn):
-        make_run(root / f"q{seed}", algo="dqbs", seed=seed, smoothed=curve(q))
-        make_run(root / f"d{seed}", algo="dqn", seed=seed, smoothed=curve(d))
+@pytest.fixture
+def cmp_runs(make_run, curve):
+    """``cmp_runs(root, dqbs, dqn, seeds)``: DQBS and DQN runs of the given finals, one per
+    seed."""
+
+    def make(root, dqbs, dqn, seeds):
+        for seed, q, d in zip(seeds, dqbs, dqn):
+            make_run(root / f"q{seed}", algo="dqbs", seed=seed, smoothed=curve(q))
+            make_run(root / f"d{seed}", algo="dqn", seed=seed, smoothed=curve(d))
+
+    return make
 
 
-def test_replication_stands_only_where_sign_and_pooled_corrected_verdict_agree(paper, tmp_path):
+def test_replication_stands_only_where_sign_and_pooled_corrected_verdict_agree(
+    paper, tmp_path, ablation_runs, cmp_runs, run_seeds
+):
     """One comparison sweep (DQBS +20 over DQN at 4 seeds, final and AUC: better), replicated
     twice: at +15 (agrees: pooled over 8 seeds +17.5, better after Holm over the family) and
     at -20 (the other sign: pooled 0). The ablation beside it has no replication."""
     orig = [100, 101, 102, 103]
-    _cmp(tmp_path / "cmp", orig, [80, 81, 82, 83], SEEDS)
-    _cmp(tmp_path / "agrees", orig, [85, 86, 87, 88], (10, 11, 12, 13))
-    _cmp(tmp_path / "flips", [80, 81, 82, 83], orig, (10, 11, 12, 13))
-    _ablation(tmp_path / "abl")
+    cmp_runs(tmp_path / "cmp", orig, [80, 81, 82, 83], run_seeds)
+    cmp_runs(tmp_path / "agrees", orig, [85, 86, 87, 88], (10, 11, 12, 13))
+    cmp_runs(tmp_path / "flips", [80, 81, 82, 83], orig, (10, 11, 12, 13))
+    ablation_runs(tmp_path / "abl")
     result = {}
     for rep in ("agrees", "flips"):
         spec = {
@@ -166,12 +170,14 @@ def test_replication_stands_only_where_sign_and_pooled_corrected_verdict_agree(p
     assert set(flipped["verdict_holm_pooled"]) == {"not separated"}
 
 
-def test_replication_pooled_holm_is_over_the_whole_family(paper, tmp_path):
+def test_replication_pooled_holm_is_over_the_whole_family(
+    paper, tmp_path, ablation_runs, cmp_runs, run_seeds
+):
     """Overlapping seeds (p-values between 0 and 1): the pooled rows' Holm p is over the
     pooled versus rows and the ablation's original rows (4), the replication's over its 2."""
-    _cmp(tmp_path / "cmp", [100, 90, 112, 96], [91, 99, 84, 90], SEEDS)
-    _cmp(tmp_path / "rep", [104, 93, 99, 110], [95, 101, 88, 97], (10, 11, 12, 13))
-    _ablation(tmp_path / "abl")
+    cmp_runs(tmp_path / "cmp", [100, 90, 112, 96], [91, 99, 84, 90], run_seeds)
+    cmp_runs(tmp_path / "rep", [104, 93, 99, 110], [95, 101, 88, 97], (10, 11, 12, 13))
+    ablation_runs(tmp_path / "abl")
     entry = {"setting": "", "about": ""}
     families = {
         "grid": {
@@ -203,7 +209,9 @@ def test_replication_pooled_holm_is_over_the_whole_family(paper, tmp_path):
         assert rep.loc[("versus", metric), "p_holm_replication"] == pytest.approx(q)
 
 
-def test_paper_buffer_table_compares_each_algorithm_across_buffers(paper, tmp_path):
+def test_paper_buffer_table_compares_each_algorithm_across_buffers(
+    paper, tmp_path, curve, make_run
+):
     """DQN with the paper's buffer (finals 0, 10, 20, 30) against DQN with standard PER
     (100, 110, 120, 130): -100, every seed pair below, worse; DQBS alike but overlapping."""
     for i in range(4):

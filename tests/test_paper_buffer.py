@@ -11,8 +11,6 @@ from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, OneHot, PrioritizedSampler, TensorDictReplayBuffer
 from torchrl.modules import QValueActor
 
-from tests.test_sampler_contract import episodes
-from tests.test_trainer import config
 from torchrl_dqbs import LaneSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.samplers.paper import (
     PREDECESSOR,
@@ -55,7 +53,7 @@ def set_priorities(rb, priorities):
 # -- eviction ---------------------------------------------------------------------
 
 
-def test_fills_in_order_before_full():
+def test_fills_in_order_before_full(episodes):
     rb = paper_buffer(10)
     assert rb.extend(episodes([3])).tolist() == [0, 1, 2]
     set_priorities(rb, [0.1, 5.0, 0.2])  # low priorities do not matter before the buffer is full
@@ -66,7 +64,7 @@ def test_fills_in_order_before_full():
     assert len(rb) == 10 and rb.write_count == 11
 
 
-def test_full_buffer_overwrites_the_lowest_priority_slot():
+def test_full_buffer_overwrites_the_lowest_priority_slot(episodes):
     rb = paper_buffer(6)
     rb.extend(episodes([6]))
     set_priorities(rb, [4.0, 3.0, 0.5, 5.0, 2.0, 6.0])
@@ -80,7 +78,7 @@ def test_full_buffer_overwrites_the_lowest_priority_slot():
     assert len(rb) == 6
 
 
-def test_ties_take_the_first_slot_and_no_lower_priority_drops_the_transition():
+def test_ties_take_the_first_slot_and_no_lower_priority_drops_the_transition(episodes):
     rb = paper_buffer(4)
     rb.extend(episodes([4]))
     set_priorities(rb, [2.0, 1.0, 1.0, 2.0])
@@ -112,7 +110,7 @@ def assert_true_predecessors(chain, k):
 
 
 @pytest.mark.parametrize("k", [2, 3, 5])
-def test_chains_walk_true_predecessors_through_evictions(k):
+def test_chains_walk_true_predecessors_through_evictions(k, episodes):
     torch.manual_seed(k)
     rb = paper_buffer(40, k, alpha=0.7, seed=k)
     lengths = [3, 9, 1, 6, 12, 2, 7, 5, 8, 4, 10, 6]
@@ -134,7 +132,7 @@ def test_chains_walk_true_predecessors_through_evictions(k):
     assert not (stored.diff() > 0).all()
 
 
-def test_a_pointer_into_an_overwritten_slot_is_not_followed():
+def test_a_pointer_into_an_overwritten_slot_is_not_followed(episodes):
     rb = paper_buffer(6, 2, squared_td_error=False)
     rb.extend(episodes([6]))  # one episode, steps 0..5 in slots 0..5
     assert rb.storage._storage[PREDECESSOR].tolist() == [-1, 0, 1, 2, 3, 4]
@@ -159,7 +157,7 @@ def test_a_pointer_into_an_overwritten_slot_is_not_followed():
     assert_true_predecessors(chain.reshape(-1), 2)
 
 
-def test_trajectory_ids_link_interleaved_episodes():
+def test_trajectory_ids_link_interleaved_episodes(episodes):
     rb = paper_buffer(16, 3)
     data = episodes([4, 4])
     order = torch.tensor([0, 4, 1, 5, 2, 6, 3, 7])  # two envs, stepped in turn
@@ -173,7 +171,7 @@ def test_trajectory_ids_link_interleaved_episodes():
 # -- Algorithm 4 ------------------------------------------------------------------
 
 
-def test_algorithm_4_sums_deltas_along_the_pointers():
+def test_algorithm_4_sums_deltas_along_the_pointers(episodes):
     rb = paper_buffer(6, 3, squared_td_error=False)
     rb.extend(episodes([3, 3]))  # A: steps 0-2 in slots 0-2; B: steps 0-2 in slots 3-5
     set_priorities(rb, [4.0, 0.2, 5.0, 6.0, 0.1, 7.0])
@@ -199,7 +197,7 @@ def test_algorithm_4_sums_deltas_along_the_pointers():
 # -- backward_steps=1: plain PER with the paper's eviction ---------------------------------
 
 
-def test_k1_draws_by_priority():
+def test_k1_draws_by_priority(episodes):
     rb = paper_buffer(100, 1)
     rb.extend(episodes([50, 50]))
     priorities = torch.ones(100)
@@ -210,7 +208,7 @@ def test_k1_draws_by_priority():
     assert "backward_step" not in sample.keys()  # no chain at k=1
 
 
-def test_k1_draws_as_torchrl_before_the_buffer_is_full():
+def test_k1_draws_as_torchrl_before_the_buffer_is_full(episodes):
     ours = paper_buffer(64, 1, seed=3)
     standard = TensorDictReplayBuffer(
         storage=LazyTensorStorage(64),
@@ -250,7 +248,7 @@ def ring_buffer(size, backward_steps, *, seed=0):
 
 @pytest.mark.parametrize("buffer", [paper_buffer, ring_buffer])
 @pytest.mark.parametrize("k", [1, 3])
-def test_weights_are_the_paper_codes(k, buffer):
+def test_weights_are_the_paper_codes(k, buffer, episodes):
     rb = buffer(40, k, seed=5)
     rb.extend(episodes([12, 12, 12]))
     priorities = torch.arange(36) % 5 * 0.7 + 0.2
@@ -264,7 +262,7 @@ def test_weights_are_the_paper_codes(k, buffer):
     assert (per_step.amax(-1) * per_step.shape[-1]).sub(1).abs().max() < 1e-5
 
 
-def test_loss_is_the_paper_codes():
+def test_loss_is_the_paper_codes(config, episodes):
     """The trainer's gradient step of its Bellman loss on a paper_prioritized sample takes the
     paper code's mean((w * delta) ** 2), delta worked out by hand from the network."""
     cfg = check(config("buffer=paper_prioritized", "algo=dqn"))
@@ -293,7 +291,7 @@ def test_loss_is_the_paper_codes():
     torch.testing.assert_close(loss.double(), paper_loss, rtol=1e-5, atol=0)
 
 
-def test_new_transitions_get_the_largest_priority_stored():
+def test_new_transitions_get_the_largest_priority_stored(episodes):
     rb = paper_buffer(10)
     rb.extend(episodes([4]))
     set_priorities(rb, [0.5, 9.0, 0.7, 0.3])
@@ -305,7 +303,7 @@ def test_new_transitions_get_the_largest_priority_stored():
 # -- the buffer as a whole ---------------------------------------------------------------
 
 
-def test_checkpoint_round_trip(tmp_path):
+def test_checkpoint_round_trip(tmp_path, episodes):
     rb = paper_buffer(12, 3, seed=5)
     rb.extend(episodes([5, 8]))
     set_priorities(rb, torch.rand(12) + 0.1)
@@ -322,7 +320,7 @@ def test_checkpoint_round_trip(tmp_path):
     assert (rb.storage._storage == loaded.storage._storage).all()
 
 
-def test_refusals():
+def test_refusals(episodes):
     with pytest.raises(ValueError, match="alpha > 0"):
         PaperPrioritizedSampler(8, 0.0, 1.0)
     sampler = PaperPrioritizedSampler(8, 1.0, 1.0, backward_steps=2)

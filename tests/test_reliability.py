@@ -8,17 +8,18 @@ import math
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
-from tests.test_run_dir import reseal
-from tests.test_trainer import ROOT, config
 from torchrl_dqbs.train.loop import Diverged, train
 from torchrl_dqbs.train.schema import ConfigError
 
+ROOT = Path(__file__).resolve().parents[1]
+
 
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
-def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path):
+def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path, config):
     with pytest.raises(
         Diverged, match=r"training diverged at iteration \d+ \(episode \d+, frame \d+\)"
     ):
@@ -48,7 +49,7 @@ def test_divergence_cli_exit_code_and_one_line(tmp_path):
     assert (tmp_path / "FAILED").read_text().startswith("Diverged: training diverged")
 
 
-def test_corrupt_checkpoint(tmp_path):
+def test_corrupt_checkpoint(tmp_path, config):
     train(config("episodes=2"), tmp_path)
     (learner,) = (tmp_path / "checkpoint" / "components").glob("*-learner/state.pt")
     learner.write_bytes(b"not a checkpoint")
@@ -56,7 +57,7 @@ def test_corrupt_checkpoint(tmp_path):
         train(config("episodes=2", "resume=true"), tmp_path)
 
 
-def test_checkpoint_from_another_config(tmp_path):
+def test_checkpoint_from_another_config(tmp_path, config):
     train(config("episodes=2"), tmp_path)
     with pytest.raises(ConfigError, match=r"different config \(lr differ\)"):
         train(config("episodes=2", "resume=true", "lr=1e-4"), tmp_path)
@@ -64,7 +65,9 @@ def test_checkpoint_from_another_config(tmp_path):
     train(config("episodes=2", "resume=true", "progress=true", "logger=tensorboard"), tmp_path)
 
 
-def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_keys(tmp_path):
+def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_keys(
+    tmp_path, config, reseal
+):
     """A key a later trainer adds (null: the earlier behaviour) is null in an earlier checkpoint's
     config; a key that the earlier one set otherwise is still a different config."""
     train(config("episodes=2"), tmp_path)
@@ -81,7 +84,7 @@ def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_key
         train(config("episodes=2", "resume=true"), tmp_path)
 
 
-def test_unwritable_run_directory(tmp_path):
+def test_unwritable_run_directory(tmp_path, config):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     with pytest.raises(ConfigError, match="cannot write to the run directory"):

@@ -13,72 +13,18 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
-import yaml
-from omegaconf import OmegaConf
 
 from torchrl_dqbs.train import report
 
-SEEDS = (227, 222, 1003, 1123)
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def make_run(
-    job: Path,
-    *,
-    env="cartpole",
-    algo="dqbs",
-    buffer="random",
-    seed=227,
-    episodes=20,
-    smoothed=None,
-    backward_steps=3,
-    lr=2e-3,
-    size=100000,
-    eval_csv=True,
-    failed=None,
-    overrides=(),
-) -> Path:
-    """A run dir; ``smoothed`` is the return_smoothed column (one value per 5 episodes)."""
-    (job / ".hydra").mkdir(parents=True)
-    cfg = {  # shaped like conf/config.yaml: episodes interpolated, alpha/beta PER only
-        "env": {"name": env, "episodes": episodes},
-        "algo": {"name": algo},
-        "buffer": {"name": buffer, "size": size},
-        "seed": seed,
-        "episodes": "${env.episodes}",
-        "backward_steps": backward_steps,
-        "lr": lr,
-        "gamma": 0.99,
-    }
-    if buffer == "prioritized":
-        cfg["buffer"].update(alpha=0.5, beta=0.01)
-    OmegaConf.save(OmegaConf.create(cfg), job / ".hydra" / "config.yaml")
-    ov = [f"env={env}", f"algo={algo}", f"buffer={buffer}", f"seed={seed}", *overrides]
-    (job / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(ov))
-    if eval_csv:
-        lines = ["episode,frames,return,return_smoothed,wall_s"]
-        for i, v in enumerate(smoothed or []):
-            ep = 5 * (i + 1)
-            lines.append(f"{ep},{100 * ep},{v + 1.5},{v},{0.1 * ep:.1f}")
-        (job / "eval.csv").write_text("\n".join(lines) + "\n")
-    if failed is not None:
-        (job / "FAILED").write_text(failed)
-    return job
-
-
-def curve(final: float, n: int = 4) -> list[float]:
-    """``n`` evaluations (episodes 5, 10, ..., 5 n) rising linearly from 0 to ``final``."""
-    return [final * i / (n - 1) for i in range(n)]
-
 
 @pytest.fixture(scope="module")
-def comparison_sweep(tmp_path_factory) -> Path:
+def comparison_sweep(tmp_path_factory, curve, make_run, run_seeds) -> Path:
     """Multirun layout <sweep>/<job>/: CartPole (200 episodes, the paper's length) dqbs x 4
     seeds (finals 10, 20, 30, 40), dqn x 1 seed, an incomplete dqbs run and a crashed one;
     Acrobot runs of 20 episodes; lr differs per env only."""
     root = tmp_path_factory.mktemp("sweep")
     job = 0
-    for seed, final in zip(SEEDS, (10, 20, 30, 40)):
+    for seed, final in zip(run_seeds, (10, 20, 30, 40)):
         make_run(root / str(job), algo="dqbs", seed=seed, episodes=200, smoothed=curve(final, 40))
         job += 1
     make_run(root / str(job), algo="dqn", seed=227, episodes=200, smoothed=curve(50, 40))
@@ -122,7 +68,7 @@ def comparison_report(comparison_sweep, tmp_path_factory):
     return out
 
 
-def test_load_runs_one_row_per_evaluation(comparison_sweep):
+def test_load_runs_one_row_per_evaluation(comparison_sweep, run_seeds):
     df = report.load_runs(comparison_sweep)
     runs = df.drop_duplicates("run_dir")
     assert len(runs) == 9
@@ -131,10 +77,10 @@ def test_load_runs_one_row_per_evaluation(comparison_sweep):
     assert set(runs["episodes"]) == {200, 20}  # ${env.episodes} resolved
     assert runs["buffer.alpha"].isna().sum() == 8  # only the PER run has alpha
     assert set(report.runs.EVAL_COLUMNS) <= set(df.columns)
-    assert set(runs["seed"]) == {*SEEDS, 9, 10}
+    assert set(runs["seed"]) == {*run_seeds, 9, 10}
 
 
-def test_known_means_and_ci(comparison_sweep):
+def test_known_means_and_ci(comparison_sweep, curve):
     df = report.load_runs(comparison_sweep)
     s = report.summarize(df)
     assert s.attrs["group_by"] == []  # lr varies only across envs: not a swept key
@@ -187,9 +133,9 @@ def test_summary_files_list_incomplete_and_failed(comparison_sweep, comparison_r
     assert sorted(runs["status"]) == ["complete"] * 7 + ["failed", "incomplete"]
 
 
-def test_comparison_figure_written(comparison_sweep, comparison_report):
+def test_comparison_figure_written(comparison_sweep, comparison_report, is_png):
     png = comparison_report / "comparison.png"
-    assert png.stat().st_size > 1000 and png.read_bytes()[:8] == PNG_MAGIC
+    assert is_png(png)
     assert not list(comparison_report.glob("ablation_*.png"))  # nothing was swept
     # one panel per env x buffer; a line per group, its mean over the complete seeds
     grid = report.plot_comparison(report.load_runs(comparison_sweep))
@@ -207,11 +153,11 @@ def test_comparison_figure_written(comparison_sweep, comparison_report):
     assert not grid.axes_dict[("cartpole", "prioritized")].get_lines()  # no such run
 
 
-def test_ablation_sweep_detected_and_plotted(tmp_path):
+def test_ablation_sweep_detected_and_plotted(tmp_path, curve, is_png, make_run, run_seeds):
     root = tmp_path / "ablation"
     job = 0
     for k in (1, 3, 5):
-        for seed in SEEDS[:2]:
+        for seed in run_seeds[:2]:
             make_run(
                 root / str(job),
                 backward_steps=k,
@@ -232,7 +178,7 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     assert report.main([str(root)]) == 0  # default out: <sweep>/report
     out = root / "report"
     abl = out / "ablation_cartpole_random.png"
-    assert abl.read_bytes()[:8] == PNG_MAGIC and abl.stat().st_size > 1000
+    assert is_png(abl)
     ax = report.plot_comparison(df[df["buffer"] == "random"]).axes_dict[("cartpole", "random")]
     labels = [t.get_text() for t in ax.figure.legends[0].get_texts()]
     assert labels == [f"DQBS backward_steps={k} (n=2)" for k in (1, 3, 5)]
@@ -244,7 +190,7 @@ def test_ablation_sweep_detected_and_plotted(tmp_path):
     assert report.summarize(report.load_runs(root, keys=["gamma"]), ["gamma"]).shape[0] == 1
 
 
-def test_half_written_last_line_is_dropped(tmp_path):
+def test_half_written_last_line_is_dropped(tmp_path, curve, make_run):
     job = make_run(tmp_path / "run", smoothed=curve(40))
     with open(job / "eval.csv", "a") as f:
         f.write("25,2500,3")  # the trainer died mid-write
@@ -277,7 +223,7 @@ def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
 
 # a sweep without the ablations: no pandas warning about concatenating their empty tables
 @pytest.mark.filterwarnings("error::FutureWarning")
-def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
+def test_versus_difference_ci_and_probability_of_improvement(tmp_path, curve, make_run):
     """DQBS finals 10, 20, 30, 40 against DQN finals 5, 15, 25: difference 25 - 15 = 10; 9
     of the 12 seed pairs have DQBS above (40 > all three, 30 > 5 and 15, 20 > 5 and 15,
     10 > 5), so P(improvement) = 9 / 12; a cell without DQN is left out."""
@@ -307,7 +253,7 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path):
     assert len(written["versus.csv"].read_text().splitlines()) == 3
 
 
-def test_versus_table_has_each_baseline_and_a_verdict(tmp_path):
+def test_versus_table_has_each_baseline_and_a_verdict(tmp_path, curve, make_run):
     """DQBS far above BackwardDQN (better), far below MultiBatchDQN (worse), and overlapping
     DQN (not separated); rows by baseline, DQN first, final before AUC."""
     for i, final in enumerate((100, 101, 102, 103)):

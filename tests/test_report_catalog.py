@@ -8,7 +8,6 @@ import shutil
 import pytest
 from hydra import compose, initialize_config_dir
 
-from tests.test_report import SEEDS, curve, make_run
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report import catalog
 
@@ -63,7 +62,7 @@ def test_the_measured_and_exact_returns():
     assert envs["acrobot"].best_return is None  # not known exactly: the report uses the data
 
 
-def test_a_new_env_is_one_file_in_conf(conf_copy, tmp_path):
+def test_a_new_env_is_one_file_in_conf(conf_copy, tmp_path, curve, make_run, run_seeds):
     """An env the code has never heard of: its label, its Figure-2-free summary and its
     normalization come from its conf/env file alone."""
     (conf_copy / "env" / "pendulum.yaml").write_text(
@@ -71,7 +70,7 @@ def test_a_new_env_is_one_file_in_conf(conf_copy, tmp_path):
         "random_return: {mean: -10.0, ci: [-11.0, -9.0], episodes: 100}\n"
         "best_return: {value: 30.0, source: a made-up exact value}\n"
     )
-    for i, seed in enumerate(SEEDS):
+    for i, seed in enumerate(run_seeds):
         make_run(tmp_path / "runs" / str(i), env="pendulum", seed=seed, smoothed=curve(10.0))
     df = report.load_runs(tmp_path / "runs")
     norm = report.normalization(df).set_index("env").loc["pendulum"]
@@ -86,9 +85,9 @@ def test_a_new_env_is_one_file_in_conf(conf_copy, tmp_path):
     assert "| MyPendulum-v9 | random | DQBS | 4 |" in written["summary.md"].read_text()
 
 
-def test_a_broken_fact_file_is_one_line(conf_copy, tmp_path, capsys):
+def test_a_broken_fact_file_is_one_line(conf_copy, tmp_path, capsys, curve, make_run, run_seeds):
     (conf_copy / "env" / "cartpole.yaml").write_text("name: cartpole\nid: CartPole-v0\n")
-    for i, seed in enumerate(SEEDS[:2]):
+    for i, seed in enumerate(run_seeds[:2]):
         make_run(tmp_path / "runs" / str(i), seed=seed, smoothed=curve(10.0))
     assert report.main([str(tmp_path / "runs"), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err

@@ -10,7 +10,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tests.test_report import SEEDS, curve, make_run
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report import stats
 from torchrl_dqbs.train.report.stats import difference_test
@@ -84,7 +83,7 @@ def test_with_holm_corrects_across_tables_and_keeps_only_what_survives():
     assert empty.empty and "p_holm" not in one  # the inputs are not changed
 
 
-def test_report_corrects_over_its_own_comparisons(tmp_path):
+def test_report_corrects_over_its_own_comparisons(tmp_path, curve, make_run):
     """DQBS against DQN, BackwardDQN and MultiBatchDQN: 6 comparisons in versus.csv; its Holm
     p is the statsmodels-free hand computation over exactly those 6 p-values."""
     for i, final in enumerate((100, 101, 102, 103)):
@@ -108,15 +107,8 @@ def test_report_corrects_over_its_own_comparisons(tmp_path):
     assert "| P(improvement) | verdict | p | after Holm |" in md
 
 
-def _ablation(root):
-    """DQBS at backward_steps 1 and 3, 4 seeds each: finals 10-13 and 30-33."""
-    for k in (1, 3):
-        for i, seed in enumerate(SEEDS):
-            make_run(root / f"k{k}s{i}", backward_steps=k, seed=seed, smoothed=curve(10 * k + i))
-
-
-def test_settings_versus_compares_an_ablations_settings(tmp_path):
-    _ablation(tmp_path)
+def test_settings_versus_compares_an_ablations_settings(tmp_path, ablation_runs):
+    ablation_runs(tmp_path)
     table = settings_versus(report.load_runs(tmp_path), "dqbs")
     final = table[table["metric"] == "final"].iloc[0]
     assert (final["algo_setting"], final["baseline_setting"]) == (

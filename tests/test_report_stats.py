@@ -14,7 +14,6 @@ pytest.importorskip("rliable")
 
 from rliable import metrics
 
-from tests.test_report import PNG_MAGIC, SEEDS, curve, make_run
 from torchrl_dqbs.train import report
 from torchrl_dqbs.train.report import catalog, stats
 
@@ -177,7 +176,7 @@ def test_random_policy_returns_follow_the_eval_protocol():
 
 
 @pytest.fixture(scope="module")
-def two_env_sweep(tmp_path_factory):
+def two_env_sweep(tmp_path_factory, curve, make_run, run_seeds):
     """CartPole and Acrobot, DQBS and DQN with random replay, 4 seeds each, and DQBS with
     prioritized replay on CartPole only with 3 seeds. Finals (CartPole): DQBS 170, 175, 180,
     181; DQN 150, 160, 170, 176; Acrobot: DQBS -100, -110, -120, -130; DQN -120, -200, -300,
@@ -191,10 +190,10 @@ def two_env_sweep(tmp_path_factory):
     }
     job = 0
     for (env, algo), fs in finals.items():
-        for seed, f in zip(SEEDS, fs):
+        for seed, f in zip(run_seeds, fs):
             make_run(root / str(job), env=env, algo=algo, seed=seed, smoothed=curve(f))
             job += 1
-    for seed, f in zip(SEEDS[:3], (178, 179, 181)):
+    for seed, f in zip(run_seeds[:3], (178, 179, 181)):
         make_run(root / str(job), algo="dqbs", buffer="prioritized", seed=seed, smoothed=curve(f))
         job += 1
     return root, finals
@@ -271,7 +270,7 @@ def test_normalized_aggregates(two_env_sweep):
     assert f.p_improvement == pytest.approx((13.5 / 16 + 14.5 / 16) / 2)  # the envs' mean
 
 
-def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
+def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path, is_png):
     root, _ = two_env_sweep
     out = tmp_path / "out"
     assert report.main([str(root), "--out", str(out), "--reps", str(REPS)]) == 0
@@ -291,7 +290,7 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
     ):
         assert (out / name).is_file(), name
     png = out / "performance_profile.png"
-    assert png.read_bytes()[:8] == PNG_MAGIC and png.stat().st_size > 1000
+    assert is_png(png)
     # a panel per buffer x metric; a line per group: its profile over the runs of both envs
     fig = report.plot_performance_profile(report.load_runs(root), reps=REPS)
     axes = fig.axes
@@ -338,12 +337,12 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path):
     assert report.main([str(root), "--out", str(tmp_path / "o3"), "--best", "acrobot"]) == 2
 
 
-def test_ablation_improvement_pairs_settings_once(tmp_path):
+def test_ablation_improvement_pairs_settings_once(tmp_path, curve, make_run, run_seeds):
     """DQBS at backward_steps 1, 3, 5 and one DQN group: P(DQBS k > DQN) per k, and each
     pair of DQBS settings once (k=1 vs 3, 1 vs 5, 3 vs 5)."""
     job = 0
     for k in (1, 3, 5):
-        for seed in SEEDS[:2]:
+        for seed in run_seeds[:2]:
             make_run(
                 tmp_path / "runs" / str(job),
                 backward_steps=k,
@@ -351,7 +350,7 @@ def test_ablation_improvement_pairs_settings_once(tmp_path):
                 smoothed=curve(10.0 * k + seed % 2),
             )
             job += 1
-    for seed in SEEDS[:2]:
+    for seed in run_seeds[:2]:
         make_run(
             tmp_path / "runs" / str(job),
             algo="dqn",

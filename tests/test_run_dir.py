@@ -18,10 +18,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.test_trainer import FAST, ROOT, config, eval_rows, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import loop, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SHORT = ["episodes=4", "eval.interval=2"]
 KINDS = {
@@ -40,34 +41,27 @@ class Payload:
         return (Path.touch, (self.marker,))
 
 
-def interrupted(kind: str, run_dir: Path, monkeypatch, checkpoints: int = 1) -> tuple:
-    """A run of ``kind`` stopped right after its ``checkpoints``-th checkpoint (whose row is in
-    it, not yet in eval.csv): (train function, args)."""
-    fit, args = KINDS[kind]
-    interrupt_after_checkpoint(monkeypatch, rundir, checkpoints)
-    with pytest.raises(KeyboardInterrupt):
-        fit(config(*args), run_dir)
-    return fit, args
+@pytest.fixture
+def interrupted(config, interrupt_after_checkpoint):
+    """``interrupted(kind, run_dir, checkpoints=1)``: a run of ``kind`` stopped right after its
+    ``checkpoints``-th checkpoint (whose row is in it, not yet in eval.csv): (train function,
+    args)."""
 
+    def run(kind: str, run_dir: Path, checkpoints: int = 1) -> tuple:
+        fit, args = KINDS[kind]
+        interrupt_after_checkpoint(rundir, checkpoints)
+        with pytest.raises(KeyboardInterrupt):
+            fit(config(*args), run_dir)
+        return fit, args
 
-def checkpoint_files(run_dir: Path) -> list[Path]:
-    return sorted(p for p in (run_dir / "checkpoint").rglob("*") if p.is_file())
-
-
-def reseal(run_dir: Path) -> None:
-    """Rewrites SHA256SUMS over the files as they are now: a crafted checkpoint's sums match."""
-    checkpoint = run_dir / "checkpoint"
-    lines = [
-        f"{rundir._sha256(p)}  {p.relative_to(checkpoint).as_posix()}\n"
-        for p in checkpoint_files(run_dir)
-        if p.name != rundir.SUMS
-    ]
-    (checkpoint / rundir.SUMS).write_text("".join(lines))
+    return run
 
 
 @pytest.mark.parametrize("kind", list(KINDS))
-def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_path, monkeypatch):
-    fit, args = interrupted(kind, tmp_path / "run", monkeypatch)
+def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(
+    kind, tmp_path, checkpoint_files, config, interrupted, reseal
+):
+    fit, args = interrupted(kind, tmp_path / "run")
     names = [p.relative_to(tmp_path / "run") for p in checkpoint_files(tmp_path / "run")]
     assert len(names) == 5  # manifest, SHA256SUMS, learner, buffer, run record
     planted = [*names, Path("checkpoint/buffer/prefetch.pkl")]  # a file of the old layout too
@@ -124,10 +118,12 @@ def _actions_text(run):
         _actions_text,
     ],
 )
-def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_path, monkeypatch):
+def test_a_resealed_crafted_run_record_is_refused_in_one_line(
+    kind, craft, tmp_path, config, interrupted, reseal
+):
     """value.json with values of another type or range, its SHA256SUMS rewritten to match: a
     one-line refusal before anything is trained or written, no attribute set from it."""
-    fit, args = interrupted(kind, tmp_path, monkeypatch)
+    fit, args = interrupted(kind, tmp_path)
     (record,) = (tmp_path / "checkpoint" / "components").glob("*-run/value.json")
     run = json.loads(record.read_text())
     craft(run)
@@ -141,8 +137,10 @@ def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_p
 
 
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "delete"])
-def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path / "run", monkeypatch)
+def test_damaged_checkpoint_files_are_refused(
+    damage, tmp_path, checkpoint_files, config, interrupted
+):
+    fit, args = interrupted("single", tmp_path / "run")
     for path in checkpoint_files(tmp_path / "run"):
         run_dir = tmp_path / f"{damage}-{path.parent.name}-{path.name}"
         subprocess.run(["cp", "-a", str(tmp_path / "run"), str(run_dir)], check=True)
@@ -162,8 +160,10 @@ def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
         assert not (run_dir / "eval.csv").exists()  # nothing was trained on it, nor written
 
 
-def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(
+    tmp_path, config, eval_rows, interrupted
+):
+    fit, args = interrupted("single", tmp_path, checkpoints=2)
     assert len(eval_rows(tmp_path)) == 1
     rundir.remove_checkpoint(tmp_path)
     with pytest.raises(ConfigError, match="eval.csv rows but no checkpoint .* delete"):
@@ -173,10 +173,15 @@ def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_p
     assert len(eval_rows(tmp_path)) == 2
 
 
-def test_a_second_process_in_the_run_directory_is_refused(tmp_path):
+def test_a_second_process_in_the_run_directory_is_refused(tmp_path, config, fast_overrides):
     lock = rundir.open_run_dir(tmp_path)  # as a running trainer holds it
     try:
-        command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+        command = [
+            sys.executable,
+            str(ROOT / "train.py"),
+            *fast_overrides,
+            f"hydra.run.dir={tmp_path}",
+        ]
         result = subprocess.run(command, capture_output=True, text=True)
         assert result.returncode == 2, result.stderr[-2000:]
         assert "error: another process is training in" in result.stderr
@@ -192,8 +197,8 @@ def _small_files():
     resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
 
 
-def test_a_full_disk_exits_4_with_a_failed_file(tmp_path):
-    command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+def test_a_full_disk_exits_4_with_a_failed_file(tmp_path, fast_overrides):
+    command = [sys.executable, str(ROOT / "train.py"), *fast_overrides, f"hydra.run.dir={tmp_path}"]
     result = subprocess.run(command, capture_output=True, text=True, preexec_fn=_small_files)
     assert result.returncode == 4, result.stderr[-2000:]
     assert "error: could not write" in result.stderr and "Traceback" not in result.stderr
@@ -220,7 +225,9 @@ def interrupt_at_row(monkeypatch, n: int) -> None:
     monkeypatch.setattr(rundir, "append_eval_row", append_or_stop)
 
 
-def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(tmp_path, monkeypatch):
+def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(
+    tmp_path, monkeypatch, config, eval_rows, returns
+):
     """The checkpoint is written first and carries its evaluation's row: resume writes it."""
     args = ["episodes=6", "eval.interval=2"]
     train(config(*args), tmp_path / "whole")
@@ -244,7 +251,7 @@ def tensorboard_steps(run_dir: Path, name: str) -> list[int]:
 
 
 def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_its_end(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, config, fast_overrides, returns
 ):
     """A checkpoint is fsynced (tens of milliseconds): a run writes one after its first
     evaluation, then at most every CHECKPOINT_INTERVAL_S, and after its last (which says the run
@@ -257,7 +264,7 @@ def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_it
         return save(run_dir, cfg, learner, rb, run)
 
     monkeypatch.setattr(rundir, "save_checkpoint", counted)
-    args = [*FAST, "episodes=6"]  # evaluations after episodes 2, 4 and 6
+    args = [*fast_overrides, "episodes=6"]  # evaluations after episodes 2, 4 and 6
     train(config(*args), tmp_path / "run")
     assert episodes == [2, 6] and len(returns(tmp_path / "run")) == 3
     train(config(*args, "resume=true"), tmp_path / "run")  # complete: nothing more to train
@@ -268,7 +275,9 @@ def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_it
 
 
 @pytest.mark.parametrize("backend", ["csv", "tensorboard"])
-def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, monkeypatch):
+def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(
+    backend, tmp_path, monkeypatch, config, returns
+):
     """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the
     last checkpoint are dropped on resume and written again."""
     steps = scalar_steps if backend == "csv" else tensorboard_steps
@@ -288,8 +297,8 @@ def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, m
         assert returns(cut) == returns(whole)
 
 
-def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
-    fit, args = interrupted("lanes", tmp_path, monkeypatch)
+def test_each_start_records_its_host_versions_and_mode(tmp_path, config, interrupted):
+    fit, args = interrupted("lanes", tmp_path)
     fit(config(*args, "resume=auto"), tmp_path)
     entries = json.loads((tmp_path / "seed=1" / "provenance.json").read_text())
     assert len(entries) == 2 and entries[0]["from_episode"] == 0 < entries[1]["from_episode"]
@@ -311,7 +320,7 @@ def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
         assert "avx512f" in entries[0]["cpu_features"]
 
 
-def test_report_facts_are_not_part_of_a_checkpoints_config():
+def test_report_facts_are_not_part_of_a_checkpoints_config(config):
     """conf/'s labels, colours and reference returns are for the report: editing them does not
     stop a run from resuming; a training setting does."""
     assert rundir.fingerprint(config("algo.colour=black", "env.best_return=null")) == (
@@ -328,12 +337,12 @@ LINKED = ["eval.csv.tmp", "provenance.json.tmp", "train/scalars/train/loss.csv.t
 @pytest.mark.parametrize("resume", ["false", "true", "auto"])
 @pytest.mark.parametrize("name", LINKED)
 def test_a_link_in_the_run_directory_is_refused_and_never_written_through(
-    name, resume, tmp_path, monkeypatch
+    name, resume, tmp_path, config, interrupted
 ):
     run_dir, target = tmp_path / "run", tmp_path / "target"
     target.write_text("precious")
     if resume != "false":  # a run with a checkpoint to resume
-        interrupted("single", run_dir, monkeypatch)
+        interrupted("single", run_dir)
         if name == "checkpoint":
             rundir.remove_checkpoint(run_dir)
     (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
@@ -345,7 +354,7 @@ def test_a_link_in_the_run_directory_is_refused_and_never_written_through(
 
 
 @pytest.mark.parametrize("resume", ["false", "auto"])
-def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
+def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path, config):
     run_dir, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
     elsewhere.mkdir()
     run_dir.mkdir()
@@ -355,13 +364,13 @@ def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
     assert list(elsewhere.iterdir()) == []
 
 
-def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path):
+def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path, fast_overrides):
     """A sweep writes FAILED for a refused job: never through a link planted there."""
     job, target = tmp_path / "sweep" / "job", tmp_path / "target"
     job.mkdir(parents=True)
     target.write_text("precious")
     (job / "FAILED").symlink_to(target)  # refused: the sweep then writes FAILED, not through it
-    command = [sys.executable, str(ROOT / "train.py"), "-m", *FAST]
+    command = [sys.executable, str(ROOT / "train.py"), "-m", *fast_overrides]
     command += [f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
@@ -382,10 +391,12 @@ DAMAGES = {
 
 
 @pytest.mark.parametrize("damage", list(DAMAGES))
-def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(damage, tmp_path, monkeypatch):
+def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(
+    damage, tmp_path, config, eval_rows, interrupted, returns
+):
     """Each checkpoint carries its run's rows: eval.csv is rebuilt from them on resume, to the
     bytes the undamaged run resumes to."""
-    fit, args = interrupted("single", tmp_path / "clean", monkeypatch, checkpoints=2)
+    fit, args = interrupted("single", tmp_path / "clean", checkpoints=2)
     assert len(eval_rows(tmp_path / "clean")) == 1  # the second row is the checkpoint's only
     shutil.copytree(tmp_path / "clean", tmp_path / "damaged")
     csv_path = tmp_path / "damaged" / "eval.csv"
@@ -400,11 +411,11 @@ def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(damage, tmp_path, mon
 
 @pytest.mark.parametrize("damage", [None, "emptied", "torn last row"])
 def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
-    damage, tmp_path, monkeypatch
+    damage, tmp_path, config, interrupted, reseal, returns
 ):
     """A run record written before records carried their rows: eval.csv's rows up to the
     checkpoint are kept and its pending one written; a damaged eval.csv is refused instead."""
-    fit, args = interrupted("single", tmp_path / "cut", monkeypatch, checkpoints=2)
+    fit, args = interrupted("single", tmp_path / "cut", checkpoints=2)
     (record,) = (tmp_path / "cut" / "checkpoint" / "components").glob("*-run/value.json")
     run = json.loads(record.read_text())
     del run["rows"]
@@ -424,22 +435,26 @@ def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
 
 
 @pytest.mark.parametrize("resume", ["false", "auto"])
-def test_a_damaged_eval_csv_without_a_checkpoint_is_refused_not_overwritten(resume, tmp_path):
+def test_a_damaged_eval_csv_without_a_checkpoint_is_refused_not_overwritten(
+    resume, tmp_path, config
+):
     (tmp_path / "eval.csv").write_bytes(bytes(range(256)) * 3)
     with pytest.raises(ConfigError, match="already holds a run|rows but no checkpoint"):
         train(config(*SHORT, f"resume={resume}"), tmp_path)
     assert (tmp_path / "eval.csv").read_bytes() == bytes(range(256)) * 3
 
 
-def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, config, interrupted):
+    fit, args = interrupted("single", tmp_path, checkpoints=2)
     (tmp_path / "train" / "scalars" / "train" / "loss.csv").write_bytes(bytes(range(256)))
     with pytest.raises(ConfigError, match=r"loss.csv is damaged \(not lines of step,value\)"):
         fit(config(*args, "resume=true"), tmp_path)
 
 
-def test_staging_directories_a_killed_checkpoint_write_left_are_removed(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path / "cut", monkeypatch)
+def test_staging_directories_a_killed_checkpoint_write_left_are_removed(
+    tmp_path, config, interrupted, returns
+):
+    fit, args = interrupted("single", tmp_path / "cut")
     left = [
         tmp_path / "cut" / name for name in (f".checkpoint.tmp.stage-{'a1' * 16}", "checkpoint.tmp")
     ]
@@ -458,11 +473,11 @@ def test_staging_directories_a_killed_checkpoint_write_left_are_removed(tmp_path
     "signum, seeds, code", [(signal.SIGTERM, "7", 143), (signal.SIGINT, "[1,2]", 130)]
 )
 def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing(
-    signum, seeds, code, tmp_path
+    signum, seeds, code, tmp_path, config, eval_rows, fast_overrides, returns
 ):
     """SIGTERM (a preemption) or SIGINT (Ctrl-C) after the first evaluation row: the run
     checkpoints, exits 128 + the signal, and resume=auto continues it to the uninterrupted run."""
-    args = [*FAST, f"seed={seeds}", "episodes=60", "eval.interval=2"]
+    args = [*fast_overrides, f"seed={seeds}", "episodes=60", "eval.interval=2"]
     run_dir = tmp_path / "stopped"
     first = run_dir / ("eval.csv" if seeds == "7" else "seed=1/eval.csv")
     command = [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"]

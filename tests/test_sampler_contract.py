@@ -26,44 +26,6 @@ from torchrl.envs.transforms import MultiStepTransform
 from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 
-
-def episodes(lengths, *, ends=("done",)):
-    """Transitions of episodes of the given lengths; observation = 100 * episode + step."""
-    obs, nxt, action, end = [], [], [], []
-    for e, length in enumerate(lengths):
-        for s in range(length):
-            obs.append(100 * e + s)
-            nxt.append(100 * e + s + 1)
-            action.append(s % 2)
-            end.append(s == length - 1)
-    n = len(obs)
-    flag = torch.tensor(end).unsqueeze(-1)
-    data = TensorDict(
-        {
-            "observation": torch.tensor(obs, dtype=torch.float32).unsqueeze(-1),
-            "action": torch.tensor(action),
-            ("next", "observation"): torch.tensor(nxt, dtype=torch.float32).unsqueeze(-1),
-            ("next", "reward"): torch.ones(n, 1),
-        },
-        batch_size=[n],
-    )
-    for key in ends:  # e.g. ("terminated", "truncated") for data without "done"
-        data["next", key] = flag.clone() if key != "truncated" else torch.zeros_like(flag)
-    if "truncated" in ends:  # the last episode ends by truncation, the others terminate
-        data["next", "truncated"][-1] = True
-        data["next", "terminated"][-1] = False
-    return data
-
-
-def assert_true_predecessors(chain, k):
-    steps = chain.reshape(k, -1)
-    for j in range(1, k):
-        # the row of step j is followed, in its episode, by the row of step j - 1
-        restart = steps[j]["chain_restart"]
-        assert (steps[j]["next", "observation"] == steps[j - 1]["observation"])[~restart].all()
-        assert (steps[j]["next", "observation"] - steps[j]["observation"] == 1).all()
-
-
 # -- backward_steps=1 is TorchRL's sampler --------------------------------------
 
 
@@ -124,7 +86,7 @@ def test_chain_without_storage_is_refused():
         sampler.update_priority(torch.arange(3), torch.ones(3))
 
 
-def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
+def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does(episodes):
     storage = LazyTensorStorage(40)
     storage.set(torch.arange(12), episodes([5, 7]))
     ours = PrioritizedBackwardSampler(40, 0.5, 1.0, backward_steps=3)
@@ -139,7 +101,9 @@ def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
 # -- never silently wrong chains -------------------------------------------------
 
 
-def test_episode_ends_without_done_come_from_terminated_or_truncated():
+def test_episode_ends_without_done_come_from_terminated_or_truncated(
+    assert_true_predecessors, episodes
+):
     def chains(ends):
         rb = TensorDictReplayBuffer(
             storage=LazyTensorStorage(100),
@@ -158,7 +122,7 @@ def test_episode_ends_without_done_come_from_terminated_or_truncated():
         assert_true_predecessors(b, 3)
 
 
-def test_no_end_signal_warns_once():
+def test_no_end_signal_warns_once(episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(50), sampler=BackwardSampler(backward_steps=2), batch_size=4
     )
@@ -180,7 +144,7 @@ def test_no_end_signal_warns_once():
         quiet.sample()
 
 
-def test_end_keys_union_and_exclusive_with_end_key():
+def test_end_keys_union_and_exclusive_with_end_key(assert_true_predecessors, episodes):
     data = episodes([3, 4], ends=())
     data["next", "crashed"] = torch.zeros(7, 1, dtype=torch.bool)
     data["next", "crashed"][2] = True  # the first episode's end
@@ -197,7 +161,7 @@ def test_end_keys_union_and_exclusive_with_end_key():
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_writer_out_of_time_order_is_refused(prioritized):
+def test_writer_out_of_time_order_is_refused(prioritized, episodes):
     sampler = (
         PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2)
         if prioritized
@@ -227,7 +191,7 @@ def test_writer_out_of_time_order_is_refused(prioritized):
     assert drop_in.sample().shape == (4,)
 
 
-def test_round_robin_wraps_are_in_order():
+def test_round_robin_wraps_are_in_order(assert_true_predecessors, episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(7), sampler=BackwardSampler(backward_steps=3), batch_size=6
     )
@@ -238,7 +202,7 @@ def test_round_robin_wraps_are_in_order():
             assert_true_predecessors(rb.sample(), 3)
 
 
-def test_n_step_data_is_refused():
+def test_n_step_data_is_refused(episodes):
     data = episodes([6, 6])
     data["next", "terminated"] = data["next", "done"].clone()
     data["next", "truncated"] = torch.zeros_like(data["next", "done"])
@@ -254,7 +218,7 @@ def test_n_step_data_is_refused():
         rb.sample()
 
 
-def test_chain_keys_false_writes_only_the_next_action():
+def test_chain_keys_false_writes_only_the_next_action(episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(30),
         batch_size=6,
@@ -268,7 +232,7 @@ def test_chain_keys_false_writes_only_the_next_action():
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
+def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized, episodes):
     def buffer(stepwise):
         sampler = (
             PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
@@ -301,7 +265,7 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
 
 @pytest.mark.parametrize("how", ["state_dict", "dumps"])
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path):
+def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path, episodes):
     # the state dropped the chain in progress: the loaded buffer handed out a new step 0
     def buffer():
         sampler = (
@@ -356,7 +320,7 @@ def test_end_key_and_end_keys_are_exclusive_whatever_the_end_key(prioritized, en
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_chains_over_a_meta_storage_are_refused(prioritized):
+def test_chains_over_a_meta_storage_are_refused(prioritized, episodes):
     # torch.nonzero's NotImplementedError; a chain reads the data, which "meta" does not hold
     def buffer(k):
         sampler = (
@@ -376,7 +340,7 @@ def test_chains_over_a_meta_storage_are_refused(prioritized):
     assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample
 
 
-def test_chains_refuse_a_write_past_max_capacity():
+def test_chains_refuse_a_write_past_max_capacity(episodes):
     # an IndexError from the write (a stored delta past max_capacity)
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(20),

@@ -15,7 +15,6 @@ import pytest
 import torch
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 
-from tests.test_sampler_contract import assert_true_predecessors, episodes
 from torchrl_dqbs import BackwardSampler, PrioritizedBackwardSampler
 from torchrl_dqbs.samplers import _chains, prioritized
 
@@ -46,26 +45,35 @@ def storage_device(device):
     return "cpu" if device == "torch" else device
 
 
-def buffer(device, prioritized, stepwise=False):
-    sampler = (
-        PrioritizedBackwardSampler(50, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
-        if prioritized
-        else BackwardSampler(backward_steps=3, stepwise=stepwise)
-    )
-    rb = TensorDictReplayBuffer(
-        storage=LazyTensorStorage(50, device=device),
-        sampler=sampler,
-        generator=torch.Generator().manual_seed(7),
-    )
-    data = episodes([9, 4, 12, 7, 15, 6])  # 53 transitions: the ring wraps
-    for chunk in data.split(10):
-        rb.extend(chunk)
-    return rb
+@pytest.fixture
+def buffer(episodes):
+    """``buffer(device, prioritized, stepwise=False)``: a backward sampler's buffer on
+    ``device`` holding 53 transitions of six episodes (the ring wraps)."""
+
+    def make(device, prioritized, stepwise=False):
+        sampler = (
+            PrioritizedBackwardSampler(50, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
+            if prioritized
+            else BackwardSampler(backward_steps=3, stepwise=stepwise)
+        )
+        rb = TensorDictReplayBuffer(
+            storage=LazyTensorStorage(50, device=device),
+            sampler=sampler,
+            generator=torch.Generator().manual_seed(7),
+        )
+        data = episodes([9, 4, 12, 7, 15, 6])  # 53 transitions: the ring wraps
+        for chunk in data.split(10):
+            rb.extend(chunk)
+        return rb
+
+    return make
 
 
 @pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_chains_on_the_storage_device_are_the_cpu_chains(device, prioritized):
+def test_chains_on_the_storage_device_are_the_cpu_chains(
+    device, prioritized, assert_true_predecessors, buffer
+):
     on_device, on_cpu = buffer(storage_device(device), prioritized), buffer("cpu", prioritized)
     for _ in range(4):
         with arithmetic(device):
@@ -91,7 +99,7 @@ def test_chains_on_the_storage_device_are_the_cpu_chains(device, prioritized):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_stepwise_on_the_storage_device(device):
+def test_stepwise_on_the_storage_device(device, buffer):
     with arithmetic(device):
         rb = buffer(storage_device(device), prioritized=True, stepwise=True)
         steps = [rb.sample(6) for _ in range(3)]

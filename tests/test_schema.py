@@ -17,7 +17,6 @@ from hydra import compose, initialize_config_dir
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
-from tests.test_trainer import FAST, config
 from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.schema import SEEDS, ConfigError, check
 
@@ -26,11 +25,22 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 ENV.pop("HYDRA_FULL_ERROR", None)
 
 
-def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess:
-    command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path / 'run'}"]
-    return subprocess.run(
-        [*command, *FAST, *overrides], capture_output=True, text=True, env=env, cwd=tmp_path
-    )
+@pytest.fixture
+def run(tmp_path, fast_overrides):
+    """``run(*overrides, env=ENV)``: train.py with the fast overrides and these, run in
+    tmp_path (its run directory tmp_path/run)."""
+
+    def train_py(*overrides: str, env=ENV) -> subprocess.CompletedProcess:
+        command = [sys.executable, str(ROOT / "train.py"), f"hydra.run.dir={tmp_path / 'run'}"]
+        return subprocess.run(
+            [*command, *fast_overrides, *overrides],
+            capture_output=True,
+            text=True,
+            env=env,
+            cwd=tmp_path,
+        )
+
+    return train_py
 
 
 @pytest.mark.parametrize(
@@ -73,8 +83,8 @@ def run(tmp_path: Path, *overrides: str, env=ENV) -> subprocess.CompletedProcess
         ),
     ],
 )
-def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path):
-    result = run(tmp_path, override)
+def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path, run):
+    result = run(override)
     assert result.returncode == 2, result.stderr[-2000:]
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().count("\n") == 0, result.stderr
@@ -82,22 +92,22 @@ def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path):
     assert not (tmp_path / "run" / "eval.csv").exists()
 
 
-def test_hydra_full_error_still_shows_the_traceback(tmp_path):
-    result = run(tmp_path, "lr=fast", env={**ENV, "HYDRA_FULL_ERROR": "1"})
+def test_hydra_full_error_still_shows_the_traceback(tmp_path, run):
+    result = run("lr=fast", env={**ENV, "HYDRA_FULL_ERROR": "1"})
     assert result.returncode != 0 and "Traceback" in result.stderr
 
 
-def test_integer_valued_floats_are_ints_and_train(tmp_path):
+def test_integer_valued_floats_are_ints_and_train(tmp_path, config, run):
     """They passed validation and crashed later; now the run trains on their ints."""
     cfg = check(config("backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0"))
     for key, value in [("backward_steps", 3), ("batch_size", 12), ("frames_per_batch", 2)]:
         assert type(cfg[key]) is int and cfg[key] == value
-    result = run(tmp_path, "backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0")
+    result = run("backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0")
     assert result.returncode == 0, result.stderr[-2000:]
     assert (tmp_path / "run" / "eval.csv").exists()
 
 
-def test_integer_valued_floats_anywhere_and_in_interpolations():
+def test_integer_valued_floats_anywhere_and_in_interpolations(config):
     cfg = check(config("env.episodes=4.0", "episodes=${env.episodes}", "seed=[1.0,2]"))
     assert type(cfg.episodes) is int and cfg.episodes == 4
     assert list(cfg.seed) == [1, 2] and all(type(s) is int for s in cfg.seed)
@@ -108,7 +118,7 @@ def test_integer_valued_floats_anywhere_and_in_interpolations():
 @pytest.mark.parametrize(
     "override", ["backward_steps=3.5", "batch_size=12.5", "frames_per_batch=2.5", "frames=1e400"]
 )
-def test_other_floats_are_refused_where_an_integer_is_due(override):
+def test_other_floats_are_refused_where_an_integer_is_due(override, config):
     key = override.split("=")[0]
     with pytest.raises(ConfigError, match=rf"^{key}=\S+ is invalid: .*an integer >= 1"):
         check(config(override))
@@ -133,17 +143,17 @@ def test_other_floats_are_refused_where_an_integer_is_due(override):
         (["eval.seed_offset=-1"], "eval.seed_offset"),
     ],
 )
-def test_every_float_range_refuses_its_outsiders(overrides, key):
+def test_every_float_range_refuses_its_outsiders(overrides, key, config):
     with pytest.raises(ConfigError, match=rf"^{key}=\S+ is invalid"):
         check(config(*overrides))
 
 
-def test_float_ranges_take_their_bounds():
+def test_float_ranges_take_their_bounds(config):
     cfg = check(config("gamma=1", "exploration.eps_end=0", "exploration.eps_init=1", "lr=1e-9"))
     assert (cfg.gamma, cfg.exploration.eps_end, cfg.exploration.eps_init) == (1, 0, 1)
 
 
-def test_priorities_are_the_prioritized_buffers_only():
+def test_priorities_are_the_prioritized_buffers_only(config):
     with pytest.raises(ConfigError, match=r"^buffer.alpha=0.3 is invalid with buffer=random"):
         check(config("buffer.alpha=0.3"))
     with pytest.raises(ConfigError, match=r"^buffer.beta=null is invalid: it must be a number"):
@@ -151,31 +161,31 @@ def test_priorities_are_the_prioritized_buffers_only():
 
 
 @pytest.mark.parametrize("cells", ["[0]", "[-4]", "[]", "[64,0]", "[[64]]", "[64,[32]]"])
-def test_num_cells_is_a_non_empty_list_of_positive_ints(cells):
+def test_num_cells_is_a_non_empty_list_of_positive_ints(cells, config):
     with pytest.raises(ConfigError, match=r"^network.num_cells=.* non-empty list of integers >= 1"):
         check(config(f"network.num_cells={cells}"))
     assert list(check(config("network.num_cells=[1]")).network.num_cells) == [1]
 
 
 @pytest.mark.parametrize("seed", ["-5", "1e20", str(SEEDS), "true", "[1,-5]", "[1,1]", "[]"])
-def test_seeds_out_of_range_are_refused(seed):
+def test_seeds_out_of_range_are_refused(seed, config):
     with pytest.raises(ConfigError, match=r"^seed=.* is invalid: an int, or a list of distinct"):
         check(config(f"seed={seed}"))
 
 
-def test_the_largest_seed_trains_its_episodes_and_evaluations(tmp_path):
+def test_the_largest_seed_trains_its_episodes_and_evaluations(tmp_path, config):
     """seed + eval.seed_offset + an episode's index is what gymnasium's reset(seed=) gets."""
     progress = train(config(f"seed={SEEDS - 1}"), tmp_path)
     assert progress.episode == 4
 
 
-def test_batch_size_fits_the_buffer():
+def test_batch_size_fits_the_buffer(config):
     with pytest.raises(ConfigError, match=r"^batch_size=101 is invalid: it must be <= buffer"):
         check(config("buffer.size=100", "batch_size=101"))
     assert check(config("buffer.size=100", "batch_size=100")).batch_size == 100
 
 
-def test_unknown_keys_are_refused_and_group_keys_kept():
+def test_unknown_keys_are_refused_and_group_keys_kept(config):
     with pytest.raises(ConfigError, match=r"^exploration.eps_int is not a config key \(did you"):
         check(config("+exploration.eps_int=0.5"))
     cfg = check(config("+env.label=CartPole", "+buffer._target_=x.Y", "+algo.note=red"))
@@ -190,19 +200,19 @@ def test_unknown_keys_are_refused_and_group_keys_kept():
         ("env.episode=3", "env.episodes"),
     ],
 )
-def test_a_misspelt_key_of_an_open_group_is_refused_with_its_near_match(override, near):
+def test_a_misspelt_key_of_an_open_group_is_refused_with_its_near_match(override, near, config):
     """The groups are open to their own keys (above), not to a declared key misspelt."""
     key = override.lstrip("+").split("=")[0]
     with pytest.raises(ConfigError, match=rf"^{key} is not a key of .* \(did you mean {near}\?\)"):
         check(config(override))
 
 
-def test_a_broken_interpolation_is_one_line():
+def test_a_broken_interpolation_is_one_line(config):
     with pytest.raises(ConfigError, match=r"^\S+ cannot be resolved: Interpolation key 'paper_"):
         check(config("env=lunarlander", "+preset=paper_best"))
 
 
-def test_the_schema_adds_the_eval_seed_offset():
+def test_the_schema_adds_the_eval_seed_offset(config):
     assert check(config()).eval.seed_offset == 1_000_000
 
 
@@ -250,7 +260,7 @@ def test_every_preset_passes_check(overrides):
         check(compose("config", overrides=overrides))
 
 
-def test_a_buffer_is_prioritized_by_its_samplers_class():
+def test_a_buffer_is_prioritized_by_its_samplers_class(config):
     """conf/buffer/*.yaml choose the sampler by _target_: priorities follow its class, and a
     name that is not a sampler class is refused with one line."""
     assert check(config("buffer=prioritized")).buffer.alpha == 0.5
@@ -261,7 +271,7 @@ def test_a_buffer_is_prioritized_by_its_samplers_class():
 
 
 @pytest.mark.parametrize("experiment", ["comparison_16_seeds", "torchrl_recipe", "lunarlander"])
-def test_replication_seeds_are_fresh_and_share_no_episode_seed(experiment):
+def test_replication_seeds_are_fresh_and_share_no_episode_seed(experiment, config):
     """``+experiment=[X,replication]`` keeps X's grid and swaps in 16 new seeds: none of X's,
     and no episode seed (seed + i, i < 1000) nor evaluation seed shared with X's runs."""
 

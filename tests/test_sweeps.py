@@ -5,41 +5,14 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 from torchrl_dqbs.train import report
 
-ROOT = Path(__file__).resolve().parents[1]
-TINY = ["episodes=2", "eval.interval=1", "eval.episodes=1", "batch_size=12"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
-def sweep_command(sweep_dir: Path, *overrides: str, launcher=("hydra.launcher.n_jobs=2",)):
-    return [
-        sys.executable,
-        str(ROOT / "train.py"),
-        "-m",
-        "+experiment=comparison",
-        "buffer=random",
-        *launcher,
-        f"hydra.sweep.dir={sweep_dir}",
-        *TINY,
-        *overrides,
-    ]
-
-
-def sweep(sweep_dir: Path, *overrides: str, **kwargs) -> subprocess.CompletedProcess:
-    command = sweep_command(sweep_dir, *overrides, **kwargs)
-    return subprocess.run(command, capture_output=True, text=True, env=ENV)
-
-
-def job_dirs(sweep_dir: Path) -> list[Path]:
-    return sorted(p.parent.parent for p in sweep_dir.glob("*/.hydra/config.yaml"))
-
-
-def test_joblib_sweep_then_report(tmp_path):
+def test_joblib_sweep_then_report(tmp_path, job_dirs, sweep):
     result = sweep(tmp_path / "s", "algo=dqn,dqbs", "seed=1,2")
     assert result.returncode == 0, result.stderr[-3000:]
     jobs = job_dirs(tmp_path / "s")
@@ -58,7 +31,7 @@ def test_joblib_sweep_then_report(tmp_path):
     assert (tmp_path / "report" / "comparison.png").stat().st_size > 0
 
 
-def test_crashed_job_does_not_stop_the_others(tmp_path):
+def test_crashed_job_does_not_stop_the_others(tmp_path, job_dirs, sweep):
     result = sweep(tmp_path / "s", "algo=dqn", "seed=1", "lr=-1,1e-3")
     assert result.returncode != 0  # Hydra reports the failed job at the end
     jobs = {job.name: job for job in job_dirs(tmp_path / "s")}
@@ -70,7 +43,7 @@ def test_crashed_job_does_not_stop_the_others(tmp_path):
     assert "lr=-1 is invalid" in (tmp_path / "report" / "summary.md").read_text()
 
 
-def test_interrupted_sweep_continues_from_checkpoints(tmp_path):
+def test_interrupted_sweep_continues_from_checkpoints(tmp_path, job_dirs, sweep, sweep_command):
     longer = ["algo=dqbs", "seed=1,2", "episodes=9", "eval.interval=3"]
     whole = sweep(tmp_path / "whole", *longer)
     assert whole.returncode == 0, whole.stderr[-3000:]
@@ -103,7 +76,7 @@ def test_interrupted_sweep_continues_from_checkpoints(tmp_path):
         assert [line.rsplit(",", 1)[0] for line in got.read_text().splitlines()] == expected
 
 
-def test_submitit_local_launcher_runs_the_same_sweep(tmp_path):
+def test_submitit_local_launcher_runs_the_same_sweep(tmp_path, job_dirs, sweep):
     result = sweep(
         tmp_path / "s",
         "algo=dqn,dqbs",

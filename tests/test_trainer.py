@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import json
 import os
 import random
 import signal
@@ -26,7 +24,6 @@ from torchrl.objectives import DQNLoss
 
 from torchrl_dqbs import BackwardSampler, SARSALoss
 from torchrl_dqbs.schedule import dqbs_iteration, iteration_batches
-from torchrl_dqbs.train import loop
 from torchrl_dqbs.train.build import build, seeded_env, wrap_env
 from torchrl_dqbs.train.loop import evaluate, train
 from torchrl_dqbs.train.schema import ConfigError, check
@@ -34,61 +31,6 @@ from torchrl_dqbs.train.steps import gradient_step
 
 ROOT = Path(__file__).resolve().parents[1]
 ALGOS = sorted(p.stem for p in (ROOT / "conf" / "algo").glob("*.yaml"))
-FAST = [
-    "episodes=4",
-    "eval.interval=2",
-    "eval.episodes=2",
-    "batch_size=12",
-    "progress=false",
-]
-
-
-def config(*overrides):
-    with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        return compose("config", overrides=[*FAST, *overrides])
-
-
-def eval_rows(run_dir: Path) -> list[dict]:
-    with open(run_dir / "eval.csv", newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def returns(run_dir: Path) -> list[tuple]:
-    """eval.csv without its wall-clock column."""
-    return [
-        (r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in eval_rows(run_dir)
-    ]
-
-
-def checkpoint_state(run_dir: Path, component: str = "learner"):
-    """A component of the run directory's checkpoint, read as resuming reads it: ``learner``
-    and ``buffer`` with ``torch.load(weights_only=True)``, ``run`` as JSON."""
-    (path,) = (run_dir / "checkpoint" / "components").glob(f"*-{component}/*")
-    if path.suffix == ".json":
-        return json.loads(path.read_text())
-    return torch.load(path, weights_only=True)
-
-
-def elapsed_steps(env_record: dict) -> int:
-    """The steps a checkpoint's env record replays: its episode's steps so far."""
-    return len(env_record["actions"])
-
-
-def interrupt_after_checkpoint(monkeypatch, module, n: int) -> None:
-    """``module.save_checkpoint`` raises KeyboardInterrupt once it has written its ``n``-th
-    checkpoint (and is itself again from then on); runs checkpoint at every evaluation (not at
-    most every ``CHECKPOINT_INTERVAL_S``), so that the ``n``-th falls at the ``n``-th."""
-    monkeypatch.setattr(loop, "CHECKPOINT_INTERVAL_S", 0.0)
-    save, saves = module.save_checkpoint, []
-
-    def save_then_interrupt(*args, **kwargs):
-        save(*args, **kwargs)
-        saves.append(1)
-        if len(saves) == n:
-            monkeypatch.setattr(module, "save_checkpoint", save)
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(module, "save_checkpoint", save_then_interrupt)
 
 
 # --- end to end ---------------------------------------------------------------
@@ -108,7 +50,7 @@ OWN_SAMPLER = {a for a in ALGOS if OmegaConf.load(ROOT / "conf" / "algo" / f"{a}
         if buffer == "random" or algo not in OWN_SAMPLER
     ],
 )
-def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
+def test_every_algo_and_buffer_trains(algo, buffer, tmp_path, checkpoint_state, config, eval_rows):
     progress = train(config(f"algo={algo}", f"buffer={buffer}"), tmp_path)
     rows = eval_rows(tmp_path)
     assert [int(r["episode"]) for r in rows] == [2, 4]
@@ -120,7 +62,7 @@ def test_every_algo_and_buffer_trains(algo, buffer, tmp_path):
     assert (tmp_path / "train").is_dir()  # the TorchRL logger's output
 
 
-def test_paper_prioritized_evicts_and_is_deterministic(tmp_path):
+def test_paper_prioritized_evicts_and_is_deterministic(tmp_path, config, eval_rows, returns):
     """The paper code's buffer rule, with a buffer small enough to evict from."""
     cfg = config("buffer=paper_prioritized", "buffer.size=40", "episodes=6")
     train(cfg, tmp_path / "a")
@@ -129,7 +71,7 @@ def test_paper_prioritized_evicts_and_is_deterministic(tmp_path):
     assert int(eval_rows(tmp_path / "a")[-1]["frames"]) > 40  # the buffer filled and evicted
 
 
-def test_same_seed_same_eval_csv(tmp_path):
+def test_same_seed_same_eval_csv(tmp_path, config, returns):
     cfg = config("buffer=prioritized", "episodes=6")
     train(cfg, tmp_path / "a")
     train(cfg, tmp_path / "b")
@@ -139,7 +81,7 @@ def test_same_seed_same_eval_csv(tmp_path):
 
 
 @pytest.mark.parametrize("env", ["cartpole", "acrobot", "mountaincar"])
-def test_evaluate_equals_torchrl_greedy_rollout(env):
+def test_evaluate_equals_torchrl_greedy_rollout(env, config):
     """An evaluation's return is the mean over its episodes of TorchRL's greedy rollout of the
     actor, each episode seeded as the evaluation's (evaluation n, episode i: n * episodes + i)."""
     cfg = check(config(f"env={env}", "network.num_cells=[8]", "eval.episodes=2"))
@@ -164,7 +106,7 @@ def test_evaluate_equals_torchrl_greedy_rollout(env):
         parts.collector.shutdown()
 
 
-def test_backward_steps_1_is_dqn(tmp_path):
+def test_backward_steps_1_is_dqn(tmp_path, config, returns):
     for buffer in ("random", "prioritized"):
         train(config("algo=dqn", f"buffer={buffer}"), tmp_path / f"dqn-{buffer}")
         train(
@@ -173,12 +115,20 @@ def test_backward_steps_1_is_dqn(tmp_path):
         assert returns(tmp_path / f"dqn-{buffer}") == returns(tmp_path / f"dqbs-{buffer}")
 
 
-def test_killed_at_random_points_and_resumed_equals_uninterrupted(tmp_path):
+def test_killed_at_random_points_and_resumed_equals_uninterrupted(
+    tmp_path, config, eval_rows, fast_overrides, returns
+):
     """SIGKILL at several random instants, resume=true each time: nothing torn, nothing lost."""
     args = ["algo=dqbs", "buffer=prioritized", "episodes=15", "eval.interval=3"]
     train(config(*args), tmp_path / "whole")
     run_dir = tmp_path / "killed"
-    command = [sys.executable, str(ROOT / "train.py"), *FAST, *args, f"hydra.run.dir={run_dir}"]
+    command = [
+        sys.executable,
+        str(ROOT / "train.py"),
+        *fast_overrides,
+        *args,
+        f"hydra.run.dir={run_dir}",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     rng = random.Random(0)
     kills, deadline = 0, time.monotonic() + 150
@@ -321,7 +271,7 @@ def test_dqbs_moves_start_value_further_than_dqn(algo):
         # tests/test_schema.py
     ],
 )
-def test_invalid_setting_names_its_key(override, key, tmp_path):
+def test_invalid_setting_names_its_key(override, key, tmp_path, config):
     with pytest.raises(ConfigError, match=rf"^{key}="):
         check(config(override))
 
@@ -334,17 +284,17 @@ def test_invalid_setting_names_its_key(override, key, tmp_path):
         ("buffer.eps=0", "buffer.eps"),
     ],
 )
-def test_invalid_prioritized_setting(override, key, tmp_path):
+def test_invalid_prioritized_setting(override, key, tmp_path, config):
     with pytest.raises(ConfigError, match=rf"^{key}="):
         check(config("buffer=prioritized", override))
 
 
-def test_resume_without_checkpoint(tmp_path):
+def test_resume_without_checkpoint(tmp_path, config):
     with pytest.raises(ConfigError, match="holds no checkpoint"):
         train(config("resume=true"), tmp_path)
 
 
-def test_existing_run_is_not_overwritten(tmp_path):
+def test_existing_run_is_not_overwritten(tmp_path, config):
     train(config("episodes=2"), tmp_path)
     before = (tmp_path / "eval.csv").read_text()
     with pytest.raises(ConfigError, match="already holds a run"):
@@ -372,12 +322,12 @@ def test_cli_bad_input_is_one_line_without_traceback(override, message, tmp_path
     assert not (tmp_path / "eval.csv").exists()
 
 
-def test_tensorboard_logger_writes_events(tmp_path):
+def test_tensorboard_logger_writes_events(tmp_path, config):
     train(config("logger=tensorboard", "episodes=2"), tmp_path)
     assert list((tmp_path / "train").rglob("events.out.tfevents.*"))
 
 
-def test_wandb_logger_runs_offline(tmp_path):
+def test_wandb_logger_runs_offline(tmp_path, config):
     train(config("logger=wandb", "episodes=2"), tmp_path)
     assert list((tmp_path / "wandb").glob("offline-run-*"))
 

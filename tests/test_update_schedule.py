@@ -13,14 +13,6 @@ from omegaconf import OmegaConf
 from torchrl.data import OneHot
 from torchrl.modules import EGreedyModule
 
-from tests.test_trainer import (
-    FAST,
-    checkpoint_state,
-    config,
-    elapsed_steps,
-    interrupt_after_checkpoint,
-    returns,
-)
 from torchrl_dqbs.train import build, loop, rundir
 from torchrl_dqbs.train.loop import Progress, epsilon, train
 from torchrl_dqbs.train.schema import check
@@ -74,7 +66,7 @@ def committed_rows(run: str, episodes: int) -> list[tuple]:
     # "What reproduces where"); on one host a run reproduces row for row at any length.
     [("dqn", "random", 30), ("dqbs", "prioritized", 15)],
 )
-def test_default_schedule_reproduces_committed_runs(algo, buffer, episodes, tmp_path):
+def test_default_schedule_reproduces_committed_runs(algo, buffer, episodes, tmp_path, returns):
     """With the schedule keys at their defaults, the paper-settings runs committed in
     results/comparison give the same rows. (Later rows of these runs differ between CPU
     models, as floating-point kernels do, before and after these keys: not claimed here.)"""
@@ -96,7 +88,9 @@ def test_default_schedule_reproduces_committed_runs(algo, buffer, episodes, tmp_
     assert returns(tmp_path) == expected
 
 
-def test_default_schedule_is_an_iteration_per_step_and_a_copy_per_episode(monkeypatch, tmp_path):
+def test_default_schedule_is_an_iteration_per_step_and_a_copy_per_episode(
+    monkeypatch, tmp_path, config
+):
     iterations = count_calls(monkeypatch, loop, "dqbs_iteration")
     copies = count_target_copies(monkeypatch)
     progress = train(config("algo=dqbs"), tmp_path)
@@ -105,7 +99,7 @@ def test_default_schedule_is_an_iteration_per_step_and_a_copy_per_episode(monkey
     assert len(copies) == progress.episode == 4
 
 
-def test_batched_schedule_counts(monkeypatch, tmp_path):
+def test_batched_schedule_counts(monkeypatch, tmp_path, config, returns):
     """frames_per_batch=25, updates_per_batch=3, target_update_interval=4: 3 iterations after
     every 25 frames (each batch already holds batch_size=12 rows), a copy every 4th iteration
     and none at episode ends, and the eval rows count whole batches."""
@@ -119,7 +113,7 @@ def test_batched_schedule_counts(monkeypatch, tmp_path):
     assert all(int(frames) % 25 == 0 for _, frames, _, _ in returns(tmp_path))
 
 
-def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path):
+def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path, config):
     """target_update_interval=4: the target equals the online network at the start of
     iterations 1 (a fresh DQNLoss's copy), 5, 9, ... (a copy after iterations 4, 8, ...) and
     at no other, episode ends included."""
@@ -138,12 +132,19 @@ def test_target_is_the_network_after_every_nth_iteration(monkeypatch, tmp_path):
     assert equal == [i % 4 == 0 for i in range(len(equal))]
 
 
-def test_resumed_mid_batch_equals_uninterrupted(monkeypatch, tmp_path):
+def test_resumed_mid_batch_equals_uninterrupted(
+    tmp_path,
+    checkpoint_state,
+    config,
+    elapsed_steps,
+    interrupt_after_checkpoint,
+    returns,
+):
     """A batched run's checkpoint falls mid-episode: it carries the env, and the resumed run
     continues from the observation it was at."""
     overrides = ["algo=dqbs", "buffer=prioritized", "env.id=CartPole-v1", "episodes=8", *BATCHED]
     train(config(*overrides), tmp_path / "whole")
-    interrupt_after_checkpoint(monkeypatch, rundir, 2)
+    interrupt_after_checkpoint(rundir, 2)
     with pytest.raises(KeyboardInterrupt):
         train(config(*overrides), tmp_path / "cut")
     assert elapsed_steps(checkpoint_state(tmp_path / "cut", "run")["envs"][0]) > 0  # mid-episode
@@ -151,7 +152,7 @@ def test_resumed_mid_batch_equals_uninterrupted(monkeypatch, tmp_path):
     assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
 
 
-def test_annealing_frames_is_egreedy_modules_linear_annealing():
+def test_annealing_frames_is_egreedy_modules_linear_annealing(config):
     """exploration.annealing_frames: epsilon after n frames is TorchRL's EGreedyModule's after
     step(n) with annealing_num_steps=annealing_frames (the oracle); null keeps the decay per
     episode."""
@@ -209,16 +210,16 @@ def test_every_experiment_composes_and_validates(experiment, tmp_path):
                 check(cfg)
 
 
-def test_lunarlander_trains_as_its_experiment_sets_it(tmp_path):
+def test_lunarlander_trains_as_its_experiment_sets_it(tmp_path, fast_overrides):
     overrides = ["+experiment=lunarlander", "algo=dqbs", "buffer=prioritized"]
     with initialize_config_dir(str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=[*overrides, *FAST])
+        cfg = compose("config", overrides=[*overrides, *fast_overrides])
     assert cfg.env.id == "LunarLander-v3" and cfg.eval.gamma == 1.0
     progress = train(cfg, tmp_path)
     assert progress.episode == 4 and progress.iterations > 0
 
 
-def test_frame_budget_ends_a_run_with_an_evaluation(tmp_path):
+def test_frame_budget_ends_a_run_with_an_evaluation(tmp_path, config, returns):
     """frames=110 with frames_per_batch=25: the run ends after the batch that reaches 125
     frames, with an evaluation of that batch's network, whatever episode it is in; a lanes job
     and the report count such a run as complete."""
