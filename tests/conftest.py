@@ -16,11 +16,19 @@ import pytest
 import torch
 import yaml
 from hydra import compose, initialize_config_dir
+from hypothesis import settings
 from omegaconf import OmegaConf
 from tensordict import TensorDict
 
 # Tiny networks: one thread per process is faster, and tests may run beside other jobs.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+# The property tests draw the same examples on every run and keep no example database, so a
+# run's outcome depends on the code alone (and pytest-xdist's workers share no files);
+# --hypothesis-profile=explore draws new examples.
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("deterministic")
 
 ROOT = Path(__file__).resolve().parents[1]
 # a trainer run of a few seconds: 4 episodes, evaluated after episodes 2 and 4
