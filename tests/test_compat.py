@@ -258,6 +258,7 @@ def test_loss_entries():
     assert str(stock.value) == str(error.value)
 
 
+@pytest.mark.slow
 def test_normalize_hydra_key():
     # In a process of its own: the import registers TorchRL's configs in Hydra's ConfigStore,
     # which would clash with the trainer's conf/ in other tests' compositions.

@@ -49,6 +49,7 @@ def batch(rows: int, seed: int, weights: bool) -> TensorDict:
     return data
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("weights", [False, True])
 def test_compiled_steps_follow_the_eager_steps(weights):
     """Six steps of one DQBS schedule (Bellman, SARSA, SARSA): the compiled step's losses,

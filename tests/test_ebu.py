@@ -375,6 +375,7 @@ def test_a_compiled_gradient_step_follows_the_eager_one():
 # --- the trainer --------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", ["1", "[1,2]"])
 def test_train_py_algo_ebu_runs(seed, tmp_path, eval_rows):
     """One seed, and a seed list (EpisodeBackwardSampler lanes do not batch: one run a seed)."""

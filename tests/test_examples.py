@@ -7,11 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
+@pytest.mark.slow
 def test_own_pipeline_example_runs():
     result = subprocess.run(
         [sys.executable, str(ROOT / "examples" / "own_pipeline.py")],
@@ -63,6 +65,7 @@ finally:
 """
 
 
+@pytest.mark.slow
 def test_dqbs_cartpole_recipe_trains_on_chains(tmp_path):
     k, rows, updates = 3, 16, 6  # 6 updates a batch: 2 DQBS iterations of 3 steps
     overrides = [

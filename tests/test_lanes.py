@@ -40,6 +40,7 @@ def test_lane_directories_are_runs_for_the_report(tmp_path, config):
     assert sorted(runs.drop_duplicates("run_dir")["seed"].astype(int)) == [1, 2]
 
 
+@pytest.mark.slow
 def test_a_lanes_job_is_deterministic(tmp_path, config, returns):
     """Lanes in distribution are still deterministic on one host: the same config, the same
     eval.csv rows; and the lanes really ran apart."""
@@ -87,6 +88,7 @@ def test_single_run_entry_point_refuses_a_list_of_seeds(tmp_path, config):
     assert not (tmp_path / "eval.csv").exists() and not (tmp_path / "seed=1").exists()
 
 
+@pytest.mark.slow
 def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path, capsys, config, returns):
     cfg = config("seed=[1,2,3]", "resume=auto")
     train_lanes(cfg, tmp_path)
@@ -116,6 +118,7 @@ def test_rerun_skips_complete_lanes_and_restarts_the_others(tmp_path, capsys, co
 NOISY_WALK = "env.id=NoisyWalk-v0"  # registered by tests.extension.envs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env", [[], [NOISY_WALK]], ids=["cartpole", "noisy_walk"])
 def test_interrupted_job_resumes_mid_episode_from_its_checkpoint(
     env,
@@ -190,6 +193,7 @@ def test_a_damaged_env_record_is_refused(record, message, config):
         env.restore(record)
 
 
+@pytest.mark.slow
 def test_lanes_sweep_through_hydra(tmp_path, job_dirs, sweep):
     result = sweep(tmp_path / "s", "algo=dqn,dqbs", "seed=[1,2]")
     assert result.returncode == 0, result.stderr[-3000:]
@@ -219,6 +223,7 @@ def test_report_lists_a_failed_lanes_job_as_failed(tmp_path, config):
 # -- jobs that lanes cannot batch: their seeds one by one ---------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "overrides,why",
     [

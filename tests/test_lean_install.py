@@ -165,6 +165,7 @@ LEAN_SCRIPT = textwrap.dedent(
 ).format(blocked=BLOCKED, blocked_dists=BLOCKED_DISTS)
 
 
+@pytest.mark.slow
 def test_library_needs_no_application_packages():
     env = dict(os.environ, OMP_NUM_THREADS="1")
     result = subprocess.run(

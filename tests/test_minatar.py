@@ -95,6 +95,7 @@ def test_an_episode_depends_on_its_seed_only():
     assert not all(np.array_equal(a, b) for a, b in zip(fresh, carried))
 
 
+@pytest.mark.slow
 def test_a_minatar_run_trains_to_its_budget_and_resumes(
     tmp_path, config, eval_rows, interrupt_after_checkpoint, returns
 ):
@@ -144,6 +145,7 @@ def test_a_bad_replay_start_is_refused(value, allowed, config):
         check(config(f"replay_start_frames={value}"))
 
 
+@pytest.mark.slow
 def test_a_bad_replay_start_is_one_line_on_the_command_line(tmp_path):
     result = subprocess.run(
         [

@@ -221,6 +221,7 @@ def test_resumed_run_equals_uninterrupted(
     assert returns(tmp_path / "resumed") == returns(tmp_path / "whole")
 
 
+@pytest.mark.slow
 def test_resumed_lanes_equal_uninterrupted(
     tmp_path, monkeypatch, config, interrupt_after_checkpoint, returns
 ):

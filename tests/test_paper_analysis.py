@@ -30,6 +30,7 @@ def paper():
     return module
 
 
+@pytest.mark.slow
 def test_figure2_values_only_at_the_papers_settings(
     paper, tmp_path, ablation_runs, curve, make_run, run_seeds
 ):
@@ -209,6 +210,7 @@ def test_replication_pooled_holm_is_over_the_whole_family(
         assert rep.loc[("versus", metric), "p_holm_replication"] == pytest.approx(q)
 
 
+@pytest.mark.slow
 def test_paper_buffer_table_compares_each_algorithm_across_buffers(
     paper, tmp_path, curve, make_run
 ):
@@ -287,6 +289,7 @@ def test_paper_buffer_table_compares_each_algorithm_across_buffers(
         report.versus(report.load_runs(tmp_path / "q"), "dqbs", "dqn", between="env")
 
 
+@pytest.mark.slow
 def test_a_committed_report_folder_rebuilds_byte_for_byte(paper, tmp_path, monkeypatch):
     """results/comparison/cartpole from its committed runs: every table the same bytes (the
     figures are PNGs of this matplotlib)."""

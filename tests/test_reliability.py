@@ -30,6 +30,7 @@ def test_divergence_stops_with_a_clear_error_and_no_nan_row(buffer, tmp_path, co
                 assert all(math.isfinite(float(row[k])) for k in ("return", "return_smoothed"))
 
 
+@pytest.mark.slow
 def test_divergence_cli_exit_code_and_one_line(tmp_path):
     result = subprocess.run(
         [
@@ -84,6 +85,7 @@ def test_a_checkpoint_of_an_earlier_trainer_resumes_where_it_lacks_only_null_key
         train(config("episodes=2", "resume=true"), tmp_path)
 
 
+@pytest.mark.slow
 def test_unwritable_run_directory(tmp_path, config):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
@@ -98,6 +100,7 @@ def test_unwritable_run_directory(tmp_path, config):
     ]
 
 
+@pytest.mark.slow
 def test_an_existing_run_directory_hydra_cannot_log_in_is_one_line(tmp_path):
     """Hydra opens its log file before the trainer runs: a file it cannot open there (as in a
     read-only run directory; here a directory in its place, which root cannot write either)

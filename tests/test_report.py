@@ -153,6 +153,7 @@ def test_comparison_figure_written(comparison_sweep, comparison_report, is_png):
     assert not grid.axes_dict[("cartpole", "prioritized")].get_lines()  # no such run
 
 
+@pytest.mark.slow
 def test_ablation_sweep_detected_and_plotted(tmp_path, curve, is_png, make_run, run_seeds):
     root = tmp_path / "ablation"
     job = 0
@@ -253,6 +254,7 @@ def test_versus_difference_ci_and_probability_of_improvement(tmp_path, curve, ma
     assert len(written["versus.csv"].read_text().splitlines()) == 3
 
 
+@pytest.mark.slow
 def test_versus_table_has_each_baseline_and_a_verdict(tmp_path, curve, make_run):
     """DQBS far above BackwardDQN (better), far below MultiBatchDQN (worse), and overlapping
     DQN (not separated); rows by baseline, DQN first, final before AUC."""

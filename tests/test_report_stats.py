@@ -270,6 +270,7 @@ def test_normalized_aggregates(two_env_sweep):
     assert f.p_improvement == pytest.approx((13.5 / 16 + 14.5 / 16) / 2)  # the envs' mean
 
 
+@pytest.mark.slow
 def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path, is_png):
     root, _ = two_env_sweep
     out = tmp_path / "out"

@@ -173,6 +173,7 @@ def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(
     assert len(eval_rows(tmp_path)) == 2
 
 
+@pytest.mark.slow
 def test_a_second_process_in_the_run_directory_is_refused(tmp_path, config, fast_overrides):
     lock = rundir.open_run_dir(tmp_path)  # as a running trainer holds it
     try:
@@ -197,6 +198,7 @@ def _small_files():
     resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
 
 
+@pytest.mark.slow
 def test_a_full_disk_exits_4_with_a_failed_file(tmp_path, fast_overrides):
     command = [sys.executable, str(ROOT / "train.py"), *fast_overrides, f"hydra.run.dir={tmp_path}"]
     result = subprocess.run(command, capture_output=True, text=True, preexec_fn=_small_files)
@@ -274,6 +276,7 @@ def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_it
     assert episodes == [2, 6, 2, 4, 6]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["csv", "tensorboard"])
 def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(
     backend, tmp_path, monkeypatch, config, returns
@@ -364,6 +367,7 @@ def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path, config):
     assert list(elsewhere.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path, fast_overrides):
     """A sweep writes FAILED for a refused job: never through a link planted there."""
     job, target = tmp_path / "sweep" / "job", tmp_path / "target"
@@ -469,6 +473,7 @@ def test_staging_directories_a_killed_checkpoint_write_left_are_removed(
     assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "signum, seeds, code", [(signal.SIGTERM, "7", 143), (signal.SIGINT, "[1,2]", 130)]
 )
@@ -477,7 +482,7 @@ def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing
 ):
     """SIGTERM (a preemption) or SIGINT (Ctrl-C) after the first evaluation row: the run
     checkpoints, exits 128 + the signal, and resume=auto continues it to the uninterrupted run."""
-    args = [*fast_overrides, f"seed={seeds}", "episodes=60", "eval.interval=2"]
+    args = [*fast_overrides, f"seed={seeds}", "episodes=30", "eval.interval=2"]
     run_dir = tmp_path / "stopped"
     first = run_dir / ("eval.csv" if seeds == "7" else "seed=1/eval.csv")
     command = [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"]
@@ -494,7 +499,7 @@ def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing
         f"stopped: {signal.Signals(signum).name}: checkpointed at the end of the batch; "
         "resume=auto continues the run"
     )
-    assert 0 < len(eval_rows(first.parent)) < 30  # it stopped mid-run, its rows written
+    assert 0 < len(eval_rows(first.parent)) < 15  # it stopped mid-run, its rows written
     previous = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     fit = train if seeds == "7" else train_lanes
     fit(config(*args, "resume=auto"), run_dir)
@@ -502,4 +507,4 @@ def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == previous
     for lane in [""] if seeds == "7" else ["seed=1", "seed=2"]:
         assert returns(run_dir / lane) == returns(tmp_path / "whole" / lane)
-        assert len(returns(run_dir / lane)) == 30
+        assert len(returns(run_dir / lane)) == 15

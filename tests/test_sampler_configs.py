@@ -42,5 +42,6 @@ CHECK = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_end_keys_in_a_config_build_a_sampler_of_end_keys():
     subprocess.run([sys.executable, "-c", CHECK], check=True)

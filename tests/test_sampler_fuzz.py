@@ -422,9 +422,10 @@ _SETTINGS = dict(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-TestUniformBackwardSampler = UniformMachine.TestCase
+# 60 machines of 35 steps each: the module's slow part
+TestUniformBackwardSampler = pytest.mark.slow(UniformMachine.TestCase)
 TestUniformBackwardSampler.settings = settings(max_examples=60, stateful_step_count=35, **_SETTINGS)
-TestPrioritizedBackwardSampler = PrioritizedMachine.TestCase
+TestPrioritizedBackwardSampler = pytest.mark.slow(PrioritizedMachine.TestCase)
 TestPrioritizedBackwardSampler.settings = settings(
     max_examples=60, stateful_step_count=35, **_SETTINGS
 )

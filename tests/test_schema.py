@@ -43,6 +43,7 @@ def run(tmp_path, fast_overrides):
     return train_py
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "override, line",
     [
@@ -92,11 +93,13 @@ def test_a_mistake_is_one_line_and_exit_2(override, line, tmp_path, run):
     assert not (tmp_path / "run" / "eval.csv").exists()
 
 
+@pytest.mark.slow
 def test_hydra_full_error_still_shows_the_traceback(tmp_path, run):
     result = run("lr=fast", env={**ENV, "HYDRA_FULL_ERROR": "1"})
     assert result.returncode != 0 and "Traceback" in result.stderr
 
 
+@pytest.mark.slow
 def test_integer_valued_floats_are_ints_and_train(tmp_path, config, run):
     """They passed validation and crashed later; now the run trains on their ints."""
     cfg = check(config("backward_steps=3.0", "batch_size=12.0", "frames_per_batch=2.0"))
@@ -235,6 +238,7 @@ def _sweep_points(experiment: str) -> list[list[str]]:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "experiment", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
 )

@@ -7,7 +7,11 @@ import signal
 import subprocess
 import time
 
+import pytest
+
 from torchrl_dqbs.train import report
+
+pytestmark = pytest.mark.slow  # each test runs a sweep of train.py subprocesses
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 

@@ -71,6 +71,7 @@ def test_paper_prioritized_evicts_and_is_deterministic(tmp_path, config, eval_ro
     assert int(eval_rows(tmp_path / "a")[-1]["frames"]) > 40  # the buffer filled and evicted
 
 
+@pytest.mark.slow
 def test_same_seed_same_eval_csv(tmp_path, config, returns):
     cfg = config("buffer=prioritized", "episodes=6")
     train(cfg, tmp_path / "a")
@@ -115,6 +116,7 @@ def test_backward_steps_1_is_dqn(tmp_path, config, returns):
         assert returns(tmp_path / f"dqn-{buffer}") == returns(tmp_path / f"dqbs-{buffer}")
 
 
+@pytest.mark.slow
 def test_killed_at_random_points_and_resumed_equals_uninterrupted(
     tmp_path, config, eval_rows, fast_overrides, returns
 ):

@@ -59,6 +59,7 @@ def committed_rows(run: str, episodes: int) -> list[tuple]:
     return [(r["episode"], r["frames"], r["return"], r["return_smoothed"]) for r in rows]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "algo, buffer, episodes",
     # The committed runs were made on another host: on this project's current one the
