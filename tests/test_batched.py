@@ -241,6 +241,7 @@ def test_lanes_policy_acts_greedily_as_each_lane(config):
     assert disagreements > 0
 
 
+@pytest.mark.slow
 def test_lanes_policy_explores_with_each_lanes_epsilon(config):
     """Each lane's action frequencies are EGreedyModule's: (1 - eps) on the greedy action plus
     eps spread uniformly over CartPole's 2 actions, with that lane's eps (chi-square, one fixed
@@ -386,6 +387,7 @@ def test_batched_anchors_are_uniform_over_each_lanes_slots(k):
         assert stats.chisquare(counts[lane]).pvalue > 1e-3, counts[lane]
 
 
+@pytest.mark.slow
 def test_batched_chains_have_the_exact_samplers_distribution():
     """Every step's rows, restarts included, are distributed as LaneSampler's (per lane, one
     sampler and generator each): a chi-square test of homogeneity per lane and step."""
@@ -481,6 +483,7 @@ def test_batched_priorities_are_each_lanes_own(k):
     torch.testing.assert_close(batched.sampler._max_priority, torch.stack(exact_max))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [1, 3])
 def test_batched_prioritized_draws_have_the_exact_samplers_distribution(k):
     """Rows of every step (restarts included) are distributed as LaneSampler's per-lane draws
@@ -572,6 +575,7 @@ def test_batched_priorities_refuse_a_storage_longer_than_the_lane_samplers():
 JOB = [*LANES, "episodes=6", "eval.interval=2"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("buffer", ["random", "prioritized"])
 def test_a_lanes_job_resumes_to_its_uninterrupted_eval_csv(
     buffer, tmp_path, checkpoint_state, config, interrupt_after_checkpoint, returns

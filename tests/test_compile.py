@@ -17,6 +17,8 @@ from torchrl_dqbs.train.loop import train
 from torchrl_dqbs.train.schema import check
 from torchrl_dqbs.train.steps import gradient_step
 
+pytestmark = pytest.mark.slow  # each test pays for torch.compile first
+
 
 def learner(net):
     spec = OneHot(2)
@@ -49,7 +51,6 @@ def batch(rows: int, seed: int, weights: bool) -> TensorDict:
     return data
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("weights", [False, True])
 def test_compiled_steps_follow_the_eager_steps(weights):
     """Six steps of one DQBS schedule (Bellman, SARSA, SARSA): the compiled step's losses,

@@ -215,6 +215,7 @@ def test_registered_in_torchrl_groups(configs):
     assert "random.yaml" in repo["sampler"] and "dqn.yaml" in repo["loss"]
 
 
+@pytest.mark.slow
 def test_importing_the_library_does_not_import_the_configs():
     import subprocess
 

@@ -342,6 +342,7 @@ def test_the_examples_run():
         assert result.attempted > 0 and result.failed == 0
 
 
+@pytest.mark.slow
 def test_a_compiled_gradient_step_follows_the_eager_one():
     """compile=true: successive minibatches' losses and TD errors (the recursion carried from
     one to the next) are the eager step's to float rounding."""
@@ -401,6 +402,7 @@ def test_train_py_algo_ebu_runs(seed, tmp_path, eval_rows):
         assert [int(r["episode"]) for r in eval_rows(run_dir)] == [1, 2]
 
 
+@pytest.mark.slow
 def test_a_resumed_ebu_run_equals_the_uninterrupted_one(
     tmp_path, checkpoint_state, config, interrupt_after_checkpoint, returns
 ):

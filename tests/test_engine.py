@@ -89,6 +89,7 @@ def test_the_losses_train_the_network(tmp_path, config):
     parts.collector.shutdown()
 
 
+@pytest.mark.slow
 def test_an_algorithm_is_a_yaml_and_a_loss_class(tmp_path, eval_rows, fast_overrides):
     """tests/extension: algo/recorded_backward.yaml names a loss class of the tests' own; found
     through Hydra's search path, it trains with no edit under torchrl_dqbs/, its loss getting
@@ -145,6 +146,7 @@ def tiny_grid():
     gym.registry.pop("TinyGrid-v0")
 
 
+@pytest.mark.slow
 def test_image_observations_train_through_network_convnet(
     tiny_grid, tmp_path, config, eval_rows, returns
 ):
@@ -164,6 +166,7 @@ def test_image_observations_train_through_network_convnet(
     assert returns(tmp_path / "lanes" / "seed=0") == returns(tmp_path / "single")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("key", ["fused=true", "lanes=exact"])
 def test_a_removed_key_is_refused_in_one_line(key, tmp_path):
     result = subprocess.run(

@@ -223,6 +223,7 @@ def test_module_entry_point_exits_2(tmp_path, monkeypatch, capsys):
 
 
 # a sweep without the ablations: no pandas warning about concatenating their empty tables
+@pytest.mark.slow
 @pytest.mark.filterwarnings("error::FutureWarning")
 def test_versus_difference_ci_and_probability_of_improvement(tmp_path, curve, make_run):
     """DQBS finals 10, 20, 30, 40 against DQN finals 5, 15, 25: difference 25 - 15 = 10; 9

@@ -26,6 +26,7 @@ def test_holm_by_hand():
     assert stats.holm([]).shape == (0,)
 
 
+@pytest.mark.slow
 def test_holm_equals_statsmodels():
     multitest = pytest.importorskip("statsmodels.stats.multitest")
     rng = np.random.default_rng(3)
@@ -83,6 +84,7 @@ def test_with_holm_corrects_across_tables_and_keeps_only_what_survives():
     assert empty.empty and "p_holm" not in one  # the inputs are not changed
 
 
+@pytest.mark.slow
 def test_report_corrects_over_its_own_comparisons(tmp_path, curve, make_run):
     """DQBS against DQN, BackwardDQN and MultiBatchDQN: 6 comparisons in versus.csv; its Holm
     p is the statsmodels-free hand computation over exactly those 6 p-values."""

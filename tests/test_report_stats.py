@@ -338,6 +338,7 @@ def test_report_writes_the_new_tables_and_figure(two_env_sweep, tmp_path, is_png
     assert report.main([str(root), "--out", str(tmp_path / "o3"), "--best", "acrobot"]) == 2
 
 
+@pytest.mark.slow
 def test_ablation_improvement_pairs_settings_once(tmp_path, curve, make_run, run_seeds):
     """DQBS at backward_steps 1, 3, 5 and one DQN group: P(DQBS k > DQN) per k, and each
     pair of DQBS settings once (k=1 vs 3, 1 vs 5, 3 vs 5)."""

@@ -57,6 +57,7 @@ def interrupted(config, interrupt_after_checkpoint):
     return run
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(KINDS))
 def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(
     kind, tmp_path, checkpoint_files, config, interrupted, reseal
@@ -136,6 +137,7 @@ def test_a_resealed_crafted_run_record_is_refused_in_one_line(
     assert {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")} == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "delete"])
 def test_damaged_checkpoint_files_are_refused(
     damage, tmp_path, checkpoint_files, config, interrupted
@@ -160,6 +162,7 @@ def test_damaged_checkpoint_files_are_refused(
         assert not (run_dir / "eval.csv").exists()  # nothing was trained on it, nor written
 
 
+@pytest.mark.slow
 def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(
     tmp_path, config, eval_rows, interrupted
 ):
@@ -227,6 +230,7 @@ def interrupt_at_row(monkeypatch, n: int) -> None:
     monkeypatch.setattr(rundir, "append_eval_row", append_or_stop)
 
 
+@pytest.mark.slow
 def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(
     tmp_path, monkeypatch, config, eval_rows, returns
 ):
@@ -252,6 +256,7 @@ def tensorboard_steps(run_dir: Path, name: str) -> list[int]:
     return [event.step for event in events.Scalars(name)]
 
 
+@pytest.mark.slow
 def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_its_end(
     tmp_path, monkeypatch, config, fast_overrides, returns
 ):
@@ -394,6 +399,7 @@ DAMAGES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", list(DAMAGES))
 def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(
     damage, tmp_path, config, eval_rows, interrupted, returns
@@ -413,6 +419,7 @@ def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(
     assert len(returns(tmp_path / "whole")) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", [None, "emptied", "torn last row"])
 def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
     damage, tmp_path, config, interrupted, reseal, returns
@@ -455,6 +462,7 @@ def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, config, interrup
         fit(config(*args, "resume=true"), tmp_path)
 
 
+@pytest.mark.slow
 def test_staging_directories_a_killed_checkpoint_write_left_are_removed(
     tmp_path, config, interrupted, returns
 ):

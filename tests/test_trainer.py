@@ -44,7 +44,8 @@ OWN_SAMPLER = {a for a in ALGOS if OmegaConf.load(ROOT / "conf" / "algo" / f"{a}
 @pytest.mark.parametrize(
     ("algo", "buffer"),
     [
-        (algo, buffer)
+        # -m "not slow" trains each algorithm with random replay
+        pytest.param(algo, buffer, marks=() if buffer == "random" else pytest.mark.slow)
         for algo in ALGOS
         for buffer in ("random", "prioritized", "paper_prioritized")
         if buffer == "random" or algo not in OWN_SAMPLER
@@ -62,6 +63,7 @@ def test_every_algo_and_buffer_trains(algo, buffer, tmp_path, checkpoint_state, 
     assert (tmp_path / "train").is_dir()  # the TorchRL logger's output
 
 
+@pytest.mark.slow
 def test_paper_prioritized_evicts_and_is_deterministic(tmp_path, config, eval_rows, returns):
     """The paper code's buffer rule, with a buffer small enough to evict from."""
     cfg = config("buffer=paper_prioritized", "buffer.size=40", "episodes=6")
@@ -81,7 +83,14 @@ def test_same_seed_same_eval_csv(tmp_path, config, returns):
     assert returns(tmp_path / "c") != returns(tmp_path / "a")
 
 
-@pytest.mark.parametrize("env", ["cartpole", "acrobot", "mountaincar"])
+@pytest.mark.parametrize(
+    "env",
+    [
+        "cartpole",
+        pytest.param("acrobot", marks=pytest.mark.slow),
+        pytest.param("mountaincar", marks=pytest.mark.slow),
+    ],
+)
 def test_evaluate_equals_torchrl_greedy_rollout(env, config):
     """An evaluation's return is the mean over its episodes of TorchRL's greedy rollout of the
     actor, each episode seeded as the evaluation's (evaluation n, episode i: n * episodes + i)."""
@@ -304,6 +313,7 @@ def test_existing_run_is_not_overwritten(tmp_path, config):
     assert (tmp_path / "eval.csv").read_text() == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "override, message",
     [
