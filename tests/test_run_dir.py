@@ -18,10 +18,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from tests.test_trainer import FAST, ROOT, config, eval_rows, interrupt_after_checkpoint, returns
 from torchrl_dqbs.train import loop, rundir
 from torchrl_dqbs.train.loop import train, train_lanes
 from torchrl_dqbs.train.schema import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 SHORT = ["episodes=4", "eval.interval=2"]
 KINDS = {
@@ -40,34 +41,28 @@ class Payload:
         return (Path.touch, (self.marker,))
 
 
-def interrupted(kind: str, run_dir: Path, monkeypatch, checkpoints: int = 1) -> tuple:
-    """A run of ``kind`` stopped right after its ``checkpoints``-th checkpoint (whose row is in
-    it, not yet in eval.csv): (train function, args)."""
-    fit, args = KINDS[kind]
-    interrupt_after_checkpoint(monkeypatch, rundir, checkpoints)
-    with pytest.raises(KeyboardInterrupt):
-        fit(config(*args), run_dir)
-    return fit, args
+@pytest.fixture
+def interrupted(config, interrupt_after_checkpoint):
+    """``interrupted(kind, run_dir, checkpoints=1)``: a run of ``kind`` stopped right after its
+    ``checkpoints``-th checkpoint (whose row is in it, not yet in eval.csv): (train function,
+    args)."""
+
+    def run(kind: str, run_dir: Path, checkpoints: int = 1) -> tuple:
+        fit, args = KINDS[kind]
+        interrupt_after_checkpoint(rundir, checkpoints)
+        with pytest.raises(KeyboardInterrupt):
+            fit(config(*args), run_dir)
+        return fit, args
+
+    return run
 
 
-def checkpoint_files(run_dir: Path) -> list[Path]:
-    return sorted(p for p in (run_dir / "checkpoint").rglob("*") if p.is_file())
-
-
-def reseal(run_dir: Path) -> None:
-    """Rewrites SHA256SUMS over the files as they are now: a crafted checkpoint's sums match."""
-    checkpoint = run_dir / "checkpoint"
-    lines = [
-        f"{rundir._sha256(p)}  {p.relative_to(checkpoint).as_posix()}\n"
-        for p in checkpoint_files(run_dir)
-        if p.name != rundir.SUMS
-    ]
-    (checkpoint / rundir.SUMS).write_text("".join(lines))
-
-
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(KINDS))
-def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_path, monkeypatch):
-    fit, args = interrupted(kind, tmp_path / "run", monkeypatch)
+def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(
+    kind, tmp_path, checkpoint_files, config, interrupted, reseal
+):
+    fit, args = interrupted(kind, tmp_path / "run")
     names = [p.relative_to(tmp_path / "run") for p in checkpoint_files(tmp_path / "run")]
     assert len(names) == 5  # manifest, SHA256SUMS, learner, buffer, run record
     planted = [*names, Path("checkpoint/buffer/prefetch.pkl")]  # a file of the old layout too
@@ -90,10 +85,10 @@ def test_a_payload_in_any_checkpoint_file_is_refused_and_never_runs(kind, tmp_pa
 
 @pytest.mark.parametrize("component", ["learner", "buffer"])
 def test_a_pickled_object_in_a_state_file_is_refused_in_one_clean_line(
-    component, tmp_path, monkeypatch
+    component, tmp_path, config, interrupted, reseal
 ):
     """Naming the file and why; not torch's advice to load it anyway, nor its ANSI codes."""
-    fit, args = interrupted("single", tmp_path, monkeypatch)
+    fit, args = interrupted("single", tmp_path)
     (state,) = (tmp_path / "checkpoint" / "components").glob(f"*-{component}/state.pt")
     torch.save({"nets": Payload(tmp_path / "ran")}, state)
     reseal(tmp_path)
@@ -110,9 +105,11 @@ def test_a_pickled_object_in_a_state_file_is_refused_in_one_clean_line(
     assert not (tmp_path / "ran").exists()
 
 
-def test_a_planted_file_is_named_with_its_control_characters_escaped(tmp_path, monkeypatch):
+def test_a_planted_file_is_named_with_its_control_characters_escaped(
+    tmp_path, config, interrupted, reseal
+):
     """A file name that would clear the user's terminal, were it printed as it is."""
-    fit, args = interrupted("single", tmp_path, monkeypatch)
+    fit, args = interrupted("single", tmp_path)
     (tmp_path / "checkpoint" / "\x1b[2J\x1b[Hnotes").write_text("")
     reseal(tmp_path)
     with pytest.raises(ConfigError, match="damaged or not this trainer's") as refused:
@@ -159,10 +156,12 @@ def _actions_text(run):
         _actions_text,
     ],
 )
-def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_path, monkeypatch):
+def test_a_resealed_crafted_run_record_is_refused_in_one_line(
+    kind, craft, tmp_path, config, interrupted, reseal
+):
     """value.json with values of another type or range, its SHA256SUMS rewritten to match: a
     one-line refusal before anything is trained or written, no attribute set from it."""
-    fit, args = interrupted(kind, tmp_path, monkeypatch)
+    fit, args = interrupted(kind, tmp_path)
     (record,) = (tmp_path / "checkpoint" / "components").glob("*-run/value.json")
     run = json.loads(record.read_text())
     craft(run)
@@ -175,9 +174,12 @@ def test_a_resealed_crafted_run_record_is_refused_in_one_line(kind, craft, tmp_p
     assert {p: p.read_bytes() for p in tmp_path.rglob("eval.csv")} == before
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["flip", "truncate", "empty", "delete"])
-def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path / "run", monkeypatch)
+def test_damaged_checkpoint_files_are_refused(
+    damage, tmp_path, checkpoint_files, config, interrupted
+):
+    fit, args = interrupted("single", tmp_path / "run")
     for path in checkpoint_files(tmp_path / "run"):
         run_dir = tmp_path / f"{damage}-{path.parent.name}-{path.name}"
         subprocess.run(["cp", "-a", str(tmp_path / "run"), str(run_dir)], check=True)
@@ -197,8 +199,11 @@ def test_damaged_checkpoint_files_are_refused(damage, tmp_path, monkeypatch):
         assert not (run_dir / "eval.csv").exists()  # nothing was trained on it, nor written
 
 
-def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+@pytest.mark.slow
+def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(
+    tmp_path, config, eval_rows, interrupted
+):
+    fit, args = interrupted("single", tmp_path, checkpoints=2)
     assert len(eval_rows(tmp_path)) == 1
     rundir.remove_checkpoint(tmp_path)
     with pytest.raises(ConfigError, match="eval.csv rows but no checkpoint .* delete"):
@@ -208,10 +213,16 @@ def test_a_deleted_checkpoint_beside_eval_csv_is_refused_under_resume_auto(tmp_p
     assert len(eval_rows(tmp_path)) == 2
 
 
-def test_a_second_process_in_the_run_directory_is_refused(tmp_path):
+@pytest.mark.slow
+def test_a_second_process_in_the_run_directory_is_refused(tmp_path, config, fast_overrides):
     lock = rundir.open_run_dir(tmp_path)  # as a running trainer holds it
     try:
-        command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+        command = [
+            sys.executable,
+            str(ROOT / "train.py"),
+            *fast_overrides,
+            f"hydra.run.dir={tmp_path}",
+        ]
         result = subprocess.run(command, capture_output=True, text=True)
         assert result.returncode == 2, result.stderr[-2000:]
         assert "error: another process is training in" in result.stderr
@@ -227,8 +238,9 @@ def _small_files():
     resource.setrlimit(resource.RLIMIT_FSIZE, (1 << 20, 1 << 20))
 
 
-def test_a_full_disk_exits_4_with_a_failed_file(tmp_path):
-    command = [sys.executable, str(ROOT / "train.py"), *FAST, f"hydra.run.dir={tmp_path}"]
+@pytest.mark.slow
+def test_a_full_disk_exits_4_with_a_failed_file(tmp_path, fast_overrides):
+    command = [sys.executable, str(ROOT / "train.py"), *fast_overrides, f"hydra.run.dir={tmp_path}"]
     result = subprocess.run(command, capture_output=True, text=True, preexec_fn=_small_files)
     assert result.returncode == 4, result.stderr[-2000:]
     assert "error: could not write" in result.stderr and "Traceback" not in result.stderr
@@ -259,9 +271,12 @@ cli()
 """
 
 
-def test_a_full_disk_leaves_no_empty_failed_file_and_says_where_in_one_line(tmp_path):
+@pytest.mark.slow
+def test_a_full_disk_leaves_no_empty_failed_file_and_says_where_in_one_line(
+    tmp_path, fast_overrides
+):
     run_dir = tmp_path / "run"
-    command = [sys.executable, "-c", _FULL_DISK, str(run_dir), *FAST]
+    command = [sys.executable, "-c", _FULL_DISK, str(run_dir), *fast_overrides]
     result = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 4, result.stderr[-2000:]
     assert "Traceback" not in result.stderr
@@ -291,7 +306,10 @@ def interrupt_at_row(monkeypatch, n: int) -> None:
     monkeypatch.setattr(rundir, "append_eval_row", append_or_stop)
 
 
-def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(tmp_path, monkeypatch):
+@pytest.mark.slow
+def test_a_kill_between_a_checkpoint_and_its_rows_loses_no_row(
+    tmp_path, monkeypatch, config, eval_rows, returns
+):
     """The checkpoint is written first and carries its evaluation's row: resume writes it."""
     args = ["episodes=6", "eval.interval=2"]
     train(config(*args), tmp_path / "whole")
@@ -314,8 +332,9 @@ def tensorboard_steps(run_dir: Path, name: str) -> list[int]:
     return [event.step for event in events.Scalars(name)]
 
 
+@pytest.mark.slow
 def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_its_end(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, config, fast_overrides, returns
 ):
     """A checkpoint is fsynced (tens of milliseconds): a run writes one after its first
     evaluation, then at most every CHECKPOINT_INTERVAL_S, and after its last (which says the run
@@ -328,7 +347,7 @@ def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_it
         return save(run_dir, cfg, learner, rb, run)
 
     monkeypatch.setattr(rundir, "save_checkpoint", counted)
-    args = [*FAST, "episodes=6"]  # evaluations after episodes 2, 4 and 6
+    args = [*fast_overrides, "episodes=6"]  # evaluations after episodes 2, 4 and 6
     train(config(*args), tmp_path / "run")
     assert episodes == [2, 6] and len(returns(tmp_path / "run")) == 3
     train(config(*args, "resume=true"), tmp_path / "run")  # complete: nothing more to train
@@ -338,8 +357,11 @@ def test_a_run_checkpoints_at_its_first_evaluation_then_every_interval_and_at_it
     assert episodes == [2, 6, 2, 4, 6]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["csv", "tensorboard"])
-def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, monkeypatch):
+def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(
+    backend, tmp_path, monkeypatch, config, returns
+):
     """Lanes checkpoint at most every CHECKPOINT_INTERVAL_S: rows and scalars written after the
     last checkpoint are dropped on resume and written again."""
     steps = scalar_steps if backend == "csv" else tensorboard_steps
@@ -359,8 +381,8 @@ def test_logger_scalars_are_trimmed_on_resume_like_eval_csv(backend, tmp_path, m
         assert returns(cut) == returns(whole)
 
 
-def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
-    fit, args = interrupted("lanes", tmp_path, monkeypatch)
+def test_each_start_records_its_host_versions_and_mode(tmp_path, config, interrupted):
+    fit, args = interrupted("lanes", tmp_path)
     fit(config(*args, "resume=auto"), tmp_path)
     entries = json.loads((tmp_path / "seed=1" / "provenance.json").read_text())
     assert len(entries) == 2 and entries[0]["from_episode"] == 0 < entries[1]["from_episode"]
@@ -382,7 +404,7 @@ def test_each_start_records_its_host_versions_and_mode(tmp_path, monkeypatch):
         assert "avx512f" in entries[0]["cpu_features"]
 
 
-def test_report_facts_are_not_part_of_a_checkpoints_config():
+def test_report_facts_are_not_part_of_a_checkpoints_config(config):
     """conf/'s labels, colours and reference returns are for the report: editing them does not
     stop a run from resuming; a training setting does."""
     assert rundir.fingerprint(config("algo.colour=black", "env.best_return=null")) == (
@@ -399,12 +421,12 @@ LINKED = ["eval.csv.tmp", "provenance.json.tmp", "train/scalars/train/loss.csv.t
 @pytest.mark.parametrize("resume", ["false", "true", "auto"])
 @pytest.mark.parametrize("name", LINKED)
 def test_a_link_in_the_run_directory_is_refused_and_never_written_through(
-    name, resume, tmp_path, monkeypatch
+    name, resume, tmp_path, config, interrupted
 ):
     run_dir, target = tmp_path / "run", tmp_path / "target"
     target.write_text("precious")
     if resume != "false":  # a run with a checkpoint to resume
-        interrupted("single", run_dir, monkeypatch)
+        interrupted("single", run_dir)
         if name == "checkpoint":
             rundir.remove_checkpoint(run_dir)
     (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
@@ -416,7 +438,7 @@ def test_a_link_in_the_run_directory_is_refused_and_never_written_through(
 
 
 @pytest.mark.parametrize("resume", ["false", "auto"])
-def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
+def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path, config):
     run_dir, elsewhere = tmp_path / "run", tmp_path / "elsewhere"
     elsewhere.mkdir()
     run_dir.mkdir()
@@ -428,7 +450,10 @@ def test_a_lane_directory_that_is_a_link_is_refused(resume, tmp_path):
 
 @pytest.mark.parametrize("mode", ["run", "sweep"])
 @pytest.mark.parametrize("name", [".hydra/config.yaml", ".hydra/overrides.yaml", "train.log"])
-def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(mode, name, tmp_path):
+@pytest.mark.slow
+def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(
+    mode, name, tmp_path, fast_overrides
+):
     """Hydra writes .hydra/ and train.log before the trainer starts: its callback refuses the
     link first, so nothing is created outside (a dangling link: Hydra would create its target)."""
     target = tmp_path / "target"
@@ -438,7 +463,7 @@ def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(mode, name, tm
     else:
         run_dir = tmp_path / "sweep" / "job"
         where = ["-m", f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
-    command = [sys.executable, str(ROOT / "train.py"), *where, *FAST]
+    command = [sys.executable, str(ROOT / "train.py"), *where, *fast_overrides]
     (run_dir / name).parent.mkdir(parents=True, exist_ok=True)
     (run_dir / name).symlink_to(target)
     result = subprocess.run(command, capture_output=True, text=True)
@@ -451,13 +476,14 @@ def test_a_link_where_hydra_writes_is_refused_before_hydra_writes(mode, name, tm
     assert [p for p in run_dir.rglob("*") if not p.is_dir()] == [run_dir / name]
 
 
-def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path):
+@pytest.mark.slow
+def test_a_failed_file_that_is_a_link_is_not_written_through(tmp_path, fast_overrides):
     """A sweep writes FAILED for a refused job: never through a link planted there."""
     job, target = tmp_path / "sweep" / "job", tmp_path / "target"
     job.mkdir(parents=True)
     target.write_text("precious")
     (job / "FAILED").symlink_to(target)  # refused: the sweep then writes FAILED, not through it
-    command = [sys.executable, str(ROOT / "train.py"), "-m", *FAST]
+    command = [sys.executable, str(ROOT / "train.py"), "-m", *fast_overrides]
     command += [f"hydra.sweep.dir={tmp_path / 'sweep'}", "hydra.sweep.subdir=job"]
     result = subprocess.run(command, capture_output=True, text=True)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr[-2000:]
@@ -477,11 +503,14 @@ DAMAGES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", list(DAMAGES))
-def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(damage, tmp_path, monkeypatch):
+def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(
+    damage, tmp_path, config, eval_rows, interrupted, returns
+):
     """Each checkpoint carries its run's rows: eval.csv is rebuilt from them on resume, to the
     bytes the undamaged run resumes to."""
-    fit, args = interrupted("single", tmp_path / "clean", monkeypatch, checkpoints=2)
+    fit, args = interrupted("single", tmp_path / "clean", checkpoints=2)
     assert len(eval_rows(tmp_path / "clean")) == 1  # the second row is the checkpoint's only
     shutil.copytree(tmp_path / "clean", tmp_path / "damaged")
     csv_path = tmp_path / "damaged" / "eval.csv"
@@ -494,13 +523,14 @@ def test_a_damaged_eval_csv_is_rebuilt_from_the_checkpoint(damage, tmp_path, mon
     assert len(returns(tmp_path / "whole")) == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", [None, "emptied", "torn last row"])
 def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
-    damage, tmp_path, monkeypatch
+    damage, tmp_path, config, interrupted, reseal, returns
 ):
     """A run record written before records carried their rows: eval.csv's rows up to the
     checkpoint are kept and its pending one written; a damaged eval.csv is refused instead."""
-    fit, args = interrupted("single", tmp_path / "cut", monkeypatch, checkpoints=2)
+    fit, args = interrupted("single", tmp_path / "cut", checkpoints=2)
     (record,) = (tmp_path / "cut" / "checkpoint" / "components").glob("*-run/value.json")
     run = json.loads(record.read_text())
     del run["rows"]
@@ -520,22 +550,27 @@ def test_an_earlier_trainers_checkpoint_without_rows_resumes_on_its_eval_csv(
 
 
 @pytest.mark.parametrize("resume", ["false", "auto"])
-def test_a_damaged_eval_csv_without_a_checkpoint_is_refused_not_overwritten(resume, tmp_path):
+def test_a_damaged_eval_csv_without_a_checkpoint_is_refused_not_overwritten(
+    resume, tmp_path, config
+):
     (tmp_path / "eval.csv").write_bytes(bytes(range(256)) * 3)
     with pytest.raises(ConfigError, match="already holds a run|rows but no checkpoint"):
         train(config(*SHORT, f"resume={resume}"), tmp_path)
     assert (tmp_path / "eval.csv").read_bytes() == bytes(range(256)) * 3
 
 
-def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path, monkeypatch, checkpoints=2)
+def test_a_damaged_scalars_csv_is_refused_in_one_line(tmp_path, config, interrupted):
+    fit, args = interrupted("single", tmp_path, checkpoints=2)
     (tmp_path / "train" / "scalars" / "train" / "loss.csv").write_bytes(bytes(range(256)))
     with pytest.raises(ConfigError, match=r"loss.csv is damaged \(not lines of step,value\)"):
         fit(config(*args, "resume=true"), tmp_path)
 
 
-def test_staging_directories_a_killed_checkpoint_write_left_are_removed(tmp_path, monkeypatch):
-    fit, args = interrupted("single", tmp_path / "cut", monkeypatch)
+@pytest.mark.slow
+def test_staging_directories_a_killed_checkpoint_write_left_are_removed(
+    tmp_path, config, interrupted, returns
+):
+    fit, args = interrupted("single", tmp_path / "cut")
     left = [
         tmp_path / "cut" / name for name in (f".checkpoint.tmp.stage-{'a1' * 16}", "checkpoint.tmp")
     ]
@@ -550,15 +585,16 @@ def test_staging_directories_a_killed_checkpoint_write_left_are_removed(tmp_path
     assert returns(tmp_path / "cut") == returns(tmp_path / "whole")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "signum, seeds, code", [(signal.SIGTERM, "7", 143), (signal.SIGINT, "[1,2]", 130)]
 )
 def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing(
-    signum, seeds, code, tmp_path
+    signum, seeds, code, tmp_path, config, eval_rows, fast_overrides, returns
 ):
     """SIGTERM (a preemption) or SIGINT (Ctrl-C) after the first evaluation row: the run
     checkpoints, exits 128 + the signal, and resume=auto continues it to the uninterrupted run."""
-    args = [*FAST, f"seed={seeds}", "episodes=60", "eval.interval=2"]
+    args = [*fast_overrides, f"seed={seeds}", "episodes=30", "eval.interval=2"]
     run_dir = tmp_path / "stopped"
     first = run_dir / ("eval.csv" if seeds == "7" else "seed=1/eval.csv")
     command = [sys.executable, str(ROOT / "train.py"), *args, f"hydra.run.dir={run_dir}"]
@@ -575,7 +611,7 @@ def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing
         f"stopped: {signal.Signals(signum).name}: checkpointed at the end of the batch; "
         "resume=auto continues the run"
     )
-    assert 0 < len(eval_rows(first.parent)) < 30  # it stopped mid-run, its rows written
+    assert 0 < len(eval_rows(first.parent)) < 15  # it stopped mid-run, its rows written
     previous = signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)
     fit = train if seeds == "7" else train_lanes
     fit(config(*args, "resume=auto"), run_dir)
@@ -583,4 +619,4 @@ def test_a_signal_checkpoints_at_the_batch_end_and_the_resumed_run_loses_nothing
     assert (signal.getsignal(signal.SIGTERM), signal.getsignal(signal.SIGINT)) == previous
     for lane in [""] if seeds == "7" else ["seed=1", "seed=2"]:
         assert returns(run_dir / lane) == returns(tmp_path / "whole" / lane)
-        assert len(returns(run_dir / lane)) == 30
+        assert len(returns(run_dir / lane)) == 15

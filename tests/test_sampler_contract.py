@@ -27,44 +27,6 @@ from torchrl_dqbs import BackwardSampler, LaneSampler, PrioritizedBackwardSample
 from torchrl_dqbs.samplers.batched import BatchedLaneSampler
 from torchrl_dqbs.samplers.paper import LowestPriorityWriter, PaperPrioritizedSampler
 
-
-def episodes(lengths, *, ends=("done",)):
-    """Transitions of episodes of the given lengths; observation = 100 * episode + step."""
-    obs, nxt, action, end = [], [], [], []
-    for e, length in enumerate(lengths):
-        for s in range(length):
-            obs.append(100 * e + s)
-            nxt.append(100 * e + s + 1)
-            action.append(s % 2)
-            end.append(s == length - 1)
-    n = len(obs)
-    flag = torch.tensor(end).unsqueeze(-1)
-    data = TensorDict(
-        {
-            "observation": torch.tensor(obs, dtype=torch.float32).unsqueeze(-1),
-            "action": torch.tensor(action),
-            ("next", "observation"): torch.tensor(nxt, dtype=torch.float32).unsqueeze(-1),
-            ("next", "reward"): torch.ones(n, 1),
-        },
-        batch_size=[n],
-    )
-    for key in ends:  # e.g. ("terminated", "truncated") for data without "done"
-        data["next", key] = flag.clone() if key != "truncated" else torch.zeros_like(flag)
-    if "truncated" in ends:  # the last episode ends by truncation, the others terminate
-        data["next", "truncated"][-1] = True
-        data["next", "terminated"][-1] = False
-    return data
-
-
-def assert_true_predecessors(chain, k):
-    steps = chain.reshape(k, -1)
-    for j in range(1, k):
-        # the row of step j is followed, in its episode, by the row of step j - 1
-        restart = steps[j]["chain_restart"]
-        assert (steps[j]["next", "observation"] == steps[j - 1]["observation"])[~restart].all()
-        assert (steps[j]["next", "observation"] - steps[j]["observation"] == 1).all()
-
-
 # -- backward_steps=1 is TorchRL's sampler --------------------------------------
 
 
@@ -125,7 +87,7 @@ def test_chain_without_storage_is_refused():
         sampler.update_priority(torch.arange(3), torch.ones(3))
 
 
-def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
+def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does(episodes):
     storage = LazyTensorStorage(40)
     storage.set(torch.arange(12), episodes([5, 7]))
     ours = PrioritizedBackwardSampler(40, 0.5, 1.0, backward_steps=3)
@@ -140,7 +102,9 @@ def test_attached_to_a_filled_storage_priorities_start_as_torchrl_does():
 # -- never silently wrong chains -------------------------------------------------
 
 
-def test_episode_ends_without_done_come_from_terminated_or_truncated():
+def test_episode_ends_without_done_come_from_terminated_or_truncated(
+    assert_true_predecessors, episodes
+):
     def chains(ends):
         rb = TensorDictReplayBuffer(
             storage=LazyTensorStorage(100),
@@ -159,7 +123,7 @@ def test_episode_ends_without_done_come_from_terminated_or_truncated():
         assert_true_predecessors(b, 3)
 
 
-def test_no_end_signal_warns_once():
+def test_no_end_signal_warns_once(episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(50), sampler=BackwardSampler(backward_steps=2), batch_size=4
     )
@@ -181,7 +145,7 @@ def test_no_end_signal_warns_once():
         quiet.sample()
 
 
-def test_end_keys_union_and_exclusive_with_end_key():
+def test_end_keys_union_and_exclusive_with_end_key(assert_true_predecessors, episodes):
     data = episodes([3, 4], ends=())
     data["next", "crashed"] = torch.zeros(7, 1, dtype=torch.bool)
     data["next", "crashed"][2] = True  # the first episode's end
@@ -198,7 +162,7 @@ def test_end_keys_union_and_exclusive_with_end_key():
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_writer_out_of_time_order_is_refused(prioritized):
+def test_writer_out_of_time_order_is_refused(prioritized, episodes):
     sampler = (
         PrioritizedBackwardSampler(8, 1.0, 1.0, backward_steps=2)
         if prioritized
@@ -228,7 +192,7 @@ def test_writer_out_of_time_order_is_refused(prioritized):
     assert drop_in.sample().shape == (4,)
 
 
-def test_round_robin_wraps_are_in_order():
+def test_round_robin_wraps_are_in_order(assert_true_predecessors, episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(7), sampler=BackwardSampler(backward_steps=3), batch_size=6
     )
@@ -239,7 +203,7 @@ def test_round_robin_wraps_are_in_order():
             assert_true_predecessors(rb.sample(), 3)
 
 
-def test_n_step_data_is_refused():
+def test_n_step_data_is_refused(episodes):
     data = episodes([6, 6])
     data["next", "terminated"] = data["next", "done"].clone()
     data["next", "truncated"] = torch.zeros_like(data["next", "done"])
@@ -255,7 +219,7 @@ def test_n_step_data_is_refused():
         rb.sample()
 
 
-def test_chain_keys_false_writes_only_the_next_action():
+def test_chain_keys_false_writes_only_the_next_action(episodes):
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(30),
         batch_size=6,
@@ -269,7 +233,7 @@ def test_chain_keys_false_writes_only_the_next_action():
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
+def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized, episodes):
     def buffer(stepwise):
         sampler = (
             PrioritizedBackwardSampler(60, 0.6, 0.4, backward_steps=3, stepwise=stepwise)
@@ -301,7 +265,7 @@ def test_stepwise_hands_out_the_chain_one_step_a_call(prioritized):
 
 
 @pytest.mark.parametrize("kind", ["uniform", "prioritized", "paper"])
-def test_empty_ends_the_chain_being_handed_out(kind):
+def test_empty_ends_the_chain_being_handed_out(kind, episodes, assert_true_predecessors):
     """After rb.empty() mid-chain, the next sample starts a chain at step 0 over the new data."""
     if kind == "paper":
         sampler = PaperPrioritizedSampler(60, 0.6, 0.4, backward_steps=3, stepwise=True)
@@ -335,7 +299,7 @@ def test_empty_ends_the_chain_being_handed_out(kind):
 
 @pytest.mark.parametrize("how", ["state_dict", "dumps"])
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path):
+def test_a_state_taken_mid_chain_goes_on_with_the_chain(prioritized, how, tmp_path, episodes):
     # the state dropped the chain in progress: the loaded buffer handed out a new step 0
     def buffer():
         sampler = (
@@ -390,7 +354,7 @@ def test_end_key_and_end_keys_are_exclusive_whatever_the_end_key(prioritized, en
 
 
 @pytest.mark.parametrize("prioritized", [False, True])
-def test_chains_over_a_meta_storage_are_refused(prioritized):
+def test_chains_over_a_meta_storage_are_refused(prioritized, episodes):
     # torch.nonzero's NotImplementedError; a chain reads the data, which "meta" does not hold
     def buffer(k):
         sampler = (
@@ -410,7 +374,7 @@ def test_chains_over_a_meta_storage_are_refused(prioritized):
     assert buffer(1).sample().device == torch.device("meta")  # as TorchRL's samplers sample
 
 
-def test_chains_refuse_a_write_past_max_capacity():
+def test_chains_refuse_a_write_past_max_capacity(episodes):
     # an IndexError from the write (a stored delta past max_capacity)
     rb = TensorDictReplayBuffer(
         storage=LazyTensorStorage(20),
